@@ -1,0 +1,1 @@
+"""ambujax: differentiable design of active vibration isolation for ambulance compartments."""

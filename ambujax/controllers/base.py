@@ -1,0 +1,31 @@
+"""The controller interface.
+
+A controller is a PyTree (an `equinox.Module`) whose fields are its gains and settings — dynamic,
+so they can be swept and differentiated. It is used through two pure functions:
+
+* ``init(self) -> state``: the controller's initial internal state (any PyTree; ``()`` if none);
+* ``step(self, state, meas, dt) -> (force, state)``: one sample. `meas` is a
+  `ambujax.sensors.Measurement`, `dt` the sample interval (s); `force` is the (4,) array of
+  commanded motor forces (N), FL, FR, RL, RR, positive pushing the compartment up.
+
+The simulator applies the motors' smooth saturation to the commanded force and holds it over the
+sample interval (zero-order hold). Internal states are recorded in the trajectory.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+
+
+class Controller(eqx.Module):
+    """Abstract base of all controllers."""
+
+    @abc.abstractmethod
+    def init(self):
+        """Initial controller state (a PyTree)."""
+
+    @abc.abstractmethod
+    def step(self, state, meas, dt):
+        """Return ``(force (4,), new_state)`` for measurement `meas` (see module docstring)."""

@@ -1,0 +1,17 @@
+"""Passive AVI: the motors are off and the air springs and dampers do the isolating."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .base import Controller
+
+
+class Passive(Controller):
+    """Motors off: zero force at every sample."""
+
+    def init(self):
+        return ()
+
+    def step(self, state, meas, dt):
+        return jnp.zeros_like(meas.stroke), state
