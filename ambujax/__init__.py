@@ -1,1 +1,38 @@
-"""ambujax: differentiable design of active vibration isolation for ambulance compartments."""
+"""ambujax: differentiable design of active vibration isolation for ambulance compartments.
+
+Importing ambujax turns on JAX's 64-bit mode, so simulations run in float64 by default
+(``simulate(..., dtype=jnp.float32)`` selects single precision).
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from . import comfort as comfort  # noqa: E402
+from . import controllers as controllers  # noqa: E402
+from . import model as model  # noqa: E402
+from . import modes as modes  # noqa: E402
+from . import params as params  # noqa: E402
+from . import road as road  # noqa: E402
+from .comfort import weighting_response as weighting_response  # noqa: E402
+from .controllers import Controller as Controller  # noqa: E402
+from .controllers import Passive as Passive  # noqa: E402
+from .controllers import Skyhook as Skyhook  # noqa: E402
+from .model import build_model as build_model  # noqa: E402
+from .model import state_space as state_space  # noqa: E402
+from .modes import modes as modal_analysis  # noqa: E402
+from .modes import transmissibility as transmissibility  # noqa: E402
+from .params import Params as Params  # noqa: E402
+from .params import load_case as load_case  # noqa: E402
+from .params import table5 as table5  # noqa: E402
+from .params import with_payload as with_payload  # noqa: E402
+from .road import ISO8608 as ISO8608  # noqa: E402
+from .road import SampledProfile as SampledProfile  # noqa: E402
+from .road import Step as Step  # noqa: E402
+from .road import WattHump as WattHump  # noqa: E402
+from .road import load_profile_csv as load_profile_csv  # noqa: E402
+from .simulation import Trajectory as Trajectory  # noqa: E402
+from .simulation import ride_metrics as ride_metrics  # noqa: E402
+from .simulation import simulate as simulate  # noqa: E402
+
+__version__ = "0.1.0"

@@ -479,9 +479,7 @@ def validate(params: Params) -> Params:
                 f"the wheels are at |y| = {half_track.tolist()} m (footprint_margin "
                 f"{margin.tolist()} m); change geometry.avi_width or geometry.avi_y."
             )
-    comp_leaves = [c.mass, c.cg_dx, c.cg_dy, c.payload_mass, c.payload_dx, c.payload_dy,
-                   g.avi_length, g.avi_width]
-    if all(_is_concrete(v) for v in comp_leaves):
+    if all(_is_concrete(v) for v in jax.tree_util.tree_leaves(params)):
         comp = compartment_rigid_body(params)
         xc, yc = avi_centre(params)
         sx = np.asarray((comp.x - xc) / g.avi_length)

@@ -19,6 +19,16 @@ class Skyhook(Controller):
     gain: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float), default=3000.0)
     """Skyhook damping per AVI unit (N s/m)."""
 
+    def __check_init__(self):
+        if jnp.ndim(self.gain) not in (0, 1) or (jnp.ndim(self.gain) == 1
+                                                  and jnp.shape(self.gain) != (4,)):
+            raise ValueError(
+                f"Skyhook gain has shape {jnp.shape(self.gain)}; give a scalar or one gain per "
+                "AVI unit, shape (4,)."
+            )
+        if not isinstance(self.gain, jax.core.Tracer) and bool(jnp.any(self.gain < 0)):
+            raise ValueError(f"Skyhook gain = {self.gain} N s/m must be >= 0 (a damper).")
+
     def init(self):
         return ()
 

@@ -1,0 +1,207 @@
+"""The ``ambujax`` command line.
+
+Speeds are given in km/h at the command line (m/s in the Python API). Every subcommand rejects
+unknown options with a message naming them.
+
+    ambujax simulate --config isolated --controller skyhook --road watt --speed-kmh 20
+    ambujax modes --config nonisolated --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+KMH = 1.0 / 3.6  # (m/s) per (km/h)
+
+
+def _positive_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return v
+
+
+def _nonneg_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="ambujax",
+        description="Active vibration isolation of an ambulance patient compartment.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(p):
+        p.add_argument("--config", choices=("nonisolated", "isolated"), default="isolated",
+                       help="7-DOF ambulance with a rigid compartment, or 10-DOF with four AVI units")
+        p.add_argument("--load", choices=("nominal", "table5"), default="nominal",
+                       help="compartment load case (table5: the paper's specialist, 78 kg)")
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+        p.add_argument("--out", type=Path, default=None,
+                       help="folder to write CSV and PNG results into")
+
+    sim = sub.add_parser("simulate", help="simulate one ride and print comfort and motor metrics")
+    common(sim)
+    sim.add_argument("--controller", choices=("passive", "skyhook"), default="passive")
+    sim.add_argument("--road", default="watt",
+                     help="step, watt, iso8608:CLASS[:SEED] (e.g. iso8608:C) or FILE.csv "
+                          "(columns x,z_left,z_right in m)")
+    sim.add_argument("--speed-kmh", type=_positive_float, default=None,
+                     help="vehicle speed in km/h (default 20; 60 on iso8608 roads)")
+    sim.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time (s)")
+    sim.add_argument("--dt", type=_positive_float, default=1e-3,
+                     help="controller sample interval (s)")
+    sim.add_argument("--skyhook-gain", type=_nonneg_float, default=3000.0,
+                     help="skyhook damping per AVI unit (N s/m)")
+
+    mod = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes")
+    common(mod)
+    mod.add_argument("--speed-kmh", type=_positive_float, default=20.0,
+                     help="speed for the transmissibility plot (km/h)")
+    return parser
+
+
+def _params(load):
+    from . import params as P
+
+    return P.load_case(load)
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    from . import comfort
+    from . import road as R
+    from . import simulation as S
+    from .controllers import Passive, Skyhook
+
+    if args.config == "nonisolated" and args.controller != "passive":
+        raise SystemExit(
+            f"ambujax simulate: error: --controller {args.controller} needs the AVI motors; "
+            "use --config isolated (or --controller passive)."
+        )
+    road = R.parse_road(args.road)
+    speed_kmh = args.speed_kmh
+    if speed_kmh is None:
+        speed_kmh = 60.0 if args.road.startswith("iso8608") else 20.0
+    controller = Passive() if args.controller == "passive" else Skyhook(args.skyhook_gain)
+    params = _params(args.load)
+    traj = S.simulate(params, road, controller, config=args.config, speed=speed_kmh * KMH,
+                      duration=args.duration, dt=args.dt)
+    metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
+    result = {
+        "a_w": metrics["a_w"],
+        "vdv": metrics["vdv"],
+        "mtvv": metrics["mtvv"],
+        "peak_acc": metrics["peak_acc"],
+        "max_stroke": metrics["max_stroke"],
+        "max_force": metrics["max_force"],
+        "comfort_class": comfort.comfort_class(metrics["a_w"]),
+        "a_w_head": metrics["a_w_head"],
+        "max_speed": metrics["max_speed"],
+        "rms_force": metrics["rms_force"],
+        "config": args.config,
+        "controller": args.controller,
+        "road": args.road,
+        "speed_kmh": speed_kmh,
+        "load": args.load,
+    }
+    if args.out is not None:
+        from . import io, plots
+
+        out = Path(args.out)
+        io.write_csv(out / "trajectory.csv", _trajectory_columns(traj))
+        io.write_json(out / "metrics.json", result)
+        plots.plot_trajectory(traj, out / "trajectory.png",
+                              title=f"{args.config}, {args.controller}, {args.road}, "
+                                    f"{speed_kmh:g} km/h, {args.load} load")
+        result["written"] = [str(out / n) for n in ("trajectory.csv", "metrics.json",
+                                                    "trajectory.png")]
+    if args.json:
+        print(json.dumps(result))
+    else:
+        units = {"a_w": "m/s²", "vdv": "m/s^1.75", "mtvv": "m/s²", "peak_acc": "m/s²",
+                 "max_stroke": "m", "max_force": "N", "a_w_head": "m/s²", "max_speed": "m/s",
+                 "rms_force": "N"}
+        print(f"{args.config} / {args.controller} / {args.road} at {speed_kmh:g} km/h, "
+              f"{args.load} load, {args.duration:g} s")
+        for k, u in units.items():
+            print(f"  {k:<12} {np.format_float_positional(result[k], 4, trim='-'):>12} {u}")
+        print(f"  {'comfort':<12} {result['comfort_class']}")
+        for path in result.get("written", []):
+            print(f"  wrote {path}")
+    return 0
+
+
+def _trajectory_columns(traj):
+    import numpy as np
+
+    cols = {"t_s": traj.t}
+    corners = ("fl", "fr", "rl", "rr")
+    for i, c in enumerate(corners):
+        cols[f"road_{c}_m"] = traj.road[:, i]
+    cols["pelvis_acc_m_s2"] = traj.pelvis_acc
+    cols["head_acc_m_s2"] = traj.head_acc
+    cols["pelvis_wk_m_s2"] = traj.pelvis_wk
+    cols["head_wj_m_s2"] = traj.head_wj
+    cols["pelvis_disp_m"] = traj.patient_disp[:, 0]
+    cols["body_heave_m"] = traj.body_disp
+    for i, c in enumerate(corners):
+        cols[f"stroke_{c}_m"] = traj.stroke[:, i]
+    for i, c in enumerate(corners):
+        cols[f"force_{c}_N"] = traj.force[:, i]
+    return {k: np.asarray(v) for k, v in cols.items()}
+
+
+def cmd_modes(args) -> int:
+    from . import model as M
+    from . import modes
+
+    params = _params(args.load)
+    model = M.build_model(params, args.config)
+    result = modes.modes(model)
+    if args.out is not None:
+        from . import io, plots
+
+        out = Path(args.out)
+        io.write_json(out / f"modes_{args.config}.json", result)
+        plots.plot_transmissibility(params, out / f"transmissibility_{args.config}.png",
+                                    config=args.config, speed=args.speed_kmh * KMH)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{args.config} model, {args.load} load: {len(result)} modes")
+        print(f"  {'f_n (Hz)':>9} {'zeta':>7}  dominant DOF (energy share)")
+        for d in result:
+            tag = "  overdamped pole" if d["overdamped"] else ""
+            print(f"  {d['frequency_hz']:9.3f} {d['damping_ratio']:7.3f}  {d['dominant_dof']} "
+                  f"({d['energy_share']:.0%}){tag}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    handlers = {"simulate": cmd_simulate, "modes": cmd_modes}
+    try:
+        return handlers[args.command](args)
+    except ValueError as e:  # bad input the library rejected: say what to change
+        print(f"ambujax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

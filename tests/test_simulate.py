@@ -1,0 +1,247 @@
+"""The sampled-data simulator against an independent scipy reference, and its transformations."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from ambujax import model as M
+from ambujax import params as P
+from ambujax import road as R
+from ambujax import simulation as S
+from ambujax.controllers import Passive, Skyhook
+
+SPEED = 20 / 3.6  # m/s
+HUMP_START = 1.0  # m
+DURATION = 2.5  # s: front and rear axles over the hump, and the ringing after
+
+
+def _watt_numpy(s, length=3.7, h=0.1):
+    """The Watt hump written independently of ambujax.road (circular arc)."""
+    rad = (length ** 2 / 4 + h ** 2) / (2 * h)
+    x = s - HUMP_START
+    inside = (x >= 0) & (x <= length)
+    z = np.sqrt(np.clip(rad ** 2 - (x - length / 2) ** 2, 0, None)) - (rad - h)
+    return np.where(inside, z, 0.0)
+
+
+def _road_numpy(t, wheelbase):
+    front = _watt_numpy(SPEED * t)
+    rear = _watt_numpy(SPEED * t - wheelbase)
+    return np.array([front, front, rear, rear])
+
+
+def _continuous(params):
+    m = M.build_model(params, "isolated")
+    ss = M.state_space(m)
+    acc = M.acceleration_output(m, m.patient_rows[:1])
+    vel = M.velocity_output(m, m.comp_mount_rows)
+    return m, (np.asarray(v) for v in (ss.a, ss.b_u, ss.b_r, acc.c, acc.d_u, vel.c))
+
+
+def _kinks(wheelbase):
+    """Times where the road slope jumps (hump edges under each axle)."""
+    ts = [HUMP_START / SPEED, (HUMP_START + 3.7) / SPEED,
+          (HUMP_START + wheelbase) / SPEED, (HUMP_START + 3.7 + wheelbase) / SPEED]
+    return sorted(t for t in ts if 0 < t < DURATION)
+
+
+def _reference_passive(params, t_eval):
+    _, (a, bu, br, ca, du, _) = _continuous(params)
+    wb = float(params.geometry.wheelbase)
+
+    def f(t, x):
+        return a @ x + br @ _road_numpy(np.array(t), wb)
+
+    edges = [0.0] + _kinks(wb) + [DURATION]
+    x0 = np.zeros(a.shape[0])
+    xs = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = t_eval[(t_eval >= lo) & (t_eval < hi)]
+        sol = solve_ivp(f, (lo, hi), x0, method="DOP853", rtol=1e-11, atol=1e-13,
+                        t_eval=np.concatenate([sel, [hi]]))
+        xs.append(sol.y[:, :-1])
+        x0 = sol.y[:, -1]
+    x = np.concatenate(xs, axis=1).T
+    return x @ ca.T[:, 0]
+
+
+def _reference_skyhook(params, gain, dt, n, continuous=False):
+    """Skyhook with the force sampled and held (as ambujax does), or applied continuously."""
+    _, (a, bu, br, ca, du, cv) = _continuous(params)
+    wb = float(params.geometry.wheelbase)
+    if continuous:
+        def f(t, x):
+            return a @ x + bu @ (-gain * (cv @ x)) + br @ _road_numpy(np.array(t), wb)
+
+        t_eval = np.arange(n) * dt
+        sol = solve_ivp(f, (0, t_eval[-1]), np.zeros(a.shape[0]), method="DOP853",
+                        rtol=1e-11, atol=1e-13, t_eval=t_eval)
+        x = sol.y.T
+        u = -gain * x @ cv.T
+        return x @ ca.T[:, 0] + u @ du.T[:, 0]
+    x = np.zeros(a.shape[0])
+    out = np.empty(n)
+    for k in range(n):
+        u = -gain * (cv @ x)
+        out[k] = ca[0] @ x + du[0] @ u
+        sol = solve_ivp(lambda t, xx: a @ xx + bu @ u + br @ _road_numpy(np.array(t), wb),
+                        (k * dt, (k + 1) * dt), x, method="DOP853", rtol=1e-11, atol=1e-14)
+        x = sol.y[:, -1]
+    return out
+
+
+def test_passive_matches_scipy_reference():
+    p = P.Params()
+    tr = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED, duration=DURATION)
+    ref = _reference_passive(p, np.asarray(tr.t))
+    err = np.max(np.abs(np.asarray(tr.pelvis_acc) - ref)) / np.max(np.abs(ref))
+    assert err <= 1e-3, err
+    # FOH of a smooth road is second-order accurate: halving dt shrinks the error (~4x).
+    tr2 = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED, duration=DURATION,
+                     dt=5e-4)
+    ref2 = _reference_passive(p, np.asarray(tr2.t))
+    err2 = np.max(np.abs(np.asarray(tr2.pelvis_acc) - ref2)) / np.max(np.abs(ref2))
+    assert err2 < 0.5 * err
+
+
+def test_skyhook_matches_sampled_data_reference():
+    p = P.Params()
+    gain, dt = 3000.0, 1e-3
+    n = int(1.6 / dt)  # through the rear axle's hump passage; keeps the 1600 scipy calls fast
+    tr = S.simulate(p, R.WattHump(start=HUMP_START), Skyhook(gain), speed=SPEED, duration=n * dt,
+                    saturation=False)
+    ref = _reference_skyhook(p, gain, dt, n)
+    err = np.max(np.abs(np.asarray(tr.pelvis_acc) - ref)) / np.max(np.abs(ref))
+    assert err <= 1e-3, err
+
+
+def test_sampled_skyhook_converges_to_continuous_skyhook():
+    p = P.Params()
+    gain = 3000.0
+    errs = []
+    for dt in (2e-3, 1e-3, 5e-4):
+        n = int(round(DURATION / dt))
+        tr = S.simulate(p, R.WattHump(start=HUMP_START), Skyhook(gain), speed=SPEED,
+                        duration=DURATION, dt=dt, saturation=False)
+        ref = _reference_skyhook(p, gain, dt, n, continuous=True)
+        disp = np.asarray(tr.patient_disp[:, 0])
+        # Compare the pelvis acceleration smoothed over 10 ms windows: the sampled force jumps at
+        # each sample, which the continuous reference does not, but the motion converges.
+        k = int(round(0.01 / dt))
+        acc = np.asarray(tr.pelvis_acc)
+        sm = np.convolve(acc, np.ones(k) / k, "valid")
+        sm_ref = np.convolve(ref, np.ones(k) / k, "valid")
+        errs.append(np.max(np.abs(sm - sm_ref)) / np.max(np.abs(sm_ref)))
+        assert np.all(np.isfinite(disp))
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 0.6 * errs[1]  # first order in dt
+
+
+def _metric(v0=0.00724994, c_a=10.0, m_pc=1105.0, length=2.9595, gain=3000.0):
+    p = P.Params()
+    p = eqx.tree_at(lambda q: (q.air_spring.volume, q.air_spring.damping, q.compartment.mass,
+                               q.geometry.avi_length), p, (v0, c_a, m_pc, length))
+    tr = S.simulate(p, R.WattHump(start=HUMP_START), Skyhook(gain), speed=SPEED, duration=3.0)
+    return S.ride_metrics(tr)["a_w"]
+
+
+@pytest.mark.parametrize("name,x0", [("v0", 0.00724994), ("c_a", 10.0), ("m_pc", 1105.0),
+                                     ("length", 2.9595), ("gain", 3000.0)])
+def test_grad_matches_central_differences(name, x0):
+    f = jax.jit(lambda x: _metric(**{name: x}))
+    g = float(jax.grad(f)(jnp.asarray(x0)))
+    h = 1e-5 * abs(x0)
+    fd = (float(f(x0 + h)) - float(f(x0 - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-5), (g, fd)
+    assert g != 0.0
+
+
+def test_vmap_over_params_and_roads_equals_loop():
+    base = P.Params()
+    vols = jnp.array([0.004, 0.00724994, 0.02])
+    heights = jnp.array([0.06, 0.1, 0.08])
+
+    def run(v0, h):
+        p = eqx.tree_at(lambda q: q.air_spring.volume, base, v0)
+        tr = S.simulate(p, R.WattHump(height=h, start=HUMP_START), Skyhook(2000.0), speed=SPEED,
+                        duration=2.0)
+        return S.ride_metrics(tr)["a_w"], tr.stroke
+
+    batched = jax.vmap(run)(vols, heights)
+    for i in range(3):
+        one = run(vols[i], heights[i])
+        np.testing.assert_allclose(batched[0][i], one[0], rtol=1e-10)
+        np.testing.assert_allclose(batched[1][i], one[1], rtol=1e-9, atol=1e-14)
+
+
+def test_float32_selectable_and_close_to_float64():
+    p = P.Params()
+    road = R.WattHump(start=HUMP_START)
+    t64 = S.simulate(p, road, Skyhook(3000.0), speed=SPEED, duration=3.0)
+    t32 = S.simulate(p, road, Skyhook(3000.0), speed=SPEED, duration=3.0, dtype=jnp.float32)
+    assert t32.x.dtype == jnp.float32 and t64.x.dtype == jnp.float64
+    a64 = float(S.ride_metrics(t64)["a_w"])
+    a32 = float(S.ride_metrics(t32)["a_w"])
+    assert a32 == pytest.approx(a64, rel=1e-3)
+
+
+def test_no_recompilation_for_new_values():
+    p = P.Params()
+    S.simulate(p, R.WattHump(start=HUMP_START), Skyhook(1000.0), speed=5.0, duration=1.0)
+    before = S.TRACE_COUNT
+    p2 = eqx.tree_at(lambda q: q.air_spring.volume, p, 0.01)
+    S.simulate(p2, R.WattHump(height=0.07, start=HUMP_START), Skyhook(2500.0), speed=7.0,
+               duration=1.0)
+    assert S.TRACE_COUNT == before
+
+
+def test_saturation_is_smooth_and_bounded():
+    f = jnp.linspace(-5000.0, 5000.0, 2001)
+    out = S.saturate(f, 1488.0)
+    assert float(jnp.max(jnp.abs(out))) < 1488.0
+    np.testing.assert_allclose(S.saturate(jnp.array([100.0, -1000.0]), 1488.0), [100.0, -1000.0])
+    slope = jax.vmap(jax.grad(lambda x: S.saturate(x, 1488.0)))(f)
+    assert float(jnp.min(slope)) > 0.0  # the gradient never vanishes
+    knee = 0.8 * 1488.0
+    left = jax.grad(lambda x: S.saturate(x, 1488.0))(knee - 1e-9)
+    right = jax.grad(lambda x: S.saturate(x, 1488.0))(knee + 1e-9)
+    assert float(left) == pytest.approx(float(right), rel=1e-6)
+
+
+def test_saturated_force_stays_below_peak():
+    tr = S.simulate(P.Params(), R.Step(height=0.05, start=HUMP_START), Skyhook(50000.0),
+                    speed=SPEED, duration=2.0)
+    assert float(jnp.max(jnp.abs(tr.force_cmd))) > 1488.0  # the command exceeds the limit...
+    assert float(jnp.max(jnp.abs(tr.force))) < 1488.0  # ...the motor does not
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(dt=0.0), r"dt = 0.0 s must be a positive"),
+    (dict(duration=0.0), r"duration = 0.0 s must be at least one sample"),
+    (dict(speed=-1.0), r"speed = -1.0 m/s must be positive"),
+    (dict(config="nonisolated", controller=Skyhook(100.0)), r"has no AVI motors"),
+    (dict(config="flying"), r"unknown config 'flying'"),
+])
+def test_bad_simulation_inputs(kwargs, match):
+    kw = dict(controller=Passive(), speed=SPEED, duration=1.0)
+    kw.update(kwargs)
+    controller = kw.pop("controller")
+    with pytest.raises(ValueError, match=match):
+        S.simulate(P.Params(), R.Step(), controller, **kw)
+
+
+def test_bad_shapes_and_types():
+    with pytest.raises(ValueError, match=r"Skyhook gain has shape \(3,\)"):
+        Skyhook(jnp.ones(3))
+    with pytest.raises(TypeError, match="road must be an ambujax.road.Road"):
+        S.simulate(P.Params(), "watt", Passive())
+
+    class Wrong(Passive):
+        def step(self, state, meas, dt):
+            return jnp.zeros(3), state
+
+    with pytest.raises(ValueError, match=r"returned a force of shape \(3,\)"):
+        S.simulate(P.Params(), R.Step(), Wrong(), duration=0.1)
