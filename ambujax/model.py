@@ -131,7 +131,7 @@ def build_model(params: P.Params, config: str = "isolated") -> Model:
     isolated = config == "isolated"
     dofs = ISOLATED_DOFS if isolated else NONISOLATED_DOFS
     n = len(dofs)
-    dtype = jnp.result_type(float)
+    dtype = jnp.result_type(*jax.tree_util.tree_leaves(params))  # float32 if params are
 
     body = P.body_rigid_body(params)
     comp = P.compartment_rigid_body(params)

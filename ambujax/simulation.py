@@ -225,12 +225,18 @@ def _simulate(params, road, controller, speed, *, config, n_steps, dt, saturatio
     r = wheel_inputs(road, speed, params.geometry.wheelbase, t).astype(dtype)
     w = r[:-1] @ g_0.T + r[1:] @ g_1.T  # road's contribution to each step, (N, n)
 
+    # Fuse the sensor readings of the next sample into the state update, so one matrix-vector
+    # product per sample gives both: y[k+1] = S_x xi[k+1] + S_u u[k] + S_r r[k+1].
+    n_aug = phi.shape[0]
+    s_x = jnp.zeros((sensor_out.c.shape[0], n_aug), dtype).at[:, :nx].set(sensor_out.c)
+    f_mat = jnp.concatenate([phi, s_x @ phi])
+    g_mat = jnp.concatenate([g_u, s_x @ g_u + sensor_out.d_u])
+    w_all = jnp.concatenate([w, w @ s_x.T + r[1:] @ sensor_out.d_r.T], axis=1)
     peak = params.motor.peak_force
 
-    def body(carry, inputs):
-        xi, u_prev, cstate = carry
-        w_k, r_k = inputs
-        meas = _sensors.measure(sensor_out, xi[:nx], u_prev, r_k)
+    def body(carry, w_k):
+        xi, y, cstate = carry
+        meas = _sensors.Measurement(*(y[4 * i: 4 * i + 4] for i in range(6)))
         u_cmd, cstate_new = controller.step(cstate, meas, dt)
         if jnp.shape(u_cmd) != (4,):
             raise ValueError(
@@ -239,13 +245,13 @@ def _simulate(params, road, controller, speed, *, config, n_steps, dt, saturatio
             )
         u_cmd = jnp.asarray(u_cmd, dtype)
         u = saturate(u_cmd, peak) if saturation else u_cmd
-        xi_new = phi @ xi + g_u @ u + w_k
-        return (xi_new, u, cstate_new), (xi, u_cmd, u, cstate)
+        z = f_mat @ xi + g_mat @ u + w_k
+        return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u, cstate)
 
-    xi0 = jnp.zeros(phi.shape[0], dtype)
-    u0 = jnp.zeros(4, dtype)
-    carry0 = (xi0, u0, controller.init())
-    _, (xi, u_cmd, u, cstates) = jax.lax.scan(body, carry0, (w, r[:-1]), unroll=unroll)
+    xi0 = jnp.zeros(n_aug, dtype)
+    y0 = sensor_out(xi0[:nx], jnp.zeros(4, dtype), r[0])
+    carry0 = (xi0, y0, controller.init())
+    _, (xi, u_cmd, u, cstates) = jax.lax.scan(body, carry0, w_all, unroll=unroll)
 
     x = xi[:, :nx]
     rr = r[:-1]

@@ -1,0 +1,86 @@
+"""The command line: outputs, files written, and rejected input."""
+
+import csv
+import json
+
+import pytest
+
+from ambujax import cli
+
+
+def _run(capsys, *argv):
+    code = cli.main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_simulate_json_keys_and_values(capsys):
+    code, out, _ = _run(capsys, "simulate", "--config", "isolated", "--controller", "skyhook",
+                        "--road", "watt", "--speed-kmh", "20", "--duration", "3", "--json")
+    assert code == 0
+    res = json.loads(out)
+    for k in ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke", "max_force", "comfort_class"):
+        assert k in res
+    assert 0 < res["a_w"] <= res["peak_acc"]
+    assert 0 < res["max_force"] < 1488.0
+    assert res["comfort_class"] in ("not uncomfortable", "a little uncomfortable",
+                                    "fairly uncomfortable", "uncomfortable",
+                                    "very uncomfortable", "extremely uncomfortable")
+
+
+def test_simulate_nonisolated_has_no_stroke_and_load_changes_result(capsys):
+    _, out, _ = _run(capsys, "simulate", "--config", "nonisolated", "--road", "step",
+                     "--duration", "3", "--json")
+    nominal = json.loads(out)
+    assert nominal["max_stroke"] == 0.0 and nominal["max_force"] == 0.0
+    _, out, _ = _run(capsys, "simulate", "--config", "nonisolated", "--road", "step",
+                     "--duration", "3", "--json", "--load", "table5")
+    assert json.loads(out)["a_w"] != nominal["a_w"]
+
+
+def test_simulate_out_writes_csv_and_png(capsys, tmp_path):
+    code, out, _ = _run(capsys, "simulate", "--road", "step", "--duration", "2",
+                        "--out", str(tmp_path))
+    assert code == 0 and "a_w" in out and "comfort" in out
+    with open(tmp_path / "trajectory.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2000
+    assert {"t_s", "pelvis_acc_m_s2", "stroke_fl_m", "force_rr_N"} <= set(rows[0])
+    png = (tmp_path / "trajectory.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((tmp_path / "metrics.json").read_text())["a_w"] > 0
+
+
+def test_modes_json(capsys):
+    code, out, _ = _run(capsys, "modes", "--config", "nonisolated", "--json")
+    assert code == 0
+    modes = json.loads(out)
+    assert len(modes) >= 7
+    for m in modes:
+        assert {"frequency_hz", "damping_ratio", "dominant_dof"} <= set(m)
+    iso = json.loads(_run(capsys, "modes", "--config", "isolated", "--load", "table5",
+                          "--json")[1])
+    assert any(m["dominant_dof"] == "z_c" for m in iso)
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["simulate", "--bogus"], "unrecognized arguments: --bogus"),
+    (["simulate", "--config", "half"], "invalid choice: 'half'"),
+    (["simulate", "--controller", "mpc"], "invalid choice: 'mpc'"),
+    (["simulate", "--speed-kmh", "-3"], "must be a positive number"),
+    (["simulate", "--speed-kmh", "fast"], "is not a number"),
+    (["modes", "--controller", "skyhook"], "unrecognized arguments: --controller"),
+    (["launch"], "invalid choice: 'launch'"),
+])
+def test_bad_cli_options_are_rejected(capsys, argv, match):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    assert e.value.code == 2
+    assert match in capsys.readouterr().err
+
+
+def test_bad_road_and_incompatible_controller(capsys):
+    code, _, err = _run(capsys, "simulate", "--road", "cobblestones", "--duration", "1")
+    assert code == 2 and "cobblestones" in err
+    with pytest.raises(SystemExit, match="needs the AVI motors"):
+        cli.main(["simulate", "--config", "nonisolated", "--controller", "skyhook"])
