@@ -195,7 +195,10 @@ def simulate(
     P.validate(params)
 
     dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
-    speed = jnp.asarray(speed, dtype)  # an array, so a new speed does not recompile
+    # Every number becomes an array leaf of one dtype *before* jit: a Python float left by
+    # `eqx.tree_at` would otherwise be a static argument and recompile on every new value.
+    params, road, controller = _cast((params, road, controller), dtype)
+    speed = jnp.asarray(speed, dtype)
     return _simulate(params, road, controller, speed, config=config, n_steps=n_steps, dt=dt,
                      saturation=bool(saturation), dtype=dtype, unroll=int(unroll))
 
@@ -209,9 +212,6 @@ def _simulate(params, road, controller, speed, *, config, n_steps, dt, saturatio
               unroll):
     global TRACE_COUNT
     TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
-    params, road, controller = _cast((params, road, controller), dtype)
-    speed = jnp.asarray(speed, dtype)
-
     model = _model.build_model(params, config)
     ss = _model.state_space(model)
     pelvis = _model.acceleration_output(model, model.patient_rows[:1])

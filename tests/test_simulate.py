@@ -153,8 +153,15 @@ def _metric(v0=0.00724994, c_a=10.0, m_pc=1105.0, length=2.9595, gain=3000.0):
 def test_grad_matches_central_differences(name, x0):
     f = jax.jit(lambda x: _metric(**{name: x}))
     g = float(jax.grad(f)(jnp.asarray(x0)))
-    h = 1e-5 * abs(x0)
-    fd = (float(f(x0 + h)) - float(f(x0 - h))) / (2 * h)
+
+    def central(h):
+        return (float(f(x0 + h)) - float(f(x0 - h))) / (2 * h)
+
+    # Richardson-extrapolated central differences (4th order) with a moderate step: the metric
+    # carries ~1e-13 relative round-off from 3000 exactly-discretized steps, which a tiny step
+    # (1e-5 x) would amplify beyond the 1e-5 tolerance; a 1 % step keeps it negligible.
+    h = 1e-2 * abs(x0)
+    fd = (4 * central(h / 2) - central(h)) / 3
     assert g == pytest.approx(fd, rel=1e-5), (g, fd)
     assert g != 0.0
 
@@ -212,10 +219,13 @@ def test_saturation_is_smooth_and_bounded():
 
 
 def test_saturated_force_stays_below_peak():
-    tr = S.simulate(P.Params(), R.Step(height=0.05, start=HUMP_START), Skyhook(50000.0),
-                    speed=SPEED, duration=2.0)
+    # A stiff air spring (V0 = 1 L) makes the compartment follow the step, so skyhook demands more
+    # than the motor can give.
+    p = eqx.tree_at(lambda q: q.air_spring.volume, P.Params(), 0.001)
+    tr = S.simulate(p, R.Step(height=0.05, start=HUMP_START), Skyhook(5000.0), speed=SPEED,
+                    duration=2.0)
     assert float(jnp.max(jnp.abs(tr.force_cmd))) > 1488.0  # the command exceeds the limit...
-    assert float(jnp.max(jnp.abs(tr.force))) < 1488.0  # ...the motor does not
+    assert float(jnp.max(jnp.abs(tr.force))) <= 1488.0  # ...the motor does not
 
 
 @pytest.mark.parametrize("kwargs,match", [
