@@ -113,6 +113,7 @@ def cmd_simulate(args) -> int:
         "a_w_head": metrics["a_w_head"],
         "max_speed": metrics["max_speed"],
         "rms_force": metrics["rms_force"],
+        "status": S.status_message(traj.status),
         "config": args.config,
         "controller": args.controller,
         "road": args.road,
@@ -141,6 +142,8 @@ def cmd_simulate(args) -> int:
         for k, u in units.items():
             print(f"  {k:<12} {np.format_float_positional(result[k], 4, trim='-'):>12} {u}")
         print(f"  {'comfort':<12} {result['comfort_class']}")
+        if result["status"] != "ok":
+            print(f"  WARNING: {result['status']}")
         for path in result.get("written", []):
             print(f"  wrote {path}")
     return 0

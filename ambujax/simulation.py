@@ -71,9 +71,39 @@ class Trajectory(eqx.Module):
     """(N, 4) dynamic tyre forces (N)."""
     controller_state: object
     """The controller's internal state at every sample (its PyTree, stacked along axis 0)."""
+    status: jax.Array
+    """Outcome code (int32 scalar; one per element of a vmapped batch): `STATUS_OK`,
+    `STATUS_NONFINITE` (a NaN or inf appeared) or `STATUS_DIVERGED` (a displacement exceeded
+    `DIVERGENCE_LIMIT`: an unstable closed loop). See `status_message`."""
     dt: float = eqx.field(static=True)
     """Sample interval (s)."""
     config: str = eqx.field(static=True)
+
+
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_DIVERGED = 2
+DIVERGENCE_LIMIT = 10.0
+"""Displacement (m) beyond which a run is reported as diverged: far outside any stroke or
+suspension travel, where the linear model has no meaning."""
+_STATUS_MESSAGES = {
+    STATUS_OK: "ok",
+    STATUS_NONFINITE: "non-finite values (NaN or inf) in the trajectory",
+    STATUS_DIVERGED: f"diverged: a displacement exceeded {DIVERGENCE_LIMIT:g} m (unstable loop)",
+}
+
+
+def status_message(code) -> str:
+    """Human-readable meaning of a `Trajectory.status` code (host-side)."""
+    return _STATUS_MESSAGES.get(int(code), f"unknown status {int(code)}")
+
+
+def _status(x, force):
+    finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(force))
+    n = x.shape[1] // 2
+    bounded = jnp.max(jnp.abs(jnp.where(jnp.isfinite(x[:, :n]), x[:, :n], 0.0))) <= DIVERGENCE_LIMIT
+    return jnp.where(finite, jnp.where(bounded, STATUS_OK, STATUS_DIVERGED),
+                     STATUS_NONFINITE).astype(jnp.int32)
 
 
 def saturate(force, peak, knee=0.8):
@@ -274,6 +304,7 @@ def _simulate(params, road, controller, speed, *, config, n_steps, dt, saturatio
         suspension=_model.displacement_output(model, model.suspension_rows)(x, u, rr),
         tyre_force=_model.tyre_force_output(model)(x, u, rr),
         controller_state=cstates,
+        status=_status(x, u),
         dt=dt,
         config=config,
     )

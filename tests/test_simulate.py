@@ -255,3 +255,18 @@ def test_bad_shapes_and_types():
 
     with pytest.raises(ValueError, match=r"returned a force of shape \(3,\)"):
         S.simulate(P.Params(), R.Step(), Wrong(), duration=0.1)
+
+
+def test_unstable_element_of_a_batch_is_flagged_and_others_unaffected():
+    gains = jnp.array([3000.0, -20000.0, 1000.0])  # a negative skyhook gain pumps energy in
+
+    def run(g):
+        tr = S.simulate(P.Params(), R.WattHump(start=HUMP_START), Skyhook(g), speed=SPEED,
+                        duration=4.0, saturation=False)
+        return tr.status, S.ride_metrics(tr)["a_w"]
+
+    status, a_w = jax.vmap(run)(gains)
+    assert status.tolist() == [S.STATUS_OK, S.STATUS_DIVERGED, S.STATUS_OK]
+    assert "diverged" in S.status_message(status[1])
+    for i in (0, 2):
+        assert float(a_w[i]) == pytest.approx(float(run(gains[i])[1]), rel=1e-12)
