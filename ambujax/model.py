@@ -116,13 +116,16 @@ def _point_rows(n, idx: slice, body: P.RigidBody, x, y):
     return rows
 
 
-def build_model(params: P.Params, config: str = "isolated") -> Model:
+def build_model(params: P.Params, config: str = "isolated", *,
+                air_spring_stiffness=None) -> Model:
     """Assemble the model of the ambulance in configuration `config` from `params`.
 
     **Arguments:**
 
     - `params`: an `ambujax.Params` (validated when its values are concrete).
     - `config`: ``"isolated"`` (10 DOF, AVI-isolated compartment) or ``"nonisolated"`` (7 DOF).
+    - `air_spring_stiffness`: (4,) air-spring rates (N/m) to use instead of those that level
+      control gives for the current load (e.g. just after a load change, before re-levelling).
 
     **Returns:** a `Model`. Differentiable with respect to every parameter.
     """
@@ -178,7 +181,8 @@ def build_model(params: P.Params, config: str = "isolated") -> Model:
          s.k_antiroll_front[None], jnp.zeros(1, dtype)),
     ]
     if isolated:
-        k_air = P.air_spring_stiffness(params)
+        k_air = (P.air_spring_stiffness(params) if air_spring_stiffness is None
+                 else jnp.asarray(air_spring_stiffness, dtype))
         c_air = jnp.broadcast_to(params.air_spring.damping, (4,))
         elements.append((stroke_rows, zeros4, k_air, c_air))
 

@@ -180,6 +180,8 @@ def simulate(
     saturation: bool = True,
     dtype=None,
     unroll: int = 8,
+    load_change: "LoadChange | None" = None,
+    noise: "SensorNoise | None" = None,
 ) -> Trajectory:
     """Simulate the ambulance over `road` under `controller`.
 
@@ -197,6 +199,8 @@ def simulate(
     - `dtype`: ``jnp.float64`` (default when x64 is enabled, as ambujax does on import) or
       ``jnp.float32``; all parameters are cast to it.
     - `unroll`: scan unrolling factor (performance only).
+    - `load_change`: a `LoadChange` — a payload added to the compartment during the ride.
+    - `noise`: a `SensorNoise` — white noise and bias on the sensors the controller reads.
 
     **Returns:** a `Trajectory` of ``N = round(duration / dt)`` samples.
     """
@@ -229,7 +233,16 @@ def simulate(
     # `eqx.tree_at` would otherwise be a static argument and recompile on every new value.
     params, road, controller = _cast((params, road, controller), dtype)
     speed = jnp.asarray(speed, dtype)
-    return _simulate(params, road, controller, speed, config=config, n_steps=n_steps, dt=dt,
+    if load_change is not None and not isinstance(load_change, LoadChange):
+        raise TypeError(f"load_change must be an ambujax LoadChange, got "
+                        f"{type(load_change).__name__}.")
+    if noise is not None and not isinstance(noise, SensorNoise):
+        raise TypeError(f"noise must be an ambujax SensorNoise, got {type(noise).__name__}.")
+    if load_change is not None and not (0.0 < load_change.time < duration):
+        raise ValueError(f"load_change.time = {load_change.time} s must lie inside the ride "
+                         f"(0, {duration}) s.")
+    load_change, noise = _cast((load_change, noise), dtype)
+    return _simulate(params, road, controller, speed, load_change, noise, config=config, n_steps=n_steps, dt=dt,
                      saturation=bool(saturation), dtype=dtype, unroll=int(unroll))
 
 
@@ -237,72 +250,254 @@ TRACE_COUNT = 0
 """How many times the simulator has been traced (compiled) in this process."""
 
 
-@eqx.filter_jit
-def _simulate(params, road, controller, speed, *, config, n_steps, dt, saturation, dtype,
-              unroll):
-    global TRACE_COUNT
-    TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
-    model = _model.build_model(params, config)
+class _Segment(eqx.Module):
+    """One time-invariant stretch of the ride: its model, exact discretization and outputs."""
+
+    model: _model.Model
+    f_mat: jax.Array  # (n_aug + 24, n_aug): next state and next sensor readings from the state
+    g_mat: jax.Array  # (n_aug + 24, 4): ... from the held motor forces
+    g_0: jax.Array  # (n_aug, 4) FOH road weights at the start of the step
+    g_1: jax.Array  # (n_aug, 4) ... at the end of the step
+    const: jax.Array  # (n_aug + 24,) per-step contribution of a constant force (0 if none)
+    s_x: jax.Array  # (24, n_aug) sensors from the state
+    sensors: _model.Output
+    sensor_offset: jax.Array  # (24,) constant sensor offset from the constant force
+    outputs: dict  # name -> (Output, constant offset) on the plant state
+    weighted: dict  # name -> Output on the augmented state
+
+    @property
+    def n_plant(self):
+        return self.model.n_states
+
+
+def _acc_offset(model, rows, force):
+    """Constant acceleration of `rows` caused by the constant generalized force `force`."""
+    return rows @ jnp.linalg.solve(model.mass, force)
+
+
+def _segment(params, config, dt, dtype, k_air=None, force=None) -> _Segment:
+    model = _model.build_model(params, config, air_spring_stiffness=k_air)
+    n = model.n_dof
+    force = jnp.zeros(n, dtype) if force is None else force
     ss = _model.state_space(model)
     pelvis = _model.acceleration_output(model, model.patient_rows[:1])
     head = _model.acceleration_output(model, model.patient_rows[1:])
-    a, b_u, b_r, wk_out, wj_out, _ = _augmented_system(model, ss, pelvis, head, dtype)
-    phi, g_u, g_0, g_1 = c2d(a, b_u, b_r, jnp.asarray(dt, dtype))
+    a, b_u, b_r, wk_out, wj_out, nk = _augmented_system(model, ss, pelvis, head, dtype)
     nx = ss.a.shape[0]
+    # The constant force as one more held input (always 1): plant velocities and filter inputs.
+    m_inv_f = jnp.linalg.solve(model.mass, force)
+    off_p = _acc_offset(model, model.patient_rows[:1], force)
+    off_h = _acc_offset(model, model.patient_rows[1:], force)
+    ak, bk, _, _ = _weighting_blocks("Wk", dtype)
+    aj_, bj, _, _ = _weighting_blocks("Wj", dtype)
+    b_c = jnp.concatenate([jnp.zeros(n, dtype), m_inv_f, bk @ off_p, bj @ off_h])[:, None]
+    phi, g_uc, g_0, g_1 = c2d(a, jnp.concatenate([b_u, b_c], axis=1), b_r,
+                              jnp.asarray(dt, dtype))
+    g_u, g_c = g_uc[:, :4], g_uc[:, 4]
     sensor_out = _sensors.sensor_output(model)
-
-    t = jnp.arange(n_steps + 1, dtype=dtype) * dt
-    r = wheel_inputs(road, speed, params.geometry.wheelbase, t).astype(dtype)
-    w = r[:-1] @ g_0.T + r[1:] @ g_1.T  # road's contribution to each step, (N, n)
-
-    # Fuse the sensor readings of the next sample into the state update, so one matrix-vector
-    # product per sample gives both: y[k+1] = S_x xi[k+1] + S_u u[k] + S_r r[k+1].
+    sensor_offset = jnp.concatenate([
+        jnp.zeros(16, dtype), _acc_offset(model, model.comp_mount_rows, force),
+        _acc_offset(model, model.body_mount_rows, force)])
     n_aug = phi.shape[0]
     s_x = jnp.zeros((sensor_out.c.shape[0], n_aug), dtype).at[:, :nx].set(sensor_out.c)
     f_mat = jnp.concatenate([phi, s_x @ phi])
     g_mat = jnp.concatenate([g_u, s_x @ g_u + sensor_out.d_u])
-    w_all = jnp.concatenate([w, w @ s_x.T + r[1:] @ sensor_out.d_r.T], axis=1)
+    const = jnp.concatenate([g_c, s_x @ g_c])
+    zero = jnp.zeros((), dtype)
+    outputs = {
+        "pelvis_acc": (pelvis, off_p[0]),
+        "head_acc": (head, off_h[0]),
+        "comp_rot_acc": (_model.acceleration_output(model, model.comp_rotation_rows),
+                         _acc_offset(model, model.comp_rotation_rows, force)),
+        "stroke": (_model.displacement_output(model, model.stroke_rows), zero),
+        "stroke_rate": (_model.velocity_output(model, model.stroke_rows), zero),
+        "patient_disp": (_model.displacement_output(model, model.patient_rows), zero),
+        "suspension": (_model.displacement_output(model, model.suspension_rows), zero),
+        "tyre_force": (_model.tyre_force_output(model), zero),
+    }
+    return _Segment(model=model, f_mat=f_mat, g_mat=g_mat, g_0=g_0, g_1=g_1, const=const,
+                    s_x=s_x, sensors=sensor_out, sensor_offset=sensor_offset, outputs=outputs,
+                    weighted={"pelvis_wk": wk_out, "head_wj": wj_out})
+
+
+def _after_load_change(params, change: LoadChange, config, dt, dtype):
+    """The segment after `change`, the map of the plant state across it, and the new params.
+
+    The air-spring pressures (hence K_a) stay as they were: level control is slow. The added
+    weight acts as a constant force at the payload point. Compartment coordinates move to the
+    new CG, so the state is mapped (continuously in physical terms) at the switch.
+    """
+    c = params.compartment
+    before = P.compartment_rigid_body(params)
+    params_after = P.with_payload(
+        params, jnp.concatenate([c.payload_mass, change.mass[None]]),
+        jnp.concatenate([c.payload_dx, change.dx[None]]),
+        jnp.concatenate([c.payload_dy, change.dy[None]]))
+    after = P.compartment_rigid_body(params_after)
+    k_air = P.air_spring_stiffness(params)
+    model_tmp = _model.build_model(params_after, config, air_spring_stiffness=k_air)
+    xc, yc = P.avi_centre(params)
+    if config == "isolated":
+        row = _model.point_rows(model_tmp, params_after, xc + change.dx, yc + change.dy,
+                                on="compartment")[0]
+    else:
+        row = _model.point_rows(model_tmp, params_after, xc + change.dx, yc + change.dy)[0]
+    force = -change.mass * params.gravity * row
+    seg = _segment(params_after, config, dt, dtype, k_air=k_air, force=force)
+    # Map the carrier of the compartment (compartment, or the rigid body when non-isolated):
+    # heave at the new CG = heave at the old CG − Δx θ + Δy φ.
+    n = seg.model.n_dof
+    i0 = 7 if config == "isolated" else 4
+    if config == "isolated":
+        dx, dy = after.x - before.x, after.y - before.y
+    else:
+        body = P.body_rigid_body(params)
+        old = P.combine(body, before)
+        new = P.combine(body, after)
+        dx, dy = new.x - old.x, new.y - old.y
+    t = jnp.eye(n, dtype=dtype).at[i0, i0 + 1].set(-dx).at[i0, i0 + 2].set(dy)
+    t2 = jax.scipy.linalg.block_diag(t, t)
+    return seg, t2
+
+
+class LoadChange(eqx.Module):
+    """A point mass added to the compartment during the ride (someone joins), at `time`.
+
+    The payload is `mass` (kg) at `dx` forward and `dy` left of the AVI rectangle centre (m);
+    `time` (s) is static (it splits the ride in two time-invariant stretches). The controller is
+    not told.
+    """
+
+    time: float = eqx.field(static=True)
+    mass: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
+    dx: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
+    dy: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
+
+    @classmethod
+    def table5(cls, time: float, params: P.Params | None = None):
+        """The paper's Table 5 specialist (78 kg) joining at `time` (s)."""
+        loaded = P.table5(params)
+        c = loaded.compartment
+        return cls(time=time, mass=c.payload_mass[-1], dx=c.payload_dx[-1], dy=c.payload_dy[-1])
+
+
+class SensorNoise(eqx.Module):
+    """Seeded white noise and constant bias on every sensor channel.
+
+    `std` and `bias` have one entry per `Measurement` field (stroke m, stroke rate m/s,
+    compartment velocity m/s, body velocity m/s, compartment and body acceleration m/s²), the
+    same for the four corners.
+    """
+
+    std: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float), default=(0.0,) * 6)
+    bias: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float), default=(0.0,) * 6)
+    seed: int = eqx.field(static=True, default=0)
+
+    def __check_init__(self):
+        for name in ("std", "bias"):
+            if jnp.shape(getattr(self, name)) != (6,):
+                raise ValueError(
+                    f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give one "
+                    "value per Measurement field, shape (6,): stroke, stroke_rate, "
+                    "comp_velocity, body_velocity, comp_acceleration, body_acceleration.")
+
+    def sample(self, n, dtype):
+        key = jax.random.PRNGKey(self.seed)
+        white = jax.random.normal(key, (n, 24), dtype)
+        return jnp.repeat(self.bias, 4)[None, :] + jnp.repeat(self.std, 4)[None, :] * white
+
+
+@eqx.filter_jit
+def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
+              saturation, dtype, unroll):
+    global TRACE_COUNT
+    TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
+    seg1 = _segment(params, config, dt, dtype)
+    nx = seg1.n_plant
+    n_aug = seg1.f_mat.shape[1]
+    t = jnp.arange(n_steps + 1, dtype=dtype) * dt
+    r = wheel_inputs(road, speed, params.geometry.wheelbase, t).astype(dtype)
+    meas_noise = (jnp.zeros((n_steps + 1, 24), dtype) if noise is None
+                  else noise.sample(n_steps + 1, dtype))
     peak = params.motor.peak_force
 
-    def body(carry, w_k):
-        xi, y, cstate = carry
-        meas = _sensors.Measurement(*(y[4 * i: 4 * i + 4] for i in range(6)))
-        u_cmd, cstate_new = controller.step(cstate, meas, dt)
-        if jnp.shape(u_cmd) != (4,):
-            raise ValueError(
-                f"{type(controller).__name__}.step returned a force of shape {jnp.shape(u_cmd)}; "
-                "it must return one force per AVI motor, shape (4,) (FL, FR, RL, RR)."
-            )
-        u_cmd = jnp.asarray(u_cmd, dtype)
-        u = saturate(u_cmd, peak) if saturation else u_cmd
-        z = f_mat @ xi + g_mat @ u + w_k
-        return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u, cstate)
+    def drive(seg, k0, k1):
+        """Per-step additive terms of steps k0..k1-1 (road, constant force, sensor noise)."""
+        rk, rk1 = r[k0:k1], r[k0 + 1:k1 + 1]
+        w = rk @ seg.g_0.T + rk1 @ seg.g_1.T
+        y = (w @ seg.s_x.T + rk1 @ seg.sensors.d_r.T + seg.sensor_offset[None, :]
+             + meas_noise[k0 + 1:k1 + 1])
+        return jnp.concatenate([w, y], axis=1) + seg.const[None, :]
+
+    def run(seg, carry, w_all):
+        def body(carry, w_k):
+            xi, y, cstate = carry
+            meas = _sensors.Measurement(*(y[4 * i: 4 * i + 4] for i in range(6)))
+            u_cmd, cstate_new = controller.step(cstate, meas, dt)
+            if jnp.shape(u_cmd) != (4,):
+                raise ValueError(
+                    f"{type(controller).__name__}.step returned a force of shape "
+                    f"{jnp.shape(u_cmd)}; it must return one force per AVI motor, shape (4,) "
+                    "(FL, FR, RL, RR).")
+            u_cmd = jnp.asarray(u_cmd, dtype)
+            u = saturate(u_cmd, peak) if saturation else u_cmd
+            z = seg.f_mat @ xi + seg.g_mat @ u + w_k
+            return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u, cstate)
+
+        return jax.lax.scan(body, carry, w_all, unroll=unroll)
 
     xi0 = jnp.zeros(n_aug, dtype)
-    y0 = sensor_out(xi0[:nx], jnp.zeros(4, dtype), r[0])
-    carry0 = (xi0, y0, controller.init())
-    _, (xi, u_cmd, u, cstates) = jax.lax.scan(body, carry0, w_all, unroll=unroll)
+    y0 = seg1.sensors(xi0[:nx], jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]
+    carry = (xi0, y0, controller.init(dt))
+    k_s = n_steps if load_change is None else min(max(int(round(load_change.time / dt)), 1),
+                                                   n_steps)
+    carry, hist1 = run(seg1, carry, drive(seg1, 0, k_s))
+    segments = [(seg1, hist1, 0, k_s)]
+    if k_s < n_steps:
+        seg2, t2 = _after_load_change(params, load_change, config, dt, dtype)
+        xi, _, cstate = carry
+        xi = xi.at[:nx].set(t2 @ xi[:nx])
+        # The sensors at the switch already read the new plant (the mass is there).
+        u_prev = hist1[2][-1]
+        y = seg2.sensors(xi[:nx], u_prev, r[k_s]) + seg2.sensor_offset + meas_noise[k_s]
+        carry, hist2 = run(seg2, (xi, y, cstate), drive(seg2, k_s, n_steps))
+        segments.append((seg2, hist2, k_s, n_steps))
 
-    x = xi[:, :nx]
-    rr = r[:-1]
-    rot = _model.acceleration_output(model, model.comp_rotation_rows)
+    def cat(fn):
+        return jnp.concatenate([fn(seg, h, a, b) for seg, h, a, b in segments])
+
+    def out(name):
+        def f(seg, h, a, b):
+            o, off = seg.outputs[name]
+            return o(h[0][:, :nx], h[2], r[a:b]) + jnp.reshape(off, (1, -1))
+        return cat(f)
+
+    def wout(name):
+        return cat(lambda seg, h, a, b: seg.weighted[name](h[0], h[2], r[a:b]))[:, 0]
+
+    xi_all = cat(lambda seg, h, a, b: h[0])
+    u_cmd = cat(lambda seg, h, a, b: h[1])
+    u = cat(lambda seg, h, a, b: h[2])
+    cstates = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs),
+                                     *[h[3] for _, h, _, _ in segments])
+    x = xi_all[:, :nx]
     return Trajectory(
         t=t[:-1],
         x=x,
-        road=rr,
+        road=r[:-1],
         force_cmd=u_cmd,
         force=u,
-        pelvis_acc=pelvis(x, u, rr)[:, 0],
-        head_acc=head(x, u, rr)[:, 0],
-        pelvis_wk=wk_out(xi, u, rr)[:, 0],
-        head_wj=wj_out(xi, u, rr)[:, 0],
-        comp_rot_acc=rot(x, u, rr),
-        stroke=_model.displacement_output(model, model.stroke_rows)(x, u, rr),
-        stroke_rate=_model.velocity_output(model, model.stroke_rows)(x, u, rr),
-        patient_disp=_model.displacement_output(model, model.patient_rows)(x, u, rr),
+        pelvis_acc=out("pelvis_acc")[:, 0],
+        head_acc=out("head_acc")[:, 0],
+        pelvis_wk=wout("pelvis_wk"),
+        head_wj=wout("head_wj"),
+        comp_rot_acc=out("comp_rot_acc"),
+        stroke=out("stroke"),
+        stroke_rate=out("stroke_rate"),
+        patient_disp=out("patient_disp"),
         body_disp=x[:, 4],
-        suspension=_model.displacement_output(model, model.suspension_rows)(x, u, rr),
-        tyre_force=_model.tyre_force_output(model)(x, u, rr),
+        suspension=out("suspension"),
+        tyre_force=out("tyre_force"),
         controller_state=cstates,
         status=_status(x, u),
         dt=dt,

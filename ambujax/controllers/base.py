@@ -3,7 +3,9 @@
 A controller is a PyTree (an `equinox.Module`) whose fields are its gains and settings — dynamic,
 so they can be swept and differentiated. It is used through two pure functions:
 
-* ``init(self) -> state``: the controller's initial internal state (any PyTree; ``()`` if none);
+* ``init(self, dt) -> state``: the controller's initial internal state (any PyTree; ``()`` if
+  none) for the sample interval `dt` (s) — the place to precompute anything that depends on
+  `dt` (e.g. an exactly discretized reference model), so that `step` does not redo it;
 * ``step(self, state, meas, dt) -> (force, state)``: one sample. `meas` is a
   `ambujax.sensors.Measurement`, `dt` the sample interval (s); `force` is the (4,) array of
   commanded motor forces (N), FL, FR, RL, RR, positive pushing the compartment up.
@@ -23,8 +25,8 @@ class Controller(eqx.Module):
     """Abstract base of all controllers."""
 
     @abc.abstractmethod
-    def init(self):
-        """Initial controller state (a PyTree)."""
+    def init(self, dt):
+        """Initial controller state (a PyTree) for sample interval `dt` (s)."""
 
     @abc.abstractmethod
     def step(self, state, meas, dt):

@@ -10,7 +10,7 @@ from .base import Controller
 class Passive(Controller):
     """Motors off: zero force at every sample."""
 
-    def init(self):
+    def init(self, dt):
         return ()
 
     def step(self, state, meas, dt):

@@ -29,7 +29,7 @@ class Skyhook(Controller):
         if not isinstance(self.gain, jax.core.Tracer) and bool(jnp.any(self.gain < 0)):
             raise ValueError(f"Skyhook gain = {self.gain} N s/m must be >= 0 (a damper).")
 
-    def init(self):
+    def init(self, dt):
         return ()
 
     def step(self, state, meas, dt):

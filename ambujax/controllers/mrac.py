@@ -1,0 +1,277 @@
+"""Model-reference adaptive control (MRAC) of the compartment's heave, pitch and roll.
+
+The paper's §5, made well-posed in the Lavretsky–Wise form. The controller works on the
+compartment design model (`ambujax.controllers.design_model`): state ``x = [p, v]`` — the
+compartment's heave, pitch and roll relative to the body at the AVI rectangle centre (from the
+stroke encoders) and its absolute rates (from the compartment IMU) — and three virtual inputs
+``τ`` (heave force, pitch and roll moments) allocated to the four motors by the fixed geometric
+matrix.
+
+**Plant, as the adaptive law sees it.** ``ẋ = A x + E v_b + B Λ (τ + Θᵀ Φ)`` with ``B = [0; I]``
+known, ``Λ = M⁻¹`` (the compartment's mass matrix at the rectangle centre) *unknown* and
+symmetric positive definite, ``A`` unknown (the air springs ``K`` and dampers ``C`` follow the
+load through level control), ``v_b`` the body's measured velocity at the centre (the kinematic
+term ``E v_b = [−v_b; 0]``) and ``Φ = [1]`` a constant regressor for a constant load (the
+weight of someone who joins during the ride). The body's motion at the mounts enters through the
+air springs in the input channel (a matched disturbance): it is the measured signal ``r``.
+
+**Reference model** per axis: an ideal compartment that rides on the body through a soft spring
+with skyhook damping, ``q̈_r = −2 ζ_r λ q̇_r − λ² (q_r − q_b) + K_ff r`` (the paper's
+``Kp = λ²``, ``Kd = 2λ`` for ζ_r = 1), i.e. ``ẋ_r = A_r x_r + E v_b + B K_ff r`` with
+``r = [v_b, a_b]`` the body's velocity and acceleration at the centre (measured), and a tunable
+feedforward ``K_ff`` (3 x 6; zero by default) for the design optimizer.
+
+**Control and laws.** ``τ = K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ`` with ``e = x − x_r``, ``A_rᵀ P + P A_r =
+−Q`` and
+
+    dK̂_x/dt = −Γ_x x eᵀ P B,   dK̂_r/dt = −Γ_r r eᵀ P B,   dΘ̂/dt = Γ_Θ Φ eᵀ P B,
+
+which make ``V = eᵀPe + tr(K̃_xᵀ Γ_x⁻¹ K̃_x Λ) + tr(K̃_rᵀ Γ_r⁻¹ K̃_r Λ) + tr(Θ̃ᵀ Γ_Θ⁻¹ Θ̃ Λ)``
+non-increasing. The estimates start at the ideal gains of the *nominal* design model (so with the
+nominal load MRAC starts matched) and are updated once per sample (forward Euler at the
+controller rate); the reference model is discretized exactly (zero-order hold of its inputs).
+
+**Robustness.** A box projection keeps every estimate within ``bound_*`` of its initial value
+(applied after each update: the sampled-data form of the projection operator for a box); an
+optional e-modification (leakage ``σ ‖Bᵀ P e‖`` towards the initial estimates) and an optional
+dead zone (no adaptation while ``eᵀPe`` is below ``dead_zone²``, smoothly).
+
+**No wind-up.** When a commanded motor force approaches the peak force, adaptation is frozen
+smoothly: every rate is multiplied by ``Π_i s(|u_i| / F_peak)`` where ``s`` falls from 1 at 85 %
+of the peak to 0 at 100 % (a cubic smoothstep). The adaptive law is only valid while the plant
+receives the commanded input; freezing it while a motor saturates stops the estimates from
+drifting to compensate a deficit they cannot remove.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .. import params as P
+from .._lti import c2d
+from .base import Controller
+from .design_model import DesignModel, design_model
+
+
+def _f(x):
+    return jnp.asarray(x, dtype=float)
+
+
+def solve_lyapunov(a, q):
+    """P with ``aᵀ P + P a = −q`` (vec / Kronecker form; small n)."""
+    n = a.shape[0]
+    eye = jnp.eye(n, dtype=a.dtype)
+    lhs = jnp.kron(eye, a.T) + jnp.kron(a.T, eye)
+    p = jnp.linalg.solve(lhs, -q.reshape(-1)).reshape(n, n)
+    return 0.5 * (p + p.T)
+
+
+class MRACState(eqx.Module):
+    """Internal state of `MRAC` (recorded at every sample in the trajectory)."""
+
+    x_ref: jax.Array
+    """(6,) reference-model state ``[p_r, v_r]``."""
+    k_x: jax.Array
+    """(6, 3) estimate K̂_x."""
+    k_r: jax.Array
+    """(6, 3) estimate K̂_r."""
+    theta: jax.Array
+    """(1, 3) estimate Θ̂."""
+    error: jax.Array
+    """(6,) tracking error ``e = x − x_r`` at this sample."""
+    x: jax.Array
+    """(6,) measured design-model state at this sample."""
+    freeze: jax.Array
+    """Adaptation factor of this sample (1 = adapting, 0 = frozen by saturation)."""
+    discrete: tuple
+    """Exact discretization of the reference model (constant)."""
+
+
+class MRAC(Controller):
+    """Model-reference adaptive controller (see the module docstring).
+
+    Build it with `MRAC.from_params(params, ...)` from the parameters the designer believes in
+    (the nominal load); the true plant may differ.
+    """
+
+    design: DesignModel
+    lam: jax.Array = eqx.field(converter=_f)
+    """(3,) reference natural frequencies λ for heave, pitch, roll (rad/s)."""
+    zeta: jax.Array = eqx.field(converter=_f)
+    """(3,) reference damping ratios ζ_r (-)."""
+    k_ff: jax.Array = eqx.field(converter=_f)
+    """(3, 6) reference feedforward from ``r = [v_b, a_b]`` (1/s, -)."""
+    q: jax.Array = eqx.field(converter=_f)
+    """(6,) diagonal of Q in ``A_rᵀP + PA_r = −Q``."""
+    gamma_x: jax.Array = eqx.field(converter=_f)
+    """Adaptation rate of K̂_x: scalar or (6,) diagonal of Γ_x."""
+    gamma_r: jax.Array = eqx.field(converter=_f)
+    """Adaptation rate of K̂_r: scalar or (6,) diagonal of Γ_r."""
+    gamma_theta: jax.Array = eqx.field(converter=_f)
+    """Adaptation rate of Θ̂: scalar."""
+    bound_x: jax.Array = eqx.field(converter=_f)
+    """Projection half-width for each entry of K̂_x about its initial value (same units)."""
+    bound_r: jax.Array = eqx.field(converter=_f)
+    bound_theta: jax.Array = eqx.field(converter=_f)
+    sigma: jax.Array = eqx.field(converter=_f)
+    """e-modification gain (0: off)."""
+    dead_zone: jax.Array = eqx.field(converter=_f)
+    """Dead zone on ``sqrt(eᵀPe)`` (0: off)."""
+
+    @classmethod
+    def from_params(cls, params: P.Params | None = None, *, lam=(2 * jnp.pi * 0.5,) * 3,
+                    zeta=(1.0, 1.0, 1.0), k_ff=None, q=(1.0,) * 6, gamma_x=1e7, gamma_r=1e7,
+                    gamma_theta=1e7, bound_x=None, bound_r=None, bound_theta=2000.0,
+                    sigma=0.0, dead_zone=0.0):
+        """MRAC designed on the nominal parameters `params` (default: the paper's).
+
+        **Arguments:**
+
+        - `lam`, `zeta`: reference-model natural frequency (rad/s) and damping ratio per axis.
+        - `k_ff`: (3, 6) reference feedforward from ``[v_b, a_b]``; zero by default.
+        - `q`: diagonal of the Lyapunov weight Q.
+        - `gamma_*`: adaptation rates (0 switches adaptation off).
+        - `bound_*`: projection half-widths about the initial estimates; by default ±60 % of
+          the largest initial entry of each column (K̂_x, K̂_r), and `bound_theta` N (N m).
+        - `sigma`, `dead_zone`: e-modification gain and dead zone (0: off).
+        """
+        params = P.Params() if params is None else params
+        design = design_model(params)
+        lam = jnp.broadcast_to(_f(lam), (3,))
+        zeta = jnp.broadcast_to(_f(zeta), (3,))
+        k_ff = jnp.zeros((3, 6)) if k_ff is None else _f(k_ff)
+        self = cls(design=design, lam=lam, zeta=zeta, k_ff=k_ff, q=jnp.broadcast_to(_f(q), (6,)),
+                   gamma_x=gamma_x, gamma_r=gamma_r, gamma_theta=gamma_theta,
+                   bound_x=0.0, bound_r=0.0, bound_theta=bound_theta, sigma=sigma,
+                   dead_zone=dead_zone)
+        kx, kr, _ = self.ideal_gains(design)
+        if bound_x is None:
+            bound_x = 0.6 * jnp.max(jnp.abs(kx), axis=0, keepdims=True) * jnp.ones_like(kx)
+        if bound_r is None:
+            bound_r = 0.6 * jnp.max(jnp.abs(kr), axis=0, keepdims=True) * jnp.ones_like(kr) \
+                + 0.6 * jnp.max(jnp.abs(kx), axis=0, keepdims=True)
+        return eqx.tree_at(lambda c: (c.bound_x, c.bound_r), self, (_f(bound_x), _f(bound_r)))
+
+    def __check_init__(self):
+        for name, shape in (("lam", (3,)), ("zeta", (3,)), ("k_ff", (3, 6)), ("q", (6,))):
+            if jnp.shape(getattr(self, name)) != shape:
+                raise ValueError(f"MRAC.{name} has shape {jnp.shape(getattr(self, name))}; "
+                                 f"it must be {shape}.")
+        concrete = not any(isinstance(v, jax.core.Tracer) for v in
+                           (self.lam, self.zeta, self.q, self.gamma_x, self.gamma_r,
+                            self.gamma_theta))
+        if concrete:
+            for name, low in (("lam", 0.0), ("zeta", 0.0), ("q", 0.0)):
+                v = getattr(self, name)
+                if not bool(jnp.all(v > low)):
+                    raise ValueError(f"MRAC.{name} = {v.tolist()} must be > {low}.")
+            for name in ("gamma_x", "gamma_r", "gamma_theta"):
+                v = getattr(self, name)
+                if not bool(jnp.all(v >= 0)):
+                    raise ValueError(f"MRAC.{name} = {v.tolist()} must be >= 0 (0: no adaptation).")
+
+    # -- the reference model and the ideal (matching) gains ------------------------------
+
+    def reference_matrices(self):
+        """``(A_r, E, B_m)`` of ``ẋ_r = A_r x_r + E v_b + B_m r`` (6, 6), (6, 3), (6, 6)."""
+        dtype = self.lam.dtype
+        z3 = jnp.zeros((3, 3), dtype)
+        i3 = jnp.eye(3, dtype=dtype)
+        a_r = jnp.block([[z3, i3], [-jnp.diag(self.lam ** 2), -jnp.diag(2 * self.zeta * self.lam)]])
+        e = jnp.concatenate([-i3, z3])
+        b_m = jnp.concatenate([jnp.zeros((3, 6), dtype), self.k_ff])
+        return a_r, e, b_m
+
+    def ideal_gains(self, design: DesignModel):
+        """Matching gains ``(K_x*, K_r*, Θ*)`` for the compartment `design` (its M, K, C):
+        the gains with which the plant behaves exactly as the reference model."""
+        m, k, c = design.mass, design.stiffness, design.damping
+        kx_t = jnp.concatenate([k - m @ jnp.diag(self.lam ** 2),
+                                c - m @ jnp.diag(2 * self.zeta * self.lam)], axis=1)
+        kr_t = m @ self.k_ff - jnp.concatenate([c, jnp.zeros_like(c)], axis=1)
+        theta = jnp.zeros((1, 3), m.dtype)
+        return kx_t.T, kr_t.T, theta
+
+    def lyapunov_p(self):
+        """P of ``A_rᵀ P + P A_r = −Q``."""
+        a_r, _, _ = self.reference_matrices()
+        return solve_lyapunov(a_r, jnp.diag(self.q))
+
+    # -- the controller interface ---------------------------------------------------------
+
+    def init(self, dt):
+        a_r, e, b_m = self.reference_matrices()
+        phi, g_in, _, _ = c2d(a_r, jnp.concatenate([e, b_m], axis=1), jnp.zeros((6, 0)), dt)
+        kx, kr, theta = self.ideal_gains(self.design)
+        z6 = jnp.zeros(6, kx.dtype)
+        return MRACState(x_ref=z6, k_x=kx, k_r=kr, theta=theta, error=z6, x=z6,
+                         freeze=jnp.ones((), kx.dtype),
+                         discrete=(phi, g_in, kx, kr, theta, self.lyapunov_p()))
+
+    def step(self, state: MRACState, meas, dt):
+        d = self.design
+        phi_r, g_in, kx0, kr0, th0, p_mat = state.discrete
+        p_rel = d.to_modal(meas.stroke)
+        v = d.to_modal(meas.comp_velocity)
+        v_b = d.to_modal(meas.body_velocity)
+        a_b = d.to_modal(meas.body_acceleration)
+        x = jnp.concatenate([p_rel, v])
+        r = jnp.concatenate([v_b, a_b])
+        regressor = jnp.ones((1,), x.dtype)
+        err = x - state.x_ref
+
+        tau = state.k_x.T @ x + state.k_r.T @ r - state.theta.T @ regressor
+        u = d.allocate(tau)
+
+        # Adaptation (forward Euler at the controller rate), frozen near saturation.
+        ratio = jnp.abs(u) / d.peak_force
+        s = jnp.clip((ratio - 0.85) / 0.15, 0.0, 1.0)
+        freeze = jnp.prod(1.0 - s * s * (3.0 - 2.0 * s))
+        epb = (p_mat @ err)[3:]  # eᵀ P B with B = [0; I]
+        vpe = err @ p_mat @ err
+        dz = self.dead_zone ** 2
+        zone = jnp.where(dz > 0, jnp.clip((vpe - dz) / jnp.where(dz > 0, dz, 1.0), 0.0, 1.0), 1.0)
+        rate = dt * freeze * zone
+        leak = self.sigma * jnp.sqrt(jnp.sum(epb ** 2))
+        gx = jnp.broadcast_to(self.gamma_x, (6,))[:, None]
+        gr = jnp.broadcast_to(self.gamma_r, (6,))[:, None]
+        k_x = state.k_x - rate * gx * (jnp.outer(x, epb) + leak * (state.k_x - kx0))
+        k_r = state.k_r - rate * gr * (jnp.outer(r, epb) + leak * (state.k_r - kr0))
+        theta = state.theta + rate * self.gamma_theta * (jnp.outer(regressor, epb)
+                                                         - leak * (state.theta - th0))
+        # Box projection about the initial estimates.
+        k_x = jnp.clip(k_x, kx0 - self.bound_x, kx0 + self.bound_x)
+        k_r = jnp.clip(k_r, kr0 - self.bound_r, kr0 + self.bound_r)
+        theta = jnp.clip(theta, th0 - self.bound_theta, th0 + self.bound_theta)
+
+        x_ref = phi_r @ state.x_ref + g_in @ jnp.concatenate([v_b, r])
+        new = MRACState(x_ref=x_ref, k_x=k_x, k_r=k_r, theta=theta, error=err, x=x,
+                        freeze=freeze, discrete=state.discrete)
+        return u, new
+
+
+def lyapunov_function(ctrl: MRAC, states: MRACState, true_design: DesignModel):
+    """``V`` along a trajectory of MRAC states (time along axis 0), given the true compartment.
+
+    ``V = eᵀPe + tr(K̃_xᵀΓ_x⁻¹K̃_xΛ) + tr(K̃_rᵀΓ_r⁻¹K̃_rΛ) + tr(Θ̃ᵀΓ_Θ⁻¹Θ̃Λ)``, ``Λ = M⁻¹``.
+    Needs nonzero adaptation rates.
+    """
+    p_mat = ctrl.lyapunov_p()
+    kx_s, kr_s, th_s = ctrl.ideal_gains(true_design)
+    lam = jnp.linalg.inv(true_design.mass)
+    gx = jnp.broadcast_to(ctrl.gamma_x, (6,))
+    gr = jnp.broadcast_to(ctrl.gamma_r, (6,))
+
+    def one(s):
+        kx = s.k_x - kx_s
+        kr = s.k_r - kr_s
+        th = s.theta - th_s
+        v = s.error @ p_mat @ s.error
+        v += jnp.trace(kx.T @ (kx / gx[:, None]) @ lam)
+        v += jnp.trace(kr.T @ (kr / gr[:, None]) @ lam)
+        v += jnp.trace(th.T @ th @ lam) / ctrl.gamma_theta
+        return v
+
+    return jax.vmap(one)(states)
