@@ -18,6 +18,9 @@ from .comfort import weighting_response as weighting_response  # noqa: E402
 from .controllers import Controller as Controller  # noqa: E402
 from .controllers import Passive as Passive  # noqa: E402
 from .controllers import Skyhook as Skyhook  # noqa: E402
+from .controllers import MRAC as MRAC  # noqa: E402
+from .controllers import LQR as LQR  # noqa: E402
+from .controllers import PolePlacement as PolePlacement  # noqa: E402
 from .model import build_model as build_model  # noqa: E402
 from .model import state_space as state_space  # noqa: E402
 from .modes import modes as modal_analysis  # noqa: E402
@@ -27,6 +30,7 @@ from .params import load_case as load_case  # noqa: E402
 from .params import table5 as table5  # noqa: E402
 from .params import with_payload as with_payload  # noqa: E402
 from .road import ISO8608 as ISO8608  # noqa: E402
+from .road import Composite as Composite  # noqa: E402
 from .road import SampledProfile as SampledProfile  # noqa: E402
 from .road import Step as Step  # noqa: E402
 from .road import WattHump as WattHump  # noqa: E402
@@ -34,5 +38,7 @@ from .road import load_profile_csv as load_profile_csv  # noqa: E402
 from .simulation import Trajectory as Trajectory  # noqa: E402
 from .simulation import ride_metrics as ride_metrics  # noqa: E402
 from .simulation import simulate as simulate  # noqa: E402
+from .simulation import LoadChange as LoadChange  # noqa: E402
+from .simulation import SensorNoise as SensorNoise  # noqa: E402
 
 __version__ = "0.1.0"

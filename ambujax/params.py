@@ -480,10 +480,11 @@ def validate(params: Params) -> Params:
                 f"{margin.tolist()} m); change geometry.avi_width or geometry.avi_y."
             )
     if all(_is_concrete(v) for v in jax.tree_util.tree_leaves(params)):
-        comp = compartment_rigid_body(params)
-        xc, yc = avi_centre(params)
-        sx = np.asarray((comp.x - xc) / g.avi_length)
-        sy = np.asarray((comp.y - yc) / g.avi_width)
+        with jax.ensure_compile_time_eval():  # concrete values stay concrete inside a jit trace
+            comp = compartment_rigid_body(params)
+            xc, yc = avi_centre(params)
+            sx = np.asarray((comp.x - xc) / g.avi_length)
+            sy = np.asarray((comp.y - yc) / g.avi_width)
         if np.any(np.abs(sx) >= 0.5) or np.any(np.abs(sy) >= 0.5):
             raise ValueError(
                 "the loaded compartment's CG lies outside the AVI rectangle (offset "

@@ -316,6 +316,25 @@ _CSV_HEADER_2 = ["x", "z"]
 _CSV_FORMS = "'x,z_left,z_right' (heights of the left and right tracks) or 'x,z' (both tracks)"
 
 
+class Composite(Road):
+    """The sum of several roads, e.g. two humps in a row or a hump on a random road.
+
+    **Arguments:** `roads`, a tuple of `Road`s whose profiles add up.
+    """
+
+    roads: tuple
+
+    def __check_init__(self):
+        if not isinstance(self.roads, tuple) or not self.roads:
+            raise ValueError("Composite.roads must be a non-empty tuple of Road objects.")
+        for i, r in enumerate(self.roads):
+            if not isinstance(r, Road):
+                raise ValueError(f"Composite.roads[{i}] is a {type(r).__name__}, not a Road.")
+
+    def profile(self, s: ArrayLike) -> Array:
+        return sum(r.profile(s) for r in self.roads)
+
+
 def load_profile_csv(path: Union[str, os.PathLike]) -> SampledProfile:
     """Load a road profile from a CSV file.
 

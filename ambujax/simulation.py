@@ -70,7 +70,8 @@ class Trajectory(eqx.Module):
     tyre_force: jax.Array
     """(N, 4) dynamic tyre forces (N)."""
     controller_state: object
-    """The controller's internal state at every sample (its PyTree, stacked along axis 0)."""
+    """The controller's internal state after processing each sample (its PyTree, stacked along
+    axis 0): entry k holds what the controller computed at sample k."""
     status: jax.Array
     """Outcome code (int32 scalar; one per element of a vmapped batch): `STATUS_OK`,
     `STATUS_NONFINITE` (a NaN or inf appeared) or `STATUS_DIVERGED` (a displacement exceeded
@@ -442,7 +443,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
             u_cmd = jnp.asarray(u_cmd, dtype)
             u = saturate(u_cmd, peak) if saturation else u_cmd
             z = seg.f_mat @ xi + seg.g_mat @ u + w_k
-            return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u, cstate)
+            return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u, cstate_new)
 
         return jax.lax.scan(body, carry, w_all, unroll=unroll)
 

@@ -50,6 +50,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import params as P
+from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
 from .base import Controller
 from .design_model import DesignModel, design_model
@@ -57,15 +58,6 @@ from .design_model import DesignModel, design_model
 
 def _f(x):
     return jnp.asarray(x, dtype=float)
-
-
-def solve_lyapunov(a, q):
-    """P with ``aᵀ P + P a = −q`` (vec / Kronecker form; small n)."""
-    n = a.shape[0]
-    eye = jnp.eye(n, dtype=a.dtype)
-    lhs = jnp.kron(eye, a.T) + jnp.kron(a.T, eye)
-    p = jnp.linalg.solve(lhs, -q.reshape(-1)).reshape(n, n)
-    return 0.5 * (p + p.T)
 
 
 class MRACState(eqx.Module):
@@ -123,7 +115,7 @@ class MRAC(Controller):
     @classmethod
     def from_params(cls, params: P.Params | None = None, *, lam=(2 * jnp.pi * 0.5,) * 3,
                     zeta=(1.0, 1.0, 1.0), k_ff=None, q=(1.0,) * 6, gamma_x=1e7, gamma_r=1e7,
-                    gamma_theta=1e7, bound_x=None, bound_r=None, bound_theta=2000.0,
+                    gamma_theta=1e7, uncertainty=0.2, bound_theta=2000.0,
                     sigma=0.0, dead_zone=0.0):
         """MRAC designed on the nominal parameters `params` (default: the paper's).
 
@@ -133,26 +125,37 @@ class MRAC(Controller):
         - `k_ff`: (3, 6) reference feedforward from ``[v_b, a_b]``; zero by default.
         - `q`: diagonal of the Lyapunov weight Q.
         - `gamma_*`: adaptation rates (0 switches adaptation off).
-        - `bound_*`: projection half-widths about the initial estimates; by default ±60 % of
-          the largest initial entry of each column (K̂_x, K̂_r), and `bound_theta` N (N m).
+        - `uncertainty`: relative uncertainty u of the compartment's mass matrix, air springs and
+          dampers that the projection allows: each entry of K̂_x and K̂_r may move from its
+          nominal ideal value by at most the change that a ±u change of M, K and C can cause
+          (entry ``(i, j)`` of a symmetric matrix A is scaled by ``√(A_ii A_jj)``, so that the
+          couplings a CG shift creates can be learnt).
+        - `bound_theta`: projection half-width of Θ̂ (N and N m: the load bias).
         - `sigma`, `dead_zone`: e-modification gain and dead zone (0: off).
         """
         params = P.Params() if params is None else params
         design = design_model(params)
+        for name, v in (("lam", lam), ("zeta", zeta)):
+            v = jnp.asarray(v)
+            if jnp.ndim(v) > 1 or jnp.size(v) not in (1, 3):
+                raise ValueError(f"MRAC.{name} has shape {jnp.shape(v)}; give a scalar or one "
+                                 "value per axis (heave, pitch, roll), shape (3,).")
         lam = jnp.broadcast_to(_f(lam), (3,))
         zeta = jnp.broadcast_to(_f(zeta), (3,))
         k_ff = jnp.zeros((3, 6)) if k_ff is None else _f(k_ff)
-        self = cls(design=design, lam=lam, zeta=zeta, k_ff=k_ff, q=jnp.broadcast_to(_f(q), (6,)),
+        def scale(a):
+            d = jnp.sqrt(jnp.abs(jnp.diag(a)))
+            return jnp.outer(d, d)
+
+        m_s, k_s, c_s = scale(design.mass), scale(design.stiffness), scale(design.damping)
+        bound_x = uncertainty * jnp.concatenate(
+            [k_s + m_s * (lam ** 2)[None, :], c_s + m_s * (2 * zeta * lam)[None, :]], axis=1).T
+        bound_r = uncertainty * jnp.concatenate(
+            [c_s, jnp.zeros_like(c_s)], axis=1).T + uncertainty * (m_s @ jnp.abs(k_ff)).T
+        return cls(design=design, lam=lam, zeta=zeta, k_ff=k_ff, q=jnp.broadcast_to(_f(q), (6,)),
                    gamma_x=gamma_x, gamma_r=gamma_r, gamma_theta=gamma_theta,
-                   bound_x=0.0, bound_r=0.0, bound_theta=bound_theta, sigma=sigma,
+                   bound_x=bound_x, bound_r=bound_r, bound_theta=bound_theta, sigma=sigma,
                    dead_zone=dead_zone)
-        kx, kr, _ = self.ideal_gains(design)
-        if bound_x is None:
-            bound_x = 0.6 * jnp.max(jnp.abs(kx), axis=0, keepdims=True) * jnp.ones_like(kx)
-        if bound_r is None:
-            bound_r = 0.6 * jnp.max(jnp.abs(kr), axis=0, keepdims=True) * jnp.ones_like(kr) \
-                + 0.6 * jnp.max(jnp.abs(kx), axis=0, keepdims=True)
-        return eqx.tree_at(lambda c: (c.bound_x, c.bound_r), self, (_f(bound_x), _f(bound_r)))
 
     def __check_init__(self):
         for name, shape in (("lam", (3,)), ("zeta", (3,)), ("k_ff", (3, 6)), ("q", (6,))):
@@ -197,7 +200,7 @@ class MRAC(Controller):
     def lyapunov_p(self):
         """P of ``A_rᵀ P + P A_r = −Q``."""
         a_r, _, _ = self.reference_matrices()
-        return solve_lyapunov(a_r, jnp.diag(self.q))
+        return _lyapunov_p(a_r, jnp.diag(self.q))
 
     # -- the controller interface ---------------------------------------------------------
 
@@ -234,7 +237,9 @@ class MRAC(Controller):
         dz = self.dead_zone ** 2
         zone = jnp.where(dz > 0, jnp.clip((vpe - dz) / jnp.where(dz > 0, dz, 1.0), 0.0, 1.0), 1.0)
         rate = dt * freeze * zone
-        leak = self.sigma * jnp.sqrt(jnp.sum(epb ** 2))
+        sq = jnp.sum(epb ** 2)
+        safe = jnp.where(sq > 0, sq, 1.0)  # the norm's gradient is finite at e = 0 too
+        leak = self.sigma * jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
         gx = jnp.broadcast_to(self.gamma_x, (6,))[:, None]
         gr = jnp.broadcast_to(self.gamma_r, (6,))[:, None]
         k_x = state.k_x - rate * gx * (jnp.outer(x, epb) + leak * (state.k_x - kx0))
@@ -253,12 +258,21 @@ class MRAC(Controller):
 
 
 def lyapunov_function(ctrl: MRAC, states: MRACState, true_design: DesignModel):
-    """``V`` along a trajectory of MRAC states (time along axis 0), given the true compartment.
+    """``V`` at every sample of a trajectory of MRAC states, given the true compartment.
 
-    ``V = eᵀPe + tr(K̃_xᵀΓ_x⁻¹K̃_xΛ) + tr(K̃_rᵀΓ_r⁻¹K̃_rΛ) + tr(Θ̃ᵀΓ_Θ⁻¹Θ̃Λ)``, ``Λ = M⁻¹``.
-    Needs nonzero adaptation rates.
+    ``V = eᵀPe + tr(K̃_xᵀΓ_x⁻¹K̃_xΛ) + tr(K̃_rᵀΓ_r⁻¹K̃_rΛ) + tr(Θ̃ᵀΓ_Θ⁻¹Θ̃Λ)``, ``Λ = M⁻¹``,
+    pairing the error of sample k with the estimates used at sample k (those computed at k − 1,
+    the initial ones at k = 0). `states` is `Trajectory.controller_state`. Needs nonzero rates.
     """
     p_mat = ctrl.lyapunov_p()
+    kx0, kr0, th0 = ctrl.ideal_gains(ctrl.design)
+
+    def used(first, series):
+        return jnp.concatenate([first[None], series[:-1]])
+
+    states = eqx.tree_at(lambda s: (s.k_x, s.k_r, s.theta), states,
+                         (used(kx0, states.k_x), used(kr0, states.k_r),
+                          used(th0, states.theta)))
     kx_s, kr_s, th_s = ctrl.ideal_gains(true_design)
     lam = jnp.linalg.inv(true_design.mass)
     gx = jnp.broadcast_to(ctrl.gamma_x, (6,))

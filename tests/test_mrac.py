@@ -1,0 +1,171 @@
+"""MRAC: Lyapunov decrease, adaptation benefit, projection, load change, transformations."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ambujax as aj
+from ambujax.controllers import design_model
+from ambujax.controllers.mrac import MRAC, lyapunov_function
+
+NOMINAL = aj.Params()
+TABLE5 = aj.table5()
+HUMP = aj.WattHump(start=1.0)
+TWO_HUMPS = aj.Composite((aj.WattHump(start=1.0), aj.WattHump(start=41.0)))  # 2nd at t ≈ 7.2 s
+
+
+def _mrac(gamma=1e6, **kw):
+    return MRAC.from_params(NOMINAL, gamma_x=gamma, gamma_r=gamma, gamma_theta=gamma, **kw)
+
+
+def test_ideal_gains_match_the_reference_model():
+    """With the true compartment's ideal gains, A + BΛK_xᵀ = A_r (the matching condition)."""
+    ctrl = _mrac()
+    true = design_model(TABLE5)
+    kx, _, _ = ctrl.ideal_gains(true)
+    a, b, _ = true.state_space()
+    a_r, _, _ = ctrl.reference_matrices()
+    np.testing.assert_allclose(a + b @ kx.T, a_r, atol=1e-9)
+
+
+def test_lyapunov_function_non_increasing_in_the_matched_case():
+    """Table 5 plant, nominal initial estimates, no saturation and no noise: V never grows by
+    more than the sampled-data discretization allows, and the tracking error dies out."""
+    ctrl = _mrac(1e6)
+    tr = aj.simulate(TABLE5, HUMP, ctrl, duration=10.0, saturation=False)
+    assert int(tr.status) == 0
+    v = np.asarray(lyapunov_function(ctrl, tr.controller_state, design_model(TABLE5)))
+    dv = np.diff(v)
+    # Sampled-data tolerance: a positive increment per step is O(dt²) of V; we allow 1e-6 V(0)
+    # (the largest one observed is ~2e-8 V(0)).
+    assert dv.max() <= 1e-6 * v[0], dv.max() / v[0]
+    assert v[-1] < v[0]  # the estimates really moved towards the truth
+    e = np.asarray(tr.controller_state.error)
+    p = np.asarray(ctrl.lyapunov_p())
+    en = np.sqrt(np.einsum("ti,ij,tj->t", e, p, e))
+    assert en[-1000:].max() <= 0.01 * en.max()  # decayed to 1 % of its peak in the last second
+
+
+def test_adaptation_beats_fixed_gains_on_the_table5_load():
+    """The second of two humps: the adapted controller tracks its reference model better than
+    the same controller with Γ = 0 (fixed nominal gains) — by a factor of at least 4 in the
+    r.m.s. of ‖e‖_P over the second hump (measured: 5.3 with Γ = 3e6; 1.8 with Γ = 1e6, 17 with
+    Γ = 1e7)."""
+    def err_rms(gamma):
+        ctrl = _mrac(gamma)
+        tr = aj.simulate(TABLE5, TWO_HUMPS, ctrl, duration=14.0, saturation=False)
+        e = tr.controller_state.error[7000:]
+        p = ctrl.lyapunov_p()
+        return float(jnp.sqrt(jnp.mean(jnp.einsum("ti,ij,tj->t", e, p, e))))
+
+    fixed = err_rms(0.0)
+    adapted = err_rms(3e6)
+    assert fixed / adapted >= 4.0, fixed / adapted
+
+
+def test_projection_keeps_estimates_bounded_under_persistent_bias():
+    """A stroke-sensor bias of 5 mm and a velocity bias of 2 cm/s look to the adaptive law like a
+    tracking error that never goes away; without a bound the estimates would drift without end."""
+    noise = aj.SensorNoise(bias=(0.005, 0.0, 0.02, 0.0, 0.0, 0.0))
+    ctrl = _mrac(1e8)
+    tr = aj.simulate(TABLE5, HUMP, ctrl, duration=10.0, noise=noise, saturation=False)
+    st = tr.controller_state
+    kx0, kr0, th0 = ctrl.ideal_gains(ctrl.design)
+    dev_x = np.abs(np.asarray(st.k_x) - np.asarray(kx0)[None])
+    dev_t = np.abs(np.asarray(st.theta) - np.asarray(th0)[None])
+    bx = np.asarray(ctrl.bound_x)[None]
+    assert int(tr.status) == 0
+    assert np.all(dev_x <= bx * (1 + 1e-12))
+    assert np.all(dev_t <= float(ctrl.bound_theta) * (1 + 1e-12))
+    assert np.any(dev_x >= bx * (1 - 1e-9)) or np.any(dev_t >= float(ctrl.bound_theta) * (1 - 1e-9))
+    # Without projection the same run drifts past the bound.
+    free = eqx.tree_at(lambda c: (c.bound_x, c.bound_theta), ctrl,
+                       (jnp.full_like(ctrl.bound_x, 1e30), jnp.asarray(1e30)))
+    tr_free = aj.simulate(TABLE5, HUMP, free, duration=10.0, noise=noise, saturation=False)
+    dev_free = np.abs(np.asarray(tr_free.controller_state.theta) - np.asarray(th0)[None])
+    assert int(tr_free.status) != 0 or np.nanmax(dev_free) > float(ctrl.bound_theta)
+
+
+def test_adapts_to_a_passenger_joining_during_the_ride():
+    """78 kg join at t = 2 s (Table 5) without the controller being told: the adaptive bias takes
+    up the weight and the strokes return to zero; with Γ = 0 the compartment sags."""
+    change = aj.LoadChange.table5(2.0)
+    flat = aj.Step(height=0.0)
+    adapted = aj.simulate(NOMINAL, flat, _mrac(1e6), duration=12.0, load_change=change)
+    fixed = aj.simulate(NOMINAL, flat, _mrac(0.0), duration=12.0, load_change=change)
+    assert int(adapted.status) == 0
+    sag_adapted = float(jnp.max(jnp.abs(adapted.stroke[-1000:])))
+    sag_fixed = float(jnp.max(jnp.abs(fixed.stroke[-1000:])))
+    assert sag_adapted < 1e-3 < 0.02 < sag_fixed
+    # The motors now carry the passenger's weight between them (78 kg x 9.81 m/s²).
+    # (Within 1 %: the bias estimate is still converging exponentially 10 s after the join.)
+    assert float(jnp.sum(adapted.force[-1])) == pytest.approx(78 * 9.81, rel=1e-2)
+
+
+def test_adaptation_freezes_when_a_motor_saturates():
+    ctrl = _mrac(1e6)
+    # A 0.2 m step: holding the compartment still needs more than the peak force.
+    tr = aj.simulate(TABLE5, aj.Step(height=0.2, start=1.0), ctrl, duration=3.0)
+    freeze = np.asarray(tr.controller_state.freeze)
+    saturated = np.max(np.abs(np.asarray(tr.force_cmd)), axis=1) >= float(NOMINAL.motor.peak_force)
+    assert saturated.any()
+    assert np.all(freeze[saturated] == 0.0)
+    kx = np.asarray(tr.controller_state.k_x)
+    frozen = np.where(saturated[:-1] & saturated[1:])[0]
+    np.testing.assert_array_equal(kx[frozen + 1], kx[frozen])  # no change while saturated
+
+
+def test_vmap_over_gains_and_loads_equals_loop():
+    lams = jnp.array([2.0, 3.0, 5.0])
+    masses = jnp.array([0.0, 78.0, 150.0])
+
+    def run(lam, m):
+        params = aj.with_payload(NOMINAL, m, 0.3, -0.2)
+        ctrl = _mrac(1e6, lam=jnp.full(3, lam))
+        tr = aj.simulate(params, HUMP, ctrl, duration=3.0)
+        return aj.ride_metrics(tr)["a_w"]
+
+    batched = jax.jit(jax.vmap(run))(lams, masses)
+    for i in range(3):
+        assert float(batched[i]) == pytest.approx(float(run(lams[i], masses[i])), rel=1e-10)
+
+
+@pytest.mark.parametrize("name", ["lam", "zeta", "gamma"])
+def test_grad_matches_central_differences(name):
+    def f(x):
+        kw = {"lam": (2 * jnp.pi * 0.5,) * 3, "zeta": (1.0,) * 3, "gamma": 1e6}
+        kw[name] = jnp.full(3, x) if name != "gamma" else x
+        g = kw.pop("gamma")
+        ctrl = MRAC.from_params(NOMINAL, gamma_x=g, gamma_r=g, gamma_theta=g,
+                                lam=kw["lam"], zeta=kw["zeta"])
+        # saturation=False: the smooth saturation is only C¹ at its knee (80 % of the peak),
+        # which the forces here approach; a finite difference across that kink is not
+        # fourth-order accurate, whereas the AD gradient is exact either way.
+        tr = aj.simulate(TABLE5, HUMP, ctrl, duration=3.0, saturation=False)
+        return aj.ride_metrics(tr)["a_w"]
+
+    x0 = {"lam": 2 * np.pi * 0.5, "zeta": 1.0, "gamma": 1e6}[name]
+    f = jax.jit(f)
+    g = float(jax.grad(f)(jnp.asarray(x0)))
+
+    def central(h):
+        return (float(f(x0 + h)) - float(f(x0 - h))) / (2 * h)
+
+    # A small plain central step: the box projection makes the metric piecewise smooth (an
+    # estimate touching its bound is a kink), so a 1 % step would average over kinks; at 1e-5 the
+    # difference is the local derivative (round-off here is ~1e-9 relative).
+    fd = central(1e-5 * x0)
+    assert g == pytest.approx(fd, rel=1e-5), (g, fd)
+    assert g != 0.0
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(lam=(1.0, -2.0, 3.0)), r"MRAC.lam = .* must be > 0"),
+    (dict(zeta=(1.0, 1.0)), r"MRAC.zeta has shape \(2,\)"),
+    (dict(gamma_x=-1.0), r"MRAC.gamma_x = .* must be >= 0"),
+])
+def test_bad_mrac_settings(kw, match):
+    with pytest.raises(ValueError, match=match):
+        MRAC.from_params(NOMINAL, **kw)
