@@ -55,7 +55,10 @@ def _parser():
 
     sim = sub.add_parser("simulate", help="simulate one ride and print comfort and motor metrics")
     common(sim)
-    sim.add_argument("--controller", choices=("passive", "skyhook"), default="passive")
+    sim.add_argument("--controller", choices=("passive", "skyhook", "pole", "lqr", "mrac"),
+                     default="passive",
+                     help="motors off, skyhook, pole placement, LQR or MRAC (the model-based "
+                          "ones are designed on the nominal load)")
     sim.add_argument("--road", default="watt",
                      help="step, watt, iso8608:CLASS[:SEED] (e.g. iso8608:C) or FILE.csv "
                           "(columns x,z_left,z_right in m)")
@@ -66,6 +69,19 @@ def _parser():
                      help="controller sample interval (s)")
     sim.add_argument("--skyhook-gain", type=_nonneg_float, default=3000.0,
                      help="skyhook damping per AVI unit (N s/m)")
+    sim.add_argument("--mrac-lambda-hz", type=_positive_float, default=0.5,
+                     help="MRAC reference-model natural frequency, all axes (Hz)")
+    sim.add_argument("--mrac-zeta", type=_positive_float, default=1.0,
+                     help="MRAC reference-model damping ratio, all axes")
+    sim.add_argument("--mrac-gamma", type=_nonneg_float, default=3e6,
+                     help="MRAC adaptation rate (0: adaptation off)")
+    sim.add_argument("--join-at", type=_positive_float, default=None, metavar="T",
+                     help="the Table 5 specialist (78 kg) joins the compartment at T seconds")
+
+    rep = sub.add_parser("reproduce", help="run the paper-reproduction study")
+    rep.add_argument("--json", action="store_true", help="print the result as JSON")
+    rep.add_argument("--out", type=Path, default=None, help="folder for tables and figures")
+    rep.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time (s)")
 
     mod = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes")
     common(mod)
@@ -97,10 +113,11 @@ def cmd_simulate(args) -> int:
     speed_kmh = args.speed_kmh
     if speed_kmh is None:
         speed_kmh = 60.0 if args.road.startswith("iso8608") else 20.0
-    controller = Passive() if args.controller == "passive" else Skyhook(args.skyhook_gain)
+    controller = _controller(args)
     params = _params(args.load)
+    change = None if args.join_at is None else S.LoadChange.table5(args.join_at, params)
     traj = S.simulate(params, road, controller, config=args.config, speed=speed_kmh * KMH,
-                      duration=args.duration, dt=args.dt)
+                      duration=args.duration, dt=args.dt, load_change=change)
     metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
     result = {
         "a_w": metrics["a_w"],
@@ -146,6 +163,53 @@ def cmd_simulate(args) -> int:
             print(f"  WARNING: {result['status']}")
         for path in result.get("written", []):
             print(f"  wrote {path}")
+    return 0
+
+
+def _controller(args):
+    import math
+
+    from . import params as P
+    from .controllers import LQR, MRAC, Passive, PolePlacement, Skyhook
+
+    nominal = P.Params()  # model-based controllers are designed on the nominal load
+    if args.controller == "passive":
+        return Passive()
+    if args.controller == "skyhook":
+        return Skyhook(args.skyhook_gain)
+    if args.controller == "pole":
+        return PolePlacement.from_params(nominal)
+    if args.controller == "lqr":
+        return LQR.from_params(nominal)
+    g = args.mrac_gamma
+    return MRAC.from_params(nominal, lam=2 * math.pi * args.mrac_lambda_hz, zeta=args.mrac_zeta,
+                            gamma_x=g, gamma_r=g, gamma_theta=g)
+
+
+def cmd_reproduce(args) -> int:
+    from . import reproduce as R
+
+    if args.out is not None:
+        import sys as _sys
+
+        here = Path(__file__).resolve().parent.parent / "studies"
+        if (here / "paper_reproduction.py").exists():
+            _sys.path.insert(0, str(here))
+            import paper_reproduction
+
+            result = paper_reproduction.run(Path(args.out), args.duration)
+        else:
+            from . import io
+
+            result = R.run(args.duration)
+            io.write_json(Path(args.out) / "paper_reproduction.json", R.summary(result))
+            io.atomic_write_text(Path(args.out) / "paper_reproduction.md", R.markdown(result))
+    else:
+        result = R.run(args.duration)
+    if args.json:
+        print(json.dumps(R.summary(result)))
+    else:
+        print(R.markdown(result))
     return 0
 
 
@@ -198,7 +262,7 @@ def cmd_modes(args) -> int:
 def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
-    handlers = {"simulate": cmd_simulate, "modes": cmd_modes}
+    handlers = {"simulate": cmd_simulate, "modes": cmd_modes, "reproduce": cmd_reproduce}
     try:
         return handlers[args.command](args)
     except ValueError as e:  # bad input the library rejected: say what to change

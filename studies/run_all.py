@@ -13,11 +13,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import paper_reproduction  # noqa: E402
 import passive_baseline  # noqa: E402
 
 from ambujax import io  # noqa: E402
 
-STUDIES = (("Passive baseline", passive_baseline, "passive_baseline.md"),)
+STUDIES = (
+    ("Passive baseline", passive_baseline, "passive_baseline.md"),
+    ("Paper reproduction", paper_reproduction, "paper_reproduction.md"),
+)
 
 
 def main(argv=None) -> int:

@@ -84,3 +84,40 @@ def test_bad_road_and_incompatible_controller(capsys):
     assert code == 2 and "cobblestones" in err
     with pytest.raises(SystemExit, match="needs the AVI motors"):
         cli.main(["simulate", "--config", "nonisolated", "--controller", "skyhook"])
+
+
+@pytest.mark.parametrize("controller", ["pole", "lqr", "mrac"])
+def test_simulate_model_based_controllers(capsys, controller):
+    code, out, _ = _run(capsys, "simulate", "--controller", controller, "--road", "step",
+                        "--duration", "2", "--load", "table5", "--json")
+    res = json.loads(out)
+    assert code == 0 and res["status"] == "ok" and res["controller"] == controller
+    assert 0 < res["max_force"] < 1488.0 and res["max_stroke"] > 0
+
+
+def test_simulate_join_at_adds_the_specialist(capsys):
+    args = ["simulate", "--controller", "mrac", "--road", "step", "--duration", "4", "--json"]
+    base = json.loads(_run(capsys, *args)[1])
+    joined = json.loads(_run(capsys, *args, "--join-at", "3")[1])
+    assert joined["rms_force"] > 1.2 * base["rms_force"]  # the motors take up the new weight
+    code, _, err = _run(capsys, *args, "--join-at", "9")
+    assert code == 2 and "must lie inside the ride" in err
+
+
+def test_reproduce_json(capsys, tmp_path):
+    code, out, _ = _run(capsys, "reproduce", "--json", "--duration", "1.5", "--out",
+                        str(tmp_path))
+    assert code == 0
+    res = json.loads(out)
+    assert set(res["scenarios"]) == {"step/nominal", "step/table5", "watt/nominal",
+                                     "watt/table5"}
+    for scenario in res["scenarios"].values():
+        assert {"non-isolated", "pole placement", "LQR"} <= set(scenario)
+        for m in scenario.values():
+            for k in ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke", "max_force",
+                      "comfort_class", "reduction_a_w_pct", "limits_ok"):
+                assert k in m
+        assert scenario["non-isolated"]["reduction_a_w_pct"] == 0.0
+    md = (tmp_path / "paper_reproduction.md").read_text()
+    assert "Beside the paper's claims" in md and "| watt |" in md
+    assert (tmp_path / "mrac_tracking_watt.png").read_bytes()[:4] == b"\x89PNG"

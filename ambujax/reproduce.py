@@ -1,0 +1,229 @@
+"""Reproduce the source paper's control study, and say plainly where it differs.
+
+Step (0.05 m) and Watt hump at 20 km/h, nominal and Table 5 loads: the non-isolated ambulance
+against the isolated compartment under pole placement, LQR and MRAC. Every controller is
+designed on the *nominal* parameters; the Table 5 load is unknown to it. The two loads of a
+scenario run in one vmapped call. A third scenario has the specialist join during the ride
+(MRAC adapting vs the same MRAC with Γ = 0) to show the tracking error going to zero.
+
+Used by ``ambujax reproduce`` and ``studies/paper_reproduction.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import comfort
+from . import params as P
+from .controllers import LQR, MRAC, Passive, PolePlacement
+from .road import Step, WattHump
+from .simulation import LoadChange, ride_metrics, simulate, status_message
+
+SPEED_KMH = 20.0
+ROADS = {"step": Step(height=0.05, start=1.0), "watt": WattHump(start=1.0)}
+LOADS = ("nominal", "table5")
+MRAC_GAMMA = 3e6
+
+#: What the paper reports (model.md §7): reductions of the vertical acceleration at the patient.
+PAPER_CLAIMS = {
+    "step": {"reduction_pct": 90.0, "comfort_class": "a little uncomfortable",
+             "passive_peak": "12.5 / −3.5 m/s²"},
+    "watt": {"reduction_pct": 96.0, "comfort_class": "not uncomfortable",
+             "passive_peak": "0.4 / −2.8 m/s²"},
+    "overall": {"reduction_pct": 80.0},
+}
+
+
+def controllers(nominal: P.Params):
+    """label -> (config, controller), all designed on `nominal`."""
+    two_pi = 2 * math.pi
+    return {
+        "non-isolated": ("nonisolated", Passive()),
+        "pole placement": ("isolated", PolePlacement.from_params(nominal)),
+        "LQR": ("isolated", LQR.from_params(nominal)),
+        "MRAC, λ = 0.5 Hz": ("isolated", MRAC.from_params(
+            nominal, lam=two_pi * 0.5, zeta=1.0, gamma_x=MRAC_GAMMA, gamma_r=MRAC_GAMMA,
+            gamma_theta=MRAC_GAMMA)),
+        "MRAC, λ = 3 Hz, ζ = 0.7": ("isolated", MRAC.from_params(
+            nominal, lam=two_pi * 3.0, zeta=0.7, gamma_x=MRAC_GAMMA, gamma_r=MRAC_GAMMA,
+            gamma_theta=MRAC_GAMMA)),
+    }
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _index(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def run(duration: float = 10.0) -> dict:
+    """Run the study; returns plain-Python rows and the trajectories needed for figures."""
+    nominal = P.Params()
+    batch = _stack([P.load_case(name) for name in LOADS])
+    speed = SPEED_KMH / 3.6
+    motor = nominal.motor
+    rows, trajectories = [], {}
+    for road_name, road in ROADS.items():
+        for label, (config, ctrl) in controllers(nominal).items():
+            trajs = jax.vmap(lambda p: simulate(p, road, ctrl, config=config, speed=speed,
+                                                duration=duration))(batch)
+            metrics = jax.vmap(ride_metrics)(trajs)
+            for i, load in enumerate(LOADS):
+                m = {k: float(v[i]) for k, v in metrics.items()}
+                rows.append({
+                    "road": road_name, "load": load, "controller": label, **m,
+                    "comfort_class": comfort.comfort_class(m["a_w"]),
+                    "status": status_message(trajs.status[i]),
+                    "stroke_ok": m["max_stroke"] <= float(motor.stroke_limit),
+                    "force_ok": m["max_force"] <= float(motor.peak_force),
+                    "speed_ok": m["max_speed"] <= float(motor.max_speed),
+                })
+                trajectories[(road_name, load, label)] = _index(trajs, i)
+    for r in rows:
+        base = next(b for b in rows if b["road"] == r["road"] and b["load"] == r["load"]
+                    and b["controller"] == "non-isolated")
+        r["reduction_a_w_pct"] = 100.0 * (1.0 - r["a_w"] / base["a_w"])
+        r["reduction_peak_pct"] = 100.0 * (1.0 - r["peak_acc"] / base["peak_acc"])
+        r["limits_ok"] = bool(r["stroke_ok"] and r["force_ok"] and r["speed_ok"]
+                              and r["status"] == "ok")
+    return {"speed_kmh": SPEED_KMH, "duration_s": duration, "rows": rows,
+            "trajectories": trajectories, "load_change": _load_change_run(nominal, duration)}
+
+
+def _load_change_run(nominal, duration):
+    """The Table 5 specialist joins at t = 0.2 T, before a Watt hump reached at 0.36 T (T the
+    duration: t = 2 s and 3.6 s for the default 10 s)."""
+    change = LoadChange.table5(0.2 * duration)
+    road = WattHump(start=0.36 * duration * SPEED_KMH / 3.6)
+    out = {}
+    for label, gamma in (("MRAC adapting", MRAC_GAMMA), ("MRAC, Γ = 0", 0.0)):
+        ctrl = MRAC.from_params(nominal, lam=2 * math.pi * 0.5, zeta=1.0, gamma_x=gamma,
+                                gamma_r=gamma, gamma_theta=gamma)
+        tr = simulate(nominal, road, ctrl, speed=SPEED_KMH / 3.6, duration=duration,
+                      load_change=change)
+        e = tr.controller_state.error
+        out[label] = {
+            "traj": tr,
+            "final_heave_error_m": float(jnp.max(jnp.abs(e[-1000:, 0]))),
+            "peak_heave_error_m": float(jnp.max(jnp.abs(e[:, 0]))),
+            "final_stroke_m": float(jnp.max(jnp.abs(tr.stroke[-1000:]))),
+            **{k: float(v) for k, v in ride_metrics(tr).items()},
+        }
+    return out
+
+
+def summary(result) -> dict:
+    """JSON-ready summary: for each scenario and controller the metrics, reductions, limits."""
+    keep = ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke", "max_force", "max_speed",
+            "rms_force", "comfort_class", "reduction_a_w_pct", "reduction_peak_pct",
+            "limits_ok", "stroke_ok", "force_ok", "speed_ok", "status")
+    scenarios = {}
+    for r in result["rows"]:
+        key = f"{r['road']}/{r['load']}"
+        scenarios.setdefault(key, {})[r["controller"]] = {k: r[k] for k in keep}
+    lc = {k: {kk: vv for kk, vv in v.items() if kk != "traj"}
+          for k, v in result["load_change"].items()}
+    return {"speed_kmh": result["speed_kmh"], "duration_s": result["duration_s"],
+            "scenarios": scenarios, "load_change_2s": lc, "paper_claims": PAPER_CLAIMS}
+
+
+def _differences(rows) -> str:
+    def get(road, ctrl, key):
+        return min(r[key] if key != "max_stroke" else -r[key] for r in rows
+                   if r["road"] == road and r["controller"] == ctrl)
+
+    soft = "MRAC, λ = 0.5 Hz"
+    return (
+        "**Where and why we differ.** A per-axis skyhook reference model (MRAC at λ = 0.5 Hz, "
+        "ζ = 1: the paper's Kp = λ², Kd = 2λ) comes close to the paper's reductions — "
+        f"{get('step', soft, 'reduction_a_w_pct'):.0f} % on the step and "
+        f"{get('watt', soft, 'reduction_a_w_pct'):.0f} % on the Watt hump — but only by letting "
+        "the compartment stay still while the body moves under it: the AVI stroke reaches "
+        f"{-1e3 * get('watt', soft, 'max_stroke'):.0f} mm on the hump, about twice the ±75 mm "
+        "the units have (the paper's 150 mm is the full travel; it reports no stroke check). "
+        "Held inside the stroke limit, the same structure (λ = 3 Hz, ζ = 0.7) and our "
+        "pole-placement and LQR designs keep much less of the reduction. Reaching ≥ 90 % inside "
+        "every limit needs what the design optimizer adds: feedforward of the measured mount "
+        "motion, coupled across axes, and a softer air spring that frees motor force.")
+
+
+def markdown(result) -> str:
+    rows = result["rows"]
+    lines = [
+        "# Paper reproduction: pole placement, LQR and MRAC against the non-isolated ambulance",
+        "",
+        f"Step (0.05 m) and Watt hump (3.7 m x 0.1 m) at {result['speed_kmh']:g} km/h, "
+        f"{result['duration_s']:g} s at 1 kHz. Every controller is designed on the nominal load; "
+        "the Table 5 load (78 kg specialist, CG 39.75 mm forward and 23.9 mm right) is unknown "
+        "to it. Reductions are against the non-isolated ambulance on the same road and load. "
+        "Limits: stroke ±75 mm, peak force 1488 N, speed 3.5 m/s.",
+        "",
+        "| road | load | controller | a_w (m/s²) | a_w reduction | peak (m/s²) | peak reduction "
+        "| comfort class | max stroke (mm) | max force (N) | limits |",
+        "|---|---|---|---:|---:|---:|---:|---|---:|---:|---|",
+    ]
+    for r in rows:
+        lim = "ok" if r["limits_ok"] else ", ".join(
+            n for n, ok in (("stroke", r["stroke_ok"]), ("force", r["force_ok"]),
+                            ("speed", r["speed_ok"])) if not ok) + " exceeded"
+        red = "—" if r["controller"] == "non-isolated" else f"{r['reduction_a_w_pct']:.1f} %"
+        redp = "—" if r["controller"] == "non-isolated" else f"{r['reduction_peak_pct']:.1f} %"
+        lines.append(
+            f"| {r['road']} | {r['load']} | {r['controller']} | {r['a_w']:.3f} | {red} | "
+            f"{r['peak_acc']:.2f} | {redp} | {r['comfort_class']} | "
+            f"{1e3 * r['max_stroke']:.1f} | {r['max_force']:.0f} | {lim} |")
+
+    def best(road, within_limits):
+        cand = [r for r in rows if r["road"] == road and r["controller"] != "non-isolated"
+                and (r["limits_ok"] or not within_limits)]
+        return min((r["reduction_a_w_pct"] for r in cand), default=float("nan")), \
+            max((r["reduction_a_w_pct"] for r in cand), default=float("nan"))
+
+    lines += ["", "## Beside the paper's claims", "",
+              "| | paper | ours, best of any controller (both loads) | ours, best within every "
+              "motor limit |", "|---|---:|---:|---:|"]
+    for road in ("step", "watt"):
+        lo_any, hi_any = best(road, False)
+        cand = [r for r in rows if r["road"] == road and r["controller"] != "non-isolated"]
+        by_ctrl = {}
+        for r in cand:
+            by_ctrl.setdefault(r["controller"], []).append(r)
+        any_best = max(min(x["reduction_a_w_pct"] for x in v) for v in by_ctrl.values())
+        ok = [min(x["reduction_a_w_pct"] for x in v) for v in by_ctrl.values()
+              if all(x["limits_ok"] for x in v)]
+        ok_best = f"{max(ok):.1f} %" if ok else "none"
+        lines.append(f"| {road} | {PAPER_CLAIMS[road]['reduction_pct']:.0f} % | "
+                     f"{any_best:.1f} % | {ok_best} |")
+    lc = result["load_change"]
+    ad, fx = lc["MRAC adapting"], lc["MRAC, Γ = 0"]
+    lines += [
+        "",
+        "Reductions of a controller are the worse of its two loads. The paper's passive peaks "
+        "(step 12.5 / −3.5 m/s², Watt 0.4 / −2.8 m/s²) cannot be matched in absolute terms: it "
+        "gives neither the step height nor the body inertia, and its speed only implicitly.",
+        "",
+        _differences(rows),
+        "",
+        "## MRAC adapting to a passenger who joins during the ride",
+        "",
+        f"The Table 5 specialist (78 kg) joins at t = {0.2 * result['duration_s']:g} s; a Watt "
+        f"hump follows at t ≈ {0.36 * result['duration_s']:g} s. The controller is not told.",
+        "",
+        "| | peak heave tracking error (mm) | heave tracking error, last second (mm) | "
+        "stroke, last second (mm) | a_w (m/s²) |",
+        "|---|---:|---:|---:|---:|",
+        f"| MRAC adapting | {1e3 * ad['peak_heave_error_m']:.2f} | "
+        f"{1e3 * ad['final_heave_error_m']:.3f} | {1e3 * ad['final_stroke_m']:.2f} | "
+        f"{ad['a_w']:.3f} |",
+        f"| same MRAC, Γ = 0 | {1e3 * fx['peak_heave_error_m']:.2f} | "
+        f"{1e3 * fx['final_heave_error_m']:.3f} | {1e3 * fx['final_stroke_m']:.2f} | "
+        f"{fx['a_w']:.3f} |",
+        "",
+    ]
+    return "\n".join(lines)
