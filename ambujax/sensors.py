@@ -54,7 +54,11 @@ def sensor_output(model: _model.Model) -> _model.Output:
     )
 
 
+def from_readings(y) -> Measurement:
+    """Split the stacked (24,) readings of `sensor_output` into a `Measurement`."""
+    return Measurement(*(y[4 * i: 4 * i + 4] for i in range(len(_FIELDS))))
+
+
 def measure(output: _model.Output, x, u_prev, r) -> Measurement:
     """Evaluate the sensors for plant state `x`, held motor force `u_prev` and road `r`."""
-    y = output(x, u_prev, r)
-    return Measurement(*(y[4 * i: 4 * i + 4] for i in range(len(_FIELDS))))
+    return from_readings(output(x, u_prev, r))

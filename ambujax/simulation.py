@@ -121,26 +121,10 @@ def saturate(force, peak, knee=0.8):
     return jnp.where(mag <= lin, force, jnp.sign(force) * soft)
 
 
-def _weighting_blocks(name, dtype):
-    a, b, c, d = comfort.weighting_state_space(name, dtype=dtype)
-    return a, b, c, d
-
-
-class _Discrete(eqx.Module):
-    """The exactly discretized plant + weighting filters."""
-
-    phi: jax.Array
-    g_u: jax.Array
-    g_0: jax.Array
-    g_1: jax.Array
-    n_plant: int = eqx.field(static=True)
-    n_wk: int = eqx.field(static=True)
-
-
 def _augmented_system(model, ss, pelvis: _model.Output, head: _model.Output, dtype):
     """Continuous system of the plant followed by the Wk (pelvis) and Wj (head) filters."""
-    ak, bk, ck, dk = _weighting_blocks("Wk", dtype)
-    aj, bj, cj, dj = _weighting_blocks("Wj", dtype)
+    ak, bk, ck, dk = comfort.weighting_state_space("Wk", dtype=dtype)
+    aj, bj, cj, dj = comfort.weighting_state_space("Wj", dtype=dtype)
     nx, nk, nj = ss.a.shape[0], ak.shape[0], aj.shape[0]
     n = nx + nk + nj
     a = jnp.zeros((n, n), dtype)
@@ -158,7 +142,7 @@ def _augmented_system(model, ss, pelvis: _model.Output, head: _model.Output, dty
                        dk @ pelvis.d_r)
     wj = _model.Output(jnp.concatenate([dj @ head.c, zk, cj], axis=1), dj @ head.d_u,
                        dj @ head.d_r)
-    return a, b_u, b_r, wk, wj, nk
+    return a, b_u, b_r, wk, wj
 
 
 def _cast(tree, dtype):
@@ -283,14 +267,14 @@ def _segment(params, config, dt, dtype, k_air=None, force=None) -> _Segment:
     ss = _model.state_space(model)
     pelvis = _model.acceleration_output(model, model.patient_rows[:1])
     head = _model.acceleration_output(model, model.patient_rows[1:])
-    a, b_u, b_r, wk_out, wj_out, nk = _augmented_system(model, ss, pelvis, head, dtype)
+    a, b_u, b_r, wk_out, wj_out = _augmented_system(model, ss, pelvis, head, dtype)
     nx = ss.a.shape[0]
     # The constant force as one more held input (always 1): plant velocities and filter inputs.
     m_inv_f = jnp.linalg.solve(model.mass, force)
     off_p = _acc_offset(model, model.patient_rows[:1], force)
     off_h = _acc_offset(model, model.patient_rows[1:], force)
-    ak, bk, _, _ = _weighting_blocks("Wk", dtype)
-    aj_, bj, _, _ = _weighting_blocks("Wj", dtype)
+    _, bk, _, _ = comfort.weighting_state_space("Wk", dtype=dtype)
+    _, bj, _, _ = comfort.weighting_state_space("Wj", dtype=dtype)
     b_c = jnp.concatenate([jnp.zeros(n, dtype), m_inv_f, bk @ off_p, bj @ off_h])[:, None]
     phi, g_uc, g_0, g_1 = c2d(a, jnp.concatenate([b_u, b_c], axis=1), b_r,
                               jnp.asarray(dt, dtype))
@@ -433,7 +417,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
     def run(seg, carry, w_all):
         def body(carry, w_k):
             xi, y, cstate = carry
-            meas = _sensors.Measurement(*(y[4 * i: 4 * i + 4] for i in range(6)))
+            meas = _sensors.from_readings(y)
             u_cmd, cstate_new = controller.step(cstate, meas, dt)
             if jnp.shape(u_cmd) != (4,):
                 raise ValueError(

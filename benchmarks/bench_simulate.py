@@ -45,7 +45,10 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True):
     speed = 20 / 3.6
     out = {"duration_s": duration, "dt_s": dt, "samples": int(round(duration / dt))}
 
-    for name, ctl in (("passive", aj.Passive()), ("skyhook", aj.Skyhook(3000.0))):
+    controllers = (("passive", aj.Passive()), ("skyhook", aj.Skyhook(3000.0)),
+                   ("mrac", aj.MRAC.from_params(params, gamma_x=3e6, gamma_r=3e6,
+                                                gamma_theta=3e6)))
+    for name, ctl in controllers:
         before = S.TRACE_COUNT
         t0 = time.perf_counter()
         jax.block_until_ready(aj.simulate(params, road, ctl, speed=speed, duration=duration,
@@ -79,8 +82,6 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True):
         from scipy.integrate import solve_ivp
 
         a, br = np.asarray(ss.a), np.asarray(ss.b_r)
-        road_fn = jax.jit(lambda tt: aj.road.wheel_inputs(road, speed, params.geometry.wheelbase,
-                                                         tt[None])[0])
         rgrid = r  # linear interpolation of the sampled road, as the simulator assumes
 
         def rhs(tt, x):
@@ -88,7 +89,6 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True):
             frac = tt / dt - k
             return a @ x + br @ ((1 - frac) * rgrid[k] + frac * rgrid[k + 1])
 
-        del road_fn
         out["scipy_rk45_passive_run_s"] = _time(
             lambda: solve_ivp(rhs, (0, t[n - 1]), np.zeros(a.shape[0]), method="RK45",
                               rtol=1e-6, t_eval=t[:n]), 1)
