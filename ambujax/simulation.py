@@ -167,6 +167,7 @@ def simulate(
     unroll: int = 8,
     load_change: "LoadChange | None" = None,
     noise: "SensorNoise | None" = None,
+    remat: bool = False,
 ) -> Trajectory:
     """Simulate the ambulance over `road` under `controller`.
 
@@ -186,6 +187,8 @@ def simulate(
     - `unroll`: scan unrolling factor (performance only).
     - `load_change`: a `LoadChange` — a payload added to the compartment during the ride.
     - `noise`: a `SensorNoise` — white noise and bias on the sensors the controller reads.
+    - `remat`: rematerialize each step in the backward pass (`jax.checkpoint` on the scan body):
+      reverse-mode gradients then store only the per-step carry, not the step's intermediates.
 
     **Returns:** a `Trajectory` of ``N = round(duration / dt)`` samples.
     """
@@ -227,8 +230,9 @@ def simulate(
         raise ValueError(f"load_change.time = {load_change.time} s must lie inside the ride "
                          f"(0, {duration}) s.")
     load_change, noise = _cast((load_change, noise), dtype)
-    return _simulate(params, road, controller, speed, load_change, noise, config=config, n_steps=n_steps, dt=dt,
-                     saturation=bool(saturation), dtype=dtype, unroll=int(unroll))
+    return _simulate(params, road, controller, speed, load_change, noise, config=config,
+                     n_steps=n_steps, dt=dt, saturation=bool(saturation), dtype=dtype,
+                     unroll=int(unroll), remat=bool(remat))
 
 
 TRACE_COUNT = 0
@@ -394,7 +398,7 @@ class SensorNoise(eqx.Module):
 
 @eqx.filter_jit
 def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
-              saturation, dtype, unroll):
+              saturation, dtype, unroll, remat):
     global TRACE_COUNT
     TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
     seg1 = _segment(params, config, dt, dtype)
@@ -427,8 +431,11 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
             u_cmd = jnp.asarray(u_cmd, dtype)
             u = saturate(u_cmd, peak) if saturation else u_cmd
             z = seg.f_mat @ xi + seg.g_mat @ u + w_k
-            return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u, cstate_new)
+            return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u,
+                                                        controller.record(cstate_new))
 
+        if remat:
+            body = jax.checkpoint(body)
         return jax.lax.scan(body, carry, w_all, unroll=unroll)
 
     xi0 = jnp.zeros(n_aug, dtype)

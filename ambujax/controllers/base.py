@@ -10,6 +10,8 @@ so they can be swept and differentiated. It is used through two pure functions:
   `ambujax.sensors.Measurement`, `dt` the sample interval (s); `force` is the (4,) array of
   commanded motor forces (N), FL, FR, RL, RR, positive pushing the compartment up.
 
+``record(self, state)`` (optional) says what of the state the trajectory keeps at each sample.
+
 The simulator applies the motors' smooth saturation to the commanded force and holds it over the
 sample interval (zero-order hold). Internal states are recorded in the trajectory.
 """
@@ -31,3 +33,8 @@ class Controller(eqx.Module):
     @abc.abstractmethod
     def step(self, state, meas, dt):
         """Return ``(force (4,), new_state)`` for measurement `meas` (see module docstring)."""
+
+    def record(self, state):
+        """What the trajectory keeps of `state` at every sample (default: all of it). Override
+        to leave out constants, so that they are not stored once per sample."""
+        return state

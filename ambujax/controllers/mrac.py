@@ -77,8 +77,9 @@ class MRACState(eqx.Module):
     """(6,) measured design-model state at this sample."""
     freeze: jax.Array
     """Adaptation factor of this sample (1 = adapting, 0 = frozen by saturation)."""
-    discrete: tuple
-    """Exact discretization of the reference model (constant)."""
+    discrete: tuple | None
+    """Constants: the exact discretization of the reference model, the initial estimates and
+    P (not recorded in trajectories: `MRAC.record` drops them)."""
 
 
 class MRAC(Controller):
@@ -212,6 +213,10 @@ class MRAC(Controller):
         return MRACState(x_ref=z6, k_x=kx, k_r=kr, theta=theta, error=z6, x=z6,
                          freeze=jnp.ones((), kx.dtype),
                          discrete=(phi, g_in, kx, kr, theta, self.lyapunov_p()))
+
+    def record(self, state: MRACState):
+        return MRACState(x_ref=state.x_ref, k_x=state.k_x, k_r=state.k_r, theta=state.theta,
+                         error=state.error, x=state.x, freeze=state.freeze, discrete=None)
 
     def step(self, state: MRACState, meas, dt):
         d = self.design

@@ -1,0 +1,214 @@
+"""Design variables, their bounds, and the differentiable map to a vehicle and a controller.
+
+A design is a set of named variables, each with documented bounds. The optimizer works on an
+unconstrained vector ``z`` (a dict name -> array); each variable is mapped into its bounds by a
+smooth, monotone transform:
+
+* ``linear``: ``x = lo + (hi − lo) · sigmoid(z)``;
+* ``log``: ``x = exp(log lo + (log hi − log lo) · sigmoid(z))`` (for rates and volumes that span
+  decades).
+
+Both are differentiable everywhere and never leave the bounds, so no step of the optimizer can
+produce a non-physical design.
+
+Variable names are either controller settings (``mrac.lam``, ``mrac.zeta``, ``mrac.k_ff``,
+``mrac.gamma_x``, ``mrac.gamma_r``, ``mrac.gamma_theta``) or paths into `ambujax.Params`
+(``air_spring.volume``, ``air_spring.damping``, ``suspension.k_front``, ...): any physical
+parameter can be promoted to a design variable by its name.
+
+Default bounds (model.md §6):
+
+| variable | bounds | scale | why |
+|---|---|---|---|
+| ``air_spring.volume`` V0 | 2 L – 30 L | log | air spring plus an auxiliary reservoir |
+| ``air_spring.damping`` C_a | 1 – 5000 N s/m | log | per AVI unit; 1 (not 0) so that a log scale is possible — any real damper has some damping |
+| ``mrac.lam`` λ (3,) | 2π·0.1 – 2π·3 rad/s | log | reference-model natural frequency per axis |
+| ``mrac.zeta`` ζ_r (3,) | 0.3 – 3 | log | reference-model damping per axis |
+| ``mrac.k_ff`` (3, 6) | ±20 1/s (body velocity), ±2 (body acceleration) | linear | feedforward of the measured mount motion, coupled across axes |
+| ``mrac.gamma_*`` | 1e4 – 1e8 | log | adaptation rates Γ_x, Γ_r, Γ_Θ |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import params as P
+from .controllers import MRAC
+
+CONTROLLER_VARIABLES = ("lam", "zeta", "k_ff", "gamma_x", "gamma_r", "gamma_theta")
+
+
+def _to_tuple(a):
+    return tuple(_to_tuple(x) for x in a) if np.ndim(a) else float(a)
+
+
+@dataclasses.dataclass(frozen=True)
+class Variable:
+    """One design variable: its name, bounds (scalars or arrays of its shape), scale, initial
+    value and unit (for reports)."""
+
+    name: str
+    lower: object
+    upper: object
+    initial: object
+    scale: str = "linear"
+    unit: str = ""
+
+    def __post_init__(self):
+        # Store numbers as (nested) tuples: a Variable is static data and must be hashable.
+        for f in ("lower", "upper", "initial"):
+            v = np.asarray(getattr(self, f), float)
+            object.__setattr__(self, f, float(v) if v.ndim == 0 else _to_tuple(v))
+        if self.scale not in ("linear", "log"):
+            raise ValueError(f"design variable {self.name}: scale {self.scale!r} must be "
+                             "'linear' or 'log'.")
+        lo, hi, x0 = (np.asarray(v, float) for v in (self.lower, self.upper, self.initial))
+        lo, hi = np.broadcast_to(lo, x0.shape), np.broadcast_to(hi, x0.shape)
+        if not np.all(hi > lo):
+            raise ValueError(f"design variable {self.name}: upper bound must exceed lower bound.")
+        if self.scale == "log" and not np.all(lo > 0):
+            raise ValueError(f"design variable {self.name}: a log-scaled variable needs a "
+                             "positive lower bound.")
+        if not (np.all(x0 > lo) and np.all(x0 < hi)):
+            raise ValueError(f"design variable {self.name}: initial value {x0.tolist()} must lie "
+                             f"strictly inside its bounds [{lo.tolist()}, {hi.tolist()}].")
+
+    @property
+    def shape(self):
+        return np.shape(self.initial)
+
+    def _unit_interval(self, x):
+        lo = jnp.broadcast_to(jnp.asarray(self.lower, float), self.shape)
+        hi = jnp.broadcast_to(jnp.asarray(self.upper, float), self.shape)
+        if self.scale == "log":
+            return (jnp.log(x) - jnp.log(lo)) / (jnp.log(hi) - jnp.log(lo))
+        return (x - lo) / (hi - lo)
+
+    def to_value(self, z):
+        """Unconstrained ``z`` -> value inside the bounds."""
+        lo = jnp.broadcast_to(jnp.asarray(self.lower, float), self.shape)
+        hi = jnp.broadcast_to(jnp.asarray(self.upper, float), self.shape)
+        s = jax.nn.sigmoid(z)
+        if self.scale == "log":
+            return jnp.exp(jnp.log(lo) + (jnp.log(hi) - jnp.log(lo)) * s)
+        return lo + (hi - lo) * s
+
+    def to_unconstrained(self, x):
+        """Value inside the bounds -> unconstrained ``z`` (the inverse of `to_value`)."""
+        u = self._unit_interval(jnp.asarray(x, float))
+        return jnp.log(u) - jnp.log1p(-u)
+
+
+def _k_ff_bounds():
+    hi = np.concatenate([np.full((3, 3), 20.0), np.full((3, 3), 2.0)], axis=1)
+    return -hi, hi
+
+
+def default_variables(params: P.Params | None = None) -> tuple[Variable, ...]:
+    """The default design variables, starting at the paper's design (see the module table)."""
+    params = P.Params() if params is None else params
+    lo_ff, hi_ff = _k_ff_bounds()
+    two_pi = 2 * math.pi
+    return (
+        Variable("air_spring.volume", 0.002, 0.030, float(params.air_spring.volume), "log", "m³"),
+        Variable("air_spring.damping", 1.0, 5000.0, max(float(params.air_spring.damping), 2.0),
+                 "log", "N s/m"),
+        Variable("mrac.lam", two_pi * 0.1, two_pi * 3.0, np.full(3, two_pi * 0.5), "log", "rad/s"),
+        Variable("mrac.zeta", 0.3, 3.0, np.full(3, 1.0), "log", "-"),
+        Variable("mrac.k_ff", lo_ff, hi_ff, np.zeros((3, 6)), "linear", "1/s | -"),
+        Variable("mrac.gamma_x", 1e4, 1e8, 3e6, "log", "-"),
+        Variable("mrac.gamma_r", 1e4, 1e8, 3e6, "log", "-"),
+        Variable("mrac.gamma_theta", 1e4, 1e8, 3e6, "log", "-"),
+    )
+
+
+def _param_path(name):
+    parts = name.split(".")
+
+    def get(p):
+        for part in parts:
+            p = getattr(p, part)
+        return p
+
+    return get
+
+
+class DesignSpace(eqx.Module):
+    """The design variables (static description) and the fixed parts of the design."""
+
+    variables: tuple = eqx.field(static=True)
+    base: P.Params
+    """Physical parameters the design starts from (the nominal load)."""
+
+    def __check_init__(self):
+        names = [v.name for v in self.variables]
+        if len(set(names)) != len(names):
+            raise ValueError(f"design variables must have distinct names; got {names}.")
+        for v in self.variables:
+            if v.name.startswith("mrac."):
+                if v.name[5:] not in CONTROLLER_VARIABLES:
+                    raise ValueError(
+                        f"unknown controller variable {v.name!r}; choose from "
+                        f"{', '.join('mrac.' + n for n in CONTROLLER_VARIABLES)}.")
+            else:
+                try:
+                    leaf = _param_path(v.name)(self.base)
+                except AttributeError:
+                    raise ValueError(
+                        f"unknown design variable {v.name!r}: not a path into ambujax.Params "
+                        "(e.g. 'air_spring.volume', 'suspension.k_front') nor 'mrac.<setting>'."
+                    ) from None
+                if not isinstance(leaf, jax.Array) or jnp.shape(leaf) != v.shape:
+                    raise ValueError(f"design variable {v.name!r} has shape {v.shape}, the "
+                                     f"parameter has shape {jnp.shape(leaf)}.")
+
+    def initial(self) -> dict:
+        """The unconstrained vector of the initial design."""
+        return {v.name: v.to_unconstrained(v.initial) for v in self.variables}
+
+    def values(self, z: dict) -> dict:
+        """Physical values of the design variables (name -> array)."""
+        return {v.name: v.to_value(z[v.name]) for v in self.variables}
+
+    def params(self, z: dict) -> P.Params:
+        """The physical parameters of design `z` (nominal load)."""
+        vals = self.values(z)
+        p = self.base
+        for v in self.variables:
+            if not v.name.startswith("mrac."):
+                p = eqx.tree_at(_param_path(v.name), p, vals[v.name])
+        return p
+
+    def controller(self, z: dict, defaults: dict | None = None) -> MRAC:
+        """The MRAC of design `z`, designed on the design's nominal parameters."""
+        vals = self.values(z)
+        kw = {"lam": 2 * math.pi * 0.5, "zeta": 1.0, "gamma_x": 3e6, "gamma_r": 3e6,
+              "gamma_theta": 3e6}
+        kw.update(defaults or {})
+        for v in self.variables:
+            if v.name.startswith("mrac."):
+                kw[v.name[5:]] = vals[v.name]
+        return MRAC.from_params(self.params(z), **kw)
+
+    def describe(self, z: dict) -> dict:
+        """Plain-Python values with their units and bounds, for reports and TOML/JSON files."""
+        vals = self.values(z)
+        out = {}
+        for v in self.variables:
+            out[v.name] = {"value": np.asarray(vals[v.name]).tolist(), "unit": v.unit,
+                           "lower": np.asarray(v.lower).tolist(),
+                           "upper": np.asarray(v.upper).tolist(), "scale": v.scale}
+        return out
+
+
+def design_space(variables=None, base: P.Params | None = None) -> DesignSpace:
+    """A `DesignSpace` over `variables` (default: `default_variables`) starting from `base`."""
+    base = P.Params() if base is None else base
+    variables = default_variables(base) if variables is None else tuple(variables)
+    return DesignSpace(variables=variables, base=base)

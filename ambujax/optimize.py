@@ -1,0 +1,426 @@
+"""Constrained design optimization through the whole closed-loop simulation.
+
+**Scenarios.** A weighted list of (road, speed, load) rides of one common duration. Every
+scenario is expressed with one road structure — a `Composite` of a step, a Watt hump and an
+ISO 8608 road whose amplitudes are per-scenario numbers (zero where absent) — and one payload
+slot, so the whole set runs as **one jitted, vmapped simulation**. The default set is the step and
+the Watt hump at 20 km/h and ISO 8608 class C at 60 km/h, each with the nominal and the Table 5
+load (which the controller, designed on the nominal load, does not know).
+
+**Objective.** The scenario-weighted mean of the patient's comfort relative to the non-isolated
+ambulance on the same ride: ``(a_w/a_w⁰ + VDV/VDV⁰ + a_w,head/a_w,head⁰) / 3`` (Wk at the
+pelvis, Wj at the head).
+
+**Constraints** ``g ≤ 0``, in every scenario, normalized by their limits: peak motor force
+≤ 1488 N, |stroke| ≤ 75 mm, motor speed ≤ 3.5 m/s, and on random roads the r.m.s. motor force
+≤ 232.1 N (the continuous, thermal limit). Peaks enter through a smooth maximum, the
+log-sum-exp ``τ log Σ exp(x_i/τ)`` of the normalized magnitudes with ``τ = 0.002``: it is never
+below the true maximum (so a smooth constraint that holds implies the true one) and exceeds it by
+at most ``τ log N``; the actual gap is reported. Stability: a trial design whose simulation is not
+finite or diverges in any scenario is rejected (see below), and the final design is re-simulated
+and its status checked.
+
+**Method.** An augmented Lagrangian for inequality constraints,
+``L = J + Σ [max(0, λ + μ g)² − λ²] / (2μ)``, minimized over the unconstrained design vector by
+Adam (optax); every `inner` iterations the multipliers are updated, ``λ ← max(0, λ + μ g)``, and
+the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A trial step whose
+objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
+is rejected: the previous iterate and optimizer state are restored and the step size halved. At
+the end the true (unsmoothed) constraints are checked by re-simulation.
+
+**Recorder and resume.** Every iteration appends the design, objective, constraints and
+multipliers to a JSON-lines log; the full optimizer state is checkpointed atomically every
+`checkpoint_every` iterations (NPZ, no pickle). `optimize(..., resume=True)` continues from the
+last checkpoint and ends with the same result as an uninterrupted run, bit for bit (float64).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import params as P
+from .controllers import Passive
+from .design import DesignSpace, design_space
+from .road import ISO8608, Composite, Step, WattHump, iso8608_class_level
+from .simulation import STATUS_OK, ride_metrics, simulate
+
+SMOOTH_TAU = 0.002
+"""Temperature of the smooth maximum of the normalized peaks (-)."""
+CONSTRAINTS = ("peak_force", "stroke", "motor_speed", "rms_force")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One ride: road (``"step"``, ``"watt"``, ``"iso8608:C[:seed]"``), speed (km/h), load
+    (``"nominal"``, ``"table5"``) and weight in the objective."""
+
+    road: str
+    speed_kmh: float
+    load: str = "nominal"
+    weight: float = 1.0
+
+    @property
+    def name(self):
+        return f"{self.road}@{self.speed_kmh:g}/{self.load}"
+
+    @property
+    def random(self):
+        return self.road.startswith("iso8608")
+
+
+DEFAULT_SCENARIOS = tuple(
+    Scenario(road, speed, load)
+    for road, speed in (("step", 20.0), ("watt", 20.0), ("iso8608:C", 60.0))
+    for load in ("nominal", "table5")
+)
+
+
+def _road_numbers(spec: str):
+    """(step height m, hump height m, ISO level m³, seed) of a road spec."""
+    if spec == "step":
+        return 0.05, 0.0, 0.0, 0
+    if spec == "watt":
+        return 0.0, 0.1, 0.0, 0
+    if spec.startswith("iso8608:"):
+        parts = spec.split(":")
+        if len(parts) not in (2, 3):
+            raise ValueError(f"road {spec!r}: use iso8608:CLASS or iso8608:CLASS:SEED.")
+        seed = int(parts[2]) if len(parts) == 3 else 0
+        return 0.0, 0.0, iso8608_class_level(parts[1]), seed
+    raise ValueError(f"unknown scenario road {spec!r}; use step, watt or iso8608:CLASS[:SEED].")
+
+
+class ScenarioBatch(eqx.Module):
+    """The scenario set as stacked arrays (leading axis: scenario)."""
+
+    road: Composite
+    speed: jax.Array
+    payload_mass: jax.Array
+    payload_dx: jax.Array
+    payload_dy: jax.Array
+    weight: jax.Array
+    random: jax.Array
+
+
+def scenario_batch(scenarios=DEFAULT_SCENARIOS, params: P.Params | None = None) -> ScenarioBatch:
+    """Stack `scenarios` into one batch (one road structure, one payload slot)."""
+    params = P.Params() if params is None else params
+    if not scenarios:
+        raise ValueError("the scenario set is empty; give at least one Scenario.")
+    roads, pay = [], []
+    for sc in scenarios:
+        if not sc.speed_kmh > 0:
+            raise ValueError(f"scenario {sc.name}: speed {sc.speed_kmh} km/h must be positive.")
+        if not sc.weight >= 0:
+            raise ValueError(f"scenario {sc.name}: weight {sc.weight} must be >= 0.")
+        h_step, h_hump, level, seed = _road_numbers(sc.road)
+        roads.append(Composite((Step(height=h_step, start=1.0), WattHump(height=h_hump, start=1.0),
+                                ISO8608(g_d_n0=level, seed=seed))))
+        c = P.load_case(sc.load, params).compartment
+        if c.payload_mass.shape != (1,):
+            raise ValueError("scenario loads must have one payload slot.")
+        pay.append((c.payload_mass[0], c.payload_dx[0], c.payload_dy[0]))
+    road = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *roads)
+    pay = np.asarray([[float(v) for v in p] for p in pay])
+    return ScenarioBatch(
+        road=road, speed=jnp.asarray([sc.speed_kmh / 3.6 for sc in scenarios]),
+        payload_mass=jnp.asarray(pay[:, 0]), payload_dx=jnp.asarray(pay[:, 1]),
+        payload_dy=jnp.asarray(pay[:, 2]),
+        weight=jnp.asarray([sc.weight for sc in scenarios], float),
+        random=jnp.asarray([sc.random for sc in scenarios]))
+
+
+def smooth_max(x, tau=SMOOTH_TAU):
+    """``τ log Σ exp(x/τ)`` over all entries: ≥ max(x), and at most ``τ log N`` above it."""
+    x = jnp.ravel(x)
+    return tau * jax.nn.logsumexp(x / tau)
+
+
+class Problem(eqx.Module):
+    """A design problem: the design space, the scenario batch and the simulation settings."""
+
+    space: DesignSpace
+    batch: ScenarioBatch
+    reference: dict
+    """Non-isolated ambulance metrics per scenario (a_w, vdv, a_w_head) for normalization."""
+    duration: float = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    remat: bool = eqx.field(static=True, default=True)
+
+    def simulate_batch(self, z, config="isolated"):
+        space, batch = self.space, self.batch
+        base = space.params(z)
+        ctrl = space.controller(z) if config == "isolated" else Passive()
+
+        def one(road, speed, m, dx, dy):
+            p = P.with_payload(base, m, dx, dy)
+            return simulate(p, road, ctrl, config=config, speed=speed, duration=self.duration,
+                            dt=self.dt, remat=self.remat)
+
+        return jax.vmap(one)(batch.road, batch.speed, batch.payload_mass, batch.payload_dx,
+                             batch.payload_dy)
+
+    def evaluate(self, z):
+        """Objective, constraints (S, 4) and diagnostics of design `z`."""
+        trajs = self.simulate_batch(z)
+        metrics = jax.vmap(ride_metrics)(trajs)
+        motor = self.space.base.motor
+        ref = self.reference
+        comfort = (metrics["a_w"] / ref["a_w"] + metrics["vdv"] / ref["vdv"]
+                   + metrics["a_w_head"] / ref["a_w_head"]) / 3.0
+        w = self.batch.weight
+        objective = jnp.sum(w * comfort) / jnp.sum(w)
+        sm = jax.vmap(smooth_max)
+        f_n = jnp.abs(trajs.force) / motor.peak_force
+        s_n = jnp.abs(trajs.stroke) / motor.stroke_limit
+        v_n = jnp.abs(trajs.stroke_rate) / motor.max_speed
+        smooth = jnp.stack([sm(f_n), sm(s_n), sm(v_n)], axis=1)
+        true = jnp.stack([jnp.max(f_n, axis=(1, 2)), jnp.max(s_n, axis=(1, 2)),
+                          jnp.max(v_n, axis=(1, 2))], axis=1)
+        rms = metrics["rms_force"] / motor.continuous_force
+        rms_g = jnp.where(self.batch.random, rms - 1.0, -1.0)
+        g = jnp.concatenate([smooth - 1.0, rms_g[:, None]], axis=1)
+        g_true = jnp.concatenate([true - 1.0, rms_g[:, None]], axis=1)
+        aux = {"comfort": comfort, "g_true": g_true, "smooth_gap": smooth - true,
+               "status": trajs.status, "a_w": metrics["a_w"], "vdv": metrics["vdv"],
+               "a_w_head": metrics["a_w_head"], "max_force": metrics["max_force"],
+               "max_stroke": metrics["max_stroke"], "max_speed": metrics["max_speed"],
+               "rms_force": metrics["rms_force"],
+               "reduction_a_w_pct": 100.0 * (1.0 - metrics["a_w"] / ref["a_w"])}
+        return objective, g, aux
+
+
+def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
+                 duration=8.0, dt=1e-3, remat=True) -> Problem:
+    """Build a `Problem`; the non-isolated reference metrics are simulated once here."""
+    space = design_space() if space is None else space
+    batch = scenario_batch(scenarios, space.base)
+    tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
+                  remat=remat)
+    ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
+    m = jax.vmap(ride_metrics)(ref_trajs)
+    reference = {k: m[k] for k in ("a_w", "vdv", "a_w_head")}
+    return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
+                   dt=float(dt), remat=remat)
+
+
+# ----------------------------------------------------------------------------------------------
+# The augmented-Lagrangian optimizer
+
+
+class ALState(NamedTuple):
+    """Everything the optimizer needs to continue (checkpointed as is)."""
+
+    z: dict
+    opt_state: object
+    multipliers: jax.Array
+    penalty: jax.Array
+    step_scale: jax.Array
+    best_violation: jax.Array
+    iteration: jax.Array
+    rejected: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class ALSettings:
+    """Settings of the augmented-Lagrangian method."""
+
+    learning_rate: float = 0.05
+    """Adam step size in the unconstrained coordinates."""
+    inner: int = 10
+    """Iterations between multiplier updates."""
+    penalty0: float = 10.0
+    """Initial penalty μ."""
+    penalty_growth: float = 4.0
+    """Factor by which μ grows when the violation has not shrunk enough."""
+    shrink: float = 0.5
+    """Required shrink of the worst violation between multiplier updates."""
+    max_penalty: float = 1e4
+
+
+def _lagrangian(g, lam, mu):
+    return jnp.sum(jnp.maximum(0.0, lam + mu * g) ** 2 - lam ** 2) / (2.0 * mu)
+
+
+def _init_state(problem: Problem, settings: ALSettings) -> ALState:
+    z = problem.space.initial()
+    opt = optax.scale_by_adam()
+    s = problem.batch.speed.shape[0]
+    return ALState(z=z, opt_state=opt.init(z), multipliers=jnp.zeros((s, len(CONSTRAINTS))),
+                   penalty=jnp.asarray(settings.penalty0), step_scale=jnp.asarray(1.0),
+                   best_violation=jnp.asarray(jnp.inf), iteration=jnp.asarray(0, jnp.int32),
+                   rejected=jnp.asarray(0, jnp.int32))
+
+
+def _make_step(problem: Problem, settings: ALSettings):
+    opt = optax.scale_by_adam()
+
+    def lagr(z, lam, mu):
+        obj, g, aux = problem.evaluate(z)
+        return obj + _lagrangian(g, lam, mu), (obj, g, aux)
+
+    value_and_grad = jax.value_and_grad(lagr, has_aux=True)
+
+    @jax.jit
+    def evaluate(state: ALState):
+        (lval, (obj, g, aux)), grad = value_and_grad(state.z, state.multipliers, state.penalty)
+        finite = (jnp.isfinite(lval) & jnp.all(jnp.isfinite(g))
+                  & jnp.all(jnp.array([jnp.all(jnp.isfinite(v))
+                                       for v in jax.tree_util.tree_leaves(grad)]))
+                  & jnp.all(aux["status"] == STATUS_OK))
+        return lval, obj, g, aux, grad, finite
+
+    @jax.jit
+    def advance(state: ALState, grad, g):
+        updates, opt_state = opt.update(grad, state.opt_state)
+        lr = settings.learning_rate * state.step_scale
+        z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
+        it = state.iteration + 1
+        # Multiplier and penalty update every `inner` iterations (at the current iterate).
+        update = (it % settings.inner) == 0
+        violation = jnp.max(jnp.maximum(g, 0.0))
+        lam = jnp.where(update, jnp.maximum(0.0, state.multipliers + state.penalty * g),
+                        state.multipliers)
+        grow = update & (violation > settings.shrink * state.best_violation)
+        mu = jnp.where(grow, jnp.minimum(state.penalty * settings.penalty_growth,
+                                         settings.max_penalty), state.penalty)
+        best = jnp.where(update, jnp.minimum(violation, state.best_violation),
+                         state.best_violation)
+        return state._replace(z=z, opt_state=opt_state, multipliers=lam, penalty=mu,
+                              best_violation=best, iteration=it)
+
+    return evaluate, advance
+
+
+class Result(NamedTuple):
+    state: ALState
+    history: list
+    final: dict
+    wall_time_s: float
+    compile_time_s: float
+
+
+def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = None,
+             out: Path | str | None = None, resume=False, checkpoint_every=10,
+             progress: Callable | None = None, config_meta: dict | None = None) -> Result:
+    """Run the augmented-Lagrangian design optimization (see the module docstring).
+
+    **Arguments:**
+
+    - `problem`: a `Problem` (`make_problem`).
+    - `max_iter`: total number of iterations (accepted or rejected trial steps).
+    - `settings`: `ALSettings`.
+    - `out`: folder for the log (``log.jsonl``) and checkpoints (``checkpoints/``); None keeps
+      nothing on disk (and cannot resume).
+    - `resume`: continue from the last checkpoint in `out`.
+    - `checkpoint_every`: iterations between checkpoints.
+    - `progress`: called as ``progress(iteration, objective, worst_margin, rejected)``.
+    - `config_meta`: JSON-serializable description of the run; a checkpoint written with a
+      different one is refused on resume.
+
+    **Returns:** a `Result` with the final state, the per-iteration history, the final
+    evaluation (true constraints by re-simulation) and timings.
+    """
+    settings = ALSettings() if settings is None else settings
+    t_start = time.perf_counter()
+    evaluate, advance = _make_step(problem, settings)
+    state = _init_state(problem, settings)
+    meta = {"config": config_meta or {}, "settings": dataclasses.asdict(settings),
+            "max_iter": None}
+    log = ckpt = chash = None
+    if out is not None:
+        from . import recorder
+
+        chash = recorder.config_hash(meta)
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        ckpt = recorder.Checkpointer(out / "checkpoints", every=checkpoint_every)
+        if resume:
+            restored = ckpt.restore(state)
+            if restored is not None:
+                state, cmeta = restored
+                if cmeta.get("config_hash") != chash:
+                    raise ValueError(
+                        f"the checkpoint in {out / 'checkpoints'} was written by a different "
+                        "configuration; delete it or run without --resume.")
+        elif ckpt.latest() is not None:
+            for f in (out / "checkpoints").glob("ckpt_*.npz"):
+                f.unlink()
+        log = recorder.RunLog(out / "log.jsonl")
+        if resume:
+            log.truncate_after(int(state.iteration))
+        elif (out / "log.jsonl").exists():
+            (out / "log.jsonl").unlink()
+            log = recorder.RunLog(out / "log.jsonl")
+
+    history = []
+    compile_time = None
+    prev = None  # (state, lval) of the last accepted iterate
+    while int(state.iteration) < max_iter:
+        t0 = time.perf_counter()
+        lval, obj, g, aux, grad, finite = evaluate(state)
+        if compile_time is None:
+            jax.block_until_ready(lval)
+            compile_time = time.perf_counter() - t0
+        if not bool(finite):
+            if prev is None:
+                raise FloatingPointError(
+                    "the initial design does not simulate to finite, stable values in every "
+                    "scenario; change the initial design or the scenarios.")
+            # Reject the trial: back to the last accepted iterate, half the step.
+            state = prev._replace(step_scale=state.step_scale * 0.5,
+                                  iteration=state.iteration + 1, rejected=state.rejected + 1)
+            record = {"iteration": int(state.iteration), "accepted": False,
+                      "step_scale": float(state.step_scale)}
+        else:
+            prev = state
+            worst = float(jnp.max(aux["g_true"]))
+            record = {
+                "iteration": int(state.iteration), "accepted": True,
+                "objective": float(obj), "lagrangian": float(lval),
+                "worst_constraint": worst,
+                "constraints": np.asarray(g), "multipliers": np.asarray(state.multipliers),
+                "penalty": float(state.penalty), "step_scale": float(state.step_scale),
+                "design": problem.space.describe(state.z),
+            }
+            state = advance(state, grad, g)
+        history.append(record)
+        if log is not None:
+            log.append(record)
+        if progress is not None:
+            progress(record)
+        if ckpt is not None:
+            ckpt.maybe_save(int(state.iteration), state, {"config_hash": chash,
+                                                          "iteration": int(state.iteration)})
+    if ckpt is not None:
+        ckpt.maybe_save(int(state.iteration), state, {"config_hash": chash,
+                                                      "iteration": int(state.iteration)},
+                        force=True)
+    final = final_check(problem, state.z)
+    return Result(state=state, history=history, final=final,
+                  wall_time_s=time.perf_counter() - t_start,
+                  compile_time_s=float(compile_time or 0.0))
+
+
+def final_check(problem: Problem, z) -> dict:
+    """Re-simulate design `z` and report every true constraint's margin per scenario."""
+    obj, g, aux = jax.jit(lambda zz: problem.evaluate(zz))(z)
+    g_true = np.asarray(aux["g_true"])
+    return {
+        "objective": float(obj),
+        "constraints_true": g_true,
+        "margins": -g_true,
+        "smooth_gap": np.asarray(aux["smooth_gap"]),
+        "all_satisfied": bool(np.all(g_true <= 0) and np.all(np.asarray(aux["status"]) == 0)),
+        "per_scenario": {k: np.asarray(v) for k, v in aux.items()},
+    }
