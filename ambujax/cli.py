@@ -83,6 +83,16 @@ def _parser():
     rep.add_argument("--out", type=Path, default=None, help="folder for tables and figures")
     rep.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time (s)")
 
+    opt = sub.add_parser("optimize", help="tune the AVI hardware and the MRAC together")
+    opt.add_argument("--config", type=Path, default=None,
+                     help="design TOML file (default: the built-in scenario set and variables)")
+    opt.add_argument("--resume", action="store_true",
+                     help="continue from the last checkpoint in --out")
+    opt.add_argument("--max-iter", type=int, default=None, help="total iterations")
+    opt.add_argument("--json", action="store_true", help="print the result as JSON")
+    opt.add_argument("--out", type=Path, default=Path("results/optimize"),
+                     help="folder for the log, checkpoints, design and figures")
+
     mod = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes")
     common(mod)
     mod.add_argument("--speed-kmh", type=_positive_float, default=20.0,
@@ -186,6 +196,58 @@ def _controller(args):
                             gamma_x=g, gamma_r=g, gamma_theta=g)
 
 
+class _Progress:
+    """A one-line progress bar on a terminal, a line every 10 iterations otherwise."""
+
+    def __init__(self, total, stream):
+        self.total, self.stream = total, stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def __call__(self, rec):
+        i = rec["iteration"] + 1
+        if rec.get("accepted"):
+            text = (f"iter {i:4d}/{self.total}  objective {rec['objective']:.4f}  "
+                    f"worst margin {-rec['worst_constraint']:+.3f}")
+        else:
+            text = f"iter {i:4d}/{self.total}  trial step rejected (step x{rec['step_scale']:g})"
+        width = 20
+        bar = "#" * int(width * i / max(self.total, 1))
+        line = f"[{bar:<{width}}] {text}"
+        if self.tty:
+            print("\r" + line, end="" if i < self.total else "\n", file=self.stream, flush=True)
+        elif i % 10 == 0 or i == self.total or not rec.get("accepted"):
+            print(line, file=self.stream, flush=True)
+
+
+def cmd_optimize(args) -> int:
+    from . import optimize as O
+
+    cfg = O.load_config(args.config) if args.config is not None else {}
+    problem, settings, run = O.problem_from_config(cfg)
+    max_iter = args.max_iter if args.max_iter is not None else run["max_iter"]
+    if max_iter < 0:
+        raise ValueError(f"--max-iter {max_iter} must be >= 0.")
+    names = [O.Scenario(**s).name for s in run["scenarios"]]
+    progress = _Progress(max_iter, sys.stderr)
+    result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
+                        resume=args.resume, checkpoint_every=run["checkpoint_every"],
+                        progress=progress, config_meta={"config": cfg})
+    summary = O.write_results(problem, result, args.out, names)
+    if args.json:
+        print(json.dumps(_jsonable(summary)))
+    else:
+        print((Path(args.out) / "optimized_design.md").read_text())
+        print(f"wrote {Path(args.out) / 'design.toml'}, design.json, convergence.png, "
+              "optimized_design.md, log.jsonl")
+    return 0
+
+
+def _jsonable(obj):
+    from .io import to_jsonable
+
+    return to_jsonable(obj)
+
+
 def cmd_reproduce(args) -> int:
     from . import reproduce as R
 
@@ -262,7 +324,8 @@ def cmd_modes(args) -> int:
 def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
-    handlers = {"simulate": cmd_simulate, "modes": cmd_modes, "reproduce": cmd_reproduce}
+    handlers = {"simulate": cmd_simulate, "modes": cmd_modes, "reproduce": cmd_reproduce,
+                "optimize": cmd_optimize}
     try:
         return handlers[args.command](args)
     except ValueError as e:  # bad input the library rejected: say what to change

@@ -237,6 +237,9 @@ class ALSettings:
 
     learning_rate: float = 0.05
     """Adam step size in the unconstrained coordinates."""
+    lr_decay: float = 0.995
+    """Per-iteration decay of the step size (Adam's steps have the size of the learning rate,
+    so a decaying rate is what lets the iterates settle)."""
     inner: int = 10
     """Iterations between multiplier updates."""
     penalty0: float = 10.0
@@ -255,8 +258,8 @@ def _lagrangian(g, lam, mu):
 def _init_state(problem: Problem, settings: ALSettings) -> ALState:
     z = problem.space.initial()
     opt = optax.scale_by_adam()
-    s = problem.batch.speed.shape[0]
-    return ALState(z=z, opt_state=opt.init(z), multipliers=jnp.zeros((s, len(CONSTRAINTS))),
+    g_shape = jax.eval_shape(lambda zz: problem.evaluate(zz)[1], z).shape
+    return ALState(z=z, opt_state=opt.init(z), multipliers=jnp.zeros(g_shape),
                    penalty=jnp.asarray(settings.penalty0), step_scale=jnp.asarray(1.0),
                    best_violation=jnp.asarray(jnp.inf), iteration=jnp.asarray(0, jnp.int32),
                    rejected=jnp.asarray(0, jnp.int32))
@@ -283,7 +286,7 @@ def _make_step(problem: Problem, settings: ALSettings):
     @jax.jit
     def advance(state: ALState, grad, g):
         updates, opt_state = opt.update(grad, state.opt_state)
-        lr = settings.learning_rate * state.step_scale
+        lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
         z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
         it = state.iteration + 1
         # Multiplier and penalty update every `inner` iterations (at the current iterate).
@@ -335,62 +338,54 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     t_start = time.perf_counter()
     evaluate, advance = _make_step(problem, settings)
     state = _init_state(problem, settings)
-    meta = {"config": config_meta or {}, "settings": dataclasses.asdict(settings),
-            "max_iter": None}
+    # `prev` is the last accepted iterate (to go back to when a trial step fails); it is part of
+    # what is checkpointed, so that a resumed run takes exactly the same decisions.
+    carry = (state, state, jnp.asarray(False))
+    meta = {"config": config_meta or {}, "settings": dataclasses.asdict(settings)}
     log = ckpt = chash = None
     if out is not None:
         from . import recorder
 
-        chash = recorder.config_hash(meta)
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
+        chash = recorder.config_hash(meta)
         ckpt = recorder.Checkpointer(out / "checkpoints", every=checkpoint_every)
-        if resume:
-            restored = ckpt.restore(state)
-            if restored is not None:
-                state, cmeta = restored
-                if cmeta.get("config_hash") != chash:
-                    raise ValueError(
-                        f"the checkpoint in {out / 'checkpoints'} was written by a different "
-                        "configuration; delete it or run without --resume.")
-        elif ckpt.latest() is not None:
-            for f in (out / "checkpoints").glob("ckpt_*.npz"):
-                f.unlink()
+        restored = ckpt.restore(carry, expect_meta={"config_hash": chash}) if resume else None
+        if restored is not None:
+            carry = restored[0]
         log = recorder.RunLog(out / "log.jsonl")
-        if resume:
-            log.truncate_after(int(state.iteration))
-        elif (out / "log.jsonl").exists():
-            (out / "log.jsonl").unlink()
-            log = recorder.RunLog(out / "log.jsonl")
+        # Records are numbered by the iteration they evaluated; a checkpoint at iteration N
+        # holds the state about to evaluate N.
+        log.truncate_after(int(carry[0].iteration) - 1)
 
     history = []
     compile_time = None
-    prev = None  # (state, lval) of the last accepted iterate
+    state, prev, has_prev = carry
     while int(state.iteration) < max_iter:
         t0 = time.perf_counter()
         lval, obj, g, aux, grad, finite = evaluate(state)
         if compile_time is None:
             jax.block_until_ready(lval)
             compile_time = time.perf_counter() - t0
+        it = int(state.iteration)
         if not bool(finite):
-            if prev is None:
+            if not bool(has_prev):
                 raise FloatingPointError(
                     "the initial design does not simulate to finite, stable values in every "
                     "scenario; change the initial design or the scenarios.")
             # Reject the trial: back to the last accepted iterate, half the step.
             state = prev._replace(step_scale=state.step_scale * 0.5,
                                   iteration=state.iteration + 1, rejected=state.rejected + 1)
-            record = {"iteration": int(state.iteration), "accepted": False,
-                      "step_scale": float(state.step_scale)}
+            record = {"iteration": it, "accepted": False, "step_scale": float(state.step_scale)}
         else:
-            prev = state
-            worst = float(jnp.max(aux["g_true"]))
+            prev, has_prev = state, jnp.asarray(True)
             record = {
-                "iteration": int(state.iteration), "accepted": True,
+                "iteration": it, "accepted": True,
                 "objective": float(obj), "lagrangian": float(lval),
-                "worst_constraint": worst,
+                "worst_constraint": float(jnp.max(aux["g_true"])),
                 "constraints": np.asarray(g), "multipliers": np.asarray(state.multipliers),
                 "penalty": float(state.penalty), "step_scale": float(state.step_scale),
+                "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
                 "design": problem.space.describe(state.z),
             }
             state = advance(state, grad, g)
@@ -400,14 +395,18 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
         if progress is not None:
             progress(record)
         if ckpt is not None:
-            ckpt.maybe_save(int(state.iteration), state, {"config_hash": chash,
-                                                          "iteration": int(state.iteration)})
+            ckpt.maybe_save(int(state.iteration), (state, prev, has_prev),
+                            {"config_hash": chash})
     if ckpt is not None:
-        ckpt.maybe_save(int(state.iteration), state, {"config_hash": chash,
-                                                      "iteration": int(state.iteration)},
+        ckpt.maybe_save(int(state.iteration), (state, prev, has_prev), {"config_hash": chash},
                         force=True)
-    final = final_check(problem, state.z)
-    return Result(state=state, history=history, final=final,
+    # The answer is the last accepted iterate if the final trial was not evaluated yet.
+    best_z = state.z
+    final = final_check(problem, best_z)
+    if not final["finite"] and bool(has_prev):
+        best_z = prev.z
+        final = final_check(problem, best_z)
+    return Result(state=state._replace(z=best_z), history=history, final=final,
                   wall_time_s=time.perf_counter() - t_start,
                   compile_time_s=float(compile_time or 0.0))
 
@@ -416,11 +415,219 @@ def final_check(problem: Problem, z) -> dict:
     """Re-simulate design `z` and report every true constraint's margin per scenario."""
     obj, g, aux = jax.jit(lambda zz: problem.evaluate(zz))(z)
     g_true = np.asarray(aux["g_true"])
+    status = np.asarray(aux["status"])
     return {
         "objective": float(obj),
+        "finite": bool(np.isfinite(float(obj)) and np.all(np.isfinite(g_true))
+                       and np.all(status == 0)),
         "constraints_true": g_true,
         "margins": -g_true,
         "smooth_gap": np.asarray(aux["smooth_gap"]),
         "all_satisfied": bool(np.all(g_true <= 0) and np.all(np.asarray(aux["status"]) == 0)),
         "per_scenario": {k: np.asarray(v) for k, v in aux.items()},
     }
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration files and results
+
+_CONFIG_KEYS = {"optimize", "scenario", "variables"}
+_OPTIMIZE_KEYS = {"max_iter", "duration", "dt", "learning_rate", "lr_decay", "inner", "penalty0",
+                  "penalty_growth", "shrink", "checkpoint_every", "remat"}
+_SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
+_VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
+
+
+def load_config(path) -> dict:
+    """Read a design TOML file (see ``studies/design.toml``) and check every key.
+
+    Sections: ``[optimize]`` (max_iter, duration, dt, learning_rate, inner, penalty0,
+    penalty_growth, shrink, checkpoint_every, remat), ``[[scenario]]`` (road, speed_kmh, load,
+    weight) and ``[variables."<name>"]`` (lower, upper, initial, scale, unit) to change the
+    bounds of a default variable or promote any physical parameter by its name. Unknown keys
+    raise `ValueError` naming them.
+    """
+    import tomllib
+
+    path = Path(path)
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {path} does not exist.") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+
+    def check(section, got, allowed):
+        bad = sorted(set(got) - allowed)
+        if bad:
+            raise ValueError(f"{path}: unknown key(s) {', '.join(bad)} in {section}; allowed: "
+                             f"{', '.join(sorted(allowed))}.")
+
+    check("the file", cfg, _CONFIG_KEYS)
+    check("[optimize]", cfg.get("optimize", {}), _OPTIMIZE_KEYS)
+    for i, sc in enumerate(cfg.get("scenario", [])):
+        check(f"[[scenario]] #{i + 1}", sc, _SCENARIO_KEYS)
+        if "road" not in sc or "speed_kmh" not in sc:
+            raise ValueError(f"{path}: [[scenario]] #{i + 1} needs road and speed_kmh.")
+    for name, spec in cfg.get("variables", {}).items():
+        if not isinstance(spec, dict):
+            raise ValueError(f"{path}: [variables] {name} must be a table of "
+                             f"{', '.join(sorted(_VARIABLE_KEYS))}.")
+        check(f"[variables.\"{name}\"]", spec, _VARIABLE_KEYS)
+    return cfg
+
+
+def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
+    """Build the `Problem`, the `ALSettings` and the run options from a loaded config."""
+    from .design import Variable, default_variables
+
+    opt = dict(cfg.get("optimize", {}))
+    base = P.Params()
+    variables = {v.name: v for v in default_variables(base)}
+    for name, spec in cfg.get("variables", {}).items():
+        old = variables.get(name)
+        if old is None:
+            missing = {"lower", "upper", "initial"} - set(spec)
+            if missing:
+                raise ValueError(f"new design variable {name!r} needs "
+                                 f"{', '.join(sorted(missing))}.")
+            variables[name] = Variable(name, spec["lower"], spec["upper"], spec["initial"],
+                                       spec.get("scale", "linear"), spec.get("unit", ""))
+        else:
+            variables[name] = Variable(name, spec.get("lower", old.lower),
+                                       spec.get("upper", old.upper),
+                                       spec.get("initial", old.initial),
+                                       spec.get("scale", old.scale), spec.get("unit", old.unit))
+    space = design_space(tuple(variables.values()), base)
+    scenarios = tuple(Scenario(sc["road"], float(sc["speed_kmh"]), sc.get("load", "nominal"),
+                               float(sc.get("weight", 1.0)))
+                      for sc in cfg.get("scenario", [])) or DEFAULT_SCENARIOS
+    problem = make_problem(space, scenarios, duration=float(opt.get("duration", 8.0)),
+                           dt=float(opt.get("dt", 1e-3)), remat=bool(opt.get("remat", True)))
+    settings = ALSettings(**{k: opt[k] for k in ("learning_rate", "lr_decay", "inner",
+                                                 "penalty0", "penalty_growth", "shrink")
+                             if k in opt})
+    run = {"max_iter": int(opt.get("max_iter", 60)),
+           "checkpoint_every": int(opt.get("checkpoint_every", 10)),
+           "scenarios": [dataclasses.asdict(s) for s in scenarios]}
+    return problem, settings, run
+
+
+def _toml_value(v):
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return repr(float(v))
+
+
+def design_toml(described: dict, header: str = "") -> str:
+    """A design (from `DesignSpace.describe`) as TOML: one table per variable."""
+    lines = [f"# {line}" for line in header.splitlines()] + [""]
+    for name, d in described.items():
+        lines.append(f'[variables."{name}"]')
+        for key in ("value", "unit", "lower", "upper", "scale"):
+            lines.append(f"{key} = {_toml_value(d[key])}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
+    """Markdown table: the paper's design against the optimized one, per scenario."""
+    motor = problem.space.base.motor
+    lines = ["| scenario | design | a_w (m/s²) | a_w reduction | VDV (m/s^1.75) | max force (N) "
+             "| max stroke (mm) | max speed (m/s) | r.m.s. force (N) | limits |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for i, name in enumerate(names):
+        for label, res in (("paper", before), ("optimized", after)):
+            ps = res["per_scenario"]
+            ok = bool(np.all(res["constraints_true"][i] <= 0) and ps["status"][i] == 0)
+            lines.append(
+                f"| {name} | {label} | {ps['a_w'][i]:.3f} | {ps['reduction_a_w_pct'][i]:.1f} % | "
+                f"{ps['vdv'][i]:.3f} | {ps['max_force'][i]:.0f} | {1e3 * ps['max_stroke'][i]:.1f} "
+                f"| {ps['max_speed'][i]:.2f} | {ps['rms_force'][i]:.0f} | "
+                f"{'ok' if ok else 'violated'} |")
+    del motor
+    return "\n".join(lines)
+
+
+def margins_table(problem: Problem, result: dict, names) -> str:
+    """Markdown table of every true constraint's margin (fraction of its limit) per scenario,
+    and the smooth maximum's gap to the true maximum."""
+    lines = ["| scenario | force margin | stroke margin | speed margin | r.m.s. force margin "
+             "| smooth-max gap (force, stroke, speed) |", "|---|---:|---:|---:|---:|---|"]
+    m = result["margins"]
+    gap = result["smooth_gap"]
+    for i, name in enumerate(names):
+        rms = "—" if not bool(problem.batch.random[i]) else f"{100 * m[i, 3]:.1f} %"
+        lines.append(f"| {name} | {100 * m[i, 0]:.1f} % | {100 * m[i, 1]:.1f} % | "
+                     f"{100 * m[i, 2]:.1f} % | {rms} | "
+                     f"{', '.join(f'{100 * x:.2f} %' for x in gap[i])} |")
+    return "\n".join(lines)
+
+
+def write_results(problem: Problem, result: Result, out, names, before: dict | None = None):
+    """Write the optimized design (TOML, JSON), the convergence plot and the before/after
+    tables (Markdown) into `out`. Returns the summary dict."""
+    from . import io, plots
+
+    out = Path(out)
+    before = final_check(problem, problem.space.initial()) if before is None else before
+    described = problem.space.describe(result.state.z)
+    io.atomic_write_text(out / "design.toml", design_toml(
+        described, "ambujax optimized design (values inside their bounds; SI units)"))
+    summary = {
+        "design": described,
+        "objective": result.final["objective"],
+        "objective_paper_design": before["objective"],
+        "all_constraints_satisfied": result.final["all_satisfied"],
+        "iterations": int(result.state.iteration),
+        "rejected_steps": int(result.state.rejected),
+        "wall_time_s": result.wall_time_s,
+        "compile_time_s": result.compile_time_s,
+        "scenarios": {
+            name: {k: float(result.final["per_scenario"][k][i]) for k in
+                   ("a_w", "vdv", "a_w_head", "max_force", "max_stroke", "max_speed",
+                    "rms_force", "reduction_a_w_pct")}
+            | {"margins": {c: float(result.final["margins"][i, j])
+                           for j, c in enumerate(CONSTRAINTS)}}
+            for i, name in enumerate(names)},
+    }
+    io.write_json(out / "design.json", summary)
+    hist = [r for r in result.history if r.get("accepted")]
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    ax[0].plot([r["iteration"] for r in hist], [r["objective"] for r in hist])
+    ax[0].set_ylabel("objective (relative comfort)")
+    ax[1].plot([r["iteration"] for r in hist], [r["worst_constraint"] for r in hist])
+    ax[1].axhline(0.0, color="k", lw=0.8)
+    ax[1].set_ylabel("worst true constraint (fraction of limit)")
+    ax[1].set_xlabel("iteration")
+    for a in ax:
+        a.grid(alpha=0.3)
+    plots._save(fig, out / "convergence.png")
+    md = ["# Optimized design", "",
+          f"{summary['iterations']} iterations ({summary['rejected_steps']} trial steps "
+          f"rejected), wall time {result.wall_time_s:.1f} s (compile {result.compile_time_s:.1f} "
+          f"s). Objective {before['objective']:.4f} (paper design) → "
+          f"{result.final['objective']:.4f}. All true constraints satisfied: "
+          f"{'yes' if result.final['all_satisfied'] else 'no'}.", "",
+          "## Before and after", "", scenario_table(problem, before, result.final, names), "",
+          "## Constraint margins of the optimized design (re-simulated)", "",
+          margins_table(problem, result.final, names), "",
+          "## Design variables", "", "| variable | paper | optimized | bounds | unit |",
+          "|---|---|---|---|---|"]
+    init = problem.space.describe(problem.space.initial())
+    for name, d in described.items():
+        fmt = np.format_float_positional
+        md.append(f"| {name} | {np.round(np.asarray(init[name]['value']), 4).tolist()} | "
+                  f"{np.round(np.asarray(d['value']), 4).tolist()} | "
+                  f"[{np.round(np.min(d['lower']), 4)}, {np.round(np.max(d['upper']), 4)}] | "
+                  f"{d['unit']} |")
+        del fmt
+    md.append("")
+    io.atomic_write_text(out / "optimized_design.md", "\n".join(md))
+    return summary

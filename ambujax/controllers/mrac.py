@@ -151,8 +151,13 @@ class MRAC(Controller):
         m_s, k_s, c_s = scale(design.mass), scale(design.stiffness), scale(design.damping)
         bound_x = uncertainty * jnp.concatenate(
             [k_s + m_s * (lam ** 2)[None, :], c_s + m_s * (2 * zeta * lam)[None, :]], axis=1).T
-        bound_r = uncertainty * jnp.concatenate(
-            [c_s, jnp.zeros_like(c_s)], axis=1).T + uncertainty * (m_s @ jnp.abs(k_ff)).T
+        # K̂_r: the ideal is M K_ff − [C, 0]. Its allowance grows smoothly with |K_ff| and has a
+        # floor (1 1/s on the body-velocity columns, 0.2 on the body-acceleration ones) so that
+        # the feedforward can adapt even where K_ff = 0; sqrt(K_ff² + floor²) keeps the bound a
+        # smooth function of K_ff (a design variable).
+        floor = jnp.concatenate([jnp.ones((3, 3)), jnp.full((3, 3), 0.2)], axis=1)
+        bound_r = uncertainty * (jnp.concatenate([c_s, jnp.zeros_like(c_s)], axis=1)
+                                 + m_s @ jnp.sqrt(k_ff ** 2 + floor ** 2)).T
         return cls(design=design, lam=lam, zeta=zeta, k_ff=k_ff, q=jnp.broadcast_to(_f(q), (6,)),
                    gamma_x=gamma_x, gamma_r=gamma_r, gamma_theta=gamma_theta,
                    bound_x=bound_x, bound_r=bound_r, bound_theta=bound_theta, sigma=sigma,

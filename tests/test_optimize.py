@@ -1,0 +1,190 @@
+"""The design optimizer: gradients, a known constrained optimum, resume, feasibility, rejection."""
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ambujax as aj
+from ambujax import optimize as O
+from ambujax.design import Variable, design_space, default_variables
+
+
+class _Space(eqx.Module):
+    """A minimal design space for analytic problems: z is the design itself."""
+
+    x0: jax.Array
+
+    def initial(self):
+        return {"x": self.x0}
+
+    def describe(self, z):
+        return {"x": {"value": np.asarray(z["x"]).tolist(), "unit": "-", "lower": -1e9,
+                      "upper": 1e9, "scale": "linear"}}
+
+
+class Analytic(eqx.Module):
+    """minimize (x0 − 2)² + (x1 − 1)²  subject to  x0 + x1 ≤ 1 and x0 ≤ 0.8.
+
+    KKT: the first constraint is active, the second not; optimum x = (1, 0), multiplier 2.
+    With `nan_beyond`, designs with x0 > nan_beyond simulate to NaN and a failed status.
+    """
+
+    space: _Space
+    nan_beyond: float = eqx.field(static=True, default=np.inf)
+
+    def evaluate(self, z):
+        x = z["x"]
+        obj = (x[0] - 2.0) ** 2 + (x[1] - 1.0) ** 2
+        g = jnp.stack([x[0] + x[1] - 1.0, x[0] - 0.8 - 10.0])  # second one never active
+        bad = x[0] > self.nan_beyond
+        obj = jnp.where(bad, jnp.nan, obj)
+        aux = {"g_true": g[None, :], "smooth_gap": jnp.zeros((1, 3)),
+               "status": jnp.where(bad, 1, 0)[None]}
+        return obj, g, aux
+
+
+def _analytic(**kw):
+    return Analytic(space=_Space(jnp.array([0.0, 0.0])), **kw)
+
+
+def test_reaches_a_known_constrained_optimum():
+    settings = O.ALSettings(learning_rate=0.05, lr_decay=0.995, inner=20, penalty0=10.0)
+    res = O.optimize(_analytic(), max_iter=600, settings=settings)
+    x = np.asarray(res.state.z["x"])
+    np.testing.assert_allclose(x, [1.0, 0.0], atol=2e-3)
+    assert float(res.state.multipliers[0]) == pytest.approx(2.0, rel=2e-2)
+    assert float(res.state.multipliers[1]) == 0.0
+    assert res.final["constraints_true"][0, 0] <= 2e-3  # feasible within the tolerance
+
+
+def test_resume_gives_bitwise_the_same_result(tmp_path):
+    settings = O.ALSettings(learning_rate=0.05, inner=5)
+    straight = O.optimize(_analytic(), max_iter=40, settings=settings, out=tmp_path / "a",
+                          checkpoint_every=7)
+    O.optimize(_analytic(), max_iter=23, settings=settings, out=tmp_path / "b",
+               checkpoint_every=7)  # "interrupted" after 23 iterations (last checkpoint: 21)
+    resumed = O.optimize(_analytic(), max_iter=40, settings=settings, out=tmp_path / "b",
+                         checkpoint_every=7, resume=True)
+    for a, b in zip(jax.tree_util.tree_leaves(straight.state),
+                    jax.tree_util.tree_leaves(resumed.state)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    log = [json.loads(line) for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == list(range(40))  # no record lost or doubled
+
+
+def test_resume_refuses_a_different_configuration(tmp_path):
+    O.optimize(_analytic(), max_iter=10, settings=O.ALSettings(inner=5), out=tmp_path,
+               checkpoint_every=5)
+    with pytest.raises(ValueError, match="run without --resume"):
+        O.optimize(_analytic(), max_iter=20, settings=O.ALSettings(inner=7), out=tmp_path,
+                   checkpoint_every=5, resume=True)
+
+
+def test_unstable_trial_step_is_rejected_without_nans():
+    # A large step lands beyond x0 = 0.3, where the "simulation" fails.
+    settings = O.ALSettings(learning_rate=0.5, inner=5)
+    res = O.optimize(_analytic(nan_beyond=0.3), max_iter=30, settings=settings)
+    rejected = [r for r in res.history if not r["accepted"]]
+    assert rejected, "the test must provoke a rejection"
+    assert int(res.state.rejected) == len(rejected)
+    for leaf in jax.tree_util.tree_leaves(res.state):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    accepted = [r for r in res.history if r["accepted"]]
+    assert all(np.isfinite(r["objective"]) for r in accepted)
+    assert float(res.state.z["x"][0]) <= 0.3
+
+
+def test_design_variables_stay_in_bounds_and_invert():
+    space = design_space()
+    z = space.initial()
+    for v in space.variables:
+        np.testing.assert_allclose(v.to_value(z[v.name]), np.asarray(v.initial), rtol=1e-12,
+                                   atol=1e-12)
+        big = {k: jnp.full_like(val, 60.0) for k, val in z.items()}
+        small = {k: jnp.full_like(val, -60.0) for k, val in z.items()}
+        assert np.all(np.asarray(space.values(big)[v.name]) <= np.asarray(v.upper) * (1 + 1e-12))
+        assert np.all(np.asarray(space.values(small)[v.name]) >= np.asarray(v.lower) - 1e-12)
+
+
+def test_bad_design_variables_and_config(tmp_path):
+    with pytest.raises(ValueError, match="unknown design variable 'air_spring.colour'"):
+        design_space((Variable("air_spring.colour", 0.0, 1.0, 0.5),))
+    with pytest.raises(ValueError, match="must lie strictly inside its bounds"):
+        Variable("air_spring.volume", 0.002, 0.03, 0.05, "log")
+    with pytest.raises(ValueError, match="unknown controller variable 'mrac.kp'"):
+        design_space((Variable("mrac.kp", 0.0, 1.0, 0.5),))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[optimize]\nmax_iters = 3\n")
+    with pytest.raises(ValueError, match=r"unknown key\(s\) max_iters in \[optimize\]"):
+        O.load_config(bad)
+    bad.write_text('[[scenario]]\nroad = "step"\nspeed_kmh = 20\ncolour = "red"\n')
+    with pytest.raises(ValueError, match="unknown key.*colour"):
+        O.load_config(bad)
+    with pytest.raises(ValueError, match="unknown scenario road 'gravel'"):
+        O.scenario_batch((O.Scenario("gravel", 20.0),))
+
+
+def test_smooth_max_bounds_the_true_max():
+    x = jnp.array([0.2, 0.9, 0.899, -3.0])
+    sm = float(O.smooth_max(x))
+    assert 0.9 <= sm <= 0.9 + O.SMOOTH_TAU * np.log(x.size)
+
+
+@pytest.fixture(scope="module")
+def small_problem():
+    # Two scenarios (step, nominal and Table 5) over 2 s: small, but the full machinery.
+    scenarios = (O.Scenario("step", 20.0, "nominal"), O.Scenario("step", 20.0, "table5"))
+    return O.make_problem(scenarios=scenarios, duration=2.0)
+
+
+def test_gradients_of_objective_and_constraints_match_finite_differences(small_problem):
+    """Reverse-mode Jacobian of the objective and every constraint, along a random direction
+    in each design variable, against central differences in float64."""
+    prob = small_problem
+    z0 = prob.space.initial()
+
+    def outputs(z):
+        obj, g, _ = prob.evaluate(z)
+        return jnp.concatenate([obj[None], g[:, :3].ravel()])  # r.m.s. rows are constant here
+
+    f = jax.jit(outputs)
+    jac = jax.jit(jax.jacrev(outputs))(z0)
+    rng = np.random.default_rng(0)
+    for name in z0:
+        d = jnp.asarray(rng.normal(size=np.shape(z0[name])))
+        ad = np.tensordot(np.asarray(jac[name]), np.asarray(d), axes=np.ndim(d))
+        h = 1e-5
+        zp = dict(z0)
+        zm = dict(z0)
+        zp[name] = z0[name] + h * d
+        zm[name] = z0[name] - h * d
+        fd = (np.asarray(f(zp)) - np.asarray(f(zm))) / (2 * h)
+        scale = np.max(np.abs(fd))
+        assert scale > 0, name
+        # Relative to the largest directional derivative of the outputs (some outputs barely
+        # depend on some variables, and a relative error of a near-zero entry is meaningless).
+        np.testing.assert_allclose(ad, fd, rtol=0, atol=1e-4 * scale, err_msg=name)
+
+
+def test_optimized_design_meets_every_true_constraint(small_problem):
+    prob = small_problem
+    res = O.optimize(prob, max_iter=12, settings=O.ALSettings(learning_rate=0.05, inner=4))
+    assert res.final["all_satisfied"]
+    # Independent re-simulation, scenario by scenario, of the optimized design.
+    params = prob.space.params(res.state.z)
+    ctrl = prob.space.controller(res.state.z)
+    for load in ("nominal", "table5"):
+        p = aj.load_case(load, params)
+        tr = aj.simulate(p, aj.Step(height=0.05, start=1.0), ctrl, speed=20 / 3.6,
+                         duration=2.0)
+        assert int(tr.status) == 0
+        assert float(jnp.max(jnp.abs(tr.force))) <= 1488.0
+        assert float(jnp.max(jnp.abs(tr.stroke))) <= 0.075
+        assert float(jnp.max(jnp.abs(tr.stroke_rate))) <= 3.5
+    # And the initial (paper) design violated the stroke limit on this problem.
+    before = O.final_check(prob, prob.space.initial())
+    assert not before["all_satisfied"]
