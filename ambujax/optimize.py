@@ -25,8 +25,9 @@ and its status checked.
 Adam (optax); every `inner` iterations the multipliers are updated, ``λ ← max(0, λ + μ g)``, and
 the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A trial step whose
 objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
-is rejected: the previous iterate and optimizer state are restored and the step size halved. At
-the end the true (unsmoothed) constraints are checked by re-simulation.
+is rejected: the previous iterate and optimizer state are restored and the step size halved. The answer is
+the best iterate (lowest objective) that met every true constraint in every scenario; at the end
+the true (unsmoothed) constraints are checked again by re-simulation.
 
 **Recorder and resume.** Every iteration appends the design, objective, constraints and
 multipliers to a JSON-lines log; the full optimizer state is checkpointed atomically every
@@ -248,7 +249,9 @@ class ALSettings:
     """Factor by which μ grows when the violation has not shrunk enough."""
     shrink: float = 0.5
     """Required shrink of the worst violation between multiplier updates."""
-    max_penalty: float = 1e4
+    tolerance: float = 1e-3
+    """Violations (fractions of a limit) below this do not make the penalty grow."""
+    max_penalty: float = 1e3
 
 
 def _lagrangian(g, lam, mu):
@@ -294,7 +297,8 @@ def _make_step(problem: Problem, settings: ALSettings):
         violation = jnp.max(jnp.maximum(g, 0.0))
         lam = jnp.where(update, jnp.maximum(0.0, state.multipliers + state.penalty * g),
                         state.multipliers)
-        grow = update & (violation > settings.shrink * state.best_violation)
+        grow = update & (violation > jnp.maximum(settings.shrink * state.best_violation,
+                                                 settings.tolerance))
         mu = jnp.where(grow, jnp.minimum(state.penalty * settings.penalty_growth,
                                          settings.max_penalty), state.penalty)
         best = jnp.where(update, jnp.minimum(violation, state.best_violation),
@@ -340,7 +344,9 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     state = _init_state(problem, settings)
     # `prev` is the last accepted iterate (to go back to when a trial step fails); it is part of
     # what is checkpointed, so that a resumed run takes exactly the same decisions.
-    carry = (state, state, jnp.asarray(False))
+    # The answer is the best iterate that met every true constraint (objective, z); tracked in
+    # the checkpoint too.
+    carry = (state, state, jnp.asarray(False), state.z, jnp.asarray(jnp.inf))
     meta = {"config": config_meta or {}, "settings": dataclasses.asdict(settings)}
     log = ckpt = chash = None
     if out is not None:
@@ -360,7 +366,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
 
     history = []
     compile_time = None
-    state, prev, has_prev = carry
+    state, prev, has_prev, best_z, best_obj = carry
     while int(state.iteration) < max_iter:
         t0 = time.perf_counter()
         lval, obj, g, aux, grad, finite = evaluate(state)
@@ -379,10 +385,13 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             record = {"iteration": it, "accepted": False, "step_scale": float(state.step_scale)}
         else:
             prev, has_prev = state, jnp.asarray(True)
+            feasible = bool(jnp.all(aux["g_true"] <= 0.0))
+            if feasible and float(obj) < float(best_obj):
+                best_z, best_obj = state.z, jnp.asarray(obj)
             record = {
                 "iteration": it, "accepted": True,
                 "objective": float(obj), "lagrangian": float(lval),
-                "worst_constraint": float(jnp.max(aux["g_true"])),
+                "worst_constraint": float(jnp.max(aux["g_true"])), "feasible": feasible,
                 "constraints": np.asarray(g), "multipliers": np.asarray(state.multipliers),
                 "penalty": float(state.penalty), "step_scale": float(state.step_scale),
                 "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
@@ -395,18 +404,16 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
         if progress is not None:
             progress(record)
         if ckpt is not None:
-            ckpt.maybe_save(int(state.iteration), (state, prev, has_prev),
+            ckpt.maybe_save(int(state.iteration), (state, prev, has_prev, best_z, best_obj),
                             {"config_hash": chash})
     if ckpt is not None:
-        ckpt.maybe_save(int(state.iteration), (state, prev, has_prev), {"config_hash": chash},
-                        force=True)
-    # The answer is the last accepted iterate if the final trial was not evaluated yet.
-    best_z = state.z
-    final = final_check(problem, best_z)
-    if not final["finite"] and bool(has_prev):
-        best_z = prev.z
-        final = final_check(problem, best_z)
-    return Result(state=state._replace(z=best_z), history=history, final=final,
+        ckpt.maybe_save(int(state.iteration), (state, prev, has_prev, best_z, best_obj),
+                        {"config_hash": chash}, force=True)
+    # The answer: the best feasible iterate; if none was feasible, the last accepted one.
+    answer = best_z if np.isfinite(float(best_obj)) else (prev.z if bool(has_prev) else state.z)
+    final = final_check(problem, answer)
+    final["feasible_iterate_found"] = bool(np.isfinite(float(best_obj)))
+    return Result(state=state._replace(z=answer), history=history, final=final,
                   wall_time_s=time.perf_counter() - t_start,
                   compile_time_s=float(compile_time or 0.0))
 

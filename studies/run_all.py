@@ -13,6 +13,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import optimize_design  # noqa: E402
 import paper_reproduction  # noqa: E402
 import passive_baseline  # noqa: E402
 
@@ -21,7 +22,11 @@ from ambujax import io  # noqa: E402
 STUDIES = (
     ("Passive baseline", passive_baseline, "passive_baseline.md"),
     ("Paper reproduction", paper_reproduction, "paper_reproduction.md"),
+    ("Design optimization (short run)", optimize_design, "optimize_design.md"),
 )
+SHORT_RUN = {"max_iter": 40}
+"""The main job runs a short version of the design optimization (``make optimize`` or
+``ambujax optimize --config studies/design.toml`` runs the full one)."""
 
 
 def main(argv=None) -> int:
@@ -35,7 +40,10 @@ def main(argv=None) -> int:
     for title, study, md in STUDIES:
         ts = time.perf_counter()
         print(f"== {title}", flush=True)
-        study.run(out)
+        if study is optimize_design:
+            study.run(out, **SHORT_RUN)
+        else:
+            study.run(out)
         sections += [(out / md).read_text().replace("# ", "## ", 1),
                      f"_{title}: {time.perf_counter() - ts:.1f} s._", ""]
     sections.append(f"Total wall time {time.perf_counter() - t0:.1f} s.")
