@@ -268,45 +268,48 @@ def _init_state(problem: Problem, settings: ALSettings) -> ALState:
                    rejected=jnp.asarray(0, jnp.int32))
 
 
-def _make_step(problem: Problem, settings: ALSettings):
-    opt = optax.scale_by_adam()
+def _lagr(problem, z, lam, mu):
+    obj, g, aux = problem.evaluate(z)
+    return obj + _lagrangian(g, lam, mu), (obj, g, aux)
 
-    def lagr(z, lam, mu):
-        obj, g, aux = problem.evaluate(z)
-        return obj + _lagrangian(g, lam, mu), (obj, g, aux)
 
-    value_and_grad = jax.value_and_grad(lagr, has_aux=True)
+@eqx.filter_jit
+def _evaluate_step(problem, state: ALState):
+    """Augmented Lagrangian, objective, constraints, diagnostics and gradient at `state.z`;
+    `finite` is False when anything is not finite or a scenario failed. Compiled once per
+    problem structure (not once per `optimize` call), so resuming does not recompile more."""
+    (lval, (obj, g, aux)), grad = jax.value_and_grad(_lagr, argnums=1, has_aux=True)(
+        problem, state.z, state.multipliers, state.penalty)
+    finite = (jnp.isfinite(lval) & jnp.all(jnp.isfinite(g))
+              & jnp.all(jnp.array([jnp.all(jnp.isfinite(v))
+                                   for v in jax.tree_util.tree_leaves(grad)]))
+              & jnp.all(aux["status"] == STATUS_OK))
+    return lval, obj, g, aux, grad, finite
 
-    @jax.jit
-    def evaluate(state: ALState):
-        (lval, (obj, g, aux)), grad = value_and_grad(state.z, state.multipliers, state.penalty)
-        finite = (jnp.isfinite(lval) & jnp.all(jnp.isfinite(g))
-                  & jnp.all(jnp.array([jnp.all(jnp.isfinite(v))
-                                       for v in jax.tree_util.tree_leaves(grad)]))
-                  & jnp.all(aux["status"] == STATUS_OK))
-        return lval, obj, g, aux, grad, finite
 
-    @jax.jit
-    def advance(state: ALState, grad, g):
-        updates, opt_state = opt.update(grad, state.opt_state)
-        lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
-        z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
-        it = state.iteration + 1
-        # Multiplier and penalty update every `inner` iterations (at the current iterate).
-        update = (it % settings.inner) == 0
-        violation = jnp.max(jnp.maximum(g, 0.0))
-        lam = jnp.where(update, jnp.maximum(0.0, state.multipliers + state.penalty * g),
-                        state.multipliers)
-        grow = update & (violation > jnp.maximum(settings.shrink * state.best_violation,
-                                                 settings.tolerance))
-        mu = jnp.where(grow, jnp.minimum(state.penalty * settings.penalty_growth,
-                                         settings.max_penalty), state.penalty)
-        best = jnp.where(update, jnp.minimum(violation, state.best_violation),
-                         state.best_violation)
-        return state._replace(z=z, opt_state=opt_state, multipliers=lam, penalty=mu,
-                              best_violation=best, iteration=it)
+@eqx.filter_jit
+def _advance(state: ALState, grad, g, settings: ALSettings):
+    """One Adam step, and every `inner` iterations the multiplier and penalty update."""
+    updates, opt_state = optax.scale_by_adam().update(grad, state.opt_state)
+    lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
+    z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
+    it = state.iteration + 1
+    update = (it % settings.inner) == 0
+    violation = jnp.max(jnp.maximum(g, 0.0))
+    lam = jnp.where(update, jnp.maximum(0.0, state.multipliers + state.penalty * g),
+                    state.multipliers)
+    grow = update & (violation > jnp.maximum(settings.shrink * state.best_violation,
+                                             settings.tolerance))
+    mu = jnp.where(grow, jnp.minimum(state.penalty * settings.penalty_growth,
+                                     settings.max_penalty), state.penalty)
+    best = jnp.where(update, jnp.minimum(violation, state.best_violation), state.best_violation)
+    return state._replace(z=z, opt_state=opt_state, multipliers=lam, penalty=mu,
+                          best_violation=best, iteration=it)
 
-    return evaluate, advance
+
+@eqx.filter_jit
+def _forward(problem, z):
+    return problem.evaluate(z)
 
 
 class Result(NamedTuple):
@@ -340,7 +343,6 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     """
     settings = ALSettings() if settings is None else settings
     t_start = time.perf_counter()
-    evaluate, advance = _make_step(problem, settings)
     state = _init_state(problem, settings)
     # `prev` is the last accepted iterate (to go back to when a trial step fails); it is part of
     # what is checkpointed, so that a resumed run takes exactly the same decisions.
@@ -369,7 +371,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     state, prev, has_prev, best_z, best_obj = carry
     while int(state.iteration) < max_iter:
         t0 = time.perf_counter()
-        lval, obj, g, aux, grad, finite = evaluate(state)
+        lval, obj, g, aux, grad, finite = _evaluate_step(problem, state)
         if compile_time is None:
             jax.block_until_ready(lval)
             compile_time = time.perf_counter() - t0
@@ -397,7 +399,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
                 "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
                 "design": problem.space.describe(state.z),
             }
-            state = advance(state, grad, g)
+            state = _advance(state, grad, g, settings)
         history.append(record)
         if log is not None:
             log.append(record)
@@ -420,7 +422,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
 
 def final_check(problem: Problem, z) -> dict:
     """Re-simulate design `z` and report every true constraint's margin per scenario."""
-    obj, g, aux = jax.jit(lambda zz: problem.evaluate(zz))(z)
+    obj, g, aux = _forward(problem, z)
     g_true = np.asarray(aux["g_true"])
     status = np.asarray(aux["status"])
     return {

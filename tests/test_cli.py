@@ -121,3 +121,35 @@ def test_reproduce_json(capsys, tmp_path):
     md = (tmp_path / "paper_reproduction.md").read_text()
     assert "Beside the paper's claims" in md and "| watt |" in md
     assert (tmp_path / "mrac_tracking_watt.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_optimize_json_and_resume(capsys, tmp_path):
+    cfg = tmp_path / "d.toml"
+    cfg.write_text('[optimize]\nmax_iter = 3\nduration = 1.5\ncheckpoint_every = 1\n'
+                   '[[scenario]]\nroad = "step"\nspeed_kmh = 20\n')
+    out = tmp_path / "opt"
+    code, text, err = _run(capsys, "optimize", "--config", str(cfg), "--out", str(out), "--json")
+    assert code == 0
+    res = json.loads(text)
+    assert "air_spring.volume" in res["design"] and res["iterations"] == 3
+    sc = res["scenarios"]["step@20/nominal"]
+    for k in ("a_w", "vdv", "max_force", "max_stroke", "max_speed", "rms_force"):
+        assert k in sc
+    assert "iter" in err  # the progress bar went to stderr
+    for name in ("design.toml", "design.json", "convergence.png", "optimized_design.md",
+                 "log.jsonl"):
+        assert (out / name).exists(), name
+    import tomllib
+
+    design = tomllib.loads((out / "design.toml").read_text())
+    assert design["variables"]["air_spring.volume"]["unit"] == "m³"
+    # Resume with a larger budget continues the same log.
+    code, text, _ = _run(capsys, "optimize", "--config", str(cfg), "--out", str(out), "--json",
+                         "--max-iter", "5", "--resume")
+    assert code == 0 and json.loads(text)["iterations"] == 5
+    lines = (out / "log.jsonl").read_text().splitlines()
+    assert [json.loads(line)["iteration"] for line in lines] == [0, 1, 2, 3, 4]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[optimise]\n")
+    code, _, err = _run(capsys, "optimize", "--config", str(bad), "--out", str(out))
+    assert code == 2 and "unknown key(s) optimise" in err
