@@ -11,8 +11,9 @@ load (which the controller, designed on the nominal load, does not know).
 ambulance on the same ride: ``(a_w/a_w⁰ + VDV/VDV⁰ + a_w,head/a_w,head⁰) / 3`` (Wk at the
 pelvis, Wj at the head).
 
-**Constraints** ``g ≤ 0``, in every scenario, normalized by their limits: peak motor force
-≤ 1488 N, |stroke| ≤ 75 mm, motor speed ≤ 3.5 m/s, and on random roads the r.m.s. motor force
+**Constraints** ``g ≤ 0``, in every scenario, normalized by their limits: peak *commanded*
+motor force ≤ 1488 N (the applied force saturates smoothly, so the command is what must stay
+inside the limit), |stroke| ≤ 75 mm, motor speed ≤ 3.5 m/s, and on random roads the r.m.s. motor force
 ≤ 232.1 N (the continuous, thermal limit). Peaks enter through a smooth maximum, the
 log-sum-exp ``τ log Σ exp(x_i/τ)`` of the normalized magnitudes with ``τ = 0.002``: it is never
 below the true maximum (so a smooth constraint that holds implies the true one) and exceeds it by
@@ -182,7 +183,9 @@ class Problem(eqx.Module):
         w = self.batch.weight
         objective = jnp.sum(w * comfort) / jnp.sum(w)
         sm = jax.vmap(smooth_max)
-        f_n = jnp.abs(trajs.force) / motor.peak_force
+        # The *commanded* force: the motor's output saturates smoothly at the peak, so only the
+        # command shows how far beyond the limit a design asks to go.
+        f_n = jnp.abs(trajs.force_cmd) / motor.peak_force
         s_n = jnp.abs(trajs.stroke) / motor.stroke_limit
         v_n = jnp.abs(trajs.stroke_rate) / motor.max_speed
         smooth = jnp.stack([sm(f_n), sm(s_n), sm(v_n)], axis=1)
@@ -195,6 +198,7 @@ class Problem(eqx.Module):
         aux = {"comfort": comfort, "g_true": g_true, "smooth_gap": smooth - true,
                "status": trajs.status, "a_w": metrics["a_w"], "vdv": metrics["vdv"],
                "a_w_head": metrics["a_w_head"], "max_force": metrics["max_force"],
+               "max_force_cmd": jnp.max(jnp.abs(trajs.force_cmd), axis=(1, 2)),
                "max_stroke": metrics["max_stroke"], "max_speed": metrics["max_speed"],
                "rms_force": metrics["rms_force"],
                "reduction_a_w_pct": 100.0 * (1.0 - metrics["a_w"] / ref["a_w"])}
@@ -546,7 +550,7 @@ def design_toml(described: dict, header: str = "") -> str:
 def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
     """Markdown table: the paper's design against the optimized one, per scenario."""
     motor = problem.space.base.motor
-    lines = ["| scenario | design | a_w (m/s²) | a_w reduction | VDV (m/s^1.75) | max force (N) "
+    lines = ["| scenario | design | a_w (m/s²) | a_w reduction | VDV (m/s^1.75) | max command (N) "
              "| max stroke (mm) | max speed (m/s) | r.m.s. force (N) | limits |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for i, name in enumerate(names):
@@ -555,7 +559,8 @@ def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
             ok = bool(np.all(res["constraints_true"][i] <= 0) and ps["status"][i] == 0)
             lines.append(
                 f"| {name} | {label} | {ps['a_w'][i]:.3f} | {ps['reduction_a_w_pct'][i]:.1f} % | "
-                f"{ps['vdv'][i]:.3f} | {ps['max_force'][i]:.0f} | {1e3 * ps['max_stroke'][i]:.1f} "
+                f"{ps['vdv'][i]:.3f} | {ps['max_force_cmd'][i]:.0f} | "
+                f"{1e3 * ps['max_stroke'][i]:.1f} "
                 f"| {ps['max_speed'][i]:.2f} | {ps['rms_force'][i]:.0f} | "
                 f"{'ok' if ok else 'violated'} |")
     del motor
@@ -598,8 +603,8 @@ def write_results(problem: Problem, result: Result, out, names, before: dict | N
         "compile_time_s": result.compile_time_s,
         "scenarios": {
             name: {k: float(result.final["per_scenario"][k][i]) for k in
-                   ("a_w", "vdv", "a_w_head", "max_force", "max_stroke", "max_speed",
-                    "rms_force", "reduction_a_w_pct")}
+                   ("a_w", "vdv", "a_w_head", "max_force", "max_force_cmd", "max_stroke",
+                    "max_speed", "rms_force", "reduction_a_w_pct")}
             | {"margins": {c: float(result.final["margins"][i, j])
                            for j, c in enumerate(CONSTRAINTS)}}
             for i, name in enumerate(names)},

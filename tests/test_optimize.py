@@ -182,7 +182,7 @@ def test_optimized_design_meets_every_true_constraint(small_problem):
         tr = aj.simulate(p, aj.Step(height=0.05, start=1.0), ctrl, speed=20 / 3.6,
                          duration=2.0)
         assert int(tr.status) == 0
-        assert float(jnp.max(jnp.abs(tr.force))) <= 1488.0
+        assert float(jnp.max(jnp.abs(tr.force_cmd))) <= 1488.0  # the command, not just the output
         assert float(jnp.max(jnp.abs(tr.stroke))) <= 0.075
         assert float(jnp.max(jnp.abs(tr.stroke_rate))) <= 3.5
     # And the initial (paper) design violated the stroke limit on this problem.
