@@ -240,9 +240,9 @@ class ALState(NamedTuple):
 class ALSettings:
     """Settings of the augmented-Lagrangian method."""
 
-    learning_rate: float = 0.05
+    learning_rate: float = 0.1
     """Adam step size in the unconstrained coordinates."""
-    lr_decay: float = 0.995
+    lr_decay: float = 0.997
     """Per-iteration decay of the step size (Adam's steps have the size of the learning rate,
     so a decaying rate is what lets the iterates settle)."""
     inner: int = 10
