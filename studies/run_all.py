@@ -24,7 +24,7 @@ STUDIES = (
     ("Paper reproduction", paper_reproduction, "paper_reproduction.md"),
     ("Design optimization (short run)", optimize_design, "optimize_design.md"),
 )
-SHORT_RUN = {"max_iter": 100}
+SHORT_RUN = {"max_iter": 70}
 """The main job runs a short version of the design optimization (``make optimize`` or
 ``ambujax optimize --config studies/design.toml`` runs the full one)."""
 
