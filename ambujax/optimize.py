@@ -549,7 +549,6 @@ def design_toml(described: dict, header: str = "") -> str:
 
 def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
     """Markdown table: the paper's design against the optimized one, per scenario."""
-    motor = problem.space.base.motor
     lines = ["| scenario | design | a_w (m/s²) | a_w reduction | VDV (m/s^1.75) | max command (N) "
              "| max stroke (mm) | max speed (m/s) | r.m.s. force (N) | limits |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
@@ -563,7 +562,6 @@ def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
                 f"{1e3 * ps['max_stroke'][i]:.1f} "
                 f"| {ps['max_speed'][i]:.2f} | {ps['rms_force'][i]:.0f} | "
                 f"{'ok' if ok else 'violated'} |")
-    del motor
     return "\n".join(lines)
 
 
@@ -636,12 +634,10 @@ def write_results(problem: Problem, result: Result, out, names, before: dict | N
           "|---|---|---|---|---|"]
     init = problem.space.describe(problem.space.initial())
     for name, d in described.items():
-        fmt = np.format_float_positional
         md.append(f"| {name} | {np.round(np.asarray(init[name]['value']), 4).tolist()} | "
                   f"{np.round(np.asarray(d['value']), 4).tolist()} | "
                   f"[{np.round(np.min(d['lower']), 4)}, {np.round(np.max(d['upper']), 4)}] | "
                   f"{d['unit']} |")
-        del fmt
     md.append("")
     io.atomic_write_text(out / "optimized_design.md", "\n".join(md))
     return summary

@@ -179,17 +179,10 @@ def markdown(result) -> str:
             f"{r['peak_acc']:.2f} | {redp} | {r['comfort_class']} | "
             f"{1e3 * r['max_stroke']:.1f} | {r['max_force']:.0f} | {lim} |")
 
-    def best(road, within_limits):
-        cand = [r for r in rows if r["road"] == road and r["controller"] != "non-isolated"
-                and (r["limits_ok"] or not within_limits)]
-        return min((r["reduction_a_w_pct"] for r in cand), default=float("nan")), \
-            max((r["reduction_a_w_pct"] for r in cand), default=float("nan"))
-
     lines += ["", "## Beside the paper's claims", "",
               "| | paper | ours, best of any controller (both loads) | ours, best within every "
               "motor limit |", "|---|---:|---:|---:|"]
     for road in ("step", "watt"):
-        lo_any, hi_any = best(road, False)
         cand = [r for r in rows if r["road"] == road and r["controller"] != "non-isolated"]
         by_ctrl = {}
         for r in cand:
