@@ -97,7 +97,19 @@ def _parser():
     common(mod)
     mod.add_argument("--speed-kmh", type=_positive_float, default=20.0,
                      help="speed for the transmissibility plot (km/h)")
+
+    # Subcommands that live in their own modules: each module's ``add_cli(subparsers)`` adds its
+    # parser and sets ``handler`` (a function of the parsed args returning an exit code).
+    import importlib
+    import importlib.util
+
+    for name in _EXTENSION_MODULES:
+        if importlib.util.find_spec(f"ambujax.{name}") is not None:
+            importlib.import_module(f"ambujax.{name}").add_cli(sub)
     return parser
+
+
+_EXTENSION_MODULES = ("sweep", "sensitivity", "bench")
 
 
 def _params(load):
@@ -326,8 +338,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     handlers = {"simulate": cmd_simulate, "modes": cmd_modes, "reproduce": cmd_reproduce,
                 "optimize": cmd_optimize}
+    handler = handlers.get(args.command) or args.handler
     try:
-        return handlers[args.command](args)
+        return handler(args)
     except ValueError as e:  # bad input the library rejected: say what to change
         print(f"ambujax {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -196,6 +196,30 @@ class DesignSpace(eqx.Module):
                 kw[v.name[5:]] = vals[v.name]
         return MRAC.from_params(self.params(z), **kw)
 
+    def from_values(self, values: dict) -> dict:
+        """The unconstrained vector of a design given by physical values (name -> value); a
+        variable missing from `values` keeps its initial value. Raises on unknown names and on
+        values outside the bounds (the open interval)."""
+        known = {v.name: v for v in self.variables}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f"design values for unknown variables {unknown}; this design space "
+                             f"has {sorted(known)}.")
+        z = self.initial()
+        for name, x in values.items():
+            v = known[name]
+            x = np.asarray(x, float)
+            if x.shape != v.shape:
+                raise ValueError(f"design value of {name!r} has shape {x.shape}, expected "
+                                 f"{v.shape}.")
+            lo = np.broadcast_to(np.asarray(v.lower, float), v.shape)
+            hi = np.broadcast_to(np.asarray(v.upper, float), v.shape)
+            if not (np.all(x > lo) and np.all(x < hi)):
+                raise ValueError(f"design value of {name!r} = {x.tolist()} is not strictly "
+                                 f"inside its bounds [{lo.tolist()}, {hi.tolist()}].")
+            z[name] = v.to_unconstrained(x)
+        return z
+
     def describe(self, z: dict) -> dict:
         """Plain-Python values with their units and bounds, for reports and TOML/JSON files."""
         vals = self.values(z)
@@ -212,3 +236,33 @@ def design_space(variables=None, base: P.Params | None = None) -> DesignSpace:
     base = P.Params() if base is None else base
     variables = default_variables(base) if variables is None else tuple(variables)
     return DesignSpace(variables=variables, base=base)
+
+
+def read_design(path) -> dict:
+    """Physical design values (name -> numpy array) from a design file written by
+    ``ambujax optimize``: ``design.toml`` (one ``[variables."name"]`` table with a ``value`` per
+    variable) or ``design.json`` (its ``"design"`` entry). Use `DesignSpace.from_values` to turn
+    them into the optimizer's vector."""
+    import json
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"design file {path} does not exist.")
+    if path.suffix == ".toml":
+        data = tomllib.loads(path.read_text()).get("variables", {})
+    elif path.suffix == ".json":
+        data = json.loads(path.read_text())
+        data = data.get("design", data)
+    else:
+        raise ValueError(f"design file {path}: use a .toml or .json file written by "
+                         "'ambujax optimize'.")
+    out = {}
+    for name, d in data.items():
+        if not isinstance(d, dict) or "value" not in d:
+            raise ValueError(f"design file {path}: variable {name!r} has no 'value'.")
+        out[name] = np.asarray(d["value"], float)
+    if not out:
+        raise ValueError(f"design file {path} holds no design variables.")
+    return out
