@@ -24,7 +24,8 @@ Default bounds (model.md §6):
 | ``air_spring.damping`` C_a | 1 – 5000 N s/m | log | per AVI unit; 1 (not 0) so that a log scale is possible — any real damper has some damping |
 | ``mrac.lam`` λ (3,) | 2π·0.1 – 2π·3 rad/s | log | reference-model natural frequency per axis |
 | ``mrac.zeta`` ζ_r (3,) | 0.3 – 3 | log | reference-model damping per axis |
-| ``mrac.k_ff`` (3, 6) | ±20 1/s (body velocity), ±2 (body acceleration) | linear | feedforward of the measured mount motion, coupled across axes |
+| ``mrac.k_ff`` (3, 6 + 2N) | ±20 1/s (body velocity, preview lags), ±2 (body acceleration) | linear | feedforward of the measured mount motion and of the front-to-rear preview bank (N = 4 lags per input), coupled across axes |
+| ``mrac.preview_pole`` | 2π·0.2 – 2π·10 rad/s | log | pole of the preview bank's lags (its k-th kernel peaks after (k − 1)/a s) |
 | ``mrac.gamma_*`` | 1e4 – 1e8 | log | adaptation rates Γ_x, Γ_r, Γ_Θ |
 """
 
@@ -41,7 +42,10 @@ import numpy as np
 from . import params as P
 from .controllers import MRAC
 
-CONTROLLER_VARIABLES = ("lam", "zeta", "k_ff", "gamma_x", "gamma_r", "gamma_theta")
+CONTROLLER_VARIABLES = ("lam", "zeta", "k_ff", "preview_pole", "gamma_x", "gamma_r",
+                        "gamma_theta")
+N_PREVIEW = 4
+"""Lags per input of the MRAC's front-to-rear preview bank in the default design space."""
 
 
 def _to_tuple(a):
@@ -105,15 +109,18 @@ class Variable:
         return jnp.log(u) - jnp.log1p(-u)
 
 
-def _k_ff_bounds():
-    hi = np.concatenate([np.full((3, 3), 20.0), np.full((3, 3), 2.0)], axis=1)
+def _k_ff_bounds(n_preview=N_PREVIEW):
+    hi = np.concatenate([np.full((3, 3), 20.0), np.full((3, 3), 2.0),
+                         np.full((3, 2 * n_preview), 20.0)], axis=1)
     return -hi, hi
 
 
-def default_variables(params: P.Params | None = None) -> tuple[Variable, ...]:
-    """The default design variables, starting at the paper's design (see the module table)."""
+def default_variables(params: P.Params | None = None, n_preview: int = N_PREVIEW
+                      ) -> tuple[Variable, ...]:
+    """The default design variables, starting at the paper's design (see the module table);
+    `n_preview` lags per input in the MRAC's front-to-rear preview bank (0: none)."""
     params = P.Params() if params is None else params
-    lo_ff, hi_ff = _k_ff_bounds()
+    lo_ff, hi_ff = _k_ff_bounds(n_preview)
     two_pi = 2 * math.pi
     return (
         Variable("air_spring.volume", 0.002, 0.030, float(params.air_spring.volume), "log", "m³"),
@@ -121,7 +128,10 @@ def default_variables(params: P.Params | None = None) -> tuple[Variable, ...]:
                  "log", "N s/m"),
         Variable("mrac.lam", two_pi * 0.1, two_pi * 3.0, np.full(3, two_pi * 0.5), "log", "rad/s"),
         Variable("mrac.zeta", 0.3, 3.0, np.full(3, 1.0), "log", "-"),
-        Variable("mrac.k_ff", lo_ff, hi_ff, np.zeros((3, 6)), "linear", "1/s | -"),
+        Variable("mrac.k_ff", lo_ff, hi_ff, np.zeros((3, 6 + 2 * n_preview)), "linear",
+                 "1/s | -"),
+        *((Variable("mrac.preview_pole", two_pi * 0.2, two_pi * 10.0, two_pi * 2.0, "log",
+                    "rad/s"),) if n_preview else ()),
         Variable("mrac.gamma_x", 1e4, 1e8, 3e6, "log", "-"),
         Variable("mrac.gamma_r", 1e4, 1e8, 3e6, "log", "-"),
         Variable("mrac.gamma_theta", 1e4, 1e8, 3e6, "log", "-"),
@@ -194,6 +204,8 @@ class DesignSpace(eqx.Module):
         for v in self.variables:
             if v.name.startswith("mrac."):
                 kw[v.name[5:]] = vals[v.name]
+        if "k_ff" in kw:  # the preview bank's size follows from the feedforward's columns
+            kw.setdefault("n_preview", (np.shape(kw["k_ff"])[1] - 6) // 2)
         return MRAC.from_params(self.params(z), **kw)
 
     def from_values(self, values: dict) -> dict:

@@ -23,7 +23,8 @@ and its status checked.
 
 **Method.** An augmented Lagrangian for inequality constraints,
 ``L = J + Σ [max(0, λ + μ g)² − λ²] / (2μ)``, minimized over the unconstrained design vector by
-Adam (optax); every `inner` iterations the multipliers are updated, ``λ ← max(0, λ + μ g)``, and
+L-BFGS with a zoom line search (strong Wolfe conditions; `optax.lbfgs`) or by Adam (optax);
+every `inner` iterations the multipliers are updated, ``λ ← max(0, λ + μ g)``, and
 the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A trial step whose
 objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
 is rejected: the previous iterate and optimizer state are restored and the step size halved. The answer is
@@ -240,11 +241,18 @@ class ALState(NamedTuple):
 class ALSettings:
     """Settings of the augmented-Lagrangian method."""
 
+    method: str = "lbfgs"
+    """Inner minimizer of the augmented Lagrangian: ``"lbfgs"`` (limited-memory BFGS with a
+    zoom line search enforcing the strong Wolfe conditions; its memory restarts at every
+    multiplier update, because the function changes there) or ``"adam"``."""
+    memory_size: int = 10
+    """L-BFGS: number of curvature pairs kept."""
     learning_rate: float = 0.1
-    """Adam step size in the unconstrained coordinates."""
+    """Adam: step size in the unconstrained coordinates (L-BFGS: unused, its line search picks
+    the step)."""
     lr_decay: float = 0.997
-    """Per-iteration decay of the step size (Adam's steps have the size of the learning rate,
-    so a decaying rate is what lets the iterates settle)."""
+    """Adam: per-iteration decay of the step size (Adam's steps have the size of the learning
+    rate, so a decaying rate is what lets the iterates settle)."""
     inner: int = 10
     """Iterations between multiplier updates."""
     penalty0: float = 10.0
@@ -262,9 +270,17 @@ def _lagrangian(g, lam, mu):
     return jnp.sum(jnp.maximum(0.0, lam + mu * g) ** 2 - lam ** 2) / (2.0 * mu)
 
 
+def _inner_optimizer(settings: ALSettings):
+    if settings.method == "adam":
+        return optax.scale_by_adam()
+    if settings.method == "lbfgs":
+        return optax.lbfgs(memory_size=settings.memory_size)
+    raise ValueError(f"ALSettings.method = {settings.method!r}: use 'lbfgs' or 'adam'.")
+
+
 def _init_state(problem: Problem, settings: ALSettings) -> ALState:
     z = problem.space.initial()
-    opt = optax.scale_by_adam()
+    opt = _inner_optimizer(settings)
     g_shape = jax.eval_shape(lambda zz: problem.evaluate(zz)[1], z).shape
     return ALState(z=z, opt_state=opt.init(z), multipliers=jnp.zeros(g_shape),
                    penalty=jnp.asarray(settings.penalty0), step_scale=jnp.asarray(1.0),
@@ -292,13 +308,28 @@ def _evaluate_step(problem, state: ALState):
 
 
 @eqx.filter_jit
-def _advance(state: ALState, grad, g, settings: ALSettings):
-    """One Adam step, and every `inner` iterations the multiplier and penalty update."""
-    updates, opt_state = optax.scale_by_adam().update(grad, state.opt_state)
-    lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
-    z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
+def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
+    """One inner step (L-BFGS or Adam), and every `inner` iterations the multiplier and penalty
+    update."""
+    opt = _inner_optimizer(settings)
+    if settings.method == "lbfgs":
+        def value_fn(zz):
+            return _lagr(problem, zz, state.multipliers, state.penalty)[0]
+
+        updates, opt_state = opt.update(grad, state.opt_state, state.z, value=lval, grad=grad,
+                                        value_fn=value_fn)
+        z = jax.tree_util.tree_map(lambda zi, ui: zi + state.step_scale * ui, state.z, updates)
+    else:
+        updates, opt_state = opt.update(grad, state.opt_state)
+        lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
+        z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
     it = state.iteration + 1
     update = (it % settings.inner) == 0
+    if settings.method == "lbfgs":
+        # The augmented Lagrangian changes with the multipliers: start a fresh memory.
+        fresh = opt.init(z)
+        opt_state = jax.tree_util.tree_map(lambda a, b: jnp.where(update, a, b), fresh,
+                                           opt_state)
     violation = jnp.max(jnp.maximum(g, 0.0))
     lam = jnp.where(update, jnp.maximum(0.0, state.multipliers + state.penalty * g),
                     state.multipliers)
@@ -338,7 +369,8 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
       nothing on disk (and cannot resume).
     - `resume`: continue from the last checkpoint in `out`.
     - `checkpoint_every`: iterations between checkpoints.
-    - `progress`: called as ``progress(iteration, objective, worst_margin, rejected)``.
+    - `progress`: called with each iteration's log record (a dict: iteration, accepted,
+      objective, worst_constraint, ...).
     - `config_meta`: JSON-serializable description of the run; a checkpoint written with a
       different one is refused on resume.
 
@@ -403,7 +435,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
                 "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
                 "design": problem.space.describe(state.z),
             }
-            state = _advance(state, grad, g, settings)
+            state = _advance(problem, state, lval, grad, g, settings)
         history.append(record)
         if log is not None:
             log.append(record)
@@ -445,8 +477,9 @@ def final_check(problem: Problem, z) -> dict:
 # Configuration files and results
 
 _CONFIG_KEYS = {"optimize", "scenario", "variables"}
-_OPTIMIZE_KEYS = {"max_iter", "duration", "dt", "learning_rate", "lr_decay", "inner", "penalty0",
-                  "penalty_growth", "shrink", "checkpoint_every", "remat"}
+_OPTIMIZE_KEYS = {"max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
+                  "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
+                  "max_penalty", "checkpoint_every", "remat"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
@@ -454,8 +487,9 @@ _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 def load_config(path) -> dict:
     """Read a design TOML file (see ``studies/design.toml``) and check every key.
 
-    Sections: ``[optimize]`` (max_iter, duration, dt, learning_rate, inner, penalty0,
-    penalty_growth, shrink, checkpoint_every, remat), ``[[scenario]]`` (road, speed_kmh, load,
+    Sections: ``[optimize]`` (max_iter, duration, dt, method, memory_size, learning_rate,
+    lr_decay, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
+    remat), ``[[scenario]]`` (road, speed_kmh, load,
     weight) and ``[variables."<name>"]`` (lower, upper, initial, scale, unit) to change the
     bounds of a default variable or promote any physical parameter by its name. Unknown keys
     raise `ValueError` naming them.
@@ -517,9 +551,11 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
                       for sc in cfg.get("scenario", [])) or DEFAULT_SCENARIOS
     problem = make_problem(space, scenarios, duration=float(opt.get("duration", 8.0)),
                            dt=float(opt.get("dt", 1e-3)), remat=bool(opt.get("remat", True)))
-    settings = ALSettings(**{k: opt[k] for k in ("learning_rate", "lr_decay", "inner",
-                                                 "penalty0", "penalty_growth", "shrink")
-                             if k in opt})
+    settings = ALSettings(**{k: opt[k] for k in ("method", "memory_size", "learning_rate",
+                                                 "lr_decay", "inner", "penalty0",
+                                                 "penalty_growth", "shrink", "tolerance",
+                                                 "max_penalty") if k in opt})
+    _inner_optimizer(settings)  # an unknown method fails here, before any compute
     run = {"max_iter": int(opt.get("max_iter", 60)),
            "checkpoint_every": int(opt.get("checkpoint_every", 10)),
            "scenarios": [dataclasses.asdict(s) for s in scenarios]}

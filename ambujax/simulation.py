@@ -397,6 +397,24 @@ class SensorNoise(eqx.Module):
 
 
 @eqx.filter_jit
+def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
+    """For each leaf of the controller state: does `controller.step` return it unchanged?
+    Read off the traced step (an output variable that *is* its input variable)."""
+    leaves, treedef = jax.tree_util.tree_flatten(cstate)
+
+    def step(c_leaves, readings):
+        c = jax.tree_util.tree_unflatten(treedef, c_leaves)
+        return jax.tree_util.tree_leaves(controller.step(c, _sensors.from_readings(readings),
+                                                         dt)[1])
+
+    jaxpr = jax.make_jaxpr(step)(leaves, y).jaxpr
+    ins = jaxpr.invars[:len(leaves)]
+    outs = jaxpr.outvars
+    if len(outs) != len(leaves):  # the step changed the state's structure: carry everything
+        return [False] * len(leaves)
+    return [o is i for o, i in zip(outs, ins)]
+
+
 def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
               saturation, dtype, unroll, remat):
     global TRACE_COUNT
@@ -419,8 +437,24 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
         return jnp.concatenate([w, y], axis=1) + seg.const[None, :]
 
     def run(seg, carry, w_all):
+        xi0, y0, cstate0 = carry
+        # Leaves of the controller state that its step passes through unchanged (precomputed
+        # matrices such as a discretized reference model) are constants of the loop: they are
+        # closed over instead of carried, so the backward pass does not store them per step.
+        c_leaves, c_def = jax.tree_util.tree_flatten(cstate0)
+        fixed = _invariant_leaves(controller, cstate0, y0, dt)
+
+        def merge(varying):
+            it = iter(varying)
+            return jax.tree_util.tree_unflatten(
+                c_def, [c if f else next(it) for c, f in zip(c_leaves, fixed)])
+
+        def split(cstate):
+            return [c for c, f in zip(jax.tree_util.tree_leaves(cstate), fixed) if not f]
+
         def body(carry, w_k):
-            xi, y, cstate = carry
+            xi, y, c_var = carry
+            cstate = merge(c_var)
             meas = _sensors.from_readings(y)
             u_cmd, cstate_new = controller.step(cstate, meas, dt)
             if jnp.shape(u_cmd) != (4,):
@@ -431,12 +465,14 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
             u_cmd = jnp.asarray(u_cmd, dtype)
             u = saturate(u_cmd, peak) if saturation else u_cmd
             z = seg.f_mat @ xi + seg.g_mat @ u + w_k
-            return (z[:n_aug], z[n_aug:], cstate_new), (xi, u_cmd, u,
-                                                        controller.record(cstate_new))
+            return (z[:n_aug], z[n_aug:], split(cstate_new)), (xi, u_cmd, u,
+                                                               controller.record(cstate_new))
 
         if remat:
             body = jax.checkpoint(body)
-        return jax.lax.scan(body, carry, w_all, unroll=unroll)
+        (xi, y, c_var), hist = jax.lax.scan(body, (xi0, y0, split(cstate0)), w_all,
+                                            unroll=unroll)
+        return (xi, y, merge(c_var)), hist
 
     xi0 = jnp.zeros(n_aug, dtype)
     y0 = seg1.sensors(xi0[:nx], jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]

@@ -169,3 +169,58 @@ def test_grad_matches_central_differences(name):
 def test_bad_mrac_settings(kw, match):
     with pytest.raises(ValueError, match=match):
         MRAC.from_params(NOMINAL, **kw)
+
+
+def test_preview_bank_is_the_exact_gamma_kernel_chain():
+    """Each lag chain of the front-to-rear preview bank is (a/(s+a))^k: its step response is
+    1 − e^{−at} Σ_{j<k} (at)^j / j! (the Erlang distribution function), sample for sample."""
+    import math
+
+    n, a, dt = 4, 7.0, 1e-3
+    ctrl = _mrac(n_preview=n, preview_pole=a)
+    phi_l, g_l = ctrl.init(dt).discrete[-2:]
+    lag = np.zeros(2 * n)
+    t = np.arange(1, 801) * dt
+    got = []
+    for _ in t:  # a unit step on the heave-like input, zero on the roll-like one
+        lag = np.asarray(phi_l) @ lag + np.asarray(g_l) @ np.array([1.0, 0.0])
+        got.append(lag.copy())
+    got = np.asarray(got)
+    for k in range(1, n + 1):
+        want = 1 - np.exp(-a * t) * sum((a * t) ** j / math.factorial(j) for j in range(k))
+        np.testing.assert_allclose(got[:, k - 1], want, atol=1e-12)
+    np.testing.assert_array_equal(got[:, n:], 0.0)
+
+
+def test_preview_bank_without_feedforward_changes_nothing():
+    """With adaptation off and zero feedforward on the lags, the bank is inert: the ride is
+    identical to the MRAC without one. A nonzero lag feedforward does change the ride."""
+    plain = aj.simulate(NOMINAL, HUMP, _mrac(0.0), duration=3.0)
+    bank = aj.simulate(NOMINAL, HUMP, _mrac(0.0, n_preview=3), duration=3.0)
+    np.testing.assert_array_equal(np.asarray(plain.force_cmd), np.asarray(bank.force_cmd))
+    k_ff = np.zeros((3, 12))
+    k_ff[0, 6:9] = 2.0
+    fed = aj.simulate(NOMINAL, HUMP, _mrac(0.0, n_preview=3, k_ff=k_ff), duration=3.0)
+    assert float(jnp.max(jnp.abs(fed.force_cmd - plain.force_cmd))) > 1.0
+    assert float(jnp.max(jnp.abs(fed.controller_state.lag))) > 0.01
+
+
+def test_loop_constants_of_the_controller_state_are_detected():
+    """The simulator hoists the leaves that the controller's step passes through unchanged
+    (MRAC's discretized reference model, initial estimates and P) out of the scan carry, and
+    keeps every leaf that evolves."""
+    from ambujax import simulation as S
+
+    ctrl = _mrac(n_preview=2)
+    state = ctrl.init(1e-3)
+    fixed = S._invariant_leaves(ctrl, state, jnp.zeros(24), 1e-3)
+    leaves = jax.tree_util.tree_leaves(state)
+    n_const = len(jax.tree_util.tree_leaves(state.discrete))
+    assert fixed == [False] * (len(leaves) - n_const) + [True] * n_const
+
+
+def test_bad_preview_settings():
+    with pytest.raises(ValueError, match="n_preview"):
+        _mrac(n_preview=-1)
+    with pytest.raises(ValueError, match=r"\(3, 10\)"):
+        _mrac(n_preview=2, k_ff=np.zeros((3, 6)))

@@ -51,9 +51,11 @@ def _analytic(**kw):
     return Analytic(space=_Space(jnp.array([0.0, 0.0])), **kw)
 
 
-def test_reaches_a_known_constrained_optimum():
-    settings = O.ALSettings(learning_rate=0.05, lr_decay=0.995, inner=20, penalty0=10.0)
-    res = O.optimize(_analytic(), max_iter=600, settings=settings)
+@pytest.mark.parametrize("method, max_iter, inner", [("adam", 600, 20), ("lbfgs", 150, 10)])
+def test_reaches_a_known_constrained_optimum(method, max_iter, inner):
+    settings = O.ALSettings(method=method, learning_rate=0.05, lr_decay=0.995, inner=inner,
+                            penalty0=10.0)
+    res = O.optimize(_analytic(), max_iter=max_iter, settings=settings)
     x = np.asarray(res.state.z["x"])
     np.testing.assert_allclose(x, [1.0, 0.0], atol=2e-3)
     assert float(res.state.multipliers[0]) == pytest.approx(2.0, rel=2e-2)
@@ -61,8 +63,9 @@ def test_reaches_a_known_constrained_optimum():
     assert res.final["constraints_true"][0, 0] <= 2e-3  # feasible within the tolerance
 
 
-def test_resume_gives_bitwise_the_same_result(tmp_path):
-    settings = O.ALSettings(learning_rate=0.05, inner=5)
+@pytest.mark.parametrize("method", ["adam", "lbfgs"])
+def test_resume_gives_bitwise_the_same_result(tmp_path, method):
+    settings = O.ALSettings(method=method, learning_rate=0.05, inner=5)
     straight = O.optimize(_analytic(), max_iter=40, settings=settings, out=tmp_path / "a",
                           checkpoint_every=7)
     O.optimize(_analytic(), max_iter=23, settings=settings, out=tmp_path / "b",
@@ -84,15 +87,23 @@ def test_resume_refuses_a_different_configuration(tmp_path):
                    checkpoint_every=5, resume=True)
 
 
-def test_unstable_trial_step_is_rejected_without_nans():
+@pytest.mark.parametrize("method", ["adam", "lbfgs"])
+def test_unstable_trial_step_is_rejected_without_nans(method):
     # A large step lands beyond x0 = 0.3, where the "simulation" fails.
-    settings = O.ALSettings(learning_rate=0.5, inner=5)
+    settings = O.ALSettings(method=method, learning_rate=0.5, inner=5)
     res = O.optimize(_analytic(nan_beyond=0.3), max_iter=30, settings=settings)
     rejected = [r for r in res.history if not r["accepted"]]
-    assert rejected, "the test must provoke a rejection"
+    if method == "adam":
+        assert rejected, "the test must provoke a rejection"
+    # (L-BFGS's line search already refuses a non-finite trial point, so it seldom needs the
+    # outer rejection; either way the iterates must stop at the failure boundary x0 = 0.3,
+    # short of the unconstrained optimum x0 = 1 they are drawn to.)
     assert int(res.state.rejected) == len(rejected)
-    for leaf in jax.tree_util.tree_leaves(res.state):
-        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    assert float(res.state.z["x"][0]) > 0.2
+    for leaf in jax.tree_util.tree_leaves(res.state):  # (optax's fresh L-BFGS state holds
+        assert not np.any(np.isnan(np.asarray(leaf, dtype=float)))  # value = +inf by design)
+    for leaf in jax.tree_util.tree_leaves((res.state.z, res.state.multipliers)):
+        assert np.all(np.isfinite(np.asarray(leaf)))
     accepted = [r for r in res.history if r["accepted"]]
     assert all(np.isfinite(r["objective"]) for r in accepted)
     assert float(res.state.z["x"][0]) <= 0.3

@@ -21,6 +21,16 @@ with skyhook damping, ``q̈_r = −2 ζ_r λ q̇_r − λ² (q_r − q_b) + K_ff
 ``r = [v_b, a_b]`` the body's velocity and acceleration at the centre (measured), and a tunable
 feedforward ``K_ff`` (3 x 6; zero by default) for the design optimizer.
 
+**Front-to-rear preview bank (optional).** The rear of the body meets every road feature one
+wheelbase later than the front. With ``n_preview = N > 0`` the controller keeps a causal memory
+of the body's motion at the *front* mounts: the heave-like ``(v_FL + v_FR)/2`` and roll-like
+``(v_FL − v_FR)/2`` body velocities each drive a chain of N identical first-order lags
+``ℓ̇_1 = a (s − ℓ_1)``, ``ℓ̇_k = a (ℓ_{k−1} − ℓ_k)`` (a gamma-kernel basis whose k-th impulse
+response peaks at ``(k − 1)/a`` seconds), discretized exactly. The 2N lag outputs (m/s) extend
+``r`` and ``K_ff`` gets 2N more columns, so a tuned feedforward can start moving the compartment's
+rear before the body's rear rises. Only measured signals are used; the controller has no road
+preview and no knowledge of the speed.
+
 **Control and laws.** ``τ = K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ`` with ``e = x − x_r``, ``A_rᵀ P + P A_r =
 −Q`` and
 
@@ -68,7 +78,7 @@ class MRACState(eqx.Module):
     k_x: jax.Array
     """(6, 3) estimate K̂_x."""
     k_r: jax.Array
-    """(6, 3) estimate K̂_r."""
+    """(6 + 2 n_preview, 3) estimate K̂_r."""
     theta: jax.Array
     """(1, 3) estimate Θ̂."""
     error: jax.Array
@@ -77,6 +87,8 @@ class MRACState(eqx.Module):
     """(6,) measured design-model state at this sample."""
     freeze: jax.Array
     """Adaptation factor of this sample (1 = adapting, 0 = frozen by saturation)."""
+    lag: jax.Array
+    """(2 n_preview,) states of the front-to-rear preview bank (m/s); empty without one."""
     discrete: tuple | None
     """Constants: the exact discretization of the reference model, the initial estimates and
     P (not recorded in trajectories: `MRAC.record` drops them)."""
@@ -95,13 +107,13 @@ class MRAC(Controller):
     zeta: jax.Array = eqx.field(converter=_f)
     """(3,) reference damping ratios ζ_r (-)."""
     k_ff: jax.Array = eqx.field(converter=_f)
-    """(3, 6) reference feedforward from ``r = [v_b, a_b]`` (1/s, -)."""
+    """(3, 6 + 2 n_preview) reference feedforward from ``r = [v_b, a_b, ℓ]`` (1/s, -, 1/s)."""
     q: jax.Array = eqx.field(converter=_f)
     """(6,) diagonal of Q in ``A_rᵀP + PA_r = −Q``."""
     gamma_x: jax.Array = eqx.field(converter=_f)
     """Adaptation rate of K̂_x: scalar or (6,) diagonal of Γ_x."""
     gamma_r: jax.Array = eqx.field(converter=_f)
-    """Adaptation rate of K̂_r: scalar or (6,) diagonal of Γ_r."""
+    """Adaptation rate of K̂_r: scalar or (n_r,) diagonal of Γ_r."""
     gamma_theta: jax.Array = eqx.field(converter=_f)
     """Adaptation rate of Θ̂: scalar."""
     bound_x: jax.Array = eqx.field(converter=_f)
@@ -112,12 +124,21 @@ class MRAC(Controller):
     """e-modification gain (0: off)."""
     dead_zone: jax.Array = eqx.field(converter=_f)
     """Dead zone on ``sqrt(eᵀPe)`` (0: off)."""
+    preview_pole: jax.Array = eqx.field(converter=_f, default=2 * jnp.pi * 2.0)
+    """Pole ``a`` of the preview bank's lags (rad/s)."""
+    n_preview: int = eqx.field(static=True, default=0)
+    """Lags per input of the front-to-rear preview bank (0: none)."""
+
+    @property
+    def n_r(self):
+        """Length of the measured signal ``r = [v_b, a_b, ℓ]``."""
+        return 6 + 2 * self.n_preview
 
     @classmethod
     def from_params(cls, params: P.Params | None = None, *, lam=(2 * jnp.pi * 0.5,) * 3,
                     zeta=(1.0, 1.0, 1.0), k_ff=None, q=(1.0,) * 6, gamma_x=1e7, gamma_r=1e7,
                     gamma_theta=1e7, uncertainty=0.2, bound_theta=2000.0,
-                    sigma=0.0, dead_zone=0.0):
+                    sigma=0.0, dead_zone=0.0, n_preview=0, preview_pole=2 * jnp.pi * 2.0):
         """MRAC designed on the nominal parameters `params` (default: the paper's).
 
         **Arguments:**
@@ -133,6 +154,8 @@ class MRAC(Controller):
           couplings a CG shift creates can be learnt).
         - `bound_theta`: projection half-width of Θ̂ (N and N m: the load bias).
         - `sigma`, `dead_zone`: e-modification gain and dead zone (0: off).
+        - `n_preview`, `preview_pole`: lags per input of the front-to-rear preview bank (0: none)
+          and their pole (rad/s); `k_ff` then has ``6 + 2 n_preview`` columns.
         """
         params = P.Params() if params is None else params
         design = design_model(params)
@@ -143,7 +166,14 @@ class MRAC(Controller):
                                  "value per axis (heave, pitch, roll), shape (3,).")
         lam = jnp.broadcast_to(_f(lam), (3,))
         zeta = jnp.broadcast_to(_f(zeta), (3,))
-        k_ff = jnp.zeros((3, 6)) if k_ff is None else _f(k_ff)
+        n_preview = int(n_preview)
+        if n_preview < 0:
+            raise ValueError(f"MRAC n_preview = {n_preview} must be >= 0 (0: no preview bank).")
+        n_r = 6 + 2 * n_preview
+        k_ff = jnp.zeros((3, n_r)) if k_ff is None else _f(k_ff)
+        if jnp.shape(k_ff) != (3, n_r):
+            raise ValueError(f"MRAC k_ff has shape {jnp.shape(k_ff)}; with n_preview = "
+                             f"{n_preview} it must be (3, {n_r}).")
         def scale(a):
             d = jnp.sqrt(jnp.abs(jnp.diag(a)))
             return jnp.outer(d, d)
@@ -155,16 +185,18 @@ class MRAC(Controller):
         # floor (1 1/s on the body-velocity columns, 0.2 on the body-acceleration ones) so that
         # the feedforward can adapt even where K_ff = 0; sqrt(K_ff² + floor²) keeps the bound a
         # smooth function of K_ff (a design variable).
-        floor = jnp.concatenate([jnp.ones((3, 3)), jnp.full((3, 3), 0.2)], axis=1)
-        bound_r = uncertainty * (jnp.concatenate([c_s, jnp.zeros_like(c_s)], axis=1)
+        floor = jnp.concatenate([jnp.ones((3, 3)), jnp.full((3, 3), 0.2),
+                                 jnp.ones((3, 2 * n_preview))], axis=1)
+        bound_r = uncertainty * (jnp.concatenate([c_s, jnp.zeros((3, n_r - 3))], axis=1)
                                  + m_s @ jnp.sqrt(k_ff ** 2 + floor ** 2)).T
         return cls(design=design, lam=lam, zeta=zeta, k_ff=k_ff, q=jnp.broadcast_to(_f(q), (6,)),
                    gamma_x=gamma_x, gamma_r=gamma_r, gamma_theta=gamma_theta,
                    bound_x=bound_x, bound_r=bound_r, bound_theta=bound_theta, sigma=sigma,
-                   dead_zone=dead_zone)
+                   dead_zone=dead_zone, preview_pole=preview_pole, n_preview=n_preview)
 
     def __check_init__(self):
-        for name, shape in (("lam", (3,)), ("zeta", (3,)), ("k_ff", (3, 6)), ("q", (6,))):
+        for name, shape in (("lam", (3,)), ("zeta", (3,)), ("k_ff", (3, self.n_r)),
+                            ("q", (6,))):
             if jnp.shape(getattr(self, name)) != shape:
                 raise ValueError(f"MRAC.{name} has shape {jnp.shape(getattr(self, name))}; "
                                  f"it must be {shape}.")
@@ -184,13 +216,13 @@ class MRAC(Controller):
     # -- the reference model and the ideal (matching) gains ------------------------------
 
     def reference_matrices(self):
-        """``(A_r, E, B_m)`` of ``ẋ_r = A_r x_r + E v_b + B_m r`` (6, 6), (6, 3), (6, 6)."""
+        """``(A_r, E, B_m)`` of ``ẋ_r = A_r x_r + E v_b + B_m r`` (6, 6), (6, 3), (6, n_r)."""
         dtype = self.lam.dtype
         z3 = jnp.zeros((3, 3), dtype)
         i3 = jnp.eye(3, dtype=dtype)
         a_r = jnp.block([[z3, i3], [-jnp.diag(self.lam ** 2), -jnp.diag(2 * self.zeta * self.lam)]])
         e = jnp.concatenate([-i3, z3])
-        b_m = jnp.concatenate([jnp.zeros((3, 6), dtype), self.k_ff])
+        b_m = jnp.concatenate([jnp.zeros((3, self.n_r), dtype), self.k_ff])
         return a_r, e, b_m
 
     def ideal_gains(self, design: DesignModel):
@@ -199,7 +231,8 @@ class MRAC(Controller):
         m, k, c = design.mass, design.stiffness, design.damping
         kx_t = jnp.concatenate([k - m @ jnp.diag(self.lam ** 2),
                                 c - m @ jnp.diag(2 * self.zeta * self.lam)], axis=1)
-        kr_t = m @ self.k_ff - jnp.concatenate([c, jnp.zeros_like(c)], axis=1)
+        kr_t = m @ self.k_ff - jnp.concatenate([c, jnp.zeros((3, self.n_r - 3), c.dtype)],
+                                               axis=1)
         theta = jnp.zeros((1, 3), m.dtype)
         return kx_t.T, kr_t.T, theta
 
@@ -215,23 +248,34 @@ class MRAC(Controller):
         phi, g_in, _, _ = c2d(a_r, jnp.concatenate([e, b_m], axis=1), jnp.zeros((6, 0)), dt)
         kx, kr, theta = self.ideal_gains(self.design)
         z6 = jnp.zeros(6, kx.dtype)
+        n = self.n_preview
+        # The preview bank: two identical chains (heave-like, roll-like input) of n lags.
+        a = self.preview_pole
+        if n:
+            chain = a * (jnp.eye(n, k=-1) - jnp.eye(n))
+            b_chain = a * jnp.eye(n, 1)
+            phi_l, g_l, _, _ = c2d(jnp.kron(jnp.eye(2), chain), jnp.kron(jnp.eye(2), b_chain),
+                                   jnp.zeros((2 * n, 0)), dt)
+        else:
+            phi_l, g_l = jnp.zeros((0, 0), kx.dtype), jnp.zeros((0, 2), kx.dtype)
         return MRACState(x_ref=z6, k_x=kx, k_r=kr, theta=theta, error=z6, x=z6,
-                         freeze=jnp.ones((), kx.dtype),
-                         discrete=(phi, g_in, kx, kr, theta, self.lyapunov_p()))
+                         freeze=jnp.ones((), kx.dtype), lag=jnp.zeros(2 * n, kx.dtype),
+                         discrete=(phi, g_in, kx, kr, theta, self.lyapunov_p(), phi_l, g_l))
 
     def record(self, state: MRACState):
         return MRACState(x_ref=state.x_ref, k_x=state.k_x, k_r=state.k_r, theta=state.theta,
-                         error=state.error, x=state.x, freeze=state.freeze, discrete=None)
+                         error=state.error, x=state.x, freeze=state.freeze, lag=state.lag,
+                         discrete=None)
 
     def step(self, state: MRACState, meas, dt):
         d = self.design
-        phi_r, g_in, kx0, kr0, th0, p_mat = state.discrete
+        phi_r, g_in, kx0, kr0, th0, p_mat, phi_l, g_l = state.discrete
         p_rel = d.to_modal(meas.stroke)
         v = d.to_modal(meas.comp_velocity)
         v_b = d.to_modal(meas.body_velocity)
         a_b = d.to_modal(meas.body_acceleration)
         x = jnp.concatenate([p_rel, v])
-        r = jnp.concatenate([v_b, a_b])
+        r = jnp.concatenate([v_b, a_b, state.lag])
         regressor = jnp.ones((1,), x.dtype)
         err = x - state.x_ref
 
@@ -251,7 +295,7 @@ class MRAC(Controller):
         safe = jnp.where(sq > 0, sq, 1.0)  # the norm's gradient is finite at e = 0 too
         leak = self.sigma * jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
         gx = jnp.broadcast_to(self.gamma_x, (6,))[:, None]
-        gr = jnp.broadcast_to(self.gamma_r, (6,))[:, None]
+        gr = jnp.broadcast_to(self.gamma_r, (self.n_r,))[:, None]
         k_x = state.k_x - rate * gx * (jnp.outer(x, epb) + leak * (state.k_x - kx0))
         k_r = state.k_r - rate * gr * (jnp.outer(r, epb) + leak * (state.k_r - kr0))
         theta = state.theta + rate * self.gamma_theta * (jnp.outer(regressor, epb)
@@ -262,8 +306,14 @@ class MRAC(Controller):
         theta = jnp.clip(theta, th0 - self.bound_theta, th0 + self.bound_theta)
 
         x_ref = phi_r @ state.x_ref + g_in @ jnp.concatenate([v_b, r])
+        if self.n_preview:
+            vb = meas.body_velocity
+            front = jnp.stack([0.5 * (vb[0] + vb[1]), 0.5 * (vb[0] - vb[1])])
+            lag = phi_l @ state.lag + g_l @ front
+        else:
+            lag = state.lag
         new = MRACState(x_ref=x_ref, k_x=k_x, k_r=k_r, theta=theta, error=err, x=x,
-                        freeze=freeze, discrete=state.discrete)
+                        freeze=freeze, lag=lag, discrete=state.discrete)
         return u, new
 
 
@@ -286,7 +336,7 @@ def lyapunov_function(ctrl: MRAC, states: MRACState, true_design: DesignModel):
     kx_s, kr_s, th_s = ctrl.ideal_gains(true_design)
     lam = jnp.linalg.inv(true_design.mass)
     gx = jnp.broadcast_to(ctrl.gamma_x, (6,))
-    gr = jnp.broadcast_to(ctrl.gamma_r, (6,))
+    gr = jnp.broadcast_to(ctrl.gamma_r, (ctrl.n_r,))
 
     def one(s):
         kx = s.k_x - kx_s

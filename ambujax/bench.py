@@ -1,0 +1,955 @@
+"""Benchmarks of ambujax against what a user would otherwise pick (``ambujax bench``).
+
+Every figure is measured **in one process, side by side** with its baseline, and reported as a
+ratio: the machines these run on are shared and noisy, so absolute times vary between runs.
+Timings are the best of a few repeats *after* compilation; compile time is reported separately.
+
+Measurements (each a function returning a dict of plain numbers, reused by the scripts in
+``benchmarks/``):
+
+* `forward` — one closed-loop simulation of the isolated model at 1 kHz (Watt hump, 20 km/h):
+  ambujax (jit-compiled) for the passive, skyhook and MRAC loops, against
+
+  - **scipy RK45**, MRAC: the same sampled-data loop written in numpy — the plant's continuous
+    state space (`ambujax.model.state_space`, as numpy arrays) integrated by
+    `scipy.integrate.solve_ivp` (RK45, rtol 1e-6, default atol 1e-6) over each 1 ms sample
+    interval with the motor force held (zero-order hold) and the road heights interpolated
+    linearly, and the MRAC's sampled law (`NumpyMRAC`: reference model discretized with
+    `scipy.linalg.expm`, P from `scipy.linalg.solve_continuous_lyapunov`) evaluated at every
+    sample on the same sensor readings, with the same smooth motor saturation;
+  - **scipy RK45**, passive: one `solve_ivp` over the whole ride on the continuous plant;
+  - **python-control** `forced_response`, passive: the LTI plant with the pelvis acceleration as
+    output, the same road sampled at 1 kHz (python-control also interpolates the input linearly
+    between samples, as ambujax does);
+  - a **numpy loop** of ambujax's own discrete recurrence (passive).
+
+  Every baseline's pelvis acceleration (and, for MRAC, motor force) is compared with ambujax's:
+  the maximum difference relative to the largest |value| is reported, so the comparison is one of
+  equal answers.
+* `gradient` — the full design objective (`ambujax.optimize.make_problem`): one forward
+  evaluation, its reverse-mode gradient w.r.t. every design scalar, and a *measured* central
+  finite-difference gradient (2n forward evaluations; k of the n pairs timed and scaled by n/k
+  when ``fd_pairs < n``), with the FD/AD agreement; peak memory of a 20 s gradient with and
+  without `remat` (XLA's compiled memory analysis).
+* `batch` — simulations per second for many designs with distinct physical parameters (air-spring
+  volume and damping, compartment mass; the MRAC designed on each design's parameters), float64
+  and float32, and the achieved GFLOP/s (XLA's cost analysis of the compiled program) against
+  the machine's dgemm/sgemm GFLOP/s (`gemm`), the roofline fraction.
+* `optimization` — wall time of `optimize(make_problem(), max_iter=N)`, s/iteration, compile
+  time, and the number of simulator traces during the iterations (must be 0).
+
+`quick` runs a short version of all of them (shorter rides, fewer repeats, batches up to 1024
+designs, a few optimizer iterations) and `table` prints one table: quantity, ambujax, baseline,
+ratio, target, met. Compiled programs are cached per process, so a second run in one process
+reports near-zero compile times.
+
+scipy and python-control are imported lazily; a missing package skips its baseline with a
+message (the figures are then ``None``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+KMH = 1.0 / 3.6
+
+TARGETS = {
+    "forward_speedup_vs_scipy_rk45": 300.0,
+    "gradient_over_forward": 3.0,
+    "batch_1024_f64_sims_per_s": 2000.0,
+    "compile_s": 5.0,
+    "gradient_memory_20s_MB": 100.0,
+    "optimization_150_s": 120.0,
+}
+"""The performance targets (issue 6): ≥ 300× scipy RK45 for one simulation, gradient ≤ 3× one
+forward, ≥ 2000 simulations/s at 1024 designs (float64, 10 s rides), compile ≤ 5 s, 20 s gradient
+memory ≤ 100 MB, default optimization (150 iterations) ≤ 2 min."""
+
+
+def _missing(name, err):
+    print(f"ambujax bench: {name} is not installed ({err}); skipping its baseline.",
+          file=sys.stderr)
+
+
+def _best(fn, repeats):
+    """Best wall time of `repeats` calls of `fn` (its result blocked on)."""
+    import jax
+
+    best = math.inf
+    for _ in range(max(1, int(repeats))):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _rel_diff(a, b):
+    """max |a − b| / max |b| (b the reference)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    scale = float(np.max(np.abs(b)))
+    return float(np.max(np.abs(a - b)) / scale) if scale > 0 else float(np.max(np.abs(a - b)))
+
+
+def machine() -> str:
+    import jax
+
+    return (f"{platform.machine()}, {platform.processor() or 'cpu'}, python "
+            f"{platform.python_version()}, jax {jax.__version__} ({jax.devices()[0].platform})")
+
+
+def versions() -> dict:
+    """Name and version of ambujax, jax and each baseline package (None when missing)."""
+    import jax
+
+    import ambujax
+
+    out = {"ambujax": ambujax.__version__, "jax": jax.__version__, "numpy": np.__version__}
+    for mod in ("scipy", "control"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except ImportError:
+            out[mod] = None
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Shared compiled programs (cached per process)
+
+
+def mrac_controller(params=None):
+    """The benchmark's MRAC: the paper's design, adaptation rates 3e6."""
+    from .controllers import MRAC
+
+    return MRAC.from_params(params, gamma_x=3e6, gamma_r=3e6, gamma_theta=3e6)
+
+
+def _controller(kind, params=None):
+    from .controllers import Passive, Skyhook
+
+    if kind == "passive":
+        return Passive()
+    if kind == "skyhook":
+        return Skyhook(3000.0)
+    if kind == "mrac":
+        return mrac_controller(params)
+    raise ValueError(f"unknown controller {kind!r}; use passive, skyhook or mrac.")
+
+
+@functools.lru_cache(maxsize=None)
+def _sim_program(duration, dt, dtype_name):
+    """A jitted ``(params, road, controller, speed) -> Trajectory`` (one per settings)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from . import simulation as S
+
+    dtype = jnp.dtype(dtype_name)
+
+    @eqx.filter_jit
+    def run(params, road, controller, speed):
+        return S.simulate(params, road, controller, speed=speed, duration=duration, dt=dt,
+                          dtype=dtype)
+
+    return run
+
+
+def _bench_road(duration):
+    from .road import WattHump
+
+    # The hump early enough that a shortened (quick) ride still crosses it at 20 km/h.
+    return WattHump(start=min(1.0, 0.2 * duration))
+
+
+def ambujax_forward(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
+    """Compile time, steady run time and traces of one ambujax simulation; and the trajectory."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import params as P
+    from . import simulation as S
+
+    params = P.Params()
+    road = _bench_road(duration)
+    ctl = _controller(kind, params)
+    speed = jnp.asarray(20 * KMH)
+    run = _sim_program(float(duration), float(dt), dtype)
+    before = S.TRACE_COUNT
+    t0 = time.perf_counter()
+    traj = jax.block_until_ready(run(params, road, ctl, speed))
+    compile_s = time.perf_counter() - t0
+    run_s = _best(lambda: run(params, road, ctl, speed), repeats)
+    return {"compile_s": compile_s, "run_s": run_s, "traces": S.TRACE_COUNT - before}, traj
+
+
+# ----------------------------------------------------------------------------------------------
+# The baselines: the same closed loop in numpy / scipy, and python-control for the LTI case
+
+
+def saturate_np(force, peak, knee=0.8):
+    """numpy copy of `ambujax.simulation.saturate`."""
+    lin = knee * peak
+    span = (1.0 - knee) * peak
+    mag = np.abs(force)
+    soft = lin + span * np.tanh((mag - lin) / span)
+    return np.where(mag <= lin, force, np.sign(force) * soft)
+
+
+class NumpyPlant:
+    """The isolated plant as numpy arrays: ``ẋ = A x + B_u u + B_r r``, its 24 sensors, the
+    pelvis acceleration and the strokes; and the road heights sampled at ``t_k = k dt``."""
+
+    def __init__(self, params, road, speed, duration, dt):
+        import jax.numpy as jnp
+
+        from . import model as M
+        from . import sensors
+        from .road import wheel_inputs
+
+        model = M.build_model(params, "isolated")
+        ss = M.state_space(model)
+        self.a, self.b_u, self.b_r = (np.asarray(m) for m in (ss.a, ss.b_u, ss.b_r))
+        s = sensors.sensor_output(model)
+        self.s_c, self.s_du, self.s_dr = (np.asarray(m) for m in (s.c, s.d_u, s.d_r))
+        pel = M.acceleration_output(model, model.patient_rows[:1])
+        self.pelvis = tuple(np.asarray(m) for m in (pel.c, pel.d_u, pel.d_r))
+        self.n = int(round(duration / dt))
+        self.dt = dt
+        self.t = np.arange(self.n + 1) * dt
+        self.r = np.asarray(wheel_inputs(road, speed, params.geometry.wheelbase,
+                                         jnp.asarray(self.t)))
+
+    def pelvis_acc(self, xs, u, r):
+        c, du, dr = self.pelvis
+        return (xs @ c.T + u @ du.T + r @ dr.T)[:, 0]
+
+
+class NumpyMRAC:
+    """The MRAC's sampled law in numpy (what a user would write next to solve_ivp).
+
+    Constants from scipy: the reference model discretized by `scipy.linalg.expm` (zero-order
+    hold), P from `scipy.linalg.solve_continuous_lyapunov`; the initial (ideal) gains, the
+    projection bounds and the geometry are read from the ambujax controller's fields.
+    """
+
+    def __init__(self, ctl, dt):
+        from scipy.linalg import expm, solve_continuous_lyapunov
+
+        a_r, e, b_m = (np.asarray(m) for m in ctl.reference_matrices())
+        b_in = np.concatenate([e, b_m], axis=1)
+        n, m = b_in.shape
+        big = np.zeros((n + m, n + m))
+        big[:n, :n], big[:n, n:] = a_r, b_in
+        ex = expm(big * dt)
+        self.phi_r, self.g_in = ex[:n, :n], ex[:n, n:]
+        self.p = solve_continuous_lyapunov(a_r.T, -np.diag(np.asarray(ctl.q)))
+        kx0, kr0, th0 = (np.asarray(g) for g in ctl.ideal_gains(ctl.design))
+        self.kx0, self.kr0, self.th0 = kx0, kr0, th0
+        d = ctl.design
+        self.s_pinv = np.asarray(d.s_pinv)
+        self.alloc = np.asarray(d.alloc)
+        self.peak = float(d.peak_force)
+        self.n_r = ctl.n_r
+        self.gx = np.broadcast_to(np.asarray(ctl.gamma_x, float), (6,))[:, None]
+        self.gr = np.broadcast_to(np.asarray(ctl.gamma_r, float), (self.n_r,))[:, None]
+        self.gth = float(ctl.gamma_theta)
+        self.bx, self.br = np.asarray(ctl.bound_x), np.asarray(ctl.bound_r)
+        self.bth = np.asarray(ctl.bound_theta)
+        self.sigma, self.dead = float(ctl.sigma), float(ctl.dead_zone)
+        self.n_preview = ctl.n_preview
+        self.dt = dt
+        k = ctl.n_preview
+        if k:
+            a = float(ctl.preview_pole)
+            chain = a * (np.eye(k, k=-1) - np.eye(k))
+            b_chain = a * np.eye(k, 1)
+            al, bl = np.kron(np.eye(2), chain), np.kron(np.eye(2), b_chain)
+            big = np.zeros((2 * k + 2, 2 * k + 2))
+            big[:2 * k, :2 * k], big[:2 * k, 2 * k:] = al, bl
+            ex = expm(big * dt)
+            self.phi_l, self.g_l = ex[:2 * k, :2 * k], ex[:2 * k, 2 * k:]
+        self.reset()
+
+    def reset(self):
+        self.x_ref = np.zeros(6)
+        self.k_x, self.k_r, self.theta = self.kx0.copy(), self.kr0.copy(), self.th0.copy()
+        self.lag = np.zeros(2 * self.n_preview)
+
+    def step(self, y):
+        """Commanded motor forces (4,) from the 24 sensor readings `y` (`ambujax.sensors`)."""
+        sp = self.s_pinv
+        stroke, comp_v, body_v, body_a = y[0:4], y[8:12], y[12:16], y[20:24]
+        x = np.concatenate([sp @ stroke, sp @ comp_v])
+        v_b, a_b = sp @ body_v, sp @ body_a
+        r = np.concatenate([v_b, a_b, self.lag])
+        err = x - self.x_ref
+        tau = self.k_x.T @ x + self.k_r.T @ r - self.theta[0]
+        u = self.alloc @ tau
+        s = np.clip((np.abs(u) / self.peak - 0.85) / 0.15, 0.0, 1.0)
+        freeze = float(np.prod(1.0 - s * s * (3.0 - 2.0 * s)))
+        pe = self.p @ err
+        epb = pe[3:]
+        if self.dead > 0:
+            dz = self.dead ** 2
+            zone = min(max((float(err @ pe) - dz) / dz, 0.0), 1.0)
+        else:
+            zone = 1.0
+        rate = self.dt * freeze * zone
+        leak = self.sigma * math.sqrt(float(epb @ epb))
+        k_x = self.k_x - rate * self.gx * (np.outer(x, epb) + leak * (self.k_x - self.kx0))
+        k_r = self.k_r - rate * self.gr * (np.outer(r, epb) + leak * (self.k_r - self.kr0))
+        theta = self.theta + rate * self.gth * (epb[None, :] - leak * (self.theta - self.th0))
+        self.k_x = np.clip(k_x, self.kx0 - self.bx, self.kx0 + self.bx)
+        self.k_r = np.clip(k_r, self.kr0 - self.br, self.kr0 + self.br)
+        self.theta = np.clip(theta, self.th0 - self.bth, self.th0 + self.bth)
+        self.x_ref = self.phi_r @ self.x_ref + self.g_in @ np.concatenate([v_b, r])
+        if self.n_preview:
+            front = np.array([0.5 * (body_v[0] + body_v[1]), 0.5 * (body_v[0] - body_v[1])])
+            self.lag = self.phi_l @ self.lag + self.g_l @ front
+        return u
+
+
+def scipy_mrac_loop(plant: NumpyPlant, mrac: NumpyMRAC, rtol=1e-6, saturation=True):
+    """The sampled-data MRAC loop: solve_ivp (RK45) over every sample interval, force held.
+
+    Returns ``(xs, u_cmd, u)``: plant states at the samples and the commanded / applied forces."""
+    from scipy.integrate import solve_ivp
+
+    a, b_u, b_r = plant.a, plant.b_u, plant.b_r
+    n, dt, r = plant.n, plant.dt, plant.r
+    mrac.reset()
+    x = np.zeros(a.shape[0])
+    u = np.zeros(4)
+    xs, ucs, us = np.empty((n, x.size)), np.empty((n, 4)), np.empty((n, 4))
+
+    def rhs(t, xx, const, slope, t0):
+        return a @ xx + const + (t - t0) * slope
+
+    for k in range(n):
+        y = plant.s_c @ x + plant.s_du @ u + plant.s_dr @ r[k]
+        u_cmd = mrac.step(y)
+        u = saturate_np(u_cmd, mrac.peak) if saturation else u_cmd
+        xs[k], ucs[k], us[k] = x, u_cmd, u
+        t0 = plant.t[k]
+        const = b_u @ u + b_r @ r[k]
+        slope = b_r @ (r[k + 1] - r[k]) / dt
+        sol = solve_ivp(rhs, (t0, t0 + dt), x, method="RK45", rtol=rtol,
+                        args=(const, slope, t0))
+        x = sol.y[:, -1]
+    return xs, ucs, us
+
+
+def scipy_passive(plant: NumpyPlant, rtol=1e-6):
+    """One solve_ivp (RK45) over the whole ride on the passive plant; states at the samples."""
+    from scipy.integrate import solve_ivp
+
+    a, b_r, r, dt, n = plant.a, plant.b_r, plant.r, plant.dt, plant.n
+
+    def rhs(tt, x):
+        k = min(int(tt / dt), n - 1)
+        frac = tt / dt - k
+        return a @ x + b_r @ ((1 - frac) * r[k] + frac * r[k + 1])
+
+    sol = solve_ivp(rhs, (0.0, plant.t[n - 1]), np.zeros(a.shape[0]), method="RK45", rtol=rtol,
+                    t_eval=plant.t[:n])
+    return sol.y.T
+
+
+def control_passive(plant: NumpyPlant):
+    """python-control `forced_response` of the passive plant, output the pelvis acceleration."""
+    import control
+
+    c, _, dr = plant.pelvis
+    sys_ = control.ss(plant.a, plant.b_r, c, dr)
+    resp = control.forced_response(sys_, plant.t[:plant.n], plant.r[:plant.n].T)
+    return np.asarray(resp.outputs).reshape(-1)
+
+
+def numpy_recurrence(plant: NumpyPlant):
+    """ambujax's exact passive recurrence (plant states only) stepped in a numpy loop."""
+    from ._lti import c2d
+
+    phi, _, g_0, g_1 = (np.asarray(m) for m in c2d(plant.a, plant.b_u, plant.b_r, plant.dt))
+    r, n = plant.r, plant.n
+
+    def loop():
+        x = np.zeros(phi.shape[0])
+        xs = np.empty((n, x.size))
+        for k in range(n):
+            xs[k] = x
+            x = phi @ x + g_0 @ r[k] + g_1 @ r[k + 1]
+        return xs
+
+    return loop
+
+
+def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook", "mrac"),
+            baselines=("scipy", "control", "numpy"), baseline_repeats=1,
+            baseline_duration=None):
+    """One closed-loop simulation: ambujax against its baselines (see the module docstring).
+
+    `baseline_duration` (default: `duration`) shortens the scipy MRAC loop, whose time is then
+    scaled by ``duration / baseline_duration`` (it is linear in the number of samples) and its
+    agreement checked over the shorter ride against an ambujax run of that length."""
+    from . import params as P
+
+    out = {"duration_s": duration, "dt_s": dt, "samples": int(round(duration / dt))}
+    trajs = {}
+    for kind in controllers:
+        res, trajs[kind] = ambujax_forward(kind, duration, dt, repeats)
+        for k, v in res.items():
+            out[f"ambujax_{kind}_{k}"] = v
+    params = P.Params()
+    plant = NumpyPlant(params, _bench_road(duration), 20 * KMH, duration, dt)
+    scipy_ok = control_ok = True
+    if "scipy" in baselines or "control" in baselines:
+        try:
+            import scipy  # noqa: F401
+        except ImportError as e:
+            _missing("scipy", e)
+            scipy_ok = False
+    if "control" in baselines:
+        try:
+            import control  # noqa: F401
+        except ImportError as e:
+            _missing("python-control", e)
+            control_ok = False
+
+    if "passive" in trajs:
+        ref = np.asarray(trajs["passive"].pelvis_acc)
+        zero_u = np.zeros((plant.n, 4))
+        p_s = out["ambujax_passive_run_s"]
+        if "numpy" in baselines:
+            loop = numpy_recurrence(plant)
+            out["numpy_loop_passive_run_s"] = _best(loop, baseline_repeats)
+            out["numpy_loop_passive_max_rel_diff_pelvis_acc"] = _rel_diff(
+                plant.pelvis_acc(loop(), zero_u, plant.r[:plant.n]), ref)
+            out["ratio_numpy_loop_over_ambujax_passive"] = out["numpy_loop_passive_run_s"] / p_s
+        if "scipy" in baselines and scipy_ok:
+            xs = []
+            out["scipy_rk45_passive_run_s"] = _best(lambda: xs.append(scipy_passive(plant)),
+                                                    baseline_repeats)
+            out["scipy_rk45_passive_max_rel_diff_pelvis_acc"] = _rel_diff(
+                plant.pelvis_acc(xs[-1], zero_u, plant.r[:plant.n]), ref)
+            out["ratio_scipy_rk45_over_ambujax_passive"] = out["scipy_rk45_passive_run_s"] / p_s
+        if "control" in baselines and scipy_ok and control_ok:
+            ys = []
+            out["control_forced_response_passive_run_s"] = _best(
+                lambda: ys.append(control_passive(plant)), max(baseline_repeats, 3))
+            out["control_forced_response_passive_max_rel_diff_pelvis_acc"] = _rel_diff(ys[-1], ref)
+            out["ratio_control_over_ambujax_passive"] = (
+                out["control_forced_response_passive_run_s"] / p_s)
+
+    if "mrac" in trajs and "scipy" in baselines and scipy_ok:
+        bd = duration if baseline_duration is None else min(float(baseline_duration), duration)
+        traj, bplant = trajs["mrac"], plant
+        if bd < duration:
+            # The first `bd` s of the same road (ambujax run over them too, for the check).
+            bplant = NumpyPlant(params, _bench_road(duration), 20 * KMH, bd, dt)
+            traj = _forward_on(params, duration, bd, dt)
+        mrac = NumpyMRAC(mrac_controller(params), dt)
+        res = []
+        t = _best(lambda: res.append(scipy_mrac_loop(bplant, mrac)), baseline_repeats)
+        xs, ucs, us = res[-1]
+        out["scipy_rk45_mrac_ride_s"] = bd
+        out["scipy_rk45_mrac_run_s"] = t * duration / bd
+        out["scipy_rk45_mrac_max_rel_diff_pelvis_acc"] = _rel_diff(
+            bplant.pelvis_acc(xs, us, bplant.r[:bplant.n]), traj.pelvis_acc)
+        out["scipy_rk45_mrac_max_rel_diff_force"] = _rel_diff(us, traj.force)
+        out["ratio_scipy_rk45_over_ambujax_mrac"] = (out["scipy_rk45_mrac_run_s"]
+                                                     / out["ambujax_mrac_run_s"])
+    return out
+
+
+def _forward_on(params, duration, bd, dt):
+    """ambujax MRAC trajectory over the first `bd` s of the `duration`-long benchmark road."""
+    import jax
+    import jax.numpy as jnp
+
+    run = _sim_program(float(bd), float(dt), "float64")
+    return jax.block_until_ready(run(params, _bench_road(duration), mrac_controller(params),
+                                     jnp.asarray(20 * KMH)))
+
+
+# ----------------------------------------------------------------------------------------------
+# Gradient of the design objective
+
+
+@functools.lru_cache(maxsize=None)
+def _problem(duration, dt, scenarios, remat):
+    from . import optimize as O
+
+    return O.make_problem(scenarios=scenarios, duration=duration, dt=dt, remat=remat)
+
+
+def _scenarios(spec):
+    from . import optimize as O
+
+    if spec is None:
+        return O.DEFAULT_SCENARIOS
+    return tuple(spec)
+
+
+_OBJECTIVE_PROGRAMS = {}
+
+
+def _objective_programs(problem):
+    """Jitted forward and gradient of the objective on the flat design vector (cached)."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    hit = _OBJECTIVE_PROGRAMS.get(id(problem))
+    if hit is not None and hit[0] is problem:
+        return hit[1]
+
+    _, unravel = ravel_pytree(problem.space.initial())
+    fwd = jax.jit(lambda v: problem.evaluate(unravel(v))[0])
+    grad = jax.jit(jax.grad(lambda v: problem.evaluate(unravel(v))[0]))
+    _OBJECTIVE_PROGRAMS[id(problem)] = (problem, (fwd, grad))
+    return fwd, grad
+
+
+def gradient_memory_mb(duration=20.0, dt=1e-3, remat=True):
+    """Memory (MB: temporaries + arguments + outputs) of the compiled gradient of a one-scenario
+    objective over `duration` s, from XLA's memory analysis (compiled, not run)."""
+    import jax
+
+    from . import optimize as O
+
+    one = _problem(float(duration), float(dt), (O.Scenario("watt", 20.0),), bool(remat))
+    zz = one.space.initial()
+    compiled = jax.jit(jax.grad(lambda q: one.evaluate(q)[0])).lower(zz).compile()
+    mem = compiled.memory_analysis()
+    if mem is None:
+        return float("nan")
+    return (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes) / 2 ** 20
+
+
+def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scenarios=None,
+             memory_duration=20.0, memory_remat=(False, True)):
+    """The design objective: forward, reverse-mode gradient and a measured central-FD gradient.
+
+    `fd_pairs`: how many of the n central-difference pairs to time (all by default); the FD time
+    is scaled by n/k. `memory_remat`: the `remat` settings whose 20 s gradient memory is
+    measured (empty: none)."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    out = {}
+    t0 = time.perf_counter()
+    prob = _problem(float(duration), float(dt), _scenarios(scenarios), True)
+    out["problem_setup_s"] = time.perf_counter() - t0
+    out["scenarios"] = int(prob.batch.speed.shape[0])
+    out["duration_s"] = duration
+    v, _ = ravel_pytree(prob.space.initial())
+    n = int(v.size)
+    out["n_design_scalars"] = n
+    fwd, grad = _objective_programs(prob)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fwd(v))
+    out["forward_compile_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    g_ad = np.asarray(jax.block_until_ready(grad(v)))
+    out["gradient_compile_s"] = time.perf_counter() - t0
+    out["forward_s"] = _best(lambda: fwd(v), repeats)
+    out["gradient_s"] = _best(lambda: grad(v), repeats)
+    out["ratio_gradient_over_forward"] = out["gradient_s"] / out["forward_s"]
+    out["finite_difference_gradient_s_estimate"] = 2 * n * out["forward_s"]
+
+    k = n if fd_pairs is None else max(1, min(int(fd_pairs), n))
+    idx = np.unique(np.linspace(0, n - 1, k).round().astype(int))
+    k = int(idx.size)
+    vn = np.asarray(v)
+    g_fd = np.empty(k)
+    t0 = time.perf_counter()
+    for j, i in enumerate(idx):
+        e = np.zeros(n)
+        e[i] = fd_step
+        g_fd[j] = (float(fwd(vn + e)) - float(fwd(vn - e))) / (2 * fd_step)
+    t_k = time.perf_counter() - t0
+    out["fd_pairs_timed"] = k
+    out["finite_difference_gradient_s"] = t_k * n / k
+    out["fd_step"] = fd_step
+    out["fd_vs_ad_max_rel_diff"] = _rel_diff(g_fd, g_ad[idx])
+    out["ratio_fd_over_ad_gradient"] = out["finite_difference_gradient_s"] / out["gradient_s"]
+    for remat in memory_remat:
+        out[f"gradient_memory_{memory_duration:g}s_remat_{remat}_MB"] = gradient_memory_mb(
+            memory_duration, dt, remat)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Batched throughput and the roofline
+
+
+def gemm(n=2048, repeats=5):
+    """Measured dgemm and sgemm GFLOP/s: a jitted ``jnp.dot`` of two n x n matrices."""
+    import jax
+    import jax.numpy as jnp
+
+    out = {}
+    rng = np.random.default_rng(0)
+    for name, dt in (("dgemm", jnp.float64), ("sgemm", jnp.float32)):
+        a = jnp.asarray(rng.standard_normal((n, n)), dt)
+        b = jnp.asarray(rng.standard_normal((n, n)), dt)
+        f = jax.jit(jnp.dot)
+        jax.block_until_ready(f(a, b))
+        t = _best(lambda: f(a, b), repeats)
+        out[f"{name}_{n}_GFLOPs"] = 2.0 * n ** 3 / t / 1e9
+    return out
+
+
+def _designs(size, seed=0):
+    """`size` distinct designs: air-spring volume (m³), damping (N s/m), compartment mass (kg)."""
+    rng = np.random.default_rng(seed)
+    vol = 0.00724994 * rng.uniform(0.6, 1.6, size)
+    damp = np.exp(rng.uniform(np.log(5.0), np.log(2000.0), size))
+    mass = 1105.0 * rng.uniform(0.9, 1.2, size)
+    return vol, damp, mass
+
+
+@functools.lru_cache(maxsize=None)
+def _batch_program(kind, duration, dt, dtype_name):
+    """jit(vmap) of one design's ride -> (a_w, max stroke, status)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from . import params as P
+    from .simulation import ride_metrics, simulate
+
+    dtype = jnp.dtype(dtype_name)
+    base = P.Params()
+    road = _bench_road(duration)
+
+    def one(vol, damp, mass):
+        p = eqx.tree_at(lambda q: (q.air_spring.volume, q.air_spring.damping, q.compartment.mass),
+                        base, (vol, damp, mass))
+        ctl = _controller(kind, p)
+        traj = simulate(p, road, ctl, speed=20 * KMH, duration=duration, dt=dt, dtype=dtype)
+        m = ride_metrics(traj)
+        return m["a_w"], m["max_stroke"], traj.status
+
+    return jax.jit(jax.vmap(one)), dtype
+
+
+def _cost_flops(compiled):
+    ca = compiled.cost_analysis()
+    if isinstance(ca, (list, tuple)):
+        ca = ca[0] if ca else {}
+    return float(ca.get("flops", float("nan"))) if ca else float("nan")
+
+
+def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
+          controllers=("passive", "mrac"), duration=10.0, dt=1e-3, chunk=64, repeats=3,
+          gemm_n=2048, flop_check=True):
+    """Simulations per second for `sizes` distinct designs, and the roofline fraction.
+
+    Batches up to `chunk` designs run as one vmapped call; larger ones as ``size / chunk`` calls
+    of the one compiled `chunk`-design program (a host loop with asynchronous dispatch), which
+    bounds the memory of the stored trajectories (each chunk is waited for before the next is
+    started). Sizes of at least 1024 are timed once, smaller
+    ones best of `repeats`. FLOPs per call from XLA's cost analysis of the compiled program
+    (``flop_check``: also compare the cost of a ride of half the length, which must be about
+    half, to confirm the loop's trip count is included).
+    """
+    out = {"duration_s": duration, "dt_s": dt, "chunk": chunk}
+    out.update(gemm(gemm_n))
+    for kind in controllers:
+        for dname in dtypes:
+            try:
+                _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n,
+                            flop_check)
+            except Exception as e:  # e.g. a controller that does not run in float32
+                msg = f"{type(e).__name__}: {str(e).splitlines()[0]}"
+                print(f"ambujax bench: batch {kind} {dname} failed: {msg}", file=sys.stderr)
+                out[f"error_{kind}_{dname}"] = msg
+    return out
+
+
+def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, flop_check):
+    """One controller and dtype of `batch` (results into `out`)."""
+    import jax
+    import jax.numpy as jnp
+
+    fn, dtype = _batch_program(kind, float(duration), float(dt), dname)
+    compiled = {}
+    flops = {}
+    for size in sorted(sizes):
+        c = min(size, chunk)
+        if size % c:
+            raise ValueError(f"batch size {size} must be a multiple of chunk {chunk}.")
+        vol, damp, mass = (jnp.asarray(a, dtype) for a in _designs(size))
+        key = f"{kind}_{dname}_{size}"
+        if c not in compiled:
+            args = (vol[:c], damp[:c], mass[:c])
+            t0 = time.perf_counter()
+            compiled[c] = fn.lower(*args).compile()
+            jax.block_until_ready(compiled[c](*args))
+            out[f"compile_{kind}_{dname}_batch{c}_s"] = time.perf_counter() - t0
+            flops[c] = _cost_flops(compiled[c])
+        prog = compiled[c]
+        calls = [(vol[i:i + c], damp[i:i + c], mass[i:i + c]) for i in range(0, size, c)]
+
+        def run_all():
+            # One chunk at a time: concurrent executions would oversubscribe the cores.
+            return [jax.block_until_ready(prog(*a)) for a in calls]
+
+        t = _best(run_all, 1 if size >= 1024 else repeats)
+        res = run_all()
+        a_w = np.concatenate([np.asarray(r[0]) for r in res])
+        status = np.concatenate([np.asarray(r[2]) for r in res])
+        out[f"sims_per_s_{key}"] = size / t
+        out[f"time_s_{key}"] = t
+        out[f"all_finite_{key}"] = bool(np.all(np.isfinite(a_w)) and np.all(status == 0))
+        out[f"distinct_results_{key}"] = int(np.unique(a_w).size)
+        f_call = flops[c] * len(calls)
+        out[f"flops_per_sim_{key}"] = flops[c] / c
+        gf = f_call / t / 1e9
+        out[f"GFLOPs_{key}"] = gf
+        peak = out[f"{'dgemm' if dname == 'float64' else 'sgemm'}_{gemm_n}_GFLOPs"]
+        out[f"roofline_fraction_{key}"] = gf / peak
+    if flop_check and 1 in compiled:
+        # Per call: the cost of a ride half as long must be about half.
+        fn2, _ = _batch_program(kind, float(duration) / 2, float(dt), dname)
+        vol, damp, mass = (jnp.asarray(a, dtype) for a in _designs(1))
+        half = _cost_flops(fn2.lower(vol, damp, mass).compile())
+        out[f"flops_half_ride_over_full_{kind}_{dname}"] = half / flops[1]
+    if chunk in flops and 1 in flops:
+        out[f"flops_chunk_over_{chunk}x_single_{kind}_{dname}"] = (
+            flops[chunk] / (chunk * flops[1]))
+
+
+# ----------------------------------------------------------------------------------------------
+# End to end: the optimizer
+
+
+def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True):
+    """Wall time of `optimize(make_problem(...), max_iter)`; s/iteration; simulator traces."""
+    from . import optimize as O
+    from . import simulation as S
+
+    out = {"max_iter": max_iter}
+    before = S.TRACE_COUNT
+    t0 = time.perf_counter()
+    prob = _problem(float(duration), float(dt), _scenarios(scenarios), bool(remat))
+    out["make_problem_s"] = time.perf_counter() - t0
+    out["traces_make_problem"] = S.TRACE_COUNT - before
+    marks = []
+
+    def progress(rec):
+        marks.append((time.perf_counter(), S.TRACE_COUNT))
+
+    before = S.TRACE_COUNT
+    res = O.optimize(prob, max_iter=max_iter, progress=progress)
+    out["optimize_wall_s"] = res.wall_time_s
+    out["compile_s"] = res.compile_time_s
+    out["traces_optimize"] = S.TRACE_COUNT - before
+    out["traces_during_iterations"] = marks[-1][1] - marks[0][1] if marks else 0
+    out["traces_per_iteration_max"] = max(
+        (b[1] - a[1] for a, b in zip(marks, marks[1:])), default=0)
+    out["s_per_iteration"] = ((marks[-1][0] - marks[0][0]) / (len(marks) - 1)
+                              if len(marks) > 1 else float("nan"))
+    out["iterations"] = len(marks)
+    out["objective_initial"] = next((r["objective"] for r in res.history if r.get("accepted")),
+                                    float("nan"))
+    out["objective_final"] = res.final["objective"]
+    out["rejected_steps"] = int(res.state.rejected)
+    out["estimate_150_iterations_s"] = (res.wall_time_s + out["make_problem_s"]
+                                        + (150 - max_iter) * out["s_per_iteration"])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The quick benchmark and its table
+
+
+QUICK = {"sim_duration": 2.0, "scipy_duration": 2.0, "repeats": 3, "batch_sizes": (1024,),
+         "batch_duration": 2.0, "grad_duration": 8.0, "fd_pairs": 2, "opt_iter": 3,
+         "memory_duration": 20.0, "dt": 1e-3}
+TINY = {"sim_duration": 0.1, "scipy_duration": 0.1, "repeats": 1, "batch_sizes": (8,),
+        "batch_duration": 0.1, "grad_duration": 0.2, "fd_pairs": 1, "opt_iter": 2,
+        "memory_duration": 0.2, "dt": 1e-2}
+
+
+def quick(tiny=False, log=None) -> dict:
+    """The short benchmark behind ``ambujax bench`` (≤ 2 min on a 2-core machine; `tiny`: a
+    seconds-long smoke version with meaningless figures, for tests)."""
+    from . import optimize as O
+
+    cfg = TINY if tiny else QUICK
+    dt = cfg["dt"]
+    say = log or (lambda msg: None)
+    t_start = time.perf_counter()
+    res = {"date": datetime.date.today().isoformat(), "machine": machine(),
+           "versions": versions(), "tiny": bool(tiny), "settings": dict(cfg)}
+    say("forward: one MRAC and one passive simulation against scipy and python-control")
+    res["forward"] = forward(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"),
+                             ("scipy", "control"), baseline_duration=cfg["scipy_duration"])
+    say("batch: simulations/s at 1024 designs")
+    res["batch"] = batch(cfg["batch_sizes"], ("float64",), ("passive", "mrac"),
+                         cfg["batch_duration"], dt, chunk=64 if not tiny else 8,
+                         repeats=cfg["repeats"], gemm_n=2048 if not tiny else 256,
+                         flop_check=False)
+    scen = None if not tiny else (O.Scenario("watt", 20.0),)
+    say("optimization: a few iterations of the default problem")
+    res["optimization"] = optimization(cfg["opt_iter"], cfg["grad_duration"], dt, scen)
+    say("gradient: forward, reverse-mode gradient, finite differences, 20 s memory")
+    res["gradient"] = gradient(cfg["grad_duration"], dt, cfg["repeats"], cfg["fd_pairs"],
+                               scenarios=scen, memory_duration=cfg["memory_duration"],
+                               memory_remat=(True,))
+    res["wall_s"] = time.perf_counter() - t_start
+    res["rows"] = rows(res)
+    return res
+
+
+def _row(quantity, ambujax, baseline, ratio, target, met, unit=""):
+    return {"quantity": quantity, "ambujax": ambujax, "baseline": baseline, "ratio": ratio,
+            "target": target, "met": met, "unit": unit}
+
+
+def rows(res) -> list:
+    """The table rows of a `quick` result."""
+    f, b, g, o = res["forward"], res["batch"], res["gradient"], res["optimization"]
+    d = f["duration_s"]
+    out = []
+    sp = f.get("ratio_scipy_rk45_over_ambujax_mrac")
+    out.append(_row(f"MRAC simulation, {d:g} s at 1 kHz: scipy RK45 time / ambujax time",
+                    f["ambujax_mrac_run_s"], f.get("scipy_rk45_mrac_run_s"), sp,
+                    f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x",
+                    None if sp is None else sp >= TARGETS["forward_speedup_vs_scipy_rk45"], "s"))
+    sp = f.get("ratio_scipy_rk45_over_ambujax_passive")
+    out.append(_row(f"passive simulation, {d:g} s: scipy RK45 time / ambujax time",
+                    f["ambujax_passive_run_s"], f.get("scipy_rk45_passive_run_s"), sp,
+                    "-", None, "s"))
+    sp = f.get("ratio_control_over_ambujax_passive")
+    out.append(_row(f"passive simulation, {d:g} s: python-control time / ambujax time",
+                    f["ambujax_passive_run_s"], f.get("control_forced_response_passive_run_s"),
+                    sp, "-", None, "s"))
+    c = f["ambujax_mrac_compile_s"]
+    out.append(_row("compile time, MRAC simulation (first call)", c, None, None,
+                    f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))
+    bd = b["duration_s"]
+    for kind in ("mrac", "passive"):
+        for key in [k for k in b if k.startswith(f"sims_per_s_{kind}_float64_")]:
+            size = int(key.rsplit("_", 1)[1])
+            rate10 = b[key] * bd / 10.0  # 10-s-ride equivalent (cost is linear in samples)
+            base = None
+            if kind == "mrac" and f.get("scipy_rk45_mrac_run_s"):
+                base = d / (10.0 * f["scipy_rk45_mrac_run_s"])
+            ok = (rate10 >= TARGETS["batch_1024_f64_sims_per_s"]) if size >= 1024 else None
+            out.append(_row(f"{kind}, {size} designs, float64: 10-s rides/s "
+                            f"(measured on {bd:g} s rides, scaled)", rate10, base,
+                            None if base is None else rate10 / base,
+                            f">= {TARGETS['batch_1024_f64_sims_per_s']:g}/s", ok, "1/s"))
+            gfk = f"roofline_fraction_{kind}_float64_{size}"
+            out.append(_row(f"{kind}, {size} designs: achieved GFLOP/s (baseline: dgemm)",
+                            b[f"GFLOPs_{kind}_float64_{size}"],
+                            b[next(k for k in b if k.startswith("dgemm_"))], b[gfk], "-", None,
+                            "GFLOP/s"))
+    r = g["ratio_gradient_over_forward"]
+    out.append(_row(f"gradient of the design objective ({g['n_design_scalars']} scalars) / "
+                    "one forward", g["gradient_s"], g["forward_s"], r,
+                    f"<= {TARGETS['gradient_over_forward']:g}x",
+                    r <= TARGETS["gradient_over_forward"], "s"))
+    out.append(_row(f"central FD gradient (measured {g['fd_pairs_timed']} of "
+                    f"{g['n_design_scalars']} pairs, scaled) / reverse mode", g["gradient_s"],
+                    g["finite_difference_gradient_s"], g["ratio_fd_over_ad_gradient"], "-", None,
+                    "s"))
+    mkey = next(k for k in g if k.startswith("gradient_memory_"))
+    mem = g[mkey]
+    out.append(_row(f"gradient memory, {res['settings']['memory_duration']:g} s at "
+                    f"{1 / res['settings']['dt']:g} Hz, remat", mem, None, None,
+                    f"<= {TARGETS['gradient_memory_20s_MB']:g} MB",
+                    mem <= TARGETS["gradient_memory_20s_MB"], "MB"))
+    est = o["estimate_150_iterations_s"]
+    fd150 = 150 * g["finite_difference_gradient_s"]
+    out.append(_row(f"default optimization, 150 iterations (from {o['iterations']}: "
+                    "setup + compile + 150 x s/iteration; baseline 150 FD gradients)", est,
+                    fd150, fd150 / est, f"<= {TARGETS['optimization_150_s']:g} s",
+                    est <= TARGETS["optimization_150_s"], "s"))
+    out.append(_row("simulator traces during optimizer iterations", o["traces_during_iterations"],
+                    None, None, "0", o["traces_during_iterations"] == 0, ""))
+    return out
+
+
+def _fmt(v):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, (int, np.integer)):
+        return str(v)
+    v = float(v)
+    if not math.isfinite(v):
+        return "nan"
+    return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.4g}"
+
+
+def table(res) -> str:
+    """The result of `quick` as a Markdown table."""
+    head = ["quantity", "ambujax", "baseline", "ratio", "target", "met"]
+    lines = ["| " + " | ".join(head) + " |", "|---|---:|---:|---:|---|---|"]
+    for r in res["rows"]:
+        unit = f" {r['unit']}" if r["unit"] else ""
+        amb = _fmt(r["ambujax"]) + (unit if r["ambujax"] is not None else "")
+        base = _fmt(r["baseline"]) + (unit if r["baseline"] is not None else "")
+        ratio = _fmt(r["ratio"]) + ("x" if r["ratio"] is not None else "")
+        met = "-" if r["met"] is None else ("yes" if r["met"] else "NO")
+        lines.append(f"| {r['quantity']} | {amb} | {base} | {ratio} | {r['target']} | {met} |")
+    v = res["versions"]
+    lines.append("")
+    lines.append(f"{res['date']}, {res['machine']}; baselines: scipy {v.get('scipy')}, "
+                 f"python-control {v.get('control')}, numpy {v.get('numpy')}; "
+                 f"benchmark wall time {res['wall_s']:.0f} s"
+                 + (" (tiny: figures meaningless)" if res["tiny"] else ""))
+    return "\n".join(lines)
+
+
+def _cmd_bench(args) -> int:
+    from . import io
+
+    log = None if args.json else (lambda m: print(f"... {m}", file=sys.stderr, flush=True))
+    res = quick(tiny=args.tiny, log=log)
+    if args.out is not None:
+        io.write_json(Path(args.out) / "bench.json", res)
+        io.atomic_write_text(Path(args.out) / "bench.md", table(res) + "\n")
+    if args.json:
+        print(json.dumps(io.to_jsonable(res)))
+    else:
+        print(table(res))
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    """Add the ``ambujax bench`` subcommand to the CLI's subparsers."""
+    p = subparsers.add_parser(
+        "bench", help="quick benchmark against scipy / python-control / finite differences "
+                      "(about 2 min); prints one table of figures, baselines and targets")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder to write bench.json and bench.md into (atomically)")
+    p.add_argument("--tiny", action="store_true",
+                   help="a seconds-long smoke run (for tests; the figures mean nothing)")
+    p.set_defaults(handler=_cmd_bench)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ambujax.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--tiny", action="store_true")
+    return _cmd_bench(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

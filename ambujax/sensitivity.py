@@ -1,0 +1,1087 @@
+"""Sensitivity of comfort and of the motor limits to every physical parameter and design variable.
+
+At a design ``z`` of a `ambujax.optimize.Problem`, `sensitivity` returns the derivative of every
+metric with respect to
+
+* every **physical parameter**: every float leaf of `ambujax.Params`, named by its path
+  (``body.mass``, ``suspension.k_front``, ``air_spring.volume``, ...), in its SI unit;
+* every **design variable**, in physical units: the derivative is taken with respect to the
+  variable's *value* (``mrac.lam[0]`` in rad/s, ``air_spring.volume`` in m³), not the
+  optimizer's unconstrained ``z``. An array variable gets one entry per element, named with its
+  index (``mrac.lam[0]``, ``mrac.k_ff[1,3]``; axes are ordered heave, pitch, roll; the k_ff
+  columns are the body's velocity (1/s) and acceleration (-) at the AVI rectangle centre, see
+  `ambujax.controllers.MRAC`). A physical parameter that is also a design variable
+  (``air_spring.volume``, ``air_spring.damping``) appears once, as the design variable.
+
+**Metrics** (as the optimizer sees them, `Problem.evaluate`):
+
+* ``objective``: the scenario-weighted comfort relative to the non-isolated ambulance (-);
+* ``a_w[scenario]`` (m/s²) and ``vdv[scenario]`` (m/s^1.75) of the patient in every scenario;
+* ``peak_force``, ``stroke``, ``motor_speed``, ``rms_force``: the worst case over the scenarios of
+  each *smooth* constraint value ``c = g + 1`` — the smooth maximum of the normalized peak (or the
+  r.m.s. force) as a fraction of its limit. The derivative is that of the worst (active)
+  scenario, which the report names.
+
+**Elasticities.** ``E = (p / J) ∂J/∂p``: a 1 % larger ``p`` changes ``J`` by ``E`` %. For a
+constraint ``J = c = g + 1`` (never near zero, unlike the margin ``−g``), so ``E`` is the
+elasticity of the smooth peak itself with respect to every parameter other than the limit; the
+limit's own elasticity is about −1. Entries are ranked by ``|E|``. A parameter that is exactly
+zero (e.g. the feedforward gains ``mrac.k_ff`` of the paper's design, the CG offsets) has zero
+elasticity by definition: it is left out of the ranking and reported with its raw derivative
+``∂J/∂p`` (unit of J per unit of p) in a table of its own. A metric that is exactly zero
+(``rms_force`` without a random road: inactive, ``g = −1``) has no elasticity either.
+
+**Skipped.** The payload leaves ``compartment.payload_mass``, ``payload_dx``, ``payload_dy`` are
+set per scenario by its load case (`Scenario.load`), so the simulation never reads them; change
+the scenarios instead.
+
+**What a change of a physical parameter means.** "What if the hardware were different": the
+MRAC is designed on the nominal parameters (`DesignSpace.controller` designs it on
+`DesignSpace.params`), so a physical parameter changes both the plant and the controller's design
+model. The non-isolated reference that normalizes the objective is held fixed (the optimizer's
+constant), so the objective's elasticity is that of the isolated ride's comfort metrics. The
+Table 5 payload (78 kg at a fixed position) does not follow the parameters either, and the motor
+limits normalize the constraints, so ``motor.peak_force`` and ``motor.stroke_limit`` have
+elasticity ≈ −1 on their own constraint.
+
+**Method.** One compiled function: reverse mode (`jax.jacrev`) of the seven per-scenario
+quantities (comfort, a_w, VDV and the four ``c``) with respect to the flat vector of all
+physical parameters and design values, vmapped over the scenarios, so a scenario's backward pass
+only runs through its own simulation; the metrics are assembled from those rows (the objective is
+their weighted mean). The top entries are cross-checked by central finite differences (relative
+step ``fd_step``, default 1e-3, with one Richardson extrapolation from ``h`` and ``h/2``); the
+same points give the second derivative (``curvature="fd"``), or it is computed exactly as a
+Hessian-vector product, ``jax.jvp`` of the gradient (``curvature="hvp"``, one more compilation).
+The normalized curvature ``κ = (p² / J) ∂²J/∂p²`` gives
+``J(p (1 + ε)) ≈ J (1 + E ε + κ ε² / 2)``; the linear model holds to within itself for
+``|ε| < |2E/κ|`` (the "linear range").
+
+**Reports.** `write_report` writes Markdown, a self-contained HTML page (figures as base64
+PNG, inline CSS), JSON (every entry) and the tornado figures, all atomically.
+"""
+
+from __future__ import annotations
+
+import ast
+import base64
+import dataclasses
+import functools
+import html
+import inspect
+import io as _io
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from . import io
+from . import optimize as O
+from . import params as P
+from .design import DesignSpace, default_variables, design_space, read_design
+from .simulation import STATUS_OK, status_message
+
+PER_SCENARIO = ("comfort", "a_w", "vdv") + O.CONSTRAINTS
+"""The seven quantities differentiated per scenario: comfort relative to the non-isolated
+ambulance (-), a_w (m/s²), VDV (m/s^1.75) and the four smooth constraint values ``g + 1``."""
+FAMILIES = (("comfort", "objective"), ("peak force", "peak_force"), ("stroke", "stroke"))
+"""The metric families of the tornado figures and the summary: (title, metric)."""
+SKIPPED = {
+    "compartment.payload_mass": "set per scenario by its load case (change the scenarios)",
+    "compartment.payload_dx": "set per scenario by its load case (change the scenarios)",
+    "compartment.payload_dy": "set per scenario by its load case (change the scenarios)",
+}
+"""Float leaves of `Params` without a sensitivity, and why."""
+ZERO_STEP_SCALE = {"suspension.k_antiroll_front": 20e3}
+"""Reference magnitude of parameters that are zero, for the finite-difference step (their unit;
+1 where not listed; a design variable uses the larger magnitude of its bounds). The anti-roll
+bar: the paper's unassigned 20 kN/m row."""
+METRIC_UNITS = {"objective": "-", "a_w": "m/s²", "vdv": "m/s^1.75", "peak_force": "-",
+                "stroke": "-", "motor_speed": "-", "rms_force": "-"}
+_METRIC_TITLES = {"objective": "comfort (objective)", "peak_force": "peak motor force",
+                  "stroke": "AVI stroke", "motor_speed": "motor speed",
+                  "rms_force": "r.m.s. motor force"}
+
+
+# ----------------------------------------------------------------------------------------------
+# The differentiable map (physical parameters, design values) -> per-scenario metrics
+
+
+class _ValueSpace(eqx.Module):
+    """A design space whose "unconstrained" vector is the design values themselves, on given
+    physical parameters: `DesignSpace`'s own `params` and `controller` glue, with the identity
+    instead of the bounded transform, so the derivative is with respect to the values."""
+
+    variables: tuple = eqx.field(static=True)
+    base: P.Params
+
+    def values(self, z: dict) -> dict:
+        return dict(z)
+
+    params = DesignSpace.params
+    controller = DesignSpace.controller
+
+
+def _scenario_metrics(problem: O.Problem, phys: P.Params, values: dict, batch, reference):
+    """The seven `PER_SCENARIO` quantities (7,) and the status of one scenario (a slice of
+    `problem.batch` and `problem.reference`), through `Problem.evaluate` on a one-scenario
+    problem whose base parameters are `phys`."""
+    one = jax.tree_util.tree_map(lambda x: x[None], batch)
+    one = eqx.tree_at(lambda b: b.weight, one, jnp.ones_like(one.weight))
+    sub = O.Problem(space=_ValueSpace(problem.space.variables, phys), batch=one,
+                    reference={k: v[None] for k, v in reference.items()},
+                    duration=problem.duration, dt=problem.dt, remat=problem.remat)
+    obj, g, aux = sub.evaluate(values)
+    vec = jnp.concatenate([obj[None], aux["a_w"], aux["vdv"], g[0] + 1.0])
+    return vec, aux["status"][0]
+
+
+def _all_scenarios(problem, theta, unravel):
+    phys, values = unravel(theta)
+    return jax.vmap(lambda b, r: _scenario_metrics(problem, phys, values, b, r))(
+        problem.batch, problem.reference)
+
+
+@eqx.filter_jit
+def _jacobian(problem: O.Problem, phys: P.Params, values: dict):
+    """Per-scenario quantities (S, 7), their Jacobian (S, 7, N) with respect to the flat
+    vector of (phys, values), and the status (S,). One compiled function."""
+    theta, unravel = ravel_pytree((phys, values))
+
+    def one(b, r):
+        def f(th):
+            p, v = unravel(th)
+            vec, status = _scenario_metrics(problem, p, v, b, r)
+            return vec, (vec, status)
+
+        jac, (vec, status) = jax.jacrev(f, has_aux=True)(theta)
+        return vec, jac, status
+
+    return jax.vmap(one)(problem.batch, problem.reference)
+
+
+_FD_CHUNK = 4
+"""Finite-difference points per compiled call (a fixed shape: one compilation)."""
+
+
+@eqx.filter_jit
+def _evaluate_points(problem: O.Problem, phys: P.Params, values: dict, thetas):
+    """Per-scenario quantities (C, S, 7) and status (C, S) at `_FD_CHUNK` flat points."""
+    _, unravel = ravel_pytree((phys, values))
+    return jax.vmap(lambda th: _all_scenarios(problem, th, unravel))(thetas)
+
+
+@eqx.filter_jit
+def _objective_hvp(problem: O.Problem, phys: P.Params, values: dict, tangents):
+    """Exact ``(∇²J) t`` of the objective for each row of `tangents` (k, N)."""
+    theta, unravel = ravel_pytree((phys, values))
+    w = problem.batch.weight
+
+    def objective(th):
+        vec, _ = _all_scenarios(problem, th, unravel)
+        return jnp.sum(w * vec[:, 0]) / jnp.sum(w)
+
+    grad = jax.grad(objective)
+    return jax.vmap(lambda t: jax.jvp(grad, (theta,), (t,))[1])(tangents)
+
+
+# ----------------------------------------------------------------------------------------------
+# Names, units and the flat parameter vector
+
+
+@functools.lru_cache(maxsize=1)
+def _field_docs() -> dict:
+    """(class name, field) -> docstring of every field in `ambujax.params` (read from source)."""
+    tree = ast.parse(inspect.getsource(P))
+    docs = {}
+    for node in tree.body:
+        if not isinstance(node, ast.ClassDef):
+            continue
+        body = node.body
+        for a, b in zip(body, body[1:]):
+            if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name)
+                    and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+                    and isinstance(b.value.value, str)):
+                docs[(node.name, a.target.id)] = " ".join(b.value.value.split())
+    return docs
+
+
+def _unit_from_doc(doc: str) -> str:
+    """The unit of a field: the first short parenthesized group of its docstring."""
+    for group in re.findall(r"\(([^()]*)\)", doc):
+        if 0 < len(group) <= 10 and len(group.split()) <= 2:
+            return group
+    return ""
+
+
+def _param_info(params: P.Params, path: tuple) -> tuple[str, str]:
+    """(unit, description) of the Params leaf at attribute `path`."""
+    obj = params
+    for part in path[:-1]:
+        obj = getattr(obj, part)
+    doc = _field_docs().get((type(obj).__name__, path[-1]), "")
+    return _unit_from_doc(doc), doc
+
+
+def _element_names(name, shape):
+    if not shape:
+        return [name]
+    return [f"{name}[{','.join(str(i) for i in idx)}]" for idx in np.ndindex(*shape)]
+
+
+def _design_units(var, shape):
+    """Per-element units of a design variable; ``"a | b"`` splits the last axis in blocks."""
+    n = int(np.prod(shape)) if shape else 1
+    parts = [u.strip() for u in var.unit.split("|")]
+    if len(parts) > 1 and shape and shape[-1] % len(parts) == 0:
+        block = shape[-1] // len(parts)
+        return [parts[idx[-1] // block] for idx in np.ndindex(*shape)]
+    return [var.unit] * n
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """The flat vector of (physical params, design values): one row per scalar."""
+
+    names: tuple
+    kinds: tuple  # "physical", "design", "shadowed" (a physical leaf a design variable sets),
+    # or "skipped"
+    units: tuple
+    descriptions: tuple
+    theta: np.ndarray
+    zero_scale: np.ndarray
+
+
+def _layout(space, phys: P.Params, values: dict) -> _Layout:
+    leaves, _ = jax.tree_util.tree_flatten_with_path((phys, values))
+    variables = {v.name: v for v in space.variables}
+    names, kinds, units, descs, theta, scale = [], [], [], [], [], []
+    for path, leaf in leaves:
+        arr = np.asarray(leaf, float)
+        top = path[0].idx
+        if top == 0:  # physical parameters
+            parts = tuple(k.name for k in path[1:])
+            name = ".".join(parts)
+            unit, doc = _param_info(phys, parts)
+            if name in SKIPPED:
+                kind = "skipped"
+            elif name in variables:
+                kind = "shadowed"
+            else:
+                kind = "physical"
+            el_units = [unit] * arr.size
+            el_scale = [ZERO_STEP_SCALE.get(name, 1.0)] * arr.size
+        else:  # design values, keyed by variable name
+            name = path[1].key
+            var = variables[name]
+            kind, doc = "design", f"design variable ({var.scale} scale, bounds "\
+                f"{np.min(var.lower):.4g} to {np.max(var.upper):.4g})"
+            el_units = _design_units(var, arr.shape)
+            bound = np.maximum(np.abs(np.broadcast_to(np.asarray(var.lower, float), arr.shape)),
+                               np.abs(np.broadcast_to(np.asarray(var.upper, float), arr.shape)))
+            el_scale = list(np.ravel(bound))
+        for el, u, s, x in zip(_element_names(name, arr.shape), el_units, el_scale,
+                               np.ravel(arr)):
+            names.append(el)
+            kinds.append(kind)
+            units.append(u)
+            descs.append(doc)
+            theta.append(float(x))
+            scale.append(float(s))
+    return _Layout(tuple(names), tuple(kinds), tuple(units), tuple(descs), np.asarray(theta),
+                   np.asarray(scale))
+
+
+# ----------------------------------------------------------------------------------------------
+# The result
+
+
+@dataclasses.dataclass
+class Metric:
+    """The sensitivities of one metric.
+
+    `value` is the metric (its unit in `unit`); `derivative[i]` is ``∂J/∂p_i`` (unit of J per
+    unit of p_i) and `elasticity[i]` ``(p_i/J) ∂J/∂p_i`` (-), NaN where ``p_i = 0`` or
+    ``J = 0``. `fd_derivative` and `fd_rel_error` are the finite-difference check (NaN where not
+    checked); `scenario` names the active scenario of a worst-case constraint.
+    """
+
+    name: str
+    title: str
+    unit: str
+    value: float
+    derivative: np.ndarray
+    elasticity: np.ndarray
+    scenario: str | None = None
+    fd_derivative: np.ndarray | None = None
+    fd_rel_error: np.ndarray | None = None
+
+    @property
+    def defined(self) -> bool:
+        """Whether the metric has elasticities (it is not exactly zero)."""
+        return self.value != 0.0
+
+
+@dataclasses.dataclass
+class Sensitivity:
+    """All sensitivities at one design (see the module docstring). Entry ``i`` of every array is
+    the parameter ``names[i]`` of kind ``kinds[i]`` (``"physical"`` or ``"design"``)."""
+
+    names: tuple
+    kinds: tuple
+    units: tuple
+    descriptions: tuple
+    values: np.ndarray
+    metrics: dict
+    """metric name -> `Metric`: ``objective``, ``a_w[<scenario>]``, ``vdv[<scenario>]``,
+    ``peak_force``, ``stroke``, ``motor_speed``, ``rms_force``."""
+    curvature: list
+    """Second derivatives of the objective along its top parameters: dicts with ``name``,
+    ``second_derivative`` (unit of J per unit of p²), ``normalized`` κ (-), ``linear_range``
+    ``|2E/κ|`` (-), ``method`` and, with both methods, ``fd_second_derivative``."""
+    skipped: dict
+    """Parameter name -> why it has no sensitivity."""
+    settings: dict
+    timing: dict
+
+    def ranked(self, metric: str, top: int | None = None) -> list[dict]:
+        """The entries of `metric` with a nonzero value, sorted by decreasing |elasticity|."""
+        m = self.metrics[metric]
+        idx = [i for i in range(len(self.names)) if self.values[i] != 0.0]
+        if m.defined:
+            idx.sort(key=lambda i: -abs(m.elasticity[i]))
+        else:
+            idx.sort(key=lambda i: -abs(m.derivative[i]))
+        return [self._entry(m, i) for i in idx[:top]]
+
+    def zero_valued(self, metric: str, top: int | None = None) -> list[dict]:
+        """The entries of `metric` whose parameter is exactly zero (no elasticity by definition),
+        sorted by decreasing |raw derivative|."""
+        m = self.metrics[metric]
+        idx = [i for i in range(len(self.names)) if self.values[i] == 0.0]
+        idx.sort(key=lambda i: -abs(m.derivative[i]))
+        return [self._entry(m, i) for i in idx[:top]]
+
+    def _entry(self, m: Metric, i: int) -> dict:
+        fd = None if m.fd_derivative is None else m.fd_derivative[i]
+        err = None if m.fd_rel_error is None else m.fd_rel_error[i]
+        e = m.elasticity[i]
+        return {
+            "name": self.names[i], "kind": self.kinds[i], "value": float(self.values[i]),
+            "unit": self.units[i], "derivative": float(m.derivative[i]),
+            "elasticity": None if not np.isfinite(e) else float(e),
+            "fd_derivative": None if fd is None or not np.isfinite(fd) else float(fd),
+            "fd_elasticity": (None if fd is None or not np.isfinite(fd) or not m.defined
+                              else float(self.values[i] / m.value * fd)),
+            "fd_rel_error": None if err is None or not np.isfinite(err) else float(err),
+        }
+
+    def to_json(self) -> dict:
+        """Every entry of every metric, as plain Python (for `ambujax.io.write_json`)."""
+        return {
+            "settings": self.settings,
+            "timing_s": self.timing,
+            "metrics": {k: {"title": m.title, "unit": m.unit, "value": m.value,
+                            "active_scenario": m.scenario, "has_elasticity": m.defined,
+                            "ranked": self.ranked(k), "zero_valued": self.zero_valued(k)}
+                        for k, m in self.metrics.items()},
+            "curvature": self.curvature,
+            "skipped": self.skipped,
+            "parameters": [{"name": n, "kind": k, "value": float(v), "unit": u,
+                            "description": d}
+                           for n, k, v, u, d in zip(self.names, self.kinds, self.values,
+                                                    self.units, self.descriptions)],
+        }
+
+
+def _elasticity(p, j, d):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = p * d / j
+    return np.where((p != 0.0) & (j != 0.0), e, np.nan)
+
+
+def _rel_error(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    den = np.maximum(np.abs(a), np.abs(b))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, np.abs(a - b) / den, 0.0)
+
+
+def sensitivity(problem: O.Problem, z: dict | None = None, *, top: int = 5,
+                fd: bool = True, fd_metrics=("objective",) + O.CONSTRAINTS,
+                fd_step: float = 1e-3, curvature: str | None = "fd",
+                scenario_names=None, progress=None) -> Sensitivity:
+    """Sensitivities of every metric to every physical parameter and design value at `z`.
+
+    **Arguments:**
+
+    - `problem`: a `Problem` (`ambujax.optimize.make_problem`).
+    - `z`: the design's unconstrained vector (default: the space's initial design, the paper's).
+    - `top`: how many of the top entries (by |elasticity|) of each metric in `fd_metrics` are
+      cross-checked by finite differences, and of the objective get a curvature.
+    - `fd`: run the finite-difference cross-check.
+    - `fd_metrics`: the metrics whose top entries are checked; the check evaluates all metrics
+      at those points, so every metric gets an FD value for the union of the checked entries.
+    - `fd_step`: relative step (absolute for a zero parameter, times `ZERO_STEP_SCALE`).
+    - `curvature`: ``"fd"`` (second differences from the FD points; needs `fd`), ``"hvp"``
+      (exact Hessian-vector products, one more compilation; also reports the FD value when
+      `fd`), or None.
+    - `scenario_names`: names of the scenarios for the metric labels (default ``s0, s1, ...``).
+    - `progress`: a function of a message string, called at each stage.
+
+    **Returns:** a `Sensitivity`.
+    """
+    if curvature not in (None, "fd", "hvp"):
+        raise ValueError(f"curvature={curvature!r}: use 'fd', 'hvp' or None.")
+    if curvature == "fd" and not fd:
+        raise ValueError("curvature='fd' uses the finite-difference points; set fd=True or "
+                         "use curvature='hvp' (or None).")
+    if not (isinstance(top, int) and top >= 1):
+        raise ValueError(f"top = {top!r} must be a positive integer.")
+    if not 0 < fd_step < 0.1:
+        raise ValueError(f"fd_step = {fd_step} must be a small positive relative step "
+                         "(e.g. 1e-3).")
+    say = progress or (lambda msg: None)
+    space = problem.space
+    z = space.initial() if z is None else z
+    phys = space.base
+    values = space.values(z)
+    layout = _layout(space, phys, values)
+    n_sc = int(problem.batch.weight.shape[0])
+    names_sc = (tuple(scenario_names) if scenario_names is not None
+                else tuple(f"s{i}" for i in range(n_sc)))
+    if len(names_sc) != n_sc:
+        raise ValueError(f"{len(names_sc)} scenario names for {n_sc} scenarios.")
+    bad_metric = sorted(set(fd_metrics) - {"objective", *O.CONSTRAINTS})
+    if bad_metric:
+        raise ValueError(f"fd_metrics {bad_metric} unknown; choose from objective, "
+                         f"{', '.join(O.CONSTRAINTS)}.")
+
+    timing = {}
+    t0 = time.perf_counter()
+    say("reverse-mode Jacobian (compiles once per problem structure)")
+    per, jac, status = jax.block_until_ready(_jacobian(problem, phys, values))
+    per, jac, status = np.asarray(per), np.asarray(jac), np.asarray(status)
+    timing["jacobian"] = time.perf_counter() - t0
+    if not np.all(status == STATUS_OK):
+        s = int(np.argmax(status != STATUS_OK))
+        raise ValueError(f"the design does not simulate stably in scenario {names_sc[s]} "
+                         f"({status_message(status[s])}); sensitivities are meaningless there. "
+                         "Check the design file or the scenarios.")
+    if not (np.all(np.isfinite(per)) and np.all(np.isfinite(jac))):
+        raise FloatingPointError("the Jacobian is not finite; check the design and the "
+                                 "simulation settings (dt, duration).")
+
+    keep = np.array([k in ("physical", "design") for k in layout.kinds])
+    w = np.asarray(problem.batch.weight, float)
+    rows = _metric_rows(per, jac, w, names_sc)
+    p = layout.theta[keep]
+    metrics = {}
+    for name, (value, d, s) in rows.items():
+        base = name.split("[")[0]
+        title = (_METRIC_TITLES.get(base) or
+                 f"{'a_w' if base == 'a_w' else 'VDV'} on {name[len(base) + 1:-1]}")
+        metrics[name] = Metric(
+            name=name, title=title, unit=METRIC_UNITS[base], value=float(value),
+            derivative=d[keep], elasticity=_elasticity(p, float(value), d[keep]),
+            scenario=None if s is None or base in ("a_w", "vdv") else names_sc[s])
+    sens = Sensitivity(
+        names=tuple(n for n, k in zip(layout.names, keep) if k),
+        kinds=tuple(x for x, k in zip(layout.kinds, keep) if k),
+        units=tuple(x for x, k in zip(layout.units, keep) if k),
+        descriptions=tuple(x for x, k in zip(layout.descriptions, keep) if k),
+        values=p, metrics=metrics, curvature=[],
+        skipped={**{n: r for n, r in SKIPPED.items() if n in layout.names or
+                    any(x.startswith(n + "[") for x in layout.names)},
+                 **{n: "set by the design variable of the same name (listed once, as the "
+                       "design variable)"
+                    for n, k in zip(layout.names, layout.kinds) if k == "shadowed"}},
+        settings={"design": space.describe(z), "scenarios": list(names_sc),
+                  "weights": w.tolist(), "duration_s": problem.duration, "dt_s": problem.dt,
+                  "fd_step": fd_step, "top": top, "curvature": curvature},
+        timing=timing)
+
+    # Which entries to check: the top of each checked metric, and of the objective.
+    checked = []
+    for mname in dict.fromkeys(("objective",) + tuple(fd_metrics)):
+        if metrics[mname].defined:
+            for e in sens.ranked(mname, top):
+                if e["name"] not in checked:
+                    checked.append(e["name"])
+    idx_full = np.flatnonzero(keep)
+    pos = {n: i for i, n in enumerate(sens.names)}
+    sel = [pos[n] for n in checked]
+    top_obj = [pos[e["name"]] for e in sens.ranked("objective", top)]
+
+    fd_second = {}
+    if fd and sel:
+        t1 = time.perf_counter()
+        say(f"finite-difference check of {len(sel)} parameters ({5 * len(sel)} points)")
+        theta0 = layout.theta
+        h = np.array([fd_step * (abs(theta0[idx_full[i]]) if theta0[idx_full[i]] != 0
+                                 else layout.zero_scale[idx_full[i]]) for i in sel])
+        pts = [theta0]
+        for i, hi in zip(sel, h):
+            for f in (1.0, -1.0, 0.5, -0.5):
+                t = theta0.copy()
+                t[idx_full[i]] += f * hi
+                pts.append(t)
+        vals, st = _run_points(problem, phys, values, np.asarray(pts))
+        ok = np.all(st == STATUS_OK, axis=1)
+        timing["finite_differences"] = time.perf_counter() - t1
+        centre = _metric_values(vals[0], w, names_sc, rows)
+        fd_d = {k: np.full(len(sens.names), np.nan) for k in metrics}
+        for j, (i, hi) in enumerate(zip(sel, h)):
+            block = slice(1 + 4 * j, 5 + 4 * j)
+            good = bool(ok[0] and np.all(ok[block]))
+            mv = [_metric_values(v, w, names_sc, rows) for v in vals[block]]
+            for k in metrics:
+                fp, fm, fp2, fm2 = (m[k] for m in mv)
+                d1 = (fp - fm) / (2 * hi)
+                d2 = (fp2 - fm2) / hi
+                fd_d[k][i] = (4 * d2 - d1) / 3 if good else np.nan
+                if k == "objective":
+                    c1 = (fp - 2 * centre[k] + fm) / hi ** 2
+                    c2 = (fp2 - 2 * centre[k] + fm2) / (0.5 * hi) ** 2
+                    fd_second[i] = (4 * c2 - c1) / 3 if good else np.nan
+        for k, m in metrics.items():
+            m.fd_derivative = fd_d[k]
+            m.fd_rel_error = np.where(np.isfinite(fd_d[k]),
+                                      _rel_error(m.derivative, fd_d[k]), np.nan)
+
+    hvp = {}
+    if curvature == "hvp" and top_obj:
+        t2 = time.perf_counter()
+        say(f"Hessian-vector products along {len(top_obj)} parameters")
+        tangents = np.zeros((len(top_obj), layout.theta.size))
+        for r, i in enumerate(top_obj):
+            tangents[r, idx_full[i]] = 1.0
+        hv = np.asarray(_objective_hvp(problem, phys, values, jnp.asarray(tangents)))
+        hvp = {i: float(hv[r, idx_full[i]]) for r, i in enumerate(top_obj)}
+        timing["hvp"] = time.perf_counter() - t2
+    if curvature is not None:
+        m = metrics["objective"]
+        for i in top_obj:
+            second = hvp.get(i, fd_second.get(i, np.nan))
+            kappa = p[i] ** 2 / m.value * second
+            e = m.elasticity[i]
+            entry = {"name": sens.names[i], "value": float(p[i]), "unit": sens.units[i],
+                     "elasticity": float(e),
+                     "second_derivative": float(second), "normalized": float(kappa),
+                     "linear_range": (float(abs(2 * e / kappa)) if kappa != 0 and
+                                      np.isfinite(kappa) else None),
+                     "method": "hvp" if i in hvp else "fd"}
+            if i in hvp and i in fd_second:
+                entry["fd_second_derivative"] = float(fd_second[i])
+                entry["fd_rel_error"] = float(_rel_error(second, fd_second[i]))
+            sens.curvature.append(entry)
+    timing["total"] = time.perf_counter() - t0
+    return sens
+
+
+def _metric_rows(per, jac, w, names_sc):
+    """name -> (value, derivative (N,), scenario index or None) from per-scenario values (S, 7)
+    and Jacobians (S, 7, N)."""
+    rows = {"objective": (float(w @ per[:, 0] / w.sum()),
+                          np.tensordot(w, jac[:, 0], axes=1) / w.sum(), None)}
+    for k, q in ((1, "a_w"), (2, "vdv")):
+        for s, n in enumerate(names_sc):
+            rows[f"{q}[{n}]"] = (float(per[s, k]), jac[s, k], s)
+    for j, c in enumerate(O.CONSTRAINTS):
+        s = int(np.argmax(per[:, 3 + j]))
+        rows[c] = (float(per[s, 3 + j]), jac[s, 3 + j], s)
+    return rows
+
+
+def _metric_values(per, w, names_sc, rows):
+    """The same metrics from per-scenario values (S, 7); a worst case keeps the scenario that is
+    active at the design (`rows`), so a difference quotient differentiates the same branch."""
+    out = {"objective": float(w @ per[:, 0] / w.sum())}
+    for k, q in ((1, "a_w"), (2, "vdv")):
+        for s, n in enumerate(names_sc):
+            out[f"{q}[{n}]"] = float(per[s, k])
+    for j, c in enumerate(O.CONSTRAINTS):
+        out[c] = float(per[rows[c][2], 3 + j])
+    return out
+
+
+def _run_points(problem, phys, values, pts):
+    """Per-scenario quantities (n, S, 7) and status (n, S) at flat points (n, N), in chunks of
+    `_FD_CHUNK` (the last padded with the first point)."""
+    n = pts.shape[0]
+    pad = (-n) % _FD_CHUNK
+    pts = np.concatenate([pts, np.repeat(pts[:1], pad, axis=0)]) if pad else pts
+    vals, st = [], []
+    for k in range(0, pts.shape[0], _FD_CHUNK):
+        v, s = _evaluate_points(problem, phys, values, jnp.asarray(pts[k:k + _FD_CHUNK]))
+        vals.append(np.asarray(v))
+        st.append(np.asarray(s))
+    return np.concatenate(vals)[:n], np.concatenate(st)[:n]
+
+
+# ----------------------------------------------------------------------------------------------
+# Designs from files
+
+
+def problem_for_design(design: dict | None = None, scenarios=O.DEFAULT_SCENARIOS, *,
+                       duration=6.0, dt=1e-3, remat=True):
+    """The default design space and a `Problem` on `scenarios`, and the design's vector ``z``.
+
+    `design` maps names to physical values (as `ambujax.design.read_design` returns): a default
+    design variable takes its value (strictly inside its bounds); any other name that is a path
+    into `Params` sets that physical parameter (it then appears among the physical parameters).
+    Returns ``(problem, z)``.
+    """
+    design = dict(design or {})
+    base = P.Params()
+    defaults = {v.name for v in default_variables(base)}
+    extra = {k: v for k, v in design.items() if k not in defaults}
+    for name, value in extra.items():
+        if name.startswith("mrac."):
+            raise ValueError(f"design value {name!r}: not a controller setting of the default "
+                             f"design space ({', '.join(sorted(d for d in defaults if d.startswith('mrac.')))}).")
+        parts = name.split(".")
+        try:
+            leaf = functools.reduce(getattr, parts, base)
+        except AttributeError:
+            raise ValueError(f"design value {name!r} is neither a default design variable "
+                             f"({', '.join(sorted(defaults))}) nor a path into ambujax.Params "
+                             "(e.g. 'suspension.k_front').") from None
+        value = np.asarray(value, float)
+        if not isinstance(leaf, jax.Array) or value.shape != jnp.shape(leaf):
+            raise ValueError(f"design value {name!r} has shape {value.shape}; the parameter has "
+                             f"shape {jnp.shape(leaf)}.")
+        base = eqx.tree_at(lambda q, parts=parts: functools.reduce(getattr, parts, q), base,
+                           jnp.asarray(value))
+    P.validate(base)
+    space = design_space(None, base)
+    z = space.from_values({k: v for k, v in design.items() if k in defaults})
+    problem = O.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
+    return problem, z
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures and reports
+
+
+def tornado_figure(sens: Sensitivity, metric: str, top: int = 10, title: str | None = None):
+    """Horizontal bars of the `top` largest elasticities of `metric`, the largest at the top;
+    physical parameters in blue, design variables in orange. Returns a matplotlib figure."""
+    from . import plots  # noqa: F401  (selects the Agg backend)
+    import matplotlib.pyplot as plt
+
+    m = sens.metrics[metric]
+    entries = sens.ranked(metric, top)
+    fig, ax = plt.subplots(figsize=(7.5, 0.38 * max(len(entries), 3) + 1.4))
+    labels = [e["name"] for e in entries][::-1]
+    vals = [(e["elasticity"] if m.defined else e["derivative"]) or 0.0 for e in entries][::-1]
+    colors = ["tab:orange" if e["kind"] == "design" else "tab:blue" for e in entries][::-1]
+    y = np.arange(len(entries))
+    ax.barh(y, vals, color=colors)
+    ax.set_yticks(y, labels, fontsize=8)
+    ax.axvline(0.0, color="k", lw=0.8)
+    for yi, v in zip(y, vals):
+        ax.annotate(f"{v:+.3g}", (v, yi), xytext=(3 if v >= 0 else -3, 0),
+                    textcoords="offset points", va="center", ha="left" if v >= 0 else "right",
+                    fontsize=7)
+    lim = max([abs(v) for v in vals] + [1e-12]) * 1.3
+    ax.set_xlim(-lim, lim)
+    ax.set_xlabel("elasticity (p/J) ∂J/∂p (-)" if m.defined else "∂J/∂p")
+    where = f", worst in {m.scenario}" if m.scenario else ""
+    ax.set_title(title or f"{m.title}{where}", fontsize=10)
+    from matplotlib.patches import Patch
+
+    ax.legend(handles=[Patch(color="tab:blue", label="physical parameter"),
+                       Patch(color="tab:orange", label="design variable")], fontsize=7,
+              loc="lower right")
+    ax.grid(alpha=0.3, axis="x")
+    return fig
+
+
+def _png(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _fmt(x, digits=4):
+    if x is None:
+        return "—"
+    if isinstance(x, str):
+        return x
+    if not np.isfinite(x):
+        return "—"
+    if x == 0:
+        return "0"
+    return f"{x:.{digits}g}"
+
+
+def _table_rows(sens, metric, top, zero=False):
+    """(header, rows) of a ranked table of `metric`."""
+    m = sens.metrics[metric]
+    entries = sens.zero_valued(metric, top) if zero else sens.ranked(metric, top)
+    if zero:
+        head = ["#", "parameter", "kind", "unit", f"∂J/∂p ({m.unit} per unit)", "FD ∂J/∂p",
+                "FD rel. error"]
+        rows = [[str(r + 1), e["name"], e["kind"], e["unit"] or "—", _fmt(e["derivative"]),
+                 _fmt(e["fd_derivative"]), _fmt(e["fd_rel_error"], 2)]
+                for r, e in enumerate(entries)]
+    else:
+        head = ["#", "parameter", "kind", "value", "unit", "elasticity", "∂J/∂p",
+                "FD elasticity", "FD rel. error"]
+        rows = [[str(r + 1), e["name"], e["kind"], _fmt(e["value"]), e["unit"] or "—",
+                 _fmt(e["elasticity"]), _fmt(e["derivative"]), _fmt(e["fd_elasticity"]),
+                 _fmt(e["fd_rel_error"], 2)] for r, e in enumerate(entries)]
+    return head, rows
+
+
+def _curvature_rows(sens):
+    head = ["parameter", "value", "unit", "elasticity E", "∂²J/∂p²", "κ = (p²/J) ∂²J/∂p²",
+            "linear range |2E/κ|", "method"]
+    rows = []
+    for c in sens.curvature:
+        method = c["method"]
+        if "fd_rel_error" in c:
+            method += f" (FD rel. error {c['fd_rel_error']:.1e})"
+        lr = c["linear_range"]
+        rows.append([c["name"], _fmt(c["value"]), c["unit"] or "—", _fmt(c["elasticity"]),
+                     _fmt(c["second_derivative"]), _fmt(c["normalized"]),
+                     "—" if lr is None else f"{100 * lr:.3g} %", method])
+    return head, rows
+
+
+_LIMITS = {"peak_force": "motor.peak_force", "stroke": "motor.stroke_limit",
+           "motor_speed": "motor.max_speed", "rms_force": "motor.continuous_force"}
+
+
+def _describe_top(sens, metric, k=3, exclude=()):
+    m = sens.metrics[metric]
+    if not m.defined:
+        return "no elasticities (the metric is exactly zero)"
+    parts = []
+    for e in [e for e in sens.ranked(metric) if e["name"] not in exclude][:k]:
+        parts.append(f"`{e['name']}` ({e['kind']}, E = {e['elasticity']:+.3g})")
+    return ", ".join(parts)
+
+
+def summary_text(sens: Sensitivity) -> list[str]:
+    """The report's summary, in words (Markdown paragraphs)."""
+    obj = sens.metrics["objective"]
+    lines = []
+    top = sens.ranked("objective", 1)
+    lead = top[0] if top else None
+    lines.append(
+        f"**Comfort.** The objective (comfort relative to the non-isolated ambulance, "
+        f"{obj.value:.4f}; lower is better) is most sensitive to {_describe_top(sens, 'objective')}."
+        + (f" A 1 % larger `{lead['name']}` {'raises' if lead['elasticity'] > 0 else 'lowers'} "
+           f"the objective by {abs(lead['elasticity']):.2g} % "
+           f"({'worse' if lead['elasticity'] > 0 else 'better'} comfort)." if lead else ""))
+    for fam, metric in (("peak motor force", "peak_force"), ("stroke", "stroke"),
+                        ("motor speed", "motor_speed"), ("r.m.s. motor force", "rms_force")):
+        m = sens.metrics[metric]
+        if not m.defined:
+            lines.append(f"**{fam.capitalize()}.** Inactive in every scenario (no random road).")
+            continue
+        limit = _LIMITS[metric]
+        own = ""
+        if limit in sens.names:
+            e = m.elasticity[sens.names.index(limit)]
+            own = f" (the limit itself, `{limit}`, has E = {e:+.3g}: it normalizes the value)"
+        lines.append(f"**{fam.capitalize()} limit.** Worst in {m.scenario} at "
+                     f"{100 * m.value:.1f} % of the limit (smooth maximum); besides the limit, "
+                     f"most sensitive to {_describe_top(sens, metric, exclude=(limit,))}{own}.")
+    z = sens.zero_valued("objective", 1)
+    if z and z[0]["derivative"] != 0.0:
+        lines.append(f"Of the parameters that are zero at this design (no elasticity), the "
+                     f"objective changes fastest with `{z[0]['name']}` "
+                     f"(∂J/∂p = {z[0]['derivative']:+.3g} per {z[0]['unit'] or 'unit'}).")
+    fd_err = [m.fd_rel_error[np.isfinite(m.fd_rel_error)] for m in sens.metrics.values()
+              if m.fd_rel_error is not None]
+    fd_err = np.concatenate(fd_err) if fd_err else np.zeros(0)
+    if fd_err.size:
+        lines.append(f"Finite differences confirm the reverse-mode derivatives: median relative "
+                     f"error {np.median(fd_err):.1e}, largest {np.max(fd_err):.1e} over "
+                     f"{fd_err.size} checked derivatives.")
+    return lines
+
+
+_NOTES = [
+    "Elasticity E = (p/J) ∂J/∂p: a 1 % larger parameter changes the metric by E %. For the "
+    "constraints J = g + 1, the smooth peak as a fraction of its limit (worst scenario).",
+    "Design variables are differentiated with respect to their physical value; array variables "
+    "per element (axes heave, pitch, roll; `mrac.k_ff[i,j]`: columns 0–2 body velocity, 3–5 body "
+    "acceleration at the AVI rectangle centre).",
+    "A changed physical parameter changes the plant *and* the MRAC's design model (designed on "
+    "the nominal parameters); the non-isolated reference of the objective and the Table 5 payload "
+    "are held fixed.",
+    "Zero-valued parameters have no elasticity; their raw derivatives are listed separately. "
+    "FD: central differences, relative step h, Richardson extrapolation from h and h/2.",
+]
+
+
+def _sections(sens, top):
+    """The report as (kind, payload) items shared by Markdown and HTML."""
+    s = sens.settings
+    items = [("h1", "Sensitivity report"), ("h2", "Summary")]
+    items += [("p", line) for line in summary_text(sens)]
+    for title, metric in FAMILIES:
+        m = sens.metrics[metric]
+        items.append(("h2", f"{title.capitalize()}: {m.title}"))
+        where = f", worst in {m.scenario}" if m.scenario else ""
+        items.append(("p", f"Value {m.value:.5g} {m.unit}{where}."))
+        items.append(("figure", metric))
+        items.append(("table", _table_rows(sens, metric, top)))
+        items.append(("h3", "Zero-valued parameters (raw derivative)"))
+        items.append(("table", _table_rows(sens, metric, top, zero=True)))
+    items.append(("h2", "Other constraints"))
+    for metric in ("motor_speed", "rms_force"):
+        m = sens.metrics[metric]
+        items.append(("h3", m.title))
+        if not m.defined:
+            items.append(("p", "Inactive in every scenario (no random road): no elasticity."))
+            continue
+        items.append(("p", f"Value {m.value:.5g} of the limit, worst in {m.scenario}."))
+        items.append(("table", _table_rows(sens, metric, top)))
+    items.append(("h2", "Per-scenario comfort"))
+    for name, m in sens.metrics.items():
+        if name.startswith(("a_w[", "vdv[")):
+            items.append(("h3", f"{m.title} ({m.value:.4g} {m.unit})"))
+            items.append(("table", _table_rows(sens, name, top)))
+    items.append(("h2", "Curvature"))
+    if sens.curvature:
+        items.append(("p", "Second derivative of the objective along its top parameters: "
+                           "J(p(1+ε)) ≈ J (1 + E ε + κ ε²/2)."))
+        items.append(("table", _curvature_rows(sens)))
+    else:
+        items.append(("p", "Not computed."))
+    items.append(("h2", "Skipped parameters"))
+    items.append(("table", (["parameter", "reason"], [[k, v] for k, v in sens.skipped.items()])))
+    items.append(("h2", "Settings"))
+    items.append(("p", f"Scenarios: {', '.join(s['scenarios'])} (weights "
+                       f"{', '.join(f'{x:g}' for x in s['weights'])}); duration "
+                       f"{s['duration_s']:g} s, dt {s['dt_s']:g} s; FD relative step "
+                       f"{s['fd_step']:g}; top {s['top']}; curvature {s['curvature']}. "
+                       f"Wall time {sens.timing.get('total', float('nan')):.1f} s (Jacobian "
+                       f"{sens.timing.get('jacobian', float('nan')):.1f} s, including "
+                       "compilation)."))
+    items.append(("table", (["design variable", "value", "unit", "bounds", "scale"],
+                            [[n, str(np.round(np.asarray(d["value"], float), 5).tolist()),
+                              d["unit"] or "—",
+                              f"[{np.min(d['lower']):.4g}, {np.max(d['upper']):.4g}]",
+                              d["scale"]] for n, d in s["design"].items()])))
+    items.append(("h2", "Method"))
+    items += [("p", n) for n in _NOTES]
+    return items
+
+
+def _md_cell(x):
+    return str(x).replace("|", "\\|")
+
+
+def markdown_report(sens: Sensitivity, figures: dict, top: int = 10) -> str:
+    """The report as Markdown; `figures` maps a metric to its PNG file name (relative)."""
+    out = []
+    for kind, payload in _sections(sens, top):
+        if kind == "h1":
+            out += [f"# {payload}", ""]
+        elif kind == "h2":
+            out += [f"## {payload}", ""]
+        elif kind == "h3":
+            out += [f"### {payload}", ""]
+        elif kind == "p":
+            out += [payload, ""]
+        elif kind == "figure":
+            if payload in figures:
+                out += [f"![tornado: {payload}]({figures[payload]})", ""]
+        elif kind == "table":
+            head, rows = payload
+            if not rows:
+                out += ["(none)", ""]
+                continue
+            out.append("| " + " | ".join(_md_cell(h) for h in head) + " |")
+            out.append("|" + "|".join("---" if i < 3 else "---:" for i in range(len(head)))
+                       + "|")
+            out += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
+            out.append("")
+    return "\n".join(out)
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;
+margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
+h1{border-bottom:2px solid #444}h2{border-bottom:1px solid #bbb;margin-top:1.8em}
+table{border-collapse:collapse;margin:0.6em 0 1.2em;font-size:0.88em}
+th,td{border:1px solid #ccc;padding:3px 8px}th{background:#f0f0f0}
+td.num{text-align:right;font-variant-numeric:tabular-nums}
+tr:nth-child(even) td{background:#fafafa}img{max-width:100%;height:auto}
+code{background:#f4f4f4;padding:0 3px}
+"""
+
+
+def _inline_md(text: str) -> str:
+    """Escape `text` for HTML, turning `code` and **bold** into tags."""
+    t = html.escape(text)
+    t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
+    return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
+
+
+def html_report(sens: Sensitivity, pngs: dict, top: int = 10) -> str:
+    """The report as one self-contained HTML page (inline CSS, figures as base64 PNG)."""
+    out = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
+           "<title>ambujax sensitivity report</title>", f"<style>{_CSS}</style></head><body>"]
+    for kind, payload in _sections(sens, top):
+        if kind in ("h1", "h2", "h3"):
+            out.append(f"<{kind}>{html.escape(payload)}</{kind}>")
+        elif kind == "p":
+            out.append(f"<p>{_inline_md(payload)}</p>")
+        elif kind == "figure":
+            if payload in pngs:
+                b64 = base64.b64encode(pngs[payload]).decode("ascii")
+                out.append(f"<figure><img alt=\"tornado: {html.escape(payload)}\" "
+                           f"src=\"data:image/png;base64,{b64}\"></figure>")
+        elif kind == "table":
+            head, rows = payload
+            if not rows:
+                out.append("<p>(none)</p>")
+                continue
+            out.append("<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head)
+                       + "</tr></thead><tbody>")
+            for row in rows:
+                cells = []
+                for i, c in enumerate(row):
+                    cls = " class=\"num\"" if i >= 3 else ""
+                    cells.append(f"<td{cls}>{html.escape(str(c))}</td>")
+                out.append("<tr>" + "".join(cells) + "</tr>")
+            out.append("</tbody></table>")
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = 10,
+                 prefix: str = "sensitivity") -> dict:
+    """Write ``<prefix>.md``, ``<prefix>.json``, the tornado PNGs ``<prefix>_<metric>.png`` and
+    (with `html_page`) ``<prefix>.html`` into `out`, atomically. Returns name -> path."""
+    out = Path(out)
+    written = {}
+    pngs, files = {}, {}
+    for _, metric in FAMILIES:
+        if not sens.metrics[metric].defined:
+            continue
+        data = _png(tornado_figure(sens, metric, top))
+        name = f"{prefix}_{metric}.png"
+        written[name] = io.atomic_write_bytes(out / name, data)
+        pngs[metric], files[metric] = data, name
+    written[f"{prefix}.md"] = io.atomic_write_text(out / f"{prefix}.md",
+                                                   markdown_report(sens, files, top))
+    if html_page:
+        written[f"{prefix}.html"] = io.atomic_write_text(out / f"{prefix}.html",
+                                                         html_report(sens, pngs, top))
+    written[f"{prefix}.json"] = io.write_json(out / f"{prefix}.json", sens.to_json())
+    return written
+
+
+# ----------------------------------------------------------------------------------------------
+# Command line
+
+
+def read_design_file(path) -> dict:
+    """`ambujax.design.read_design`, with parse errors that name the file."""
+    import tomllib
+
+    try:
+        return read_design(path)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"design file {path} is not valid TOML: {e}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"design file {path} is not valid JSON: {e}") from None
+    except (AttributeError, TypeError) as e:  # valid syntax, wrong layout
+        raise ValueError(f"design file {path} is not a design written by 'ambujax optimize' "
+                         f"(one [variables.\"name\"] table with a value each): {e}") from None
+
+
+def parse_scenario(text: str) -> O.Scenario:
+    """A `Scenario` from its name, ``ROAD@KMH[/LOAD]`` (``watt@20/table5``, ``iso8608:C@60``)."""
+    road, sep, rest = text.partition("@")
+    speed, _, load = rest.partition("/")
+    try:
+        kmh = float(speed)
+    except ValueError:
+        kmh = None
+    if not sep or not road or kmh is None:
+        raise ValueError(f"scenario {text!r}: write ROAD@KMH[/LOAD], e.g. watt@20/table5 or "
+                         "iso8608:C@60.")
+    load = load or "nominal"
+    if load not in P.LOAD_CASES:
+        raise ValueError(f"scenario {text!r}: unknown load {load!r}; choose one of "
+                         f"{', '.join(P.LOAD_CASES)}.")
+    O._road_numbers(road)  # raises on an unknown road
+    return O.Scenario(road, kmh, load)
+
+
+def add_cli(subparsers) -> None:
+    """Add the ``sensitivity`` subcommand to the ``ambujax`` command line."""
+    from .cli import _positive_float
+
+    p = subparsers.add_parser(
+        "sensitivity",
+        help="elasticities of comfort and the motor limits to every physical parameter and "
+             "design variable")
+    p.add_argument("--design", type=Path, default=None, metavar="FILE",
+                   help="design.toml or design.json written by 'ambujax optimize' (default: the "
+                        "paper's design)")
+    p.add_argument("--out", type=Path, default=Path("results/sensitivity"),
+                   help="folder for sensitivity.md, .json, the tornado PNGs (and .html)")
+    p.add_argument("--html", action="store_true", help="also write a self-contained HTML report")
+    p.add_argument("--json", action="store_true",
+                   help="print the top-K elasticities of every metric as JSON")
+    p.add_argument("--duration", type=_positive_float, default=6.0,
+                   help="simulated time of every scenario (s)")
+    p.add_argument("--dt", type=_positive_float, default=1e-3,
+                   help="controller sample interval (s)")
+    p.add_argument("--top", type=int, default=5,
+                   help="entries per metric in the tables and the printout; the top K are "
+                        "checked by finite differences")
+    p.add_argument("--scenario", action="append", default=None, metavar="ROAD@KMH[/LOAD]",
+                   help="a scenario such as watt@20/table5 or iso8608:C@60 (repeat for several; "
+                        "default: the optimizer's six, step and Watt hump at 20 km/h and ISO "
+                        "8608 class C at 60 km/h, nominal and table5 load)")
+    p.add_argument("--no-fd", action="store_true",
+                   help="skip the finite-difference check (and the curvature)")
+    p.set_defaults(handler=cmd_sensitivity)
+
+
+def cmd_sensitivity(args) -> int:
+    """Handler of ``ambujax sensitivity``: returns the exit code."""
+    if args.top < 1:
+        raise ValueError(f"--top {args.top} must be at least 1.")
+    scenarios = (tuple(parse_scenario(t) for t in args.scenario) if args.scenario
+                 else O.DEFAULT_SCENARIOS)
+    design = read_design_file(args.design) if args.design is not None else None
+    problem, z = problem_for_design(design, scenarios, duration=args.duration, dt=args.dt)
+    names = [s.name for s in scenarios]
+    sens = sensitivity(problem, z, top=args.top, fd=not args.no_fd,
+                       curvature=None if args.no_fd else "fd", scenario_names=names,
+                       progress=lambda msg: print(f"  {msg}", file=sys.stderr, flush=True))
+    sens.settings["design_file"] = None if args.design is None else str(args.design)
+    written = write_report(sens, args.out, html_page=args.html, top=max(args.top, 10))
+    if args.json:
+        print(json.dumps(io.to_jsonable({
+            "design_file": sens.settings["design_file"],
+            "metrics": {k: {"value": m.value, "active_scenario": m.scenario,
+                            "top": sens.ranked(k, args.top)}
+                        for k, m in sens.metrics.items()},
+            "curvature": sens.curvature,
+            "written": [str(p) for p in written.values()]})))
+    else:
+        print("\n\n".join(summary_text(sens)))
+        print(f"wrote {', '.join(str(p) for p in written.values())}")
+    return 0

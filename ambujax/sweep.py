@@ -1,0 +1,1460 @@
+"""Sweeps of a ride over a grid or a Latin-hypercube sample of any parameters.
+
+A sweep evaluates one **case** — a road, a speed, a load, a controller, a duration and a sample
+interval (`Case`) — at many **points**, each point giving values to the sweep's **axes**
+(`Axis`). Every point is one closed-loop simulation (`ambujax.simulate`); what comes back per
+point are the scalar comfort and hardware metrics of `ambujax.ride_metrics`, the commanded peak
+force, the normalized constraint margins and a status. The result is an `xarray.Dataset`.
+
+**Axes.** An axis name is one of
+
+* ``"speed"``: the vehicle speed (m/s);
+* ``"added_mass"``: a point mass (kg, ≥ 0) added to the compartment *at its centre of gravity*
+  (that of the compartment with the case's load), through `ambujax.params.with_payload`; the
+  controller is not told (as the optimizer's Table 5 load);
+* a path into `ambujax.Params`, e.g. ``"air_spring.volume"`` (V0, m³), ``"air_spring.damping"``
+  (C_a, N s/m), ``"suspension.k_front"`` (N/m), ``"motor.peak_force"`` (N); units are those of
+  the field (SI). This covers the hardware variables of the default design space. A swept
+  parameter changes the vehicle *and* the parameters the MRAC is designed on (a point is a
+  different vehicle, designed for as the optimizer does); the load (`Case.load`, ``added_mass``)
+  is never known to the controller;
+* a controller setting of the default design space, ``"mrac.lam"`` (rad/s), ``"mrac.zeta"``,
+  ``"mrac.k_ff"``, ``"mrac.gamma_x"``, ``"mrac.gamma_r"``, ``"mrac.gamma_theta"`` (controller
+  ``"mrac"``), or ``"skyhook.gain"`` (N s/m, controller ``"skyhook"``).
+
+Every axis value is a scalar. For an array-valued variable (``mrac.lam`` has shape (3,),
+``mrac.k_ff`` (3, 6)) the scalar is **broadcast to every entry**; append an index to sweep one
+entry only, the others keeping their case values: ``"mrac.lam[1]"`` (pitch),
+``"mrac.k_ff[0,3]"``, ``"skyhook.gain[2]"``. Unknown names raise `ValueError` listing the valid
+kinds before anything is computed; so do non-physical values (a negative volume, a zero speed):
+every parameter value is checked with `ambujax.params.validate` on the case's vehicle (grid: each
+value of each axis; Latin hypercube: the two bounds of each axis). Values outside the
+optimizer's bounds are allowed.
+
+**Methods.** ``"grid"``: the Cartesian product of the axes' values; the result's dimensions are
+named after the axes (in order) and carry their values as coordinates. ``"lhs"``: `samples`
+points of a seeded Latin hypercube over the axes' ``[lower, upper]`` ranges (linear or log
+scale): each axis's range is cut into `samples` equal strata (equal in log for a log axis) and
+every stratum is hit exactly once per axis; the dimension is ``sample`` and each axis is a
+coordinate along it.
+
+**Outputs** per point (data variables, every one with ``units`` and ``long_name``): the scalar
+metrics of `ambujax.ride_metrics` (``a_w``, ``a_w_head``, ``vdv``, ``mtvv``, ``crest_factor``,
+``peak_acc``, ``max_stroke``, ``max_force``, ``max_speed``, ``rms_force``), ``max_force_cmd``
+(largest |commanded| motor force, N), the margins ``margin_force`` = 1 − max_force_cmd /
+peak_force, ``margin_stroke`` = 1 − max_stroke / stroke_limit, ``margin_speed`` = 1 − max_speed /
+max_speed and ``margin_rms_force`` = 1 − rms_force / continuous_force (limits from the point's
+``params.motor``; the same constraints as `ambujax.optimize.Problem.evaluate`, unsmoothed; a
+margin ≥ 0 means the limit holds; the optimizer applies the r.m.s. one on random roads only, it is
+reported for every road), ``status`` (int: `ambujax.simulation.STATUS_OK`, ``STATUS_NONFINITE``,
+``STATUS_DIVERGED``; a run whose trajectory is fine but whose metrics are not finite is
+``STATUS_NONFINITE``) and ``reason`` (its `ambujax.simulation.status_message`). A failed point
+keeps its (possibly non-finite) numbers and is flagged; the other points are not affected.
+
+**Chunks.** The points are evaluated by one jitted, vmapped function in chunks of equal size (the
+last chunk is padded by repeating its last point, and the padding is dropped), so the function is
+compiled once for the whole sweep. Only the per-point scalars leave the compiled function; the
+trajectories stay inside it. The chunk size is `chunk_size`, or else what fits a memory budget
+(`memory_budget` bytes, default `default_memory_budget`: a quarter of the physical memory, or of
+the accelerators' memory) at an estimated 4x the bytes of one point's trajectory (from
+`jax.eval_shape`); it is rounded up to a multiple of the number of devices.
+
+**Sharding.** Each chunk's point axis is sharded over `devices` (default ``jax.devices()``) with a
+`jax.sharding.NamedSharding` over a 1-D `jax.sharding.Mesh` (axis ``"points"``); the case's
+vehicle, road and controller are replicated. The compiled function is a `jax.shard_map` of the
+vmapped per-point function, so each device evaluates only its own points, with no communication
+between devices. Try it on one machine with virtual CPU devices:
+``XLA_FLAGS=--xla_force_host_platform_device_count=4`` (set before JAX is imported).
+
+**Several hosts** (not exercised by the tests): call ``jax.distributed.initialize()`` first on
+every host, then run the *same* script with the same sweep on every host. ``jax.devices()`` then
+lists the devices of all hosts and the mesh spans them all; every host builds the same point table
+(it is deterministic, seeds included) and feeds only its local shard of each chunk
+(`jax.make_array_from_callback` asks each process for the shards of its own devices); the
+per-point results are gathered to every host (``multihost_utils.process_allgather``). Only
+process 0 writes checkpoints and files (`save` does nothing on the other processes), so
+`checkpoint_dir` must be on a file system all hosts see, for a resumed run to find the chunks.
+
+**Checkpoints and resume.** With `checkpoint_dir`, every completed chunk is written atomically
+as an NPZ archive (`ambujax.recorder.save_checkpoint`: no pickle), next to ``sweep.json``, which
+holds the hash of the sweep's definition (`ambujax.recorder.config_hash` of the case, the design,
+the base parameters, the method and every point's values) and the chunk size. Running the same
+sweep again with the same folder loads the completed chunks and computes only the others (an
+interrupted sweep resumes; the results are identical to an uninterrupted run); a folder holding
+another sweep is refused.
+
+**Progress** is shown on stderr (points done / total, points per second, estimated time left);
+``progress=False`` turns it off, a callable ``progress(done, total)`` receives the counts
+instead.
+
+**Files.** `save` writes NetCDF 3 (``engine="scipy"``; ``reason`` is stored as characters, and
+``status`` carries CF ``flag_values`` / ``flag_meanings``) and CSV (one row per point), both
+atomically. `plot_heatmap` draws a metric over two axes with the constraint boundaries.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io as _io
+import json
+import math
+import os
+import re
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import params as P
+from . import road as R
+from .controllers import MRAC, Passive, Skyhook
+from .design import CONTROLLER_VARIABLES, _param_path, design_space, read_design
+from .simulation import (STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK, ride_metrics, simulate,
+                         status_message)
+
+__all__ = [
+    "Case", "Axis", "sweep", "save", "plot_heatmap", "load_config", "from_config",
+    "default_memory_budget", "add_cli", "CHUNK_TRACE_COUNT", "MARGINS", "sweep_outputs",
+]
+
+CONTROLLERS = ("passive", "skyhook", "mrac")
+METHODS = ("grid", "lhs")
+MESH_AXIS = "points"
+"""Name of the mesh axis the points are sharded over."""
+_ESTIMATE_FACTOR = 4
+"""Bytes of one point's working set per byte of its trajectory (the stacked scan history, its
+drive terms and the recomputed outputs live at once): a deliberate overestimate."""
+_MEMORY_FRACTION = 0.25
+
+# ------------------------------------------------------------------------------------------------
+# Names, units and long names
+# ------------------------------------------------------------------------------------------------
+
+_PARAM_INFO = {
+    "suspension.k_front": ("N/m", "front suspension stiffness per corner"),
+    "suspension.c_front": ("N s/m", "front suspension damping per corner"),
+    "suspension.k_rear": ("N/m", "rear suspension stiffness per corner"),
+    "suspension.c_rear": ("N s/m", "rear suspension damping per corner"),
+    "suspension.k_antiroll_front": ("N/m", "front anti-roll stiffness"),
+    "tyres.k_front": ("N/m", "front tyre stiffness per wheel"),
+    "tyres.k_rear": ("N/m", "rear (twin) tyre stiffness per wheel"),
+    "body.mass": ("kg", "body mass without the compartment"),
+    "body.i_yy": ("kg m^2", "body pitch inertia"),
+    "body.i_xx": ("kg m^2", "body roll inertia"),
+    "body.wheel_mass": ("kg", "unsprung mass per wheel"),
+    "compartment.mass": ("kg", "nominal compartment mass"),
+    "compartment.i_yy": ("kg m^2", "nominal compartment pitch inertia"),
+    "compartment.i_xx": ("kg m^2", "nominal compartment roll inertia"),
+    "compartment.cg_dx": ("m", "compartment CG forward of the AVI centre"),
+    "compartment.cg_dy": ("m", "compartment CG left of the AVI centre"),
+    "compartment.payload_mass": ("kg", "payload point mass"),
+    "compartment.payload_dx": ("m", "payload forward of the AVI centre"),
+    "compartment.payload_dy": ("m", "payload left of the AVI centre"),
+    "air_spring.volume": ("m^3", "air-spring volume V0"),
+    "air_spring.area": ("m^2", "air-spring effective area A_c"),
+    "air_spring.gamma": ("1", "air-spring polytropic exponent"),
+    "air_spring.damping": ("N s/m", "AVI damping C_a per unit"),
+    "motor.peak_force": ("N", "motor peak force"),
+    "motor.continuous_force": ("N", "motor continuous force"),
+    "motor.max_speed": ("m/s", "motor maximum speed"),
+    "motor.stroke_limit": ("m", "AVI stroke limit"),
+    "geometry.wheelbase": ("m", "wheelbase"),
+    "geometry.a1": ("m", "combined CG behind the front axle"),
+    "geometry.c1": ("m", "combined CG to the right wheels"),
+    "geometry.d1": ("m", "combined CG to the left wheels"),
+    "geometry.avi_front": ("m", "front AVI row behind the front axle"),
+    "geometry.avi_length": ("m", "AVI rectangle length"),
+    "geometry.avi_width": ("m", "AVI rectangle width"),
+    "geometry.avi_y": ("m", "AVI rectangle centre, left of the centre line"),
+    "geometry.footprint_margin": ("m", "AVI footprint margin"),
+    "patient.pelvis_dx": ("m", "pelvis forward of the compartment CG"),
+    "patient.pelvis_dy": ("m", "pelvis left of the compartment CG"),
+    "patient.head_dx": ("m", "head forward of the pelvis"),
+    "gravity": ("m/s^2", "gravitational acceleration"),
+}
+_CONTROLLER_INFO = {
+    "mrac.lam": ("rad/s", "MRAC reference natural frequency"),
+    "mrac.zeta": ("1", "MRAC reference damping ratio"),
+    "mrac.k_ff": ("1/s | 1", "MRAC reference feedforward"),
+    "mrac.gamma_x": ("1", "MRAC adaptation rate Gamma_x"),
+    "mrac.gamma_r": ("1", "MRAC adaptation rate Gamma_r"),
+    "mrac.gamma_theta": ("1", "MRAC adaptation rate Gamma_theta"),
+    "skyhook.gain": ("N s/m", "skyhook damping per AVI unit"),
+}
+_SPECIAL_INFO = {
+    "speed": ("m/s", "vehicle speed"),
+    "added_mass": ("kg", "mass added at the compartment CG"),
+}
+_METRIC_INFO = {
+    "a_w": ("m/s^2", "Wk-weighted r.m.s. acceleration at the pelvis"),
+    "a_w_head": ("m/s^2", "Wj-weighted r.m.s. acceleration at the head"),
+    "vdv": ("m/s^1.75", "vibration dose value at the pelvis (Wk)"),
+    "mtvv": ("m/s^2", "maximum transient vibration value at the pelvis (Wk, 1 s)"),
+    "crest_factor": ("1", "crest factor of the Wk-weighted pelvis acceleration"),
+    "peak_acc": ("m/s^2", "largest |unweighted pelvis acceleration|"),
+    "max_stroke": ("m", "largest |AVI stroke|"),
+    "max_force": ("N", "largest |applied motor force|"),
+    "max_speed": ("m/s", "largest |motor speed| (stroke rate)"),
+    "rms_force": ("N", "largest r.m.s. motor force over the four motors"),
+    "max_force_cmd": ("N", "largest |commanded motor force|"),
+}
+MARGINS = {
+    "margin_force": ("1", "peak-force margin, 1 - max_force_cmd / peak_force", "force"),
+    "margin_stroke": ("1", "stroke margin, 1 - max_stroke / stroke_limit", "stroke"),
+    "margin_speed": ("1", "motor-speed margin, 1 - max_speed / max_speed limit", "speed"),
+    "margin_rms_force": ("1", "r.m.s.-force margin, 1 - rms_force / continuous_force",
+                         "r.m.s. force"),
+}
+"""Constraint margins: name -> (units, long name, short label)."""
+_STATUS_CODES = (STATUS_OK, STATUS_NONFINITE, STATUS_DIVERGED)
+_STATUS_WORDS = {STATUS_OK: "ok", STATUS_NONFINITE: "nonfinite", STATUS_DIVERGED: "diverged"}
+
+
+def _param_names() -> list[str]:
+    leaves = jax.tree_util.tree_flatten_with_path(P.Params())[0]
+    return [jax.tree_util.keystr(k).lstrip(".") for k, _ in leaves]
+
+
+def _metric_names() -> tuple[str, ...]:
+    """The keys of `ride_metrics` (from an abstract trajectory: nothing is simulated or traced
+    through the simulator), then ``max_force_cmd``."""
+    from .simulation import Trajectory
+
+    def a(*shape):
+        return jax.ShapeDtypeStruct(shape, jnp.result_type(float))
+
+    n = 8
+    probe = Trajectory(
+        t=a(n), x=a(n, 20), road=a(n, 4), force_cmd=a(n, 4), force=a(n, 4), pelvis_acc=a(n),
+        head_acc=a(n), pelvis_wk=a(n), head_wj=a(n), comp_rot_acc=a(n, 2), stroke=a(n, 4),
+        stroke_rate=a(n, 4), patient_disp=a(n, 2), body_disp=a(n), suspension=a(n, 4),
+        tyre_force=a(n, 4), controller_state=(), status=jax.ShapeDtypeStruct((), jnp.int32),
+        dt=1e-3, config="isolated")
+    names = [k for k, v in jax.eval_shape(ride_metrics, probe).items() if v.shape == ()]
+    return tuple(names) + ("max_force_cmd",)
+
+
+_OUTPUT_CACHE: list = []
+
+
+def sweep_outputs() -> tuple[str, ...]:
+    """Names of the per-point numeric outputs, in order: the scalar metrics of `ride_metrics`,
+    ``max_force_cmd``, the margins (`MARGINS`) and ``status``."""
+    if not _OUTPUT_CACHE:
+        _OUTPUT_CACHE.append(_metric_names() + tuple(MARGINS) + ("status",))
+    return _OUTPUT_CACHE[0]
+
+
+_outputs = sweep_outputs
+
+
+def _info(name) -> tuple[str, str]:
+    """(units, long_name) of an output, an axis or a coordinate."""
+    base = _split_index(name)[0]
+    idx = _split_index(name)[1]
+    for table in (_METRIC_INFO, _PARAM_INFO, _CONTROLLER_INFO, _SPECIAL_INFO):
+        if base in table:
+            unit, long = table[base][:2]
+            if idx is not None:
+                long = f"{long}, entry {list(idx)}"
+            return unit, long
+    if base in MARGINS:
+        return MARGINS[base][:2]
+    if base == "status":
+        return "1", "outcome of the simulation"
+    if base == "reason":
+        return "1", "meaning of status"
+    return "unknown", name
+
+
+# ------------------------------------------------------------------------------------------------
+# The definition: case and axes
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """The ride every point of a sweep shares.
+
+    - `road`: ``"step"``, ``"watt"``, ``"iso8608:CLASS[:SEED]"`` or a ``.csv`` profile
+      (`ambujax.road.parse_road`).
+    - `speed`: vehicle speed (m/s).
+    - `load`: ``"nominal"`` or ``"table5"`` (the controller is designed on the nominal load).
+    - `controller`: ``"passive"`` (motors off), ``"skyhook"`` (gain `skyhook_gain`, N s/m) or
+      ``"mrac"`` (the MRAC of `design`).
+    - `design`: the design the vehicle and the MRAC come from: ``None`` for the paper's initial
+      design (``design_space().initial()``), a design file written by ``ambujax optimize``
+      (``design.toml`` / ``design.json``, read by `ambujax.design.read_design` and checked by
+      `DesignSpace.from_values`), or a dict name -> physical value. Its hardware variables
+      (``air_spring.*``) apply to every controller, its ``mrac.*`` settings to the MRAC.
+    - `duration`: simulated time (s); `dt`: controller sample interval (s).
+    """
+
+    road: str = "watt"
+    speed: float = 20.0 / 3.6
+    load: str = "nominal"
+    controller: str = "mrac"
+    skyhook_gain: float = 3000.0
+    design: object = None
+    duration: float = 10.0
+    dt: float = 1e-3
+
+    def __post_init__(self):
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller {self.controller!r} is unknown; choose one of "
+                             f"{', '.join(CONTROLLERS)}.")
+        if self.load not in P.LOAD_CASES:
+            raise ValueError(f"load {self.load!r} is unknown; choose one of "
+                             f"{', '.join(P.LOAD_CASES)}.")
+        for name in ("speed", "duration", "dt"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Case.{name} = {v!r} must be a positive number "
+                                 f"({'m/s' if name == 'speed' else 's'}).")
+        if self.duration < self.dt:
+            raise ValueError(f"Case.duration = {self.duration} s must be at least one sample "
+                             f"(dt = {self.dt} s).")
+        if not (math.isfinite(self.skyhook_gain) and self.skyhook_gain >= 0):
+            raise ValueError(f"Case.skyhook_gain = {self.skyhook_gain} N s/m must be >= 0.")
+        if not isinstance(self.road, str):
+            raise ValueError(f"Case.road must be a road spec string, got {self.road!r}.")
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One sweep axis: its `name` (see the module docstring) and its values.
+
+    Give either `values` (an explicit list, grid only) or `lower` and `upper` with `scale`
+    (``"linear"`` or ``"log"``) and, for a grid, `num` points (``numpy.linspace`` /
+    ``numpy.geomspace``, ends included). A Latin hypercube uses `lower`, `upper` and `scale`.
+    Values are in the SI unit of the named quantity.
+    """
+
+    name: str
+    values: tuple | None = None
+    lower: float | None = None
+    upper: float | None = None
+    num: int | None = None
+    scale: str = "linear"
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"an axis needs a name (a string), got {self.name!r}.")
+        if self.values is not None:
+            v = np.asarray(self.values, float)
+            if v.ndim != 1 or v.size == 0:
+                raise ValueError(f"axis {self.name!r}: values must be a non-empty list of "
+                                 f"scalars, got shape {v.shape}.")
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"axis {self.name!r}: values {v.tolist()} must be finite.")
+            object.__setattr__(self, "values", tuple(float(x) for x in v))
+        if self.scale not in ("linear", "log"):
+            raise ValueError(f"axis {self.name!r}: scale {self.scale!r} must be 'linear' or "
+                             "'log'.")
+        for f in ("lower", "upper"):
+            x = getattr(self, f)
+            if x is not None:
+                if not math.isfinite(float(x)):
+                    raise ValueError(f"axis {self.name!r}: {f} = {x} must be finite.")
+                object.__setattr__(self, f, float(x))
+        if (self.lower is None) != (self.upper is None):
+            raise ValueError(f"axis {self.name!r}: give both lower and upper.")
+        if self.lower is not None:
+            if self.values is not None:
+                raise ValueError(f"axis {self.name!r}: give either values or lower/upper, not "
+                                 "both.")
+            if not self.upper > self.lower:
+                raise ValueError(f"axis {self.name!r}: upper = {self.upper} must exceed lower "
+                                 f"= {self.lower}.")
+            if self.scale == "log" and not self.lower > 0:
+                raise ValueError(f"axis {self.name!r}: a log scale needs lower > 0 (got "
+                                 f"{self.lower}).")
+        if self.num is not None:
+            if int(self.num) != self.num or self.num < 1:
+                raise ValueError(f"axis {self.name!r}: num = {self.num} must be a positive "
+                                 "integer.")
+            object.__setattr__(self, "num", int(self.num))
+        if self.values is None and self.lower is None:
+            raise ValueError(f"axis {self.name!r}: give values = [...] or lower and upper "
+                             "(and num for a grid).")
+
+    def grid_values(self) -> np.ndarray:
+        """The axis's values on a grid."""
+        if self.values is not None:
+            return np.asarray(self.values, float)
+        if self.num is None:
+            raise ValueError(f"axis {self.name!r}: a grid axis given by lower/upper needs num "
+                             "(the number of points).")
+        if self.scale == "log":
+            return np.geomspace(self.lower, self.upper, self.num)
+        return np.linspace(self.lower, self.upper, self.num)
+
+
+_INDEX_RE = re.compile(r"^([A-Za-z_][A-Za-z0-9_.]*?)(?:\[\s*(\d+(?:\s*,\s*\d+)*)\s*\])?$")
+
+
+def _split_index(name: str):
+    m = _INDEX_RE.match(name)
+    if m is None:
+        return name, None
+    idx = None if m.group(2) is None else tuple(int(i) for i in m.group(2).split(","))
+    return m.group(1), idx
+
+
+@dataclasses.dataclass(frozen=True)
+class _AxisSpec:
+    """A resolved axis (static: it decides what the compiled function replaces)."""
+
+    name: str
+    kind: str  # "speed" | "added_mass" | "param" | "mrac" | "skyhook"
+    target: str
+    index: tuple | None
+    shape: tuple
+
+
+def _valid_kinds_text(controller: str) -> str:
+    params = ", ".join(_param_names())
+    return ("a sweep axis is one of: 'speed' (m/s); 'added_mass' (kg, at the compartment CG); a "
+            f"path into ambujax.Params ({params}); a controller setting "
+            f"{', '.join('mrac.' + n for n in CONTROLLER_VARIABLES)} (with controller 'mrac') or "
+            "'skyhook.gain' (with controller 'skyhook'); append [i] or [i,j] to sweep one entry "
+            f"of an array-valued one (e.g. 'mrac.lam[1]'). This sweep's controller is "
+            f"{controller!r}.")
+
+
+def _resolve_axis(name: str, case: Case, base: P.Params) -> _AxisSpec:
+    root, index = _split_index(name)
+    if _INDEX_RE.match(name) is None:
+        raise ValueError(f"unknown sweep axis {name!r}: not a valid name. "
+                         + _valid_kinds_text(case.controller))
+    if root in ("speed", "added_mass"):
+        kind, target, shape = root, "", ()
+    elif root.startswith("mrac.") or root == "mrac":
+        var = root[5:]
+        if var not in CONTROLLER_VARIABLES:
+            raise ValueError(f"unknown sweep axis {name!r}: " + _valid_kinds_text(case.controller))
+        if case.controller != "mrac":
+            raise ValueError(f"sweep axis {name!r} sets the MRAC, but the case's controller is "
+                             f"{case.controller!r}; use controller='mrac'.")
+        kind, target = "mrac", var
+        shape = {"lam": (3,), "zeta": (3,), "k_ff": (3, 6)}.get(var, ())
+    elif root == "skyhook.gain":
+        if case.controller != "skyhook":
+            raise ValueError(f"sweep axis {name!r} sets the skyhook gain, but the case's "
+                             f"controller is {case.controller!r}; use controller='skyhook'.")
+        kind, target, shape = "skyhook", "gain", (4,)
+    else:
+        try:
+            leaf = _param_path(root)(base)
+        except AttributeError:
+            leaf = None
+        if not isinstance(leaf, jax.Array):
+            raise ValueError(f"unknown sweep axis {name!r}: " + _valid_kinds_text(case.controller))
+        kind, target, shape = "param", root, tuple(jnp.shape(leaf))
+    if index is not None:
+        if len(index) != len(shape) or any(not 0 <= i < n for i, n in zip(index, shape)):
+            raise ValueError(f"sweep axis {name!r}: index {list(index)} does not fit the "
+                             f"variable's shape {shape}; use one index per dimension, each "
+                             "below its size (or no index to broadcast the value).")
+        shape = ()
+    return _AxisSpec(name=name, kind=kind, target=target, index=index, shape=shape)
+
+
+def _as_axes(axes) -> list[Axis]:
+    if isinstance(axes, Axis):
+        axes = [axes]
+    if isinstance(axes, Mapping):
+        out = []
+        for name, v in axes.items():
+            out.append(v if isinstance(v, Axis) else
+                       Axis(name, **v) if isinstance(v, Mapping) else Axis(name, values=tuple(
+                           np.atleast_1d(np.asarray(v, float)).tolist())))
+        axes = out
+    axes = list(axes)
+    for a in axes:
+        if not isinstance(a, Axis):
+            raise ValueError(f"sweep axes must be Axis objects or a dict name -> values; got "
+                             f"{a!r}.")
+    if not axes:
+        raise ValueError("a sweep needs at least one axis.")
+    names = [a.name for a in axes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"sweep axes must have distinct names; got {names}.")
+    reserved = {"sample"} | set(_METRIC_INFO) | set(MARGINS) | {"status", "reason"}
+    for n in names:
+        if n in reserved:
+            raise ValueError(f"sweep axis name {n!r} is reserved for an output.")
+    return axes
+
+
+# ------------------------------------------------------------------------------------------------
+# The case's fixed parts: vehicle, road, controller settings
+# ------------------------------------------------------------------------------------------------
+
+
+def _design_values(design) -> dict:
+    """Physical design values (name -> numpy array), checked against the default design space."""
+    if design is None:
+        return {}
+    if isinstance(design, (str, os.PathLike)):
+        values = read_design(design)
+    elif isinstance(design, Mapping):
+        values = {k: np.asarray(v, float) for k, v in design.items()}
+    else:
+        raise ValueError(f"Case.design must be None, a design file or a dict of values; got "
+                         f"{type(design).__name__}.")
+    space = design_space()
+    known = {v.name for v in space.variables}
+    space.from_values({k: v for k, v in values.items() if k in known})  # bounds and shapes
+    params_names = set(_param_names())
+    for k, v in values.items():
+        if k not in known and k not in params_names:
+            raise ValueError(f"design variable {k!r} is neither in the default design space "
+                             f"({', '.join(sorted(known))}) nor a path into ambujax.Params.")
+    return values
+
+
+def _set(leaf, index, value):
+    """`leaf` with `value` at `index` (or broadcast to all of it), in the leaf's dtype."""
+    leaf = jnp.asarray(leaf)
+    value = jnp.asarray(value, leaf.dtype)
+    if index is None:
+        return jnp.broadcast_to(value, leaf.shape)
+    return leaf.at[index].set(value)
+
+
+class _Base(eqx.Module):
+    """The arrays every point shares (replicated over the devices)."""
+
+    params: P.Params
+    road: R.Road
+    speed: jax.Array
+    gain: jax.Array
+    mrac: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class _Static:
+    """What the compiled function is specialized on (hashable)."""
+
+    axes: tuple
+    controller: str
+    load: str
+    duration: float
+    dt: float
+
+
+def _base(case: Case, params: P.Params | None, design: dict) -> _Base:
+    params = P.Params() if params is None else params
+    if not isinstance(params, P.Params):
+        raise TypeError(f"params must be ambujax.Params, got {type(params).__name__}.")
+    two_pi = 2 * math.pi
+    mrac = {"lam": np.full(3, two_pi * 0.5), "zeta": np.full(3, 1.0), "k_ff": np.zeros((3, 6)),
+            "gamma_x": np.asarray(3e6), "gamma_r": np.asarray(3e6),
+            "gamma_theta": np.asarray(3e6)}
+    for name, v in design.items():
+        if name.startswith("mrac."):
+            mrac[name[5:]] = np.broadcast_to(np.asarray(v, float),
+                                             np.shape(mrac[name[5:]])).copy()
+        else:
+            get = _param_path(name)
+            leaf = get(params)
+            if np.shape(v) != jnp.shape(leaf):
+                raise ValueError(f"design value of {name!r} has shape {np.shape(v)}, the "
+                                 f"parameter has shape {jnp.shape(leaf)}.")
+            params = eqx.tree_at(get, params, jnp.asarray(v, float))
+    P.validate(P.load_case(case.load, params))
+    road = R.parse_road(case.road)
+    f = jnp.result_type(float)
+
+    def cast(x):
+        return jnp.asarray(x, f) if eqx.is_inexact_array(x) or isinstance(x, float) else x
+
+    params, road = jax.tree_util.tree_map(cast, (params, road))
+    return _Base(params=params, road=road, speed=jnp.asarray(case.speed, f),
+                 gain=jnp.full((4,), case.skyhook_gain, f),
+                 mrac={k: jnp.asarray(v, f) for k, v in mrac.items()})
+
+
+def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
+    """Raise `ValueError` for a non-physical value of an axis (concrete, before any compute)."""
+    values = np.unique(np.asarray(values, float))
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"sweep axis {spec.name!r}: values {values.tolist()} must be finite.")
+
+    def bad(rule):
+        raise ValueError(f"sweep axis {spec.name!r}: values {values.tolist()} are not physical; "
+                         f"they must be {rule}.")
+
+    if spec.kind == "speed":
+        if np.any(values <= 0):
+            bad("> 0 m/s")
+    elif spec.kind == "added_mass":
+        if np.any(values < 0):
+            bad(">= 0 kg (a mass added to the compartment)")
+    elif spec.kind == "skyhook":
+        if np.any(values < 0):
+            bad(">= 0 N s/m (a damper)")
+    elif spec.kind == "mrac":
+        if spec.target in ("lam", "zeta") and np.any(values <= 0):
+            bad("> 0 (" + ("rad/s" if spec.target == "lam" else "a damping ratio") + ")")
+        if spec.target.startswith("gamma") and np.any(values < 0):
+            bad(">= 0 (an adaptation rate; 0 switches adaptation off)")
+    else:
+        get = _param_path(spec.target)
+        for v in values:
+            p = eqx.tree_at(get, base.params, _set(get(base.params), spec.index, v))
+            try:
+                P.validate(P.load_case(case.load, p))
+            except ValueError as e:
+                raise ValueError(f"sweep axis {spec.name!r}: the value {v!r} is not physical: "
+                                 f"{e}") from None
+
+
+# ------------------------------------------------------------------------------------------------
+# The per-point function
+# ------------------------------------------------------------------------------------------------
+
+
+def _add_mass_at_cg(params: P.Params, mass) -> P.Params:
+    """Append a payload slot of `mass` (kg) at the current compartment CG."""
+    c = params.compartment
+    comp = P.compartment_rigid_body(params)
+    xc, yc = P.avi_centre(params)
+    return P.with_payload(params, jnp.concatenate([c.payload_mass, jnp.reshape(mass, (1,))]),
+                          jnp.concatenate([c.payload_dx, jnp.reshape(comp.x - xc, (1,))]),
+                          jnp.concatenate([c.payload_dy, jnp.reshape(comp.y - yc, (1,))]))
+
+
+def _point_ride(static: _Static, base: _Base, x: dict):
+    """(ride params, road, controller, speed) of one point with axis values `x` (name -> 0-d)."""
+    p = base.params
+    kw = dict(base.mrac)
+    gain, speed, added = base.gain, base.speed, None
+    for ax in static.axes:
+        v = x[ax.name]
+        if ax.kind == "param":
+            get = _param_path(ax.target)
+            p = eqx.tree_at(get, p, _set(get(p), ax.index, v))
+        elif ax.kind == "mrac":
+            kw[ax.target] = _set(kw[ax.target], ax.index, v)
+        elif ax.kind == "skyhook":
+            gain = _set(gain, ax.index, v)
+        elif ax.kind == "speed":
+            speed = v
+        else:
+            added = v
+    if static.controller == "passive":
+        ctrl = Passive()
+    elif static.controller == "skyhook":
+        ctrl = Skyhook(gain)
+    else:  # designed on the point's nominal vehicle, as DesignSpace.controller does
+        ctrl = MRAC.from_params(p, **kw)
+    ride = P.load_case(static.load, p)
+    if added is not None:
+        ride = _add_mass_at_cg(ride, added)
+    return ride, base.road, ctrl, speed
+
+
+def _point_trajectory(static: _Static, base: _Base, x: dict):
+    ride, road, ctrl, speed = _point_ride(static, base, x)
+    return simulate(ride, road, ctrl, speed=speed, duration=static.duration, dt=static.dt)
+
+
+def _point(static: _Static, base: _Base, x: dict) -> dict:
+    """Every per-point output (0-d arrays) of one point."""
+    ride, road, ctrl, speed = _point_ride(static, base, x)
+    traj = simulate(ride, road, ctrl, speed=speed, duration=static.duration, dt=static.dt)
+    out = dict(ride_metrics(traj))
+    out["max_force_cmd"] = jnp.max(jnp.abs(traj.force_cmd))
+    m = ride.motor
+    out["margin_force"] = 1.0 - out["max_force_cmd"] / m.peak_force
+    out["margin_stroke"] = 1.0 - out["max_stroke"] / m.stroke_limit
+    out["margin_speed"] = 1.0 - out["max_speed"] / m.max_speed
+    out["margin_rms_force"] = 1.0 - out["rms_force"] / m.continuous_force
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out.values()]))
+    out["status"] = jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
+                              traj.status).astype(jnp.int32)
+    return {k: out[k] for k in _outputs()}
+
+
+CHUNK_TRACE_COUNT = 0
+"""How many times the chunk function has been traced (compiled) in this process: once per sweep
+structure (axis names, controller, load, duration, dt, chunk size), however many chunks."""
+
+
+@eqx.filter_jit
+def _chunk(static: _Static, mesh, base: _Base, x: dict) -> dict:
+    """The outputs of a chunk of points `x` (name -> (c,)), sharded over `mesh`.
+
+    `jax.shard_map` runs the vmapped per-point function on each device's own points: XLA's
+    partitioner would otherwise gather the batch around the batched linear solves (every device
+    computing every point, with collectives between them)."""
+    global CHUNK_TRACE_COUNT
+    CHUNK_TRACE_COUNT += 1  # runs only while tracing
+    spec = jax.sharding.PartitionSpec(MESH_AXIS)
+
+    def local(b, xs):
+        return jax.vmap(lambda xi: _point(static, b, xi))(xs)
+
+    # check_vma=False: the simulator's scans start from device-invariant carries (zeros) that
+    # become device-varying; the check would ask for casts the computation does not need.
+    return jax.shard_map(local, mesh=mesh, in_specs=(jax.sharding.PartitionSpec(), spec),
+                         out_specs=spec, check_vma=False)(base, x)
+
+
+# ------------------------------------------------------------------------------------------------
+# Points, chunks, devices
+# ------------------------------------------------------------------------------------------------
+
+
+def _lhs_unit(n: int, d: int, seed: int) -> np.ndarray:
+    """(n, d) Latin-hypercube sample of [0, 1)^d: one point per stratum [i/n, (i+1)/n) per axis."""
+    rng = np.random.default_rng(seed)
+    u = np.empty((n, d))
+    for j in range(d):
+        u[:, j] = (rng.permutation(n) + rng.uniform(size=n)) / n
+    return u
+
+
+def _points(axes: list[Axis], method: str, samples, seed) -> tuple[dict, dict]:
+    """(point values name -> (n,), layout) of the sweep."""
+    if method not in METHODS:
+        raise ValueError(f"method {method!r} is unknown; choose 'grid' or 'lhs'.")
+    if method == "grid":
+        if samples is not None:
+            raise ValueError("samples is for method='lhs'; a grid has the product of its axes' "
+                             "sizes.")
+        vals = [a.grid_values() for a in axes]
+        mesh = np.meshgrid(*vals, indexing="ij")
+        pts = {a.name: m.reshape(-1) for a, m in zip(axes, mesh)}
+        return pts, {"dims": tuple(a.name for a in axes), "shape": tuple(v.size for v in vals),
+                     "coords": {a.name: v for a, v in zip(axes, vals)}}
+    if samples is None or int(samples) != samples or samples < 1:
+        raise ValueError(f"method='lhs' needs samples = a positive integer (got {samples!r}).")
+    samples = int(samples)
+    for a in axes:
+        if a.lower is None:
+            raise ValueError(f"axis {a.name!r}: a Latin hypercube needs lower and upper (and "
+                             "scale), not a list of values.")
+    u = _lhs_unit(samples, len(axes), int(seed))
+    pts = {}
+    for j, a in enumerate(axes):
+        if a.scale == "log":
+            lo, hi = math.log(a.lower), math.log(a.upper)
+            v = np.exp(lo + (hi - lo) * u[:, j])
+        else:
+            v = a.lower + (a.upper - a.lower) * u[:, j]
+        pts[a.name] = np.clip(v, a.lower, a.upper)
+    return pts, {"dims": ("sample",), "shape": (samples,), "coords": {}}
+
+
+def default_memory_budget(devices=None) -> int:
+    """Bytes a sweep may use for one chunk: a quarter of the accelerators' memory (summed over
+    `devices`, from ``device.memory_stats()``) or, on CPU, of the physical memory
+    (``os.sysconf``); 2 GiB where neither is known."""
+    devices = list(jax.devices() if devices is None else devices)
+    limits = []
+    for d in devices:
+        try:
+            stats = d.memory_stats()
+        except Exception:  # noqa: BLE001 - backends without memory statistics
+            stats = None
+        if stats and stats.get("bytes_limit"):
+            limits.append(int(stats["bytes_limit"]))
+    if limits and len(limits) == len(devices) and devices[0].platform != "cpu":
+        return int(_MEMORY_FRACTION * sum(limits))
+    try:
+        phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        phys = 8 * 2 ** 30
+    return int(_MEMORY_FRACTION * phys)
+
+
+def _bytes_per_point(static: _Static, base: _Base, x0: dict) -> int:
+    shapes = jax.eval_shape(lambda b, x: _point_trajectory(static, b, x), base, x0)
+    leaves = jax.tree_util.tree_leaves(shapes)
+    nbytes = sum(int(np.prod(s.shape)) * np.dtype(s.dtype).itemsize for s in leaves)
+    return max(1, _ESTIMATE_FACTOR * nbytes)
+
+
+def _choose_chunk(static, base, pts, n, chunk_size, memory_budget, devices) -> int:
+    """Points per compiled call: `chunk_size`, or what fits the memory budget; at most the
+    number of points, rounded up to a multiple of the device count."""
+    n_dev = len(devices)
+    if chunk_size is not None:
+        if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+            raise ValueError(f"chunk_size = {chunk_size!r} must be a positive integer.")
+        c = min(int(chunk_size), n)
+    else:
+        budget = default_memory_budget(devices) if memory_budget is None else int(memory_budget)
+        x0 = {k: jnp.asarray(v[0]) for k, v in pts.items()}
+        c = int(min(n, max(1, budget // _bytes_per_point(static, base, x0))))
+    return -(-c // n_dev) * n_dev
+
+
+def _put(host: np.ndarray, sharding):
+    """A global array from a host array every process holds in full (each feeds its shards)."""
+    host = np.array(host, copy=True)  # (np.ascontiguousarray would make a 0-d array 1-d)
+    return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
+
+
+def _to_host(arr) -> np.ndarray:
+    if getattr(arr, "is_fully_addressable", True):
+        return np.asarray(arr)
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(arr, tiled=True))
+
+
+def _is_writer() -> bool:
+    return jax.process_index() == 0
+
+
+class _Progress:
+    """Points done / total, rate and time left: one updating line on a terminal, a line per
+    chunk otherwise."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def show(self, done, total, rate):
+        left = (total - done) / rate if rate > 0 else float("nan")
+        width = 24
+        bar = "#" * int(width * done / max(total, 1))
+        eta = f"{left:.0f} s" if math.isfinite(left) else "?"
+        line = f"sweep [{bar:<{width}}] {done}/{total} points  "
+        line += (f"{rate:.2f} points/s  ETA {eta}" if rate > 0 else "(loaded from checkpoints)")
+        if self.tty:
+            print("\r" + line, end="\n" if done >= total else "", file=self.stream, flush=True)
+        else:
+            print(line, file=self.stream, flush=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# Checkpoints
+# ------------------------------------------------------------------------------------------------
+
+_MANIFEST = "sweep.json"
+
+
+def _chunk_path(folder: Path, i: int) -> Path:
+    return folder / f"chunk_{i:06d}.npz"
+
+
+def _template(c: int) -> dict:
+    f = jnp.result_type(float)
+    return {k: jax.ShapeDtypeStruct((c,), jnp.int32 if k == "status" else f)
+            for k in _outputs()}
+
+
+def _open_checkpoints(folder, chash, chunk_size, user_chunk, n_dev, n_points):
+    """The chunk size to use, after checking (or writing) the folder's manifest."""
+    folder = Path(folder)
+    man = folder / _MANIFEST
+    if man.exists():
+        try:
+            rec = json.loads(man.read_text())
+        except json.JSONDecodeError:
+            raise ValueError(f"{man} is damaged (not JSON); delete the folder {folder} or use "
+                             "another checkpoint_dir.") from None
+        if rec.get("sweep_hash") != chash:
+            raise ValueError(f"checkpoint_dir {folder} holds the chunks of a different sweep "
+                             f"(definition hash {str(rec.get('sweep_hash'))[:12]}..., this "
+                             f"sweep {chash[:12]}...); use another folder or delete it.")
+        saved = int(rec["chunk_size"])
+        if user_chunk is not None and saved != chunk_size:
+            raise ValueError(f"checkpoint_dir {folder} was written with chunk_size {saved}, "
+                             f"this run asks for {chunk_size}; omit chunk_size (the saved one "
+                             "is used) or use another folder.")
+        if saved % n_dev:
+            raise ValueError(f"checkpoint_dir {folder} was written with chunk_size {saved}, "
+                             f"which does not split over {n_dev} devices; resume on a device "
+                             "count that divides it, or use another folder.")
+        return saved
+    if _is_writer():
+        from .io import write_json
+
+        write_json(man, {"format": "ambujax-sweep", "version": 1, "sweep_hash": chash,
+                         "chunk_size": chunk_size, "n_points": n_points})
+    return chunk_size
+
+
+# ------------------------------------------------------------------------------------------------
+# The sweep
+# ------------------------------------------------------------------------------------------------
+
+
+def _definition(case: Case, design: dict, base: _Base, method: str, pts: dict,
+                layout: dict) -> dict:
+    params = {jax.tree_util.keystr(k).lstrip("."): np.asarray(v).tolist()
+              for k, v in jax.tree_util.tree_flatten_with_path(base.params)[0]}
+    c = dataclasses.asdict(case)
+    c["design"] = None if case.design is None else str(case.design) if isinstance(
+        case.design, (str, os.PathLike)) else "dict"
+    return {"format": "ambujax-sweep", "version": 1, "case": c,
+            "design": {k: np.asarray(v).tolist() for k, v in sorted(design.items())},
+            "params": params, "method": method, "dims": list(layout["dims"]),
+            "shape": list(layout["shape"]),
+            "points": {k: np.asarray(v).tolist() for k, v in pts.items()}}
+
+
+def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None, seed: int = 0,
+          params: P.Params | None = None, chunk_size: int | None = None,
+          memory_budget: int | None = None, checkpoint_dir=None,
+          progress: bool | Callable = True, devices=None):
+    """Evaluate `case` at every point of a grid or a Latin hypercube over `axes`.
+
+    **Arguments:**
+
+    - `case`: the shared ride (`Case`).
+    - `axes`: a list of `Axis`, or a dict name -> list of values (a grid) or name -> `Axis`.
+    - `method`: ``"grid"`` (Cartesian product) or ``"lhs"`` (Latin hypercube of `samples`
+      points, seeded by `seed`).
+    - `params`: the nominal vehicle (default the paper's `ambujax.Params()`), before the design,
+      the load and the axes are applied.
+    - `chunk_size`: points per compiled call (rounded up to a multiple of the device count);
+      default: what fits `memory_budget` bytes (default `default_memory_budget`).
+    - `checkpoint_dir`: folder for completed chunks; a rerun of the same sweep resumes.
+    - `progress`: show progress on stderr (True), not at all (False), or a callable
+      ``progress(done, total)`` called after every chunk.
+    - `devices`: the devices to shard each chunk over (default ``jax.devices()``).
+
+    **Returns:** an `xarray.Dataset` (see the module docstring for its variables). Its attrs
+    hold the definition (JSON), its hash, the chunk size, the number of chunks loaded from
+    checkpoints and computed, the number of failed points and the wall time.
+    """
+    import xarray as xr
+
+    t_start = time.perf_counter()
+    if not isinstance(case, Case):
+        raise TypeError(f"case must be an ambujax.sweep.Case, got {type(case).__name__}.")
+    axes = _as_axes(axes)
+    base_params = P.Params() if params is None else params
+    specs = tuple(_resolve_axis(a.name, case, base_params) for a in axes)  # names first
+    if method not in METHODS:
+        raise ValueError(f"method {method!r} is unknown; choose 'grid' or 'lhs'.")
+    design = _design_values(case.design)
+    base = _base(case, params, design)
+    pts, layout = _points(axes, method, samples, seed)
+    for a, spec in zip(axes, specs):
+        check = (pts[a.name] if method == "grid" else np.array([a.lower, a.upper]))
+        _check_values(spec, check, case, base)
+    static = _Static(axes=specs, controller=case.controller, load=case.load,
+                     duration=float(case.duration), dt=float(case.dt))
+    n = int(np.prod(layout["shape"]))
+
+    devices = list(jax.devices() if devices is None else devices)
+    n_dev = len(devices)
+    c = _choose_chunk(static, base, pts, n, chunk_size, memory_budget, devices)
+
+    from . import recorder
+
+    definition = _definition(case, design, base, method, pts, layout)
+    chash = recorder.config_hash(definition)
+    folder = None if checkpoint_dir is None else Path(checkpoint_dir)
+    if folder is not None:
+        c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n)
+    n_chunks = -(-n // c)
+
+    mesh = jax.sharding.Mesh(np.asarray(devices), (MESH_AXIS,))
+    sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(MESH_AXIS))
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    base_dev = jax.tree_util.tree_map(lambda a: _put(np.asarray(a), replicated), base)
+
+    if progress is True:
+        report = _Progress(sys.stderr)
+    elif progress is False or progress is None:
+        report = None
+    elif callable(progress):
+        report = progress
+    else:
+        raise ValueError(f"progress must be True, False or a callable, got {progress!r}.")
+
+    names = _outputs()
+    results = {k: np.empty(n_chunks * c, np.int32 if k == "status" else float) for k in names}
+    loaded = computed = computed_points = 0
+    t_compute = None
+    for i in range(n_chunks):
+        lo, hi = i * c, min((i + 1) * c, n)
+        path = None if folder is None else _chunk_path(folder, i)
+        out = None
+        if path is not None and path.exists():
+            out, _ = recorder.load_checkpoint(path, _template(c),
+                                              expect_meta={"sweep_hash": chash, "chunk": i})
+            out = {k: np.asarray(v) for k, v in out.items()}
+            loaded += 1
+        if out is None:
+            idx = np.minimum(np.arange(lo, lo + c), n - 1)  # pad by repeating the last point
+            x = {k: _put(v[idx], sharded) for k, v in pts.items()}
+            t_compute = time.perf_counter() if t_compute is None else t_compute
+            res = _chunk(static, mesh, base_dev, x)
+            out = {k: _to_host(res[k]) for k in names}
+            computed += 1
+            computed_points += hi - lo
+            if path is not None and _is_writer():
+                recorder.save_checkpoint(path, out, {"sweep_hash": chash, "chunk": i,
+                                                     "first_point": lo, "stop_point": hi})
+        for k in names:
+            results[k][lo:lo + c] = out[k]
+        if isinstance(report, _Progress):
+            elapsed = 0.0 if t_compute is None else time.perf_counter() - t_compute
+            report.show(hi, n, computed_points / elapsed if elapsed > 0 else 0.0)
+        elif report is not None:
+            report(hi, n)
+    results = {k: v[:n] for k, v in results.items()}
+
+    dims, shape = layout["dims"], layout["shape"]
+    data = {}
+    for k in names:
+        unit, long = _info(k)
+        attrs = {"units": unit, "long_name": long}
+        if k == "status":
+            attrs = {"units": "1", "long_name": "outcome of the simulation",
+                     "flag_values": np.asarray(_STATUS_CODES, np.int32),
+                     "flag_meanings": " ".join(_STATUS_WORDS[s] for s in _STATUS_CODES)}
+        data[k] = (dims, results[k].reshape(shape), attrs)
+    reasons = np.asarray([status_message(s) for s in results["status"]], dtype=str)
+    data["reason"] = (dims, reasons.reshape(shape),
+                      {"units": "1", "long_name": "meaning of status (ok, or why the point "
+                                                  "failed)"})
+    coords = {}
+    if method == "grid":
+        for a in axes:
+            unit, long = _info(a.name)
+            coords[a.name] = (a.name, layout["coords"][a.name], {"units": unit,
+                                                                 "long_name": long})
+    else:
+        coords["sample"] = ("sample", np.arange(n), {"units": "1",
+                                                     "long_name": "Latin-hypercube sample"})
+        for a in axes:
+            unit, long = _info(a.name)
+            coords[a.name] = ("sample", pts[a.name], {"units": unit, "long_name": long,
+                                                      "lower": a.lower, "upper": a.upper,
+                                                      "scale": a.scale})
+    n_failed = int(np.sum(results["status"] != STATUS_OK))
+    from . import __version__
+
+    attrs = {
+        "title": "ambujax sweep", "method": method, "road": case.road,
+        "road_random": int(case.road.strip().lower().startswith("iso8608")),
+        "speed": case.speed, "speed_units": "m/s", "load": case.load,
+        "controller": case.controller, "duration": case.duration, "dt": case.dt,
+        "time_units": "s", "n_points": n, "n_failed": n_failed, "chunk_size": c,
+        "n_chunks": n_chunks, "chunks_loaded": loaded, "chunks_computed": computed,
+        "devices": n_dev, "wall_time_s": time.perf_counter() - t_start,
+        "sweep_hash": chash,
+        "definition": json.dumps({k: v for k, v in definition.items() if k != "points"},
+                                 sort_keys=True),
+        "ambujax_version": __version__,
+    }
+    if method == "lhs":
+        attrs["seed"] = int(seed)
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+# ------------------------------------------------------------------------------------------------
+# Files
+# ------------------------------------------------------------------------------------------------
+
+
+def _columns(ds) -> dict:
+    """One flat column per axis and per output, one entry per point (C order of the grid)."""
+    dims = list(ds["status"].dims)
+    cols = {}
+    if dims == ["sample"]:
+        cols["sample"] = np.asarray(ds["sample"].values)
+        for name in ds.coords:
+            if name != "sample":
+                cols[name] = np.asarray(ds[name].values)
+    else:
+        mesh = np.meshgrid(*[np.asarray(ds[d].values) for d in dims], indexing="ij")
+        for d, m in zip(dims, mesh):
+            cols[d] = m.reshape(-1)
+    for name in ds.data_vars:
+        cols[name] = np.asarray(ds[name].transpose(*dims).values).reshape(-1)
+    return cols
+
+
+def _csv_text(ds) -> str:
+    cols = _columns(ds)
+    buf = _io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(cols))
+    kinds = {k: np.asarray(v).dtype.kind for k, v in cols.items()}
+    for i in range(len(cols["status"])):
+        w.writerow([str(v[i]) if kinds[k] in "US" else str(int(v[i])) if kinds[k] in "iub"
+                    else repr(float(v[i])) for k, v in cols.items()])
+    return buf.getvalue()
+
+
+def save(ds, out, stem: str = "sweep") -> dict:
+    """Write `ds` to ``OUT/STEM.nc`` (NetCDF 3, ``engine="scipy"``) and ``OUT/STEM.csv`` (one row
+    per point: the axes' values, then every output), both atomically. Only process 0 writes.
+
+    **Returns:** dict ``{"netcdf": path, "csv": path}``.
+    """
+    from .io import atomic_write_bytes, atomic_write_text
+
+    out = Path(out)
+    paths = {"netcdf": out / f"{stem}.nc", "csv": out / f"{stem}.csv"}
+    if not _is_writer():
+        return paths
+    data = ds.to_netcdf(path=None, engine="scipy", format="NETCDF3_64BIT")
+    atomic_write_bytes(paths["netcdf"], bytes(data))
+    atomic_write_text(paths["csv"], _csv_text(ds))
+    return paths
+
+
+# ------------------------------------------------------------------------------------------------
+# Heat maps
+# ------------------------------------------------------------------------------------------------
+
+_MARGIN_STYLE = {"margin_force": ("tab:red", "-"), "margin_stroke": ("cyan", "--"),
+                 "margin_speed": ("tab:orange", "-."), "margin_rms_force": ("magenta", ":")}
+
+
+def _label(da) -> str:
+    unit = da.attrs.get("units", "")
+    long = da.attrs.get("long_name", da.name)
+    return f"{long} ({unit})" if unit and unit != "1" else str(long)
+
+
+def _edges(c: np.ndarray, log: bool) -> np.ndarray:
+    c = np.asarray(c, float)
+    if c.size == 1:
+        return np.array([c[0] * 0.9, c[0] * 1.1]) if log else np.array([c[0] - 0.5, c[0] + 0.5])
+    t = np.log(c) if log else c
+    mid = 0.5 * (t[1:] + t[:-1])
+    e = np.concatenate([[2 * t[0] - mid[0]], mid, [2 * t[-1] - mid[-1]]])
+    return np.exp(e) if log else e
+
+
+def _auto_log(c) -> bool:
+    c = np.asarray(c, float)
+    return bool(np.all(c > 0) and c.max() / c.min() >= 10)
+
+
+def plot_heatmap(ds, var: str, x: str, y: str, *, margins=None, select: dict | None = None,
+                 path=None, ax=None, title: str | None = None, xlog: bool | None = None,
+                 ylog: bool | None = None, cmap: str = "viridis", shade_infeasible: bool = True):
+    """A heat map of `var` over the axes `x` and `y` of a sweep, with the constraint boundaries.
+
+    Each margin in `margins` (default: force, stroke and speed, and on random roads the r.m.s.
+    force too) is drawn as the contour where it crosses zero; the side where it is negative
+    violates that limit; with `shade_infeasible` the cells (grid) that violate any of them are
+    also hatched in light grey. Failed points (``status`` not ok) are hatched and marked with
+    ``x``.
+    A grid sweep gives a cell map; a Latin hypercube (dimension ``sample``) gives a scatter, its
+    boundaries from a triangulation. Other grid dimensions must be fixed with `select` (a dict
+    for ``Dataset.sel``, nearest value). Axes spanning 10x or more of positive values are drawn
+    on a log scale unless `xlog` / `ylog` say otherwise.
+
+    **Returns:** the matplotlib `Figure`; with `path` it is also written (PNG, atomically) and
+    closed.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    if var not in ds.data_vars:
+        raise ValueError(f"plot_heatmap: {var!r} is not a variable of the sweep; choose one of "
+                         f"{', '.join(ds.data_vars)}.")
+    for a in (x, y):
+        if a not in ds.coords:
+            raise ValueError(f"plot_heatmap: {a!r} is not an axis of the sweep; its axes are "
+                             f"{', '.join(c for c in ds.coords if c != 'sample')}.")
+    if select:
+        ds = ds.sel(select, method="nearest")
+    if margins is None:
+        margins = ["margin_force", "margin_stroke", "margin_speed"]
+        if int(ds.attrs.get("road_random", 0)):
+            margins.append("margin_rms_force")
+    margins = [m for m in margins if m in ds.data_vars]
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 5.2))
+    else:
+        fig = ax.figure
+    handles = []
+    failed_all = np.asarray(ds["status"].values) != STATUS_OK
+    lhs = "sample" in ds.dims
+    if lhs:
+        if set(ds[var].dims) != {"sample"}:
+            raise ValueError("plot_heatmap: fix the other dimensions with select=.")
+        xv, yv = np.asarray(ds[x].values, float), np.asarray(ds[y].values, float)
+        xlog = _auto_log(xv) if xlog is None else xlog
+        ylog = _auto_log(yv) if ylog is None else ylog
+        z = np.asarray(ds[var].values, float)
+        ok = ~failed_all & np.isfinite(z)
+        sc = ax.scatter(xv[ok], yv[ok], c=z[ok], cmap=cmap, s=36, edgecolors="k",
+                        linewidths=0.3)
+        cb = fig.colorbar(sc, ax=ax)
+        import matplotlib.tri as mtri
+
+        tx, ty = (np.log(xv) if xlog else xv), (np.log(yv) if ylog else yv)
+        for m in margins:
+            mv = np.asarray(ds[m].values, float)
+            good = np.isfinite(mv) & ~failed_all
+            if good.sum() >= 3 and mv[good].min() < 0 < mv[good].max():
+                try:
+                    tri = mtri.Triangulation(tx[good], ty[good])
+                    cs = ax.tricontour(tri, mv[good], levels=[0.0])
+                except (ValueError, RuntimeError):
+                    continue
+                color, ls = _MARGIN_STYLE.get(m, ("k", "-"))
+                # Redraw in data coordinates (the triangulation is in log space when asked).
+                for seg in cs.allsegs[0]:
+                    sx = np.exp(seg[:, 0]) if xlog else seg[:, 0]
+                    sy = np.exp(seg[:, 1]) if ylog else seg[:, 1]
+                    ax.plot(sx, sy, color=color, ls=ls, lw=2)
+                cs.remove()
+                handles.append(Line2D([], [], color=color, ls=ls, lw=2,
+                                      label=f"{MARGINS[m][2]} limit ({m} = 0)"))
+        if failed_all.any():
+            ax.plot(xv[failed_all], yv[failed_all], "kx", ms=8, mew=2)
+            handles.append(Line2D([], [], color="k", marker="x", ls="", mew=2,
+                                  label=f"failed ({int(failed_all.sum())})"))
+    else:
+        da = ds[var]
+        extra = [d for d in da.dims if d not in (x, y)]
+        if extra:
+            raise ValueError(f"plot_heatmap: {var!r} also varies over {extra}; fix them with "
+                             "select={name: value}.")
+        if x not in da.dims or y not in da.dims:
+            raise ValueError(f"plot_heatmap: {x!r} and {y!r} must be two axes of the grid.")
+        xv, yv = np.asarray(ds[x].values, float), np.asarray(ds[y].values, float)
+        xlog = _auto_log(xv) if xlog is None else xlog
+        ylog = _auto_log(yv) if ylog is None else ylog
+        z = np.asarray(da.transpose(y, x).values, float)
+        failed = np.asarray(ds["status"].transpose(y, x).values) != STATUS_OK
+        zm = np.ma.masked_where(failed | ~np.isfinite(z), z)
+        mesh = ax.pcolormesh(_edges(xv, xlog), _edges(yv, ylog), zm, cmap=cmap, shading="flat")
+        cb = fig.colorbar(mesh, ax=ax)
+        if len(xv) >= 2 and len(yv) >= 2:
+            for m in margins:
+                mv = np.asarray(ds[m].transpose(y, x).values, float)
+                mv = np.ma.masked_where(failed | ~np.isfinite(mv), mv)
+                if mv.count() and mv.min() < 0 < mv.max():
+                    color, ls = _MARGIN_STYLE.get(m, ("k", "-"))
+                    ax.contour(xv, yv, mv, levels=[0.0], colors=[color], linestyles=[ls],
+                               linewidths=2)
+                    handles.append(Line2D([], [], color=color, ls=ls, lw=2,
+                                          label=f"{MARGINS[m][2]} limit ({m} = 0)"))
+        xe, ye = _edges(xv, xlog), _edges(yv, ylog)
+        from matplotlib.patches import Rectangle
+
+        if shade_infeasible and margins:
+            worst = np.min([np.asarray(ds[m].transpose(y, x).values, float) for m in margins],
+                           axis=0)
+            veil = (worst < 0) & ~failed
+            for j, i in zip(*np.nonzero(veil)):
+                ax.add_patch(Rectangle((xe[i], ye[j]), xe[i + 1] - xe[i], ye[j + 1] - ye[j],
+                                       fill=False, hatch="//", edgecolor="0.85", lw=0))
+            if veil.any():
+                handles.append(Patch(facecolor="0.5", hatch="//", edgecolor="0.85",
+                                     label="violates a limit"))
+        if failed.any():
+
+            for j, i in zip(*np.nonzero(failed)):
+                ax.add_patch(Rectangle((xe[i], ye[j]), xe[i + 1] - xe[i], ye[j + 1] - ye[j],
+                                       fill=False, hatch="xx", edgecolor="0.3", lw=0))
+            fy, fx = np.nonzero(failed)
+            ax.plot(xv[fx], yv[fy], "kx", ms=8, mew=2)
+            handles.append(Patch(fill=False, hatch="xx", edgecolor="0.3",
+                                 label=f"failed ({int(failed.sum())})"))
+    if xlog:
+        ax.set_xscale("log")
+    if ylog:
+        ax.set_yscale("log")
+    cb.set_label(_label(ds[var]))
+    ax.set_xlabel(_label(ds[x]))
+    ax.set_ylabel(_label(ds[y]))
+    if handles:
+        leg = ax.legend(handles=handles, fontsize=8, loc="best", framealpha=0.85)
+        leg.get_frame().set_facecolor("0.85")
+    ax.set_title(title if title is not None else
+                 f"{ds.attrs.get('controller', '')}, {ds.attrs.get('road', '')} at "
+                 f"{3.6 * float(ds.attrs.get('speed', 0)):g} km/h, {ds.attrs.get('load', '')} "
+                 "load")
+    if path is not None:
+        from .plots import _save
+
+        _save(fig, path)
+    return fig
+
+
+# ------------------------------------------------------------------------------------------------
+# Configuration files and the command line
+# ------------------------------------------------------------------------------------------------
+
+_CONFIG_KEYS = {"sweep"}
+_SWEEP_KEYS = {"road", "speed_kmh", "load", "controller", "skyhook_gain", "design", "duration",
+               "dt", "method", "samples", "seed", "chunk_size", "metrics", "heatmaps", "axis"}
+_AXIS_KEYS = {"name", "values", "lower", "upper", "num", "scale"}
+_DEFAULT_PRINT = ("a_w", "vdv", "max_force_cmd", "max_stroke", "margin_force", "margin_stroke")
+
+
+def load_config(path) -> dict:
+    """Read a sweep TOML file (see ``studies/sweep_v0_ca.toml``) and check every key.
+
+    One ``[sweep]`` table — road, speed_kmh (km/h), load, controller, skyhook_gain (N s/m),
+    design (a design file, relative to the config file's folder), duration (s), dt (s),
+    method (``"grid"`` | ``"lhs"``), samples, seed, chunk_size, metrics (names to print),
+    heatmaps (metrics to draw over the two axes of a 2-D grid) — and ``[[sweep.axis]]`` entries
+    (name, and values = [...] or lower, upper, num, scale). Unknown keys raise `ValueError`
+    naming them and the allowed ones.
+    """
+    import tomllib
+
+    path = Path(path)
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {path} does not exist.") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+
+    def check(section, got, allowed):
+        bad = sorted(set(got) - allowed)
+        if bad:
+            raise ValueError(f"{path}: unknown key(s) {', '.join(bad)} in {section}; allowed: "
+                             f"{', '.join(sorted(allowed))}.")
+
+    check("the file", cfg, _CONFIG_KEYS)
+    if "sweep" not in cfg or not isinstance(cfg["sweep"], dict):
+        raise ValueError(f"{path}: needs a [sweep] table with [[sweep.axis]] entries.")
+    sw = cfg["sweep"]
+    check("[sweep]", sw, _SWEEP_KEYS)
+    axes = sw.get("axis", [])
+    if not isinstance(axes, list) or not axes:
+        raise ValueError(f"{path}: give at least one [[sweep.axis]] (name, and values or "
+                         "lower/upper/num).")
+    for i, ax in enumerate(axes):
+        check(f"[[sweep.axis]] #{i + 1}", ax, _AXIS_KEYS)
+        if "name" not in ax:
+            raise ValueError(f"{path}: [[sweep.axis]] #{i + 1} needs a name.")
+    for key in ("metrics", "heatmaps"):
+        if key in sw and not (isinstance(sw[key], list)
+                              and all(isinstance(m, str) for m in sw[key])):
+            raise ValueError(f"{path}: [sweep] {key} must be a list of output names.")
+    cfg["_base_dir"] = str(path.resolve().parent)
+    return cfg
+
+
+def from_config(cfg: dict) -> dict:
+    """The arguments of `sweep` (``case``, ``axes``, ``method``, ``samples``, ``seed``,
+    ``chunk_size``) and the printing options (``metrics``, ``heatmaps``) of a loaded config."""
+    sw = dict(cfg["sweep"])
+    base_dir = Path(cfg.get("_base_dir", "."))
+    design = sw.get("design")
+    if design is not None:
+        design = Path(design)
+        if not design.is_absolute():
+            design = base_dir / design
+    speed_kmh = float(sw.get("speed_kmh", 60.0 if str(sw.get("road", "watt")).startswith(
+        "iso8608") else 20.0))
+    case = Case(road=sw.get("road", "watt"), speed=speed_kmh / 3.6,
+                load=sw.get("load", "nominal"), controller=sw.get("controller", "mrac"),
+                skyhook_gain=float(sw.get("skyhook_gain", 3000.0)), design=design,
+                duration=float(sw.get("duration", 10.0)), dt=float(sw.get("dt", 1e-3)))
+    axes = []
+    for ax in sw["axis"]:
+        kw = {k: v for k, v in ax.items() if k != "name"}
+        if "values" in kw:
+            kw["values"] = tuple(kw["values"])
+        axes.append(Axis(ax["name"], **kw))
+    known = set(_outputs()) | {"reason"}
+    for key in ("metrics", "heatmaps"):
+        bad = sorted(set(sw.get(key, [])) - known)
+        if bad:
+            raise ValueError(f"[sweep] {key}: unknown output(s) {', '.join(bad)}; choose from "
+                             f"{', '.join(sorted(known))}.")
+    return {"case": case, "axes": axes, "method": sw.get("method", "grid"),
+            "samples": sw.get("samples"), "seed": int(sw.get("seed", 0)),
+            "chunk_size": sw.get("chunk_size"),
+            "metrics": tuple(sw.get("metrics", _DEFAULT_PRINT)),
+            "heatmaps": tuple(sw.get("heatmaps", ()))}
+
+
+def _cmd_sweep(args) -> int:
+    from .io import to_jsonable
+
+    cfg = load_config(args.config)
+    run = from_config(cfg)
+    out = None if args.out is None else Path(args.out)
+    ds = sweep(run["case"], run["axes"], method=run["method"], samples=run["samples"],
+               seed=run["seed"], chunk_size=run["chunk_size"],
+               checkpoint_dir=None if out is None else out / "checkpoints",
+               progress=not args.no_progress)
+    written = []
+    if out is not None:
+        written += [str(p) for p in save(ds, out, "sweep").values()]
+        dims = list(ds["status"].dims)
+        for var in run["heatmaps"]:
+            if len(dims) != 2 or "sample" in dims:
+                raise ValueError("[sweep] heatmaps needs a grid over exactly two axes; this "
+                                 f"sweep has dimensions {dims}.")
+            p = out / f"heatmap_{var}.png"
+            plot_heatmap(ds, var, dims[0], dims[1], path=p)
+            written.append(str(p))
+    axis_names = [a.name for a in run["axes"]]
+    cols = _columns(ds)
+    n = ds.attrs["n_points"]
+    rows = []
+    for i in range(n):
+        row = {a: float(cols[a][i]) for a in axis_names}
+        for m in run["metrics"]:
+            row[m] = str(cols[m][i]) if m == "reason" else float(cols[m][i])
+        row["status"] = int(cols["status"][i])
+        rows.append(row)
+    if args.json:
+        print(json.dumps(to_jsonable({"points": rows, "n_points": n,
+                                      "n_failed": ds.attrs["n_failed"],
+                                      "chunks_loaded": ds.attrs["chunks_loaded"],
+                                      "wall_time_s": ds.attrs["wall_time_s"],
+                                      "written": written})))
+        return 0
+    cols = axis_names + [m for m in run["metrics"] if m != "status"] + ["status"]
+    widths = [max(12, len(c)) for c in cols]
+    print(f"sweep of {n} points ({ds.attrs['method']}), {ds.attrs['controller']} on "
+          f"{ds.attrs['road']} at {3.6 * ds.attrs['speed']:g} km/h, {ds.attrs['load']} load, "
+          f"{ds.attrs['duration']:g} s; {ds.attrs['n_failed']} failed; "
+          f"{ds.attrs['wall_time_s']:.1f} s")
+    print("  ".join(f"{c:>{w}}" for c, w in zip(cols, widths)))
+    print("  ".join(f"{'(' + _info(c)[0] + ')':>{w}}" for c, w in zip(cols, widths)))
+    for row in rows[:200]:
+        print("  ".join(f"{row[c]:>{w}.6g}" if isinstance(row[c], float) else f"{row[c]:>{w}}"
+                        for c, w in zip(cols, widths)))
+    if len(rows) > 200:
+        print(f"... {len(rows) - 200} more rows in the CSV")
+    failed = [r for r in rows if r["status"] != STATUS_OK]
+    for r in failed[:10]:
+        print(f"  failed: {', '.join(f'{a} = {r[a]:g}' for a in axis_names)}: "
+              f"{status_message(r['status'])}")
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    """Add the ``ambujax sweep`` subcommand to the CLI's subparsers."""
+    p = subparsers.add_parser("sweep", help="evaluate a ride over a grid or a Latin hypercube "
+                                            "of any parameters")
+    p.add_argument("--config", type=Path, required=True,
+                   help="sweep TOML file ([sweep] table and [[sweep.axis]] entries)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for sweep.nc, sweep.csv, heat maps and the chunk checkpoints "
+                        "(a rerun with the same config resumes)")
+    p.add_argument("--json", action="store_true", help="print the points as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(handler=_cmd_sweep)

@@ -1,0 +1,118 @@
+"""Benchmark: sweep throughput (designs per second) on one device and sharded over four.
+
+A fixed sweep: 64 designs (an 8 x 8 grid of the air-spring volume V0, 2–30 L, and the AVI
+damping C_a, 1–5000 N s/m), each a 10 s Watt-hump ride at 20 km/h and 1 kHz under the paper's
+MRAC (re-designed for each point), evaluated by `ambujax.sweep.sweep` in one chunk of 64.
+
+Measured side by side:
+
+* **1 device** — this process (``jax.devices()`` must be a single device);
+* **4 devices** — a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``
+  (four virtual CPU devices; the chunk is sharded 16 points per device over a 1-D mesh).
+
+For each: the first sweep (compilation included), the steady sweep (best of N after
+compilation; host-side point table and value checks included), designs per second, the number of
+traces of the chunk function, and the largest difference of a_w against the one-device run.
+On a CPU the four "devices" share the machine's cores, so the ratio says how well XLA's CPU
+backend uses them when given four independent programs, not what four accelerators would give.
+
+Run: ``python benchmarks/bench_sweep.py [--repeats N] [--duration S] [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _sweep_args(duration):
+    from ambujax import sweep as SW
+
+    case = SW.Case(road="watt", speed=20.0 / 3.6, controller="mrac", duration=duration, dt=1e-3)
+    axes = {"air_spring.volume": np.geomspace(0.002, 0.030, 8),
+            "air_spring.damping": np.geomspace(1.0, 5000.0, 8)}
+    return case, axes
+
+
+def worker(duration=10.0, repeats=3) -> dict:
+    """Time the fixed sweep on all of this process's devices."""
+    import jax
+
+    from ambujax import sweep as SW
+
+    case, axes = _sweep_args(duration)
+    before = SW.CHUNK_TRACE_COUNT
+    t0 = time.perf_counter()
+    ds = SW.sweep(case, axes, chunk_size=64, progress=False)
+    first = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        SW.sweep(case, axes, chunk_size=64, progress=False)
+        best = min(best, time.perf_counter() - t0)
+    return {"devices": len(jax.devices()), "points": int(ds.attrs["n_points"]),
+            "first_s": first, "steady_s": best, "points_per_s": ds.attrs["n_points"] / best,
+            "traces": SW.CHUNK_TRACE_COUNT - before, "n_failed": int(ds.attrs["n_failed"]),
+            "a_w": ds["a_w"].values.ravel().tolist()}
+
+
+def bench(duration=10.0, repeats=3) -> dict:
+    import jax
+
+    if len(jax.devices()) != 1:
+        raise SystemExit("run the benchmark without XLA_FLAGS device-count overrides: the "
+                         "one-device figure needs a single device.")
+    one = worker(duration, repeats)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, __file__, "--worker", "--duration", str(duration),
+                           "--repeats", str(repeats)], env=env, capture_output=True, text=True,
+                          check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"the 4-device worker failed:\n{proc.stderr[-3000:]}")
+    four = json.loads(proc.stdout.strip().splitlines()[-1])
+    diff = float(np.max(np.abs(np.asarray(four["a_w"]) - np.asarray(one["a_w"]))))
+    return {"duration_s": duration, "one": one, "four": four, "max_abs_diff_a_w": diff,
+            "speedup": one["steady_s"] / four["steady_s"], "platform": platform.platform(),
+            "cpu_count": os.cpu_count(), "jax": jax.__version__}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="ride length (s)")
+    ap.add_argument("--repeats", type=int, default=3, help="steady sweeps (best is reported)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker(args.duration, args.repeats)))
+        return 0
+    res = bench(args.duration, args.repeats)
+    print(f"sweep of {res['one']['points']} designs, {args.duration:g} s Watt hump at 20 km/h, "
+          f"1 kHz, MRAC; {res['cpu_count']} CPU cores, jax {res['jax']}")
+    print("| devices | first sweep (compile + run) | steady sweep | designs/s | traces |")
+    print("|---:|---:|---:|---:|---:|")
+    for r in (res["one"], res["four"]):
+        print(f"| {r['devices']} | {r['first_s']:.2f} s | {r['steady_s']:.3f} s | "
+              f"{r['points_per_s']:.1f} | {r['traces']} |")
+    print(f"4 devices / 1 device throughput: {res['speedup']:.2f}x; largest |a_w| difference "
+          f"{res['max_abs_diff_a_w']:.1e} m/s²")
+    if args.json is not None:
+        from ambujax import io
+
+        io.write_json(args.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

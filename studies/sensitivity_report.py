@@ -1,0 +1,85 @@
+"""Study: which physical parameters and design variables matter most for comfort and the limits.
+
+At a design (default: the paper's; the main job passes ``results/optimize/design.toml`` when the
+optimization has run), differentiates the objective, every scenario's a_w and VDV and the four
+worst-case smooth constraints with respect to every physical parameter and design variable
+(`ambujax.sensitivity`), cross-checks the top entries of comfort, peak force and stroke by
+finite differences, and writes into OUT: ``sensitivity.md`` (the section `run_all` collects),
+``sensitivity.html`` (self-contained), ``sensitivity.json`` (every elasticity) and the tornado
+figures ``sensitivity_<metric>.png``.
+
+The built-in scenario set, shortened to `duration` seconds per ride (4 s by default, so the
+study stays within about a minute on a 2-core machine, compilation included: the transients of
+the step and the hump have decayed by then).
+
+Run: ``python studies/sensitivity_report.py [--out DIR] [--design FILE] [--duration S]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ambujax import io
+from ambujax import optimize as O
+from ambujax import sensitivity as SE
+
+
+def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: int = 3,
+        dt: float = 1e-3) -> dict:
+    """Write the sensitivity report of `design` into `out`; returns a summary dict.
+
+    `design`: a design file (``design.toml``/``design.json`` from ``ambujax optimize``), a dict
+    name -> physical value, or None for the paper's design. `top`: rows per ranked table;
+    `fd_top`: entries of comfort, peak force and stroke checked by finite differences.
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    source = "the paper's design"
+    if isinstance(design, (str, Path)):
+        source = str(design)
+        design = SE.read_design_file(design)
+    scenarios = O.DEFAULT_SCENARIOS
+    names = [s.name for s in scenarios]
+    problem, z = SE.problem_for_design(design, scenarios, duration=duration, dt=dt)
+    t_problem = time.perf_counter() - t0
+    sens = SE.sensitivity(problem, z, top=fd_top, fd_metrics=("objective", "peak_force",
+                                                                "stroke"),
+                          scenario_names=names,
+                          progress=lambda msg: print(f"  {msg}", flush=True))
+    sens.settings["design_file"] = source
+    sens.timing["problem"] = t_problem
+    written = SE.write_report(sens, out, html_page=True, top=top)
+    wall = time.perf_counter() - t0
+    # The section run_all collects: the report plus the study's own wall time and source.
+    md = (out / "sensitivity.md").read_text()
+    md += (f"\nDesign: {source}. Study wall time {wall:.1f} s (problem set-up {t_problem:.1f} s, "
+           f"Jacobian {sens.timing['jacobian']:.1f} s, finite differences "
+           f"{sens.timing.get('finite_differences', 0.0):.1f} s, including compilation).\n")
+    io.atomic_write_text(out / "sensitivity.md", md)
+    return {
+        "design": source,
+        "wall_time_s": wall,
+        "timing_s": sens.timing,
+        "objective": sens.metrics["objective"].value,
+        "top": {metric: sens.ranked(metric, 5) for _, metric in SE.FAMILIES},
+        "written": [str(p) for p in written.values()],
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--design", type=Path, default=None)
+    ap.add_argument("--duration", type=float, default=4.0)
+    args = ap.parse_args(argv)
+    res = run(args.out, args.design, args.duration)
+    print((args.out / "sensitivity.md").read_text().split("## Comfort")[0])
+    print(f"wall time {res['wall_time_s']:.1f} s; wrote {', '.join(res['written'])}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

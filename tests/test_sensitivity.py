@@ -1,0 +1,323 @@
+"""Sensitivity reports: derivatives against finite differences of the optimizer's own objective,
+ranking, zero-valued parameters, the HTML/Markdown/JSON reports and the command line.
+
+One module-level result (two scenarios, 2 s rides) is shared by the tests; the command-line test
+uses the same problem structure, so it reuses the compiled Jacobian.
+"""
+
+import base64
+import json
+from html.parser import HTMLParser
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ambujax import cli
+from ambujax import optimize as O
+from ambujax import sensitivity as SE
+from ambujax.design import DesignSpace
+
+SCENARIOS = (O.Scenario("watt", 20.0, "table5"), O.Scenario("iso8608:C", 60.0))
+NAMES = [s.name for s in SCENARIOS]
+DURATION = 2.0
+CLI_SCENARIOS = ["--scenario", "watt@20/table5", "--scenario", "iso8608:C@60"]
+
+
+@pytest.fixture(scope="module")
+def case():
+    problem, z = SE.problem_for_design(None, SCENARIOS, duration=DURATION)
+    sens = SE.sensitivity(problem, z, top=3, scenario_names=NAMES)
+    return problem, z, sens
+
+
+@pytest.fixture(scope="module")
+def report(case, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sens")
+    written = SE.write_report(case[2], out, html_page=True, top=8)
+    return out, written
+
+
+@eqx.filter_jit
+def _evaluate(problem, z):
+    return problem.evaluate(z)
+
+
+def _metric(problem, space, z, sens, metric):
+    """`metric` straight from `Problem.evaluate` (independent of ambujax.sensitivity's glue)."""
+    p = O.Problem(space=space, batch=problem.batch, reference=problem.reference,
+                  duration=problem.duration, dt=problem.dt, remat=problem.remat)
+    obj, g, aux = _evaluate(p, z)
+    if metric == "objective":
+        return float(obj)
+    if metric.startswith("a_w["):
+        return float(aux["a_w"][NAMES.index(metric[4:-1])])
+    j = O.CONSTRAINTS.index(metric)
+    return float(g[NAMES.index(sens.metrics[metric].scenario), j]) + 1.0
+
+
+def _perturbed(problem, z, name, value):
+    """(space, z) with parameter `name` (a physical path or a design-variable element) at
+    `value`."""
+    space = problem.space
+    base_name, _, idx = name.partition("[")
+    variables = {v.name: v for v in space.variables}
+    if base_name in variables:
+        var = variables[base_name]
+        x = np.array(var.to_value(z[base_name]), float)
+        if idx:
+            x[tuple(int(i) for i in idx[:-1].split(","))] = value
+        else:
+            x = np.asarray(value, float)
+        z2 = dict(z)
+        z2[base_name] = var.to_unconstrained(jnp.asarray(x))
+        return space, z2
+    parts = name.split(".")
+
+    def get(p):
+        for part in parts:
+            p = getattr(p, part)
+        return p
+
+    base = eqx.tree_at(get, space.base, jnp.asarray(value, float))
+    return DesignSpace(variables=space.variables, base=base), z
+
+
+def _central(problem, z, sens, name, metric, rel=1e-3):
+    """Central difference with one Richardson extrapolation (relative step `rel`)."""
+    i = sens.names.index(name)
+    p0 = float(sens.values[i])
+    h = rel * abs(p0)
+
+    def f(p):
+        space, zz = _perturbed(problem, z, name, p)
+        return _metric(problem, space, zz, sens, metric)
+
+    d1 = (f(p0 + h) - f(p0 - h)) / (2 * h)
+    d2 = (f(p0 + h / 2) - f(p0 - h / 2)) / h
+    return (4 * d2 - d1) / 3
+
+
+def test_values_are_the_optimizers(case):
+    problem, z, sens = case
+    obj, g, aux = _evaluate(problem, z)
+    assert sens.metrics["objective"].value == pytest.approx(float(obj), rel=1e-12)
+    for j, c in enumerate(O.CONSTRAINTS):
+        assert sens.metrics[c].value == pytest.approx(float(np.max(g[:, j])) + 1.0, rel=1e-12)
+    for s, n in enumerate(NAMES):
+        assert sens.metrics[f"a_w[{n}]"].value == pytest.approx(float(aux["a_w"][s]), rel=1e-12)
+        assert sens.metrics[f"vdv[{n}]"].value == pytest.approx(float(aux["vdv"][s]), rel=1e-12)
+    # No random road in the first scenario: the worst r.m.s. force is the ISO 8608 one.
+    assert sens.metrics["rms_force"].scenario == NAMES[1]
+
+
+@pytest.mark.parametrize("metric, names", [
+    ("objective", ["body.mass", "suspension.k_front", "air_spring.volume", "mrac.lam[0]",
+                   "mrac.zeta[1]"]),
+    ("peak_force", ["compartment.mass", "air_spring.volume", "mrac.gamma_x"]),
+    ("stroke", ["suspension.k_rear", "mrac.lam[0]"]),
+    (f"a_w[{NAMES[1]}]", ["tyres.k_rear", "air_spring.damping"]),
+])
+def test_derivatives_match_central_differences(case, metric, names):
+    problem, z, sens = case
+    m = sens.metrics[metric]
+    for name in names:
+        i = sens.names.index(name)
+        fd = _central(problem, z, sens, name, metric)
+        ad = m.derivative[i]
+        assert ad == pytest.approx(fd, rel=1e-4), (metric, name)
+        assert m.elasticity[i] == pytest.approx(sens.values[i] / m.value * fd, rel=1e-4)
+
+
+def test_builtin_finite_difference_check_agrees(case):
+    _, _, sens = case
+    checked = 0
+    for metric in ("objective", "peak_force", "stroke"):
+        for e in sens.ranked(metric, 3):
+            # The wheelbase sets the rear axle's delay, which moves the road's kinks between
+            # samples: its difference quotient is accurate to ~1e-3 only.
+            tol = 3e-3 if e["name"] == "geometry.wheelbase" else 1e-4
+            assert e["fd_rel_error"] is not None and e["fd_rel_error"] <= tol, (metric, e)
+            checked += 1
+    assert checked == 9
+    assert all(np.isfinite(c["normalized"]) for c in sens.curvature)
+    assert len(sens.curvature) == 3
+
+
+def test_ranking_is_sorted_and_complete(case):
+    _, _, sens = case
+    assert len(set(sens.names)) == len(sens.names)
+    assert sens.names.count("air_spring.volume") == 1
+    assert sens.kinds[sens.names.index("air_spring.volume")] == "design"
+    assert "air_spring.volume" in sens.skipped  # the physical leaf, shadowed
+    assert "compartment.payload_mass" in sens.skipped
+    assert not any(n.startswith("compartment.payload") for n in sens.names)
+    assert {"physical", "design"} == set(sens.kinds)
+    for metric, m in sens.metrics.items():
+        ranked = sens.ranked(metric)
+        if m.defined:
+            e = [abs(r["elasticity"]) for r in ranked]
+            assert e == sorted(e, reverse=True) and e[0] > 0, metric
+        zero = sens.zero_valued(metric)
+        d = [abs(r["derivative"]) for r in zero]
+        assert d == sorted(d, reverse=True)
+        assert sorted(r["name"] for r in ranked + zero) == sorted(sens.names)
+
+
+def test_zero_valued_parameters_report_raw_derivative(case):
+    problem, z, sens = case
+    m = sens.metrics["objective"]
+    zero = {r["name"]: r for r in sens.zero_valued("objective")}
+    assert {"mrac.k_ff[0,0]", "geometry.avi_y", "suspension.k_antiroll_front"} <= set(zero)
+    assert not any(r["name"] in zero for r in sens.ranked("objective"))
+    for name in ("mrac.k_ff[0,0]", "compartment.cg_dx"):
+        r = zero[name]
+        assert r["elasticity"] is None and r["value"] == 0.0
+        i = sens.names.index(name)
+        assert np.isnan(m.elasticity[i])
+        # Raw derivative against a central difference with an absolute step.
+        h = 1e-3
+
+        def f(p, name=name):
+            space, zz = _perturbed(problem, z, name, p)
+            return _metric(problem, space, zz, sens, "objective")
+
+        d1 = (f(h) - f(-h)) / (2 * h)
+        d2 = (f(h / 2) - f(-h / 2)) / h
+        fd = (4 * d2 - d1) / 3
+        assert r["derivative"] != 0.0
+        assert r["derivative"] == pytest.approx(fd, rel=1e-4)
+
+
+def test_exactly_zero_metric_has_no_elasticity():
+    e = SE._elasticity(np.array([1.0, 0.0, 2.0]), 0.0, np.array([1.0, 1.0, 1.0]))
+    assert np.all(np.isnan(e))
+    e = SE._elasticity(np.array([2.0, 0.0]), 4.0, np.array([1.0, 3.0]))
+    assert e[0] == 0.5 and np.isnan(e[1])
+
+
+class _Collector(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.headings, self.tables, self.images = [], [], []
+        self._tag = None
+        self._rows = 0
+        self._in_table = False
+
+    def handle_starttag(self, tag, attrs):
+        if tag in ("h1", "h2", "h3"):
+            self._tag = tag
+            self.headings.append("")
+        elif tag == "table":
+            self._in_table, self._rows = True, 0
+        elif tag == "tr" and self._in_table:
+            self._rows += 1
+        elif tag == "img":
+            self.images.append(dict(attrs).get("src", ""))
+        elif tag in ("link", "script"):
+            self.images.append("EXTERNAL:" + str(dict(attrs)))
+
+    def handle_endtag(self, tag):
+        if tag == self._tag:
+            self._tag = None
+        elif tag == "table":
+            self.tables.append(self._rows)
+            self._in_table = False
+
+    def handle_data(self, data):
+        if self._tag:
+            self.headings[-1] += data
+
+
+def test_html_report_is_self_contained(report):
+    out, written = report
+    text = (out / "sensitivity.html").read_text()
+    parser = _Collector()
+    parser.feed(text)
+    parser.close()
+    heads = parser.headings
+    assert heads[0] == "Sensitivity report"
+    for h in ("Summary", "Other constraints", "Per-scenario comfort", "Curvature", "Settings",
+              "Method"):
+        assert h in heads, h
+    assert any(h.startswith("Comfort") for h in heads)
+    assert any(h.startswith("Peak force") for h in heads)
+    assert any(h.startswith("Stroke") for h in heads)
+    assert parser.tables and max(parser.tables) >= 9  # header + 8 ranked rows
+    assert len(parser.images) == 3
+    for src in parser.images:
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "http://" not in text and "https://" not in text
+
+
+def test_markdown_and_json_reports(report, case):
+    out, written = report
+    sens = case[2]
+    md = (out / "sensitivity.md").read_text()
+    assert md.startswith("# Sensitivity report")
+    for h in ("## Summary", "## Curvature", "## Settings"):
+        assert h in md
+    header = "| # | parameter | kind | value | unit | elasticity |"
+    assert md.count(header) >= 3
+    top = sens.ranked("objective", 1)[0]["name"]
+    assert f"| 1 | {top} |" in md
+    for metric in ("objective", "peak_force", "stroke"):
+        assert f"](sensitivity_{metric}.png)" in md
+        assert (out / f"sensitivity_{metric}.png").read_bytes()[:4] == b"\x89PNG"
+    data = json.loads((out / "sensitivity.json").read_text())
+    assert set(data["metrics"]) == set(sens.metrics)
+    obj = data["metrics"]["objective"]
+    assert len(obj["ranked"]) + len(obj["zero_valued"]) == len(sens.names)
+    assert obj["ranked"][0]["name"] == top
+    assert data["settings"]["duration_s"] == DURATION
+
+
+def test_cli_writes_reports_and_prints_json(capsys, tmp_path, case):
+    code = cli.main(["sensitivity", "--out", str(tmp_path), "--html", "--duration",
+                     str(DURATION), "--top", "2", "--json", "--no-fd", *CLI_SCENARIOS])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    res = json.loads(out.out)
+    assert len(res["metrics"]["objective"]["top"]) == 2
+    assert res["metrics"]["objective"]["value"] == pytest.approx(
+        case[2].metrics["objective"].value, rel=1e-12)
+    for name in ("sensitivity.md", "sensitivity.html", "sensitivity.json",
+                 "sensitivity_objective.png"):
+        assert (tmp_path / name).is_file()
+
+
+@pytest.mark.parametrize("content, suffix, message", [
+    ("not = [valid", ".toml", "not valid TOML"),
+    ('[variables."air_spring.volume"]\nvalue = 5.0\n', ".toml", "air_spring.volume"),
+    ('[variables."body.nose"]\nvalue = 1.0\n', ".toml", "body.nose"),
+    ("{}", ".json", "holds no design variables"),
+    ("x", ".txt", ".toml or .json"),
+])
+def test_bad_design_file_is_a_clear_error(capsys, tmp_path, content, suffix, message):
+    path = tmp_path / f"design{suffix}"
+    path.write_text(content)
+    code = cli.main(["sensitivity", "--design", str(path), "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "ambujax sensitivity: error:" in err and message in err, err
+
+
+def test_missing_design_file_and_bad_scenario(capsys, tmp_path):
+    assert cli.main(["sensitivity", "--design", str(tmp_path / "nope.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert cli.main(["sensitivity", "--scenario", "watt20"]) == 2
+    assert "ROAD@KMH" in capsys.readouterr().err
+    assert cli.main(["sensitivity", "--scenario", "watt@20/heavy"]) == 2
+    assert "unknown load" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_exact_hessian_vector_products_match_second_differences(case):
+    problem, z, _ = case
+    sens = SE.sensitivity(problem, z, top=2, curvature="hvp", fd_metrics=("objective",),
+                          scenario_names=NAMES)
+    for c in sens.curvature:
+        assert c["method"] == "hvp"
+        assert c["fd_rel_error"] <= 1e-4, c
