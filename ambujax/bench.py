@@ -518,17 +518,31 @@ def _objective_programs(problem):
     return fwd, grad
 
 
+_COMPILED = {}
+"""Ahead-of-time compiled programs (``jit(...).lower(...).compile()`` is not cached by JAX)."""
+
+
 def gradient_memory_mb(duration=20.0, dt=1e-3, remat=True):
     """Memory (MB: temporaries + arguments + outputs) of the compiled gradient of a one-scenario
-    objective over `duration` s, from XLA's memory analysis (compiled, not run)."""
+    objective (Watt hump, 20 km/h) over `duration` s, from XLA's memory analysis (compiled, not
+    run). The normalizing reference metrics are set to 1 instead of simulated: they do not change
+    the program."""
     import jax
+    import jax.numpy as jnp
 
     from . import optimize as O
+    from .design import design_space
 
-    one = _problem(float(duration), float(dt), (O.Scenario("watt", 20.0),), bool(remat))
-    zz = one.space.initial()
-    compiled = jax.jit(jax.grad(lambda q: one.evaluate(q)[0])).lower(zz).compile()
-    mem = compiled.memory_analysis()
+    key = ("gradient_memory", float(duration), float(dt), bool(remat))
+    if key not in _COMPILED:
+        space = design_space()
+        sc = O.scenario_batch((O.Scenario("watt", 20.0),), space.base)
+        one = O.Problem(space=space, batch=sc,
+                        reference={k: jnp.ones(1) for k in ("a_w", "vdv", "a_w_head")},
+                        duration=float(duration), dt=float(dt), remat=bool(remat))
+        zz = one.space.initial()
+        _COMPILED[key] = jax.jit(jax.grad(lambda q: one.evaluate(q)[0])).lower(zz).compile()
+    mem = _COMPILED[key].memory_analysis()
     if mem is None:
         return float("nan")
     return (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes) / 2 ** 20
@@ -693,7 +707,10 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
         if c not in compiled:
             args = (vol[:c], damp[:c], mass[:c])
             t0 = time.perf_counter()
-            compiled[c] = fn.lower(*args).compile()
+            ckey = ("batch", kind, float(duration), float(dt), dname, c)
+            if ckey not in _COMPILED:
+                _COMPILED[ckey] = fn.lower(*args).compile()
+            compiled[c] = _COMPILED[ckey]
             jax.block_until_ready(compiled[c](*args))
             out[f"compile_{kind}_{dname}_batch{c}_s"] = time.perf_counter() - t0
             flops[c] = _cost_flops(compiled[c])
@@ -733,12 +750,18 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
 # End to end: the optimizer
 
 
-def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True):
-    """Wall time of `optimize(make_problem(...), max_iter)`; s/iteration; simulator traces."""
+def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True, method=None):
+    """Wall time of `optimize(make_problem(...), max_iter)`; s/iteration; simulator traces.
+
+    `method`: the inner minimizer (`ALSettings.method`; None: the default)."""
+    import dataclasses
+
     from . import optimize as O
     from . import simulation as S
 
-    out = {"max_iter": max_iter}
+    settings = O.ALSettings() if method is None else dataclasses.replace(O.ALSettings(),
+                                                                         method=method)
+    out = {"max_iter": max_iter, "method": settings.method}
     before = S.TRACE_COUNT
     t0 = time.perf_counter()
     prob = _problem(float(duration), float(dt), _scenarios(scenarios), bool(remat))
@@ -750,22 +773,31 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True
         marks.append((time.perf_counter(), S.TRACE_COUNT))
 
     before = S.TRACE_COUNT
-    res = O.optimize(prob, max_iter=max_iter, progress=progress)
+    t_call = time.perf_counter()
+    res = O.optimize(prob, max_iter=max_iter, settings=settings, progress=progress)
+    t_end = time.perf_counter()
     out["optimize_wall_s"] = res.wall_time_s
     out["compile_s"] = res.compile_time_s
     out["traces_optimize"] = S.TRACE_COUNT - before
+    # The first iteration's progress mark comes after its gradient and its inner step were
+    # compiled and run: any trace after it is a recompilation.
+    out["first_iteration_s"] = marks[0][0] - t_call if marks else float("nan")
+    out["final_check_s"] = t_end - marks[-1][0] if marks else float("nan")
     out["traces_during_iterations"] = marks[-1][1] - marks[0][1] if marks else 0
-    out["traces_per_iteration_max"] = max(
-        (b[1] - a[1] for a, b in zip(marks, marks[1:])), default=0)
-    out["s_per_iteration"] = ((marks[-1][0] - marks[0][0]) / (len(marks) - 1)
-                              if len(marks) > 1 else float("nan"))
+    out["traces_after_second_iteration"] = marks[-1][1] - marks[1][1] if len(marks) > 1 else 0
+    steps = [b[0] - a[0] for a, b in zip(marks, marks[1:])]
+    out["second_iteration_s"] = steps[0] if steps else float("nan")
+    steady = steps[1:] or steps
+    # Steady rate: the median interval after the second iteration (which may recompile).
+    out["s_per_iteration"] = float(np.median(steady)) if steady else float("nan")
     out["iterations"] = len(marks)
     out["objective_initial"] = next((r["objective"] for r in res.history if r.get("accepted")),
                                     float("nan"))
     out["objective_final"] = res.final["objective"]
     out["rejected_steps"] = int(res.state.rejected)
+    # Setup + this run (compiles, final check) + the remaining iterations at the steady rate.
     out["estimate_150_iterations_s"] = (res.wall_time_s + out["make_problem_s"]
-                                        + (150 - max_iter) * out["s_per_iteration"])
+                                        + max(150 - max_iter, 0) * out["s_per_iteration"])
     return out
 
 
@@ -774,35 +806,48 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True
 
 
 QUICK = {"sim_duration": 2.0, "scipy_duration": 2.0, "repeats": 3, "batch_sizes": (1024,),
-         "batch_duration": 2.0, "grad_duration": 8.0, "fd_pairs": 2, "opt_iter": 3,
-         "memory_duration": 20.0, "dt": 1e-3}
-TINY = {"sim_duration": 0.1, "scipy_duration": 0.1, "repeats": 1, "batch_sizes": (8,),
-        "batch_duration": 0.1, "grad_duration": 0.2, "fd_pairs": 1, "opt_iter": 2,
-        "memory_duration": 0.2, "dt": 1e-2}
+         "batch_duration": 2.0, "chunk": 64, "gemm_n": 2048, "grad_duration": 8.0,
+         "fd_pairs": 2, "opt_iter": 4, "memory_duration": 20.0, "dt": 1e-3, "scenarios": None,
+         "method": None}
+TINY = {"sim_duration": 0.2, "scipy_duration": 0.2, "repeats": 1, "batch_sizes": (8,),
+        "batch_duration": 0.2, "chunk": 8, "gemm_n": 256, "grad_duration": 1.0, "fd_pairs": 1,
+        "opt_iter": 3, "memory_duration": 0.2, "dt": 2e-3, "scenarios": "watt",
+        "method": "adam"}
+"""Settings of `quick` and of its `tiny` smoke version (one scenario, 1 s rides at 500 Hz, Adam
+inner steps: an L-BFGS step compiles the simulator's gradient again inside its line search)."""
+
+
+def _quick_scenarios(cfg):
+    from . import optimize as O
+
+    return None if cfg["scenarios"] is None else (O.Scenario(cfg["scenarios"], 20.0),)
 
 
 def quick(tiny=False, log=None) -> dict:
-    """The short benchmark behind ``ambujax bench`` (≤ 2 min on a 2-core machine; `tiny`: a
-    seconds-long smoke version with meaningless figures, for tests)."""
-    from . import optimize as O
+    """The short benchmark behind ``ambujax bench`` (about 2 min on a 2-core machine; `tiny`: a
+    smoke version with meaningless figures, for tests)."""
 
     cfg = TINY if tiny else QUICK
     dt = cfg["dt"]
-    say = log or (lambda msg: None)
     t_start = time.perf_counter()
+
+    def say(msg):
+        if log is not None:
+            log(f"[{time.perf_counter() - t_start:5.0f} s] {msg}")
+
     res = {"date": datetime.date.today().isoformat(), "machine": machine(),
            "versions": versions(), "tiny": bool(tiny), "settings": dict(cfg)}
+    scen = _quick_scenarios(cfg)
     say("forward: one MRAC and one passive simulation against scipy and python-control")
     res["forward"] = forward(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"),
                              ("scipy", "control"), baseline_duration=cfg["scipy_duration"])
-    say("batch: simulations/s at 1024 designs")
+    say(f"batch: simulations/s at {max(cfg['batch_sizes'])} designs")
     res["batch"] = batch(cfg["batch_sizes"], ("float64",), ("passive", "mrac"),
-                         cfg["batch_duration"], dt, chunk=64 if not tiny else 8,
-                         repeats=cfg["repeats"], gemm_n=2048 if not tiny else 256,
-                         flop_check=False)
-    scen = None if not tiny else (O.Scenario("watt", 20.0),)
-    say("optimization: a few iterations of the default problem")
-    res["optimization"] = optimization(cfg["opt_iter"], cfg["grad_duration"], dt, scen)
+                         cfg["batch_duration"], dt, chunk=cfg["chunk"], repeats=cfg["repeats"],
+                         gemm_n=cfg["gemm_n"], flop_check=False)
+    say(f"optimization: {cfg['opt_iter']} iterations of the default problem")
+    res["optimization"] = optimization(cfg["opt_iter"], cfg["grad_duration"], dt, scen,
+                                       method=cfg["method"])
     say("gradient: forward, reverse-mode gradient, finite differences, 20 s memory")
     res["gradient"] = gradient(cfg["grad_duration"], dt, cfg["repeats"], cfg["fd_pairs"],
                                scenarios=scen, memory_duration=cfg["memory_duration"],
@@ -823,7 +868,7 @@ def rows(res) -> list:
     d = f["duration_s"]
     out = []
     sp = f.get("ratio_scipy_rk45_over_ambujax_mrac")
-    out.append(_row(f"MRAC simulation, {d:g} s at 1 kHz: scipy RK45 time / ambujax time",
+    out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz: scipy RK45 time / ambujax time",
                     f["ambujax_mrac_run_s"], f.get("scipy_rk45_mrac_run_s"), sp,
                     f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x",
                     None if sp is None else sp >= TARGETS["forward_speedup_vs_scipy_rk45"], "s"))
@@ -873,13 +918,27 @@ def rows(res) -> list:
                     mem <= TARGETS["gradient_memory_20s_MB"], "MB"))
     est = o["estimate_150_iterations_s"]
     fd150 = 150 * g["finite_difference_gradient_s"]
-    out.append(_row(f"default optimization, 150 iterations (from {o['iterations']}: "
-                    "setup + compile + 150 x s/iteration; baseline 150 FD gradients)", est,
+    out.append(_row(f"default optimization, 150 iterations (estimated from {o['iterations']}: "
+                    "setup + compile + steady s/iteration; baseline 150 FD gradients)", est,
                     fd150, fd150 / est, f"<= {TARGETS['optimization_150_s']:g} s",
                     est <= TARGETS["optimization_150_s"], "s"))
-    out.append(_row("simulator traces during optimizer iterations", o["traces_during_iterations"],
+    out.append(_row(f"simulator traces after the first of {o['iterations']} optimizer "
+                    "iterations (recompilations)", o["traces_during_iterations"],
                     None, None, "0", o["traces_during_iterations"] == 0, ""))
     return out
+
+
+def print_figures(res, file=None):
+    """Print a flat dict of figures, one ``key value`` line each."""
+    width = max((len(k) for k in res), default=0) + 2
+    for k, v in res.items():
+        if isinstance(v, float):
+            text = f"{v:.4g}"
+        elif isinstance(v, (dict, list, tuple)):
+            text = json.dumps(v, default=str)
+        else:
+            text = str(v)
+        print(f"{k:{width}s}{text}", file=file)
 
 
 def _fmt(v):

@@ -24,8 +24,8 @@ Default bounds (model.md §6):
 | ``air_spring.damping`` C_a | 1 – 5000 N s/m | log | per AVI unit; 1 (not 0) so that a log scale is possible — any real damper has some damping |
 | ``mrac.lam`` λ (3,) | 2π·0.1 – 2π·3 rad/s | log | reference-model natural frequency per axis |
 | ``mrac.zeta`` ζ_r (3,) | 0.3 – 3 | log | reference-model damping per axis |
-| ``mrac.k_ff`` (3, 6 + 2N) | ±20 1/s (body velocity, preview lags), ±2 (body acceleration) | linear | feedforward of the measured mount motion and of the front-to-rear preview bank (N = 4 lags per input), coupled across axes |
-| ``mrac.preview_pole`` | 2π·0.2 – 2π·10 rad/s | log | pole of the preview bank's lags (its k-th kernel peaks after (k − 1)/a s) |
+| ``mrac.k_ff`` (3, 6 + 2N) | ±20 1/s (body velocity, preview lags), ±2 (body acceleration) | linear | feedforward of the measured mount motion and of the optional front-to-rear preview bank (N lags per input, 0 by default), coupled across axes |
+| ``mrac.preview_pole`` (only with N > 0) | 2π·0.2 – 2π·10 rad/s | log | pole of the preview bank's lags (its k-th kernel peaks after (k − 1)/a s) |
 | ``mrac.gamma_*`` | 1e4 – 1e8 | log | adaptation rates Γ_x, Γ_r, Γ_Θ |
 """
 
@@ -44,8 +44,12 @@ from .controllers import MRAC
 
 CONTROLLER_VARIABLES = ("lam", "zeta", "k_ff", "preview_pole", "gamma_x", "gamma_r",
                         "gamma_theta")
-N_PREVIEW = 4
-"""Lags per input of the MRAC's front-to-rear preview bank in the default design space."""
+N_PREVIEW = 0
+"""Lags per input of the MRAC's front-to-rear preview bank in the default design space (0: no
+bank). With 4 lags the Watt-hump-only problem improved (a_w reduction 80.7 % against 75.3 %
+after 150 Adam iterations), but on the default six-scenario problem 150 iterations ended at a
+higher objective (0.132 against 0.124) with the 24 extra variables, so the bank is opt-in:
+``[optimize] preview_lags = 4`` in a design file, or ``default_variables(n_preview=4)``."""
 
 
 def _to_tuple(a):

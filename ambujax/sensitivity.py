@@ -9,9 +9,10 @@ metric with respect to
   variable's *value* (``mrac.lam[0]`` in rad/s, ``air_spring.volume`` in m³), not the
   optimizer's unconstrained ``z``. An array variable gets one entry per element, named with its
   index (``mrac.lam[0]``, ``mrac.k_ff[1,3]``; axes are ordered heave, pitch, roll; the k_ff
-  columns are the body's velocity (1/s) and acceleration (-) at the AVI rectangle centre, see
-  `ambujax.controllers.MRAC`). A physical parameter that is also a design variable
-  (``air_spring.volume``, ``air_spring.damping``) appears once, as the design variable.
+  columns are the body's velocity (1/s) and acceleration (-) at the AVI rectangle centre, then
+  the front-to-rear preview lags (1/s), see `ambujax.controllers.MRAC`). A physical parameter
+  that is also a design variable (``air_spring.volume``, ``air_spring.damping``) appears once,
+  as the design variable.
 
 **Metrics** (as the optimizer sees them, `Problem.evaluate`):
 
@@ -33,7 +34,15 @@ elasticity by definition: it is left out of the ranking and reported with its ra
 
 **Skipped.** The payload leaves ``compartment.payload_mass``, ``payload_dx``, ``payload_dy`` are
 set per scenario by its load case (`Scenario.load`), so the simulation never reads them; change
-the scenarios instead.
+the scenarios instead. `Params` has no integer-like or derived float leaves (the body-alone CG,
+the air-spring rates and the combined inertias are computed from the leaves, not stored), so
+nothing else is skipped.
+
+**Smoothness.** Where the ride is only piecewise smooth in a parameter, reverse mode returns the
+derivative of the current piece. The wheelbase sets the rear axle's delay: on the ideal step the
+rear wheel's input jumps at a sample that the wheelbase moves, so the wheelbase's derivatives of
+the step's comfort metrics agree with finite differences only to about 10 %; the report flags
+every parameter whose check disagrees by more than `ROUGH`.
 
 **What a change of a physical parameter means.** "What if the hardware were different": the
 MRAC is designed on the nominal parameters (`DesignSpace.controller` designs it on
@@ -90,7 +99,8 @@ from .simulation import STATUS_OK, status_message
 PER_SCENARIO = ("comfort", "a_w", "vdv") + O.CONSTRAINTS
 """The seven quantities differentiated per scenario: comfort relative to the non-isolated
 ambulance (-), a_w (m/s²), VDV (m/s^1.75) and the four smooth constraint values ``g + 1``."""
-FAMILIES = (("comfort", "objective"), ("peak force", "peak_force"), ("stroke", "stroke"))
+FAMILIES = (("Comfort (the objective)", "objective"), ("Peak force limit", "peak_force"),
+            ("Stroke limit", "stroke"))
 """The metric families of the tornado figures and the summary: (title, metric)."""
 SKIPPED = {
     "compartment.payload_mass": "set per scenario by its load case (change the scenarios)",
@@ -148,7 +158,13 @@ def _all_scenarios(problem, theta, unravel):
         problem.batch, problem.reference)
 
 
-@eqx.filter_jit
+_JACOBIAN_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+"""The Jacobian is one large program that runs once per report: compiled with LLVM's
+optimizations off it compiles about 40 % faster and runs about twice as long, which is the
+shorter total on CPU (measured on the project's 2-core machine)."""
+
+
+@functools.partial(eqx.filter_jit, compiler_options=_JACOBIAN_COMPILER_OPTIONS)
 def _jacobian(problem: O.Problem, phys: P.Params, values: dict):
     """Per-scenario quantities (S, 7), their Jacobian (S, 7, N) with respect to the flat
     vector of (phys, values), and the status (S,). One compiled function."""
@@ -177,7 +193,7 @@ def _evaluate_points(problem: O.Problem, phys: P.Params, values: dict, thetas):
     return jax.vmap(lambda th: _all_scenarios(problem, th, unravel))(thetas)
 
 
-@eqx.filter_jit
+@functools.partial(eqx.filter_jit, compiler_options=_JACOBIAN_COMPILER_OPTIONS)
 def _objective_hvp(problem: O.Problem, phys: P.Params, values: dict, tangents):
     """Exact ``(∇²J) t`` of the objective for each row of `tangents` (k, N)."""
     theta, unravel = ravel_pytree((phys, values))
@@ -236,8 +252,11 @@ def _element_names(name, shape):
 
 
 def _design_units(var, shape):
-    """Per-element units of a design variable; ``"a | b"`` splits the last axis in blocks."""
+    """Per-element units of a design variable; ``"a | b"`` splits the last axis in blocks.
+    ``mrac.k_ff`` follows the MRAC's ``r = [v_b (1/s), a_b (-), preview lags (1/s)]``."""
     n = int(np.prod(shape)) if shape else 1
+    if var.name == "mrac.k_ff" and len(shape) == 2:
+        return ["-" if 3 <= idx[1] < 6 else "1/s" for idx in np.ndindex(*shape)]
     parts = [u.strip() for u in var.unit.split("|")]
     if len(parts) > 1 and shape and shape[-1] % len(parts) == 0:
         block = shape[-1] // len(parts)
@@ -378,6 +397,7 @@ class Sensitivity:
             "elasticity": None if not np.isfinite(e) else float(e),
             "fd_derivative": None if fd is None or not np.isfinite(fd) else float(fd),
             "fd_elasticity": (None if fd is None or not np.isfinite(fd) or not m.defined
+                              or self.values[i] == 0.0
                               else float(self.values[i] / m.value * fd)),
             "fd_rel_error": None if err is None or not np.isfinite(err) else float(err),
         }
@@ -424,7 +444,8 @@ def sensitivity(problem: O.Problem, z: dict | None = None, *, top: int = 5,
     - `problem`: a `Problem` (`ambujax.optimize.make_problem`).
     - `z`: the design's unconstrained vector (default: the space's initial design, the paper's).
     - `top`: how many of the top entries (by |elasticity|) of each metric in `fd_metrics` are
-      cross-checked by finite differences, and of the objective get a curvature.
+      cross-checked by finite differences (and the zero-valued parameter with the largest raw
+      derivative of the objective), and of the objective get a curvature.
     - `fd`: run the finite-difference cross-check.
     - `fd_metrics`: the metrics whose top entries are checked; the check evaluates all metrics
       at those points, so every metric gets an FD value for the union of the checked entries.
@@ -507,13 +528,15 @@ def sensitivity(problem: O.Problem, z: dict | None = None, *, top: int = 5,
                   "fd_step": fd_step, "top": top, "curvature": curvature},
         timing=timing)
 
-    # Which entries to check: the top of each checked metric, and of the objective.
+    # Which entries to check: the top of each checked metric and of the objective, and the
+    # zero-valued parameter with the largest raw derivative of the objective.
     checked = []
     for mname in dict.fromkeys(("objective",) + tuple(fd_metrics)):
         if metrics[mname].defined:
             for e in sens.ranked(mname, top):
                 if e["name"] not in checked:
                     checked.append(e["name"])
+    checked += [e["name"] for e in sens.zero_valued("objective", 1) if e["derivative"] != 0.0]
     idx_full = np.flatnonzero(keep)
     pos = {n: i for i, n in enumerate(sens.names)}
     sel = [pos[n] for n in checked]
@@ -644,8 +667,9 @@ def problem_for_design(design: dict | None = None, scenarios=O.DEFAULT_SCENARIOS
     extra = {k: v for k, v in design.items() if k not in defaults}
     for name, value in extra.items():
         if name.startswith("mrac."):
+            settings = ", ".join(sorted(d for d in defaults if d.startswith("mrac.")))
             raise ValueError(f"design value {name!r}: not a controller setting of the default "
-                             f"design space ({', '.join(sorted(d for d in defaults if d.startswith('mrac.')))}).")
+                             f"design space ({settings}).")
         parts = name.split(".")
         try:
             leaf = functools.reduce(getattr, parts, base)
@@ -699,7 +723,7 @@ def tornado_figure(sens: Sensitivity, metric: str, top: int = 10, title: str | N
 
     ax.legend(handles=[Patch(color="tab:blue", label="physical parameter"),
                        Patch(color="tab:orange", label="design variable")], fontsize=7,
-              loc="lower right")
+              loc="best")
     ax.grid(alpha=0.3, axis="x")
     return fig
 
@@ -730,7 +754,8 @@ def _table_rows(sens, metric, top, zero=False):
     m = sens.metrics[metric]
     entries = sens.zero_valued(metric, top) if zero else sens.ranked(metric, top)
     if zero:
-        head = ["#", "parameter", "kind", "unit", f"∂J/∂p ({m.unit} per unit)", "FD ∂J/∂p",
+        per = "per unit of p" if m.unit in ("", "-") else f"{m.unit} per unit of p"
+        head = ["#", "parameter", "kind", "unit", f"∂J/∂p ({per})", "FD ∂J/∂p",
                 "FD rel. error"]
         rows = [[str(r + 1), e["name"], e["kind"], e["unit"] or "—", _fmt(e["derivative"]),
                  _fmt(e["fd_derivative"]), _fmt(e["fd_rel_error"], 2)]
@@ -745,8 +770,8 @@ def _table_rows(sens, metric, top, zero=False):
 
 
 def _curvature_rows(sens):
-    head = ["parameter", "value", "unit", "elasticity E", "∂²J/∂p²", "κ = (p²/J) ∂²J/∂p²",
-            "linear range |2E/κ|", "method"]
+    head = ["parameter", "value", "unit", "elasticity E", "∂²J/∂p²",
+            "κ = (p²/J) ∂²J/∂p²", "linear range |2E/κ|", "method"]
     rows = []
     for c in sens.curvature:
         method = c["method"]
@@ -781,7 +806,8 @@ def summary_text(sens: Sensitivity) -> list[str]:
     lead = top[0] if top else None
     lines.append(
         f"**Comfort.** The objective (comfort relative to the non-isolated ambulance, "
-        f"{obj.value:.4f}; lower is better) is most sensitive to {_describe_top(sens, 'objective')}."
+        f"{obj.value:.4f}; lower is better) is most sensitive to "
+        f"{_describe_top(sens, 'objective')}."
         + (f" A 1 % larger `{lead['name']}` {'raises' if lead['elasticity'] > 0 else 'lowers'} "
            f"the objective by {abs(lead['elasticity']):.2g} % "
            f"({'worse' if lead['elasticity'] > 0 else 'better'} comfort)." if lead else ""))
@@ -803,7 +829,16 @@ def summary_text(sens: Sensitivity) -> list[str]:
     if z and z[0]["derivative"] != 0.0:
         lines.append(f"Of the parameters that are zero at this design (no elasticity), the "
                      f"objective changes fastest with `{z[0]['name']}` "
-                     f"(∂J/∂p = {z[0]['derivative']:+.3g} per {z[0]['unit'] or 'unit'}).")
+                     f"(∂J/∂p = {z[0]['derivative']:+.3g}"
+                     + (f" per {z[0]['unit']})." if z[0]["unit"] not in ("", "-")
+                        else ", per unit of the dimensionless parameter)."))
+    for group in aliases(sens):
+        names = [f"`{n}`" + (" (opposite sign)" if sign < 0 else "") for n, sign in group]
+        air = any(n.startswith("air_spring.") for n, _ in group)
+        lines.append(f"{', '.join(names[:-1])} and {names[-1]} have the same elasticity on "
+                     "every metric: the model sees them only through one product of their "
+                     "powers" + (" (the air-spring rate K_a = γ F_s A_c / V0, with F_s the "
+                                 "static load that gravity scales)." if air else "."))
     fd_err = [m.fd_rel_error[np.isfinite(m.fd_rel_error)] for m in sens.metrics.values()
               if m.fd_rel_error is not None]
     fd_err = np.concatenate(fd_err) if fd_err else np.zeros(0)
@@ -811,21 +846,85 @@ def summary_text(sens: Sensitivity) -> list[str]:
         lines.append(f"Finite differences confirm the reverse-mode derivatives: median relative "
                      f"error {np.median(fd_err):.1e}, largest {np.max(fd_err):.1e} over "
                      f"{fd_err.size} checked derivatives.")
+        rough = {}
+        for k, m in sens.metrics.items():
+            if m.fd_rel_error is None:
+                continue
+            for i in np.flatnonzero(np.nan_to_num(m.fd_rel_error) > ROUGH):
+                if m.fd_rel_error[i] > rough.get(sens.names[i], (0.0, ""))[0]:
+                    rough[sens.names[i]] = (float(m.fd_rel_error[i]), k)
+        if rough:
+            parts = [f"`{n}` (up to {100 * e:.2g} %, on {k})" for n, (e, k) in rough.items()]
+            why = (" The wheelbase sets the rear axle's delay, so the ideal step and the "
+                   "road's kinks move between samples; reverse mode differentiates the sampled "
+                   "ride with them fixed." if "geometry.wheelbase" in rough else "")
+            lines.append(f"Finite differences disagree by more than {100 * ROUGH:g} % for "
+                         f"{', '.join(parts)}: the ride is only piecewise smooth in "
+                         f"{'it' if len(rough) == 1 else 'them'}, so treat "
+                         f"{'its' if len(rough) == 1 else 'their'} derivatives as "
+                         f"approximate.{why}")
     return lines
+
+
+ROUGH = 1e-3
+"""Relative disagreement with finite differences above which the summary flags a parameter."""
+
+
+def aliases(sens: Sensitivity, rtol: float = 1e-7) -> list[list[tuple[str, int]]]:
+    """Groups of parameters whose elasticities agree (or are opposite) on every metric, each as
+    ``[(name, sign), ...]`` with the first one's sign +1: the model sees them only through one
+    product of their powers."""
+    rows = np.array([m.elasticity for m in sens.metrics.values() if m.defined])
+    if rows.size == 0:
+        return []
+    cand = [i for i in range(len(sens.names))
+            if sens.values[i] != 0 and np.all(np.isfinite(rows[:, i]))
+            and np.max(np.abs(rows[:, i])) > 1e-6]
+    groups, used = [], set()
+    for a_pos, a in enumerate(cand):
+        if a in used:
+            continue
+        group = [(sens.names[a], 1)]
+        for b in cand[a_pos + 1:]:
+            if b in used:
+                continue
+            for sign in (1, -1):
+                if np.allclose(rows[:, b], sign * rows[:, a], rtol=rtol,
+                               atol=rtol * np.max(np.abs(rows[:, a]))):
+                    group.append((sens.names[b], sign))
+                    used.add(b)
+                    break
+        if len(group) > 1:
+            used.add(a)
+            groups.append(group)
+    return groups
 
 
 _NOTES = [
     "Elasticity E = (p/J) ∂J/∂p: a 1 % larger parameter changes the metric by E %. For the "
     "constraints J = g + 1, the smooth peak as a fraction of its limit (worst scenario).",
     "Design variables are differentiated with respect to their physical value; array variables "
-    "per element (axes heave, pitch, roll; `mrac.k_ff[i,j]`: columns 0–2 body velocity, 3–5 body "
-    "acceleration at the AVI rectangle centre).",
-    "A changed physical parameter changes the plant *and* the MRAC's design model (designed on "
-    "the nominal parameters); the non-isolated reference of the objective and the Table 5 payload "
-    "are held fixed.",
+    "per element (axes heave, pitch, roll; `mrac.k_ff[i,j]`: columns 0–2 body velocity, 3–5 "
+    "body acceleration at the AVI rectangle centre, 6 and up the front-to-rear preview lags).",
+    "A changed physical parameter changes both the plant and the MRAC's design model (designed "
+    "on the nominal parameters); the non-isolated reference of the objective and the Table 5 "
+    "payload are held fixed.",
     "Zero-valued parameters have no elasticity; their raw derivatives are listed separately. "
     "FD: central differences, relative step h, Richardson extrapolation from h and h/2.",
 ]
+
+
+def _value_text(m: Metric) -> str:
+    if m.name == "objective":
+        return (f"Objective {m.value:.5g} (comfort relative to the non-isolated ambulance, "
+                "dimensionless; lower is better).")
+    if m.name in O.CONSTRAINTS:
+        return (f"Smooth constraint value g + 1 = {m.value:.5g} (fraction of the limit), worst "
+                f"in {m.scenario}.")
+    return f"Value {m.value:.5g} {m.unit}."
+
+
+_LEFT = {"#", "parameter", "kind", "unit", "method", "reason", "design variable", "scale"}
 
 
 def _sections(sens, top):
@@ -835,9 +934,8 @@ def _sections(sens, top):
     items += [("p", line) for line in summary_text(sens)]
     for title, metric in FAMILIES:
         m = sens.metrics[metric]
-        items.append(("h2", f"{title.capitalize()}: {m.title}"))
-        where = f", worst in {m.scenario}" if m.scenario else ""
-        items.append(("p", f"Value {m.value:.5g} {m.unit}{where}."))
+        items.append(("h2", title))
+        items.append(("p", _value_text(m)))
         items.append(("figure", metric))
         items.append(("table", _table_rows(sens, metric, top)))
         items.append(("h3", "Zero-valued parameters (raw derivative)"))
@@ -845,11 +943,11 @@ def _sections(sens, top):
     items.append(("h2", "Other constraints"))
     for metric in ("motor_speed", "rms_force"):
         m = sens.metrics[metric]
-        items.append(("h3", m.title))
+        items.append(("h3", m.title[0].upper() + m.title[1:]))
         if not m.defined:
             items.append(("p", "Inactive in every scenario (no random road): no elasticity."))
             continue
-        items.append(("p", f"Value {m.value:.5g} of the limit, worst in {m.scenario}."))
+        items.append(("p", _value_text(m)))
         items.append(("table", _table_rows(sens, metric, top)))
     items.append(("h2", "Per-scenario comfort"))
     for name, m in sens.metrics.items():
@@ -908,8 +1006,7 @@ def markdown_report(sens: Sensitivity, figures: dict, top: int = 10) -> str:
                 out += ["(none)", ""]
                 continue
             out.append("| " + " | ".join(_md_cell(h) for h in head) + " |")
-            out.append("|" + "|".join("---" if i < 3 else "---:" for i in range(len(head)))
-                       + "|")
+            out.append("|" + "|".join("---" if h in _LEFT else "---:" for h in head) + "|")
             out += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows]
             out.append("")
     return "\n".join(out)
@@ -957,8 +1054,8 @@ def html_report(sens: Sensitivity, pngs: dict, top: int = 10) -> str:
                        + "</tr></thead><tbody>")
             for row in rows:
                 cells = []
-                for i, c in enumerate(row):
-                    cls = " class=\"num\"" if i >= 3 else ""
+                for h, c in zip(head, row):
+                    cls = "" if h in _LEFT else " class=\"num\""
                     cells.append(f"<td{cls}>{html.escape(str(c))}</td>")
                 out.append("<tr>" + "".join(cells) + "</tr>")
             out.append("</tbody></table>")

@@ -18,12 +18,14 @@ force, the normalized constraint margins and a status. The result is an `xarray.
   parameter changes the vehicle *and* the parameters the MRAC is designed on (a point is a
   different vehicle, designed for as the optimizer does); the load (`Case.load`, ``added_mass``)
   is never known to the controller;
-* a controller setting of the default design space, ``"mrac.lam"`` (rad/s), ``"mrac.zeta"``,
-  ``"mrac.k_ff"``, ``"mrac.gamma_x"``, ``"mrac.gamma_r"``, ``"mrac.gamma_theta"`` (controller
-  ``"mrac"``), or ``"skyhook.gain"`` (N s/m, controller ``"skyhook"``).
+* an MRAC setting (`ambujax.design.CONTROLLER_VARIABLES`): ``"mrac.lam"`` (rad/s),
+  ``"mrac.zeta"``, ``"mrac.k_ff"``, ``"mrac.preview_pole"`` (rad/s), ``"mrac.gamma_x"``,
+  ``"mrac.gamma_r"``, ``"mrac.gamma_theta"`` (controller ``"mrac"``; the others keep the values
+  of the case's design, as `DesignSpace.controller` builds it), or ``"skyhook.gain"`` (N s/m,
+  controller ``"skyhook"``).
 
 Every axis value is a scalar. For an array-valued variable (``mrac.lam`` has shape (3,),
-``mrac.k_ff`` (3, 6)) the scalar is **broadcast to every entry**; append an index to sweep one
+``mrac.k_ff`` (3, 6 + 2N) with N preview lags) the scalar is **broadcast to every entry**; append an index to sweep one
 entry only, the others keeping their case values: ``"mrac.lam[1]"`` (pitch),
 ``"mrac.k_ff[0,3]"``, ``"skyhook.gain[2]"``. Unknown names raise `ValueError` listing the valid
 kinds before anything is computed; so do non-physical values (a negative volume, a zero speed):
@@ -181,7 +183,9 @@ _PARAM_INFO = {
 _CONTROLLER_INFO = {
     "mrac.lam": ("rad/s", "MRAC reference natural frequency"),
     "mrac.zeta": ("1", "MRAC reference damping ratio"),
-    "mrac.k_ff": ("1/s | 1", "MRAC reference feedforward"),
+    "mrac.k_ff": ("1/s | 1", "MRAC reference feedforward (body velocity, acceleration, "
+                             "preview lags)"),
+    "mrac.preview_pole": ("rad/s", "MRAC preview-bank pole"),
     "mrac.gamma_x": ("1", "MRAC adaptation rate Gamma_x"),
     "mrac.gamma_r": ("1", "MRAC adaptation rate Gamma_r"),
     "mrac.gamma_theta": ("1", "MRAC adaptation rate Gamma_theta"),
@@ -428,7 +432,8 @@ def _valid_kinds_text(controller: str) -> str:
             f"{controller!r}.")
 
 
-def _resolve_axis(name: str, case: Case, base: P.Params) -> _AxisSpec:
+def _resolve_axis(name: str, case: Case, base: P.Params, mrac_shapes: dict | None = None
+                  ) -> _AxisSpec:
     root, index = _split_index(name)
     if _INDEX_RE.match(name) is None:
         raise ValueError(f"unknown sweep axis {name!r}: not a valid name. "
@@ -443,7 +448,11 @@ def _resolve_axis(name: str, case: Case, base: P.Params) -> _AxisSpec:
             raise ValueError(f"sweep axis {name!r} sets the MRAC, but the case's controller is "
                              f"{case.controller!r}; use controller='mrac'.")
         kind, target = "mrac", var
-        shape = {"lam": (3,), "zeta": (3,), "k_ff": (3, 6)}.get(var, ())
+        shapes = _mrac_shapes() if mrac_shapes is None else mrac_shapes
+        if var not in shapes:
+            raise ValueError(f"sweep axis {name!r}: the MRAC has no setting {var!r}; it has "
+                             f"{', '.join('mrac.' + k for k in shapes)}.")
+        shape = shapes[var]
     elif root == "skyhook.gain":
         if case.controller != "skyhook":
             raise ValueError(f"sweep axis {name!r} sets the skyhook gain, but the case's "
@@ -520,6 +529,33 @@ def _design_values(design) -> dict:
     return values
 
 
+_DEFAULT_MRAC: list = []
+
+
+def _mrac_shapes() -> dict:
+    """Shapes of the MRAC settings of the default design (computed once)."""
+    if not _DEFAULT_MRAC:
+        _DEFAULT_MRAC.append(_mrac_settings({})[1])
+    return _DEFAULT_MRAC[0]
+
+
+def _mrac_settings(design: dict) -> tuple[dict, dict, int]:
+    """The MRAC settings of a design (name -> numpy array), their shapes and the preview bank's
+    size, as `DesignSpace.controller` builds them: its defaults, then the default design
+    space's initial values, then the design's values."""
+    space = design_space()
+    kw = {"lam": 2 * math.pi * 0.5, "zeta": 1.0, "gamma_x": 3e6, "gamma_r": 3e6,
+          "gamma_theta": 3e6}
+    kw.update({v.name[5:]: np.asarray(v.initial, float) for v in space.variables
+               if v.name.startswith("mrac.")})
+    kw.update({k[5:]: np.asarray(v, float) for k, v in design.items() if k.startswith("mrac.")})
+    n_preview = (np.shape(kw["k_ff"])[1] - 6) // 2 if "k_ff" in kw else 0
+    ref = MRAC.from_params(P.Params(), n_preview=n_preview, **kw)  # canonical shapes, checks
+    settings = {name: np.asarray(getattr(ref, name), float) for name in CONTROLLER_VARIABLES
+                if isinstance(getattr(ref, name, None), jax.Array)}
+    return settings, {k: np.shape(v) for k, v in settings.items()}, n_preview
+
+
 def _set(leaf, index, value):
     """`leaf` with `value` at `index` (or broadcast to all of it), in the leaf's dtype."""
     leaf = jnp.asarray(leaf)
@@ -548,21 +584,16 @@ class _Static:
     load: str
     duration: float
     dt: float
+    n_preview: int = 0
 
 
 def _base(case: Case, params: P.Params | None, design: dict) -> _Base:
     params = P.Params() if params is None else params
     if not isinstance(params, P.Params):
         raise TypeError(f"params must be ambujax.Params, got {type(params).__name__}.")
-    two_pi = 2 * math.pi
-    mrac = {"lam": np.full(3, two_pi * 0.5), "zeta": np.full(3, 1.0), "k_ff": np.zeros((3, 6)),
-            "gamma_x": np.asarray(3e6), "gamma_r": np.asarray(3e6),
-            "gamma_theta": np.asarray(3e6)}
+    mrac = _mrac_settings(design)[0] if case.controller == "mrac" else {}
     for name, v in design.items():
-        if name.startswith("mrac."):
-            mrac[name[5:]] = np.broadcast_to(np.asarray(v, float),
-                                             np.shape(mrac[name[5:]])).copy()
-        else:
+        if not name.startswith("mrac."):
             get = _param_path(name)
             leaf = get(params)
             if np.shape(v) != jnp.shape(leaf):
@@ -602,8 +633,8 @@ def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
         if np.any(values < 0):
             bad(">= 0 N s/m (a damper)")
     elif spec.kind == "mrac":
-        if spec.target in ("lam", "zeta") and np.any(values <= 0):
-            bad("> 0 (" + ("rad/s" if spec.target == "lam" else "a damping ratio") + ")")
+        if spec.target in ("lam", "zeta", "preview_pole") and np.any(values <= 0):
+            bad("> 0 (" + ("a damping ratio" if spec.target == "zeta" else "rad/s") + ")")
         if spec.target.startswith("gamma") and np.any(values < 0):
             bad(">= 0 (an adaptation rate; 0 switches adaptation off)")
     else:
@@ -655,7 +686,7 @@ def _point_ride(static: _Static, base: _Base, x: dict):
     elif static.controller == "skyhook":
         ctrl = Skyhook(gain)
     else:  # designed on the point's nominal vehicle, as DesignSpace.controller does
-        ctrl = MRAC.from_params(p, **kw)
+        ctrl = MRAC.from_params(p, n_preview=static.n_preview, **kw)
     ride = P.load_case(static.load, p)
     if added is not None:
         ride = _add_mass_at_cg(ride, added)
@@ -938,7 +969,8 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         raise TypeError(f"case must be an ambujax.sweep.Case, got {type(case).__name__}.")
     axes = _as_axes(axes)
     base_params = P.Params() if params is None else params
-    specs = tuple(_resolve_axis(a.name, case, base_params) for a in axes)  # names first
+    shapes = _mrac_shapes() if case.controller == "mrac" else {}
+    specs = tuple(_resolve_axis(a.name, case, base_params, shapes) for a in axes)  # names first
     if method not in METHODS:
         raise ValueError(f"method {method!r} is unknown; choose 'grid' or 'lhs'.")
     design = _design_values(case.design)
@@ -947,8 +979,9 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     for a, spec in zip(axes, specs):
         check = (pts[a.name] if method == "grid" else np.array([a.lower, a.upper]))
         _check_values(spec, check, case, base)
+    n_preview = (np.shape(base.mrac["k_ff"])[1] - 6) // 2 if "k_ff" in base.mrac else 0
     static = _Static(axes=specs, controller=case.controller, load=case.load,
-                     duration=float(case.duration), dt=float(case.dt))
+                     duration=float(case.duration), dt=float(case.dt), n_preview=n_preview)
     n = int(np.prod(layout["shape"]))
 
     devices = list(jax.devices() if devices is None else devices)

@@ -16,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import optimize_design  # noqa: E402
 import paper_reproduction  # noqa: E402
 import passive_baseline  # noqa: E402
+import sensitivity_report  # noqa: E402
 
 from ambujax import io  # noqa: E402
 
@@ -23,6 +24,7 @@ STUDIES = (
     ("Passive baseline", passive_baseline, "passive_baseline.md"),
     ("Paper reproduction", paper_reproduction, "paper_reproduction.md"),
     ("Design optimization (short run)", optimize_design, "optimize_design.md"),
+    ("Sensitivity of the optimized design", sensitivity_report, "sensitivity.md"),
 )
 SHORT_RUN = {"max_iter": 70}
 """The main job runs a short version of the design optimization (``make optimize`` or
@@ -42,6 +44,8 @@ def main(argv=None) -> int:
         print(f"== {title}", flush=True)
         if study is optimize_design:
             study.run(out, **SHORT_RUN)
+        elif study is sensitivity_report:
+            study.run(out, design=out / "optimize" / "design.toml")
         else:
             study.run(out)
         sections += [(out / md).read_text().replace("# ", "## ", 1),

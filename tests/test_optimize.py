@@ -199,3 +199,30 @@ def test_optimized_design_meets_every_true_constraint(small_problem):
     # And the initial (paper) design violated the stroke limit on this problem.
     before = O.final_check(prob, prob.space.initial())
     assert not before["all_satisfied"]
+
+
+def test_preview_bank_and_inner_method_from_config(tmp_path):
+    """`preview_lags` adds the bank's feedforward columns and pole to the design space, and the
+    controller of a design gets the bank; a bad value or method fails before any compute."""
+    from ambujax.design import design_space as make_space, read_design
+
+    variables = default_variables(n_preview=2)
+    names = {v.name: v for v in variables}
+    assert names["mrac.k_ff"].shape == (3, 10) and "mrac.preview_pole" in names
+    space = make_space(variables)
+    ctrl = space.controller(space.initial())
+    assert ctrl.n_preview == 2 and ctrl.k_ff.shape == (3, 10)
+    # A design written by the optimizer reads back to the same unconstrained vector.
+    (tmp_path / "design.toml").write_text(O.design_toml(space.describe(space.initial())))
+    z = space.from_values(read_design(tmp_path / "design.toml"))
+    for k, v in space.initial().items():
+        np.testing.assert_allclose(np.asarray(z[k]), np.asarray(v), atol=1e-12)
+    with pytest.raises(ValueError, match="unknown variables"):
+        space.from_values({"mrac.kp": 1.0})
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[optimize]\npreview_lags = -1\n")
+    with pytest.raises(ValueError, match="preview_lags"):
+        O.problem_from_config(O.load_config(cfg))
+    cfg.write_text('[optimize]\nmethod = "newton"\n')
+    with pytest.raises(ValueError, match="'lbfgs' or 'adam'"):
+        O.problem_from_config(O.load_config(cfg))

@@ -480,3 +480,20 @@ def test_runlog_append_flushes_and_fsyncs(tmp_path, monkeypatch):
     log.append({"iteration": 0})
     line_len = len(b'{"iteration": 0}\n')
     assert synced and synced[-1] == line_len  # the whole line had reached the file when synced
+
+
+def test_atomic_writes_get_ordinary_file_permissions(tmp_path):
+    """Results are meant to be shared: an atomically written file gets the mode an ordinary
+    new file gets under the umask, not mkstemp's private 0600."""
+    import os
+    import stat
+
+    from ambujax import io
+
+    old = os.umask(0o022)
+    try:
+        path = io.atomic_write_text(tmp_path / "report.md", "# report\n")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    assert path.read_text() == "# report\n"

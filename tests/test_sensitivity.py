@@ -6,6 +6,7 @@ uses the same problem structure, so it reuses the compiled Jacobian.
 """
 
 import base64
+import functools
 import json
 from html.parser import HTMLParser
 
@@ -28,7 +29,8 @@ CLI_SCENARIOS = ["--scenario", "watt@20/table5", "--scenario", "iso8608:C@60"]
 @pytest.fixture(scope="module")
 def case():
     problem, z = SE.problem_for_design(None, SCENARIOS, duration=DURATION)
-    sens = SE.sensitivity(problem, z, top=3, scenario_names=NAMES)
+    sens = SE.sensitivity(problem, z, top=3, fd_metrics=("objective", "peak_force", "stroke"),
+                          scenario_names=NAMES)
     return problem, z, sens
 
 
@@ -39,7 +41,8 @@ def report(case, tmp_path_factory):
     return out, written
 
 
-@eqx.filter_jit
+# Compiled without LLVM optimizations: it compiles faster, and these calls are short.
+@functools.partial(eqx.filter_jit, compiler_options={"xla_backend_optimization_level": 0})
 def _evaluate(problem, z):
     return problem.evaluate(z)
 
@@ -188,6 +191,10 @@ def test_zero_valued_parameters_report_raw_derivative(case):
         fd = (4 * d2 - d1) / 3
         assert r["derivative"] != 0.0
         assert r["derivative"] == pytest.approx(fd, rel=1e-4)
+    # The built-in check covers the zero-valued parameter with the largest raw derivative.
+    first = sens.zero_valued("objective", 1)[0]
+    assert first["fd_rel_error"] is not None and first["fd_rel_error"] <= 1e-4, first
+    assert first["fd_elasticity"] is None
 
 
 def test_exactly_zero_metric_has_no_elasticity():

@@ -274,7 +274,9 @@ def test_bad_axis_names_and_values_raise_before_compute():
 def test_paper_mrac_design_file_and_added_mass(tmp_path):
     space = design_space()
     case = SW.Case(controller="mrac", load="table5")
-    static = SW._Static(axes=(), controller="mrac", load="table5", duration=1.0, dt=1e-3)
+    n_preview = SW._mrac_settings({})[2]
+    static = SW._Static(axes=(), controller="mrac", load="table5", duration=1.0, dt=1e-3,
+                        n_preview=n_preview)
     ride, _, ctrl, _ = SW._point_ride(static, SW._base(case, None, {}), {})
     ref = space.controller(space.initial())
     for a, b in zip(jax.tree_util.tree_leaves(ctrl), jax.tree_util.tree_leaves(ref)):
@@ -288,7 +290,7 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
     spec = SW._resolve_axis("mrac.lam[1]", case, P.Params())
     mass = SW._resolve_axis("added_mass", case, P.Params())
     static = SW._Static(axes=(spec, mass), controller="mrac", load="table5", duration=1.0,
-                        dt=1e-3)
+                        dt=1e-3, n_preview=n_preview)
     ride, _, ctrl, _ = SW._point_ride(static, SW._base(case, None, values),
                                       {"mrac.lam[1]": jnp.asarray(2.0),
                                        "added_mass": jnp.asarray(100.0)})
