@@ -64,8 +64,10 @@ the accelerators' memory) at an estimated 4x the bytes of one point's trajectory
 **Sharding.** Each chunk's point axis is sharded over `devices` (default ``jax.devices()``) with a
 `jax.sharding.NamedSharding` over a 1-D `jax.sharding.Mesh` (axis ``"points"``); the case's
 vehicle, road and controller are replicated. The compiled function is a `jax.shard_map` of the
-vmapped per-point function, so each device evaluates only its own points, with no communication
-between devices. Try it on one machine with virtual CPU devices:
+per-point function, vmapped over each device's points, so each device evaluates only its own
+points, with no communication between devices. (On the CPU with several devices the points of a
+device are evaluated one at a time, `jax.lax.map`, to avoid a deadlock of jaxlib 0.10's batched
+CPU LAPACK kernels; see `sweep`'s `micro_batch`.) Try it on one machine with virtual CPU devices:
 ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` (set before JAX is imported).
 
 **Several hosts** (not exercised by the tests): call ``jax.distributed.initialize()`` first on
@@ -106,7 +108,7 @@ import re
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping
 
 import equinox as eqx
 import jax
@@ -721,18 +723,24 @@ structure (axis names, controller, load, duration, dt, chunk size), however many
 
 
 @eqx.filter_jit
-def _chunk(static: _Static, mesh, base: _Base, x: dict) -> dict:
+def _chunk(static: _Static, mesh, micro_batch, base: _Base, x: dict) -> dict:
     """The outputs of a chunk of points `x` (name -> (c,)), sharded over `mesh`.
 
-    `jax.shard_map` runs the vmapped per-point function on each device's own points: XLA's
-    partitioner would otherwise gather the batch around the batched linear solves (every device
-    computing every point, with collectives between them)."""
+    `jax.shard_map` runs the per-point function on each device's own points: XLA's partitioner
+    would otherwise gather the batch around the batched linear solves (every device computing
+    every point, with collectives between them). Each device vmaps over all its points, or over
+    `micro_batch` points at a time (`jax.lax.map`)."""
     global CHUNK_TRACE_COUNT
     CHUNK_TRACE_COUNT += 1  # runs only while tracing
     spec = jax.sharding.PartitionSpec(MESH_AXIS)
 
     def local(b, xs):
-        return jax.vmap(lambda xi: _point(static, b, xi))(xs)
+        def one(xi):
+            return _point(static, b, xi)
+
+        if micro_batch is None:
+            return jax.vmap(one)(xs)
+        return jax.lax.map(one, xs, batch_size=None if micro_batch == 1 else micro_batch)
 
     # check_vma=False: the simulator's scans start from device-invariant carries (zeros) that
     # become device-varying; the check would ask for casts the computation does not need.
@@ -828,6 +836,25 @@ def _choose_chunk(static, base, pts, n, chunk_size, memory_budget, devices) -> i
         x0 = {k: jnp.asarray(v[0]) for k, v in pts.items()}
         c = int(min(n, max(1, budget // _bytes_per_point(static, base, x0))))
     return -(-c // n_dev) * n_dev
+
+
+def _micro_batch(micro_batch, devices, chunk) -> int | None:
+    """Points per vmapped call on each device (None: all of the device's points at once).
+
+    Default: all, except on the CPU with several devices, where it is 1: jaxlib 0.10's CPU
+    LAPACK kernels split a batched factorization over XLA's intra-op thread pool and block a
+    pool thread waiting for the pieces, so that several device programs, each inside a batched
+    solve, can take every thread of the pool and wait for each other for ever (seen with 4
+    virtual devices on 2 cores). One point per call keeps every factorization unbatched."""
+    if micro_batch is not None:
+        if isinstance(micro_batch, bool) or int(micro_batch) != micro_batch or micro_batch < 1:
+            raise ValueError(f"micro_batch = {micro_batch!r} must be a positive integer (or "
+                             "None).")
+        per_device = chunk // len(devices)
+        return None if int(micro_batch) >= per_device else int(micro_batch)
+    if len(devices) > 1 and devices[0].platform == "cpu":
+        return 1
+    return None
 
 
 def _put(host: np.ndarray, sharding):
@@ -940,7 +967,7 @@ def _definition(case: Case, design: dict, base: _Base, method: str, pts: dict,
 def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None, seed: int = 0,
           params: P.Params | None = None, chunk_size: int | None = None,
           memory_budget: int | None = None, checkpoint_dir=None,
-          progress: bool | Callable = True, devices=None):
+          progress: bool | Callable = True, devices=None, micro_batch: int | None = None):
     """Evaluate `case` at every point of a grid or a Latin hypercube over `axes`.
 
     **Arguments:**
@@ -957,6 +984,10 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     - `progress`: show progress on stderr (True), not at all (False), or a callable
       ``progress(done, total)`` called after every chunk.
     - `devices`: the devices to shard each chunk over (default ``jax.devices()``).
+    - `micro_batch`: points per vmapped call on each device; default all of them, except on the
+      CPU with several devices, where it is 1 (jaxlib 0.10's batched CPU LAPACK kernels can
+      deadlock when several device programs run them at once). Results are the same either
+      way, to rounding.
 
     **Returns:** an `xarray.Dataset` (see the module docstring for its variables). Its attrs
     hold the definition (JSON), its hash, the chunk size, the number of chunks loaded from
@@ -997,6 +1028,7 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n)
     n_chunks = -(-n // c)
 
+    micro = _micro_batch(micro_batch, devices, c)
     mesh = jax.sharding.Mesh(np.asarray(devices), (MESH_AXIS,))
     sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(MESH_AXIS))
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
@@ -1028,7 +1060,7 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
             idx = np.minimum(np.arange(lo, lo + c), n - 1)  # pad by repeating the last point
             x = {k: _put(v[idx], sharded) for k, v in pts.items()}
             t_compute = time.perf_counter() if t_compute is None else t_compute
-            res = _chunk(static, mesh, base_dev, x)
+            res = _chunk(static, mesh, micro, base_dev, x)
             out = {k: _to_host(res[k]) for k in names}
             computed += 1
             computed_points += hi - lo
@@ -1082,7 +1114,8 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         "controller": case.controller, "duration": case.duration, "dt": case.dt,
         "time_units": "s", "n_points": n, "n_failed": n_failed, "chunk_size": c,
         "n_chunks": n_chunks, "chunks_loaded": loaded, "chunks_computed": computed,
-        "devices": n_dev, "wall_time_s": time.perf_counter() - t_start,
+        "devices": n_dev, "micro_batch": 0 if micro is None else micro,
+        "wall_time_s": time.perf_counter() - t_start,
         "sweep_hash": chash,
         "definition": json.dumps({k: v for k, v in definition.items() if k != "points"},
                                  sort_keys=True),
@@ -1239,18 +1272,23 @@ def plot_heatmap(ds, var: str, x: str, y: str, *, margins=None, select: dict | N
             mv = np.asarray(ds[m].values, float)
             good = np.isfinite(mv) & ~failed_all
             if good.sum() >= 3 and mv[good].min() < 0 < mv[good].max():
+                # The zero contour is found in (log) axis coordinates on a scratch figure, then
+                # drawn in data coordinates (so that it leaves the axis limits alone).
+                scratch = plt.figure()
                 try:
                     tri = mtri.Triangulation(tx[good], ty[good])
-                    cs = ax.tricontour(tri, mv[good], levels=[0.0])
+                    cs = scratch.add_subplot().tricontour(tri, mv[good], levels=[0.0])
+                    segs = [np.asarray(seg) for seg in cs.allsegs[0]]
                 except (ValueError, RuntimeError):
                     continue
+                finally:
+                    plt.close(scratch)
                 color, ls = _MARGIN_STYLE.get(m, ("k", "-"))
                 # Redraw in data coordinates (the triangulation is in log space when asked).
-                for seg in cs.allsegs[0]:
+                for seg in segs:
                     sx = np.exp(seg[:, 0]) if xlog else seg[:, 0]
                     sy = np.exp(seg[:, 1]) if ylog else seg[:, 1]
                     ax.plot(sx, sy, color=color, ls=ls, lw=2)
-                cs.remove()
                 handles.append(Line2D([], [], color=color, ls=ls, lw=2,
                                       label=f"{MARGINS[m][2]} limit ({m} = 0)"))
         if failed_all.any():

@@ -98,9 +98,8 @@ def test_1d_sweep_equals_loop_of_single_simulations(run_1d):
         for k, v in ref.items():
             # vmapped and un-batched programs may fuse differently: rounding-level differences.
             np.testing.assert_allclose(float(ds[k][i]), v, rtol=1e-10, atol=1e-13, err_msg=k)
-    # Every scalar of ride_metrics is an output.
-    traj_keys = set(S.ride_metrics(S.simulate(P.Params(), aj.Step(), duration=0.01)).keys())
-    assert traj_keys <= set(ds.data_vars)
+        # Every scalar of ride_metrics (all keys of `ref`) is an output.
+        assert set(ref) <= set(ds.data_vars)
 
 
 def test_single_trace_across_chunks(run_1d):
@@ -168,6 +167,7 @@ _SHARDED = textwrap.dedent("""
     ds = SW.sweep(case, {"motor.peak_force": [1488.0, 2000.0], "skyhook.gain": [1000.0, 3000.0]},
                   chunk_size=4, progress=False)
     assert ds.attrs["devices"] == 4 and ds.attrs["chunk_size"] == 4
+    assert ds.attrs["micro_batch"] == 1  # the CPU LAPACK deadlock workaround
     np.savez(sys.argv[1], **{k: ds[k].values for k in SW.sweep_outputs()})
 """)
 
