@@ -72,8 +72,8 @@ TARGETS = {
     "optimization_150_s": 120.0,
 }
 """The performance targets (issue 6): ≥ 300× scipy RK45 for one simulation, gradient ≤ 3× one
-forward, ≥ 2000 simulations/s at 1024 designs (float64, 10 s rides), compile ≤ 5 s, 20 s gradient
-memory ≤ 100 MB, default optimization (150 iterations) ≤ 2 min."""
+forward, ≥ 2000 simulations/s at 1024 designs (float64, 10 s rides), compile ≤ 5 s, 20 s
+gradient memory ≤ 100 MB, default optimization (150 iterations) ≤ 2 min."""
 
 
 def _missing(name, err):
@@ -545,7 +545,8 @@ def gradient_memory_mb(duration=20.0, dt=1e-3, remat=True):
     mem = _COMPILED[key].memory_analysis()
     if mem is None:
         return float("nan")
-    return (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes) / 2 ** 20
+    total = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
+    return total / 2 ** 20
 
 
 def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scenarios=None,
@@ -806,7 +807,7 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True
 
 
 QUICK = {"sim_duration": 2.0, "scipy_duration": 2.0, "repeats": 3, "batch_sizes": (1024,),
-         "batch_duration": 2.0, "chunk": 64, "gemm_n": 2048, "grad_duration": 8.0,
+         "batch_duration": 1.0, "chunk": 64, "gemm_n": 2048, "grad_duration": 8.0,
          "fd_pairs": 2, "opt_iter": 4, "memory_duration": 20.0, "dt": 1e-3, "scenarios": None,
          "method": None}
 TINY = {"sim_duration": 0.2, "scipy_duration": 0.2, "repeats": 1, "batch_sizes": (8,),
@@ -868,7 +869,8 @@ def rows(res) -> list:
     d = f["duration_s"]
     out = []
     sp = f.get("ratio_scipy_rk45_over_ambujax_mrac")
-    out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz: scipy RK45 time / ambujax time",
+    out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz: scipy RK45 time / "
+                    "ambujax time",
                     f["ambujax_mrac_run_s"], f.get("scipy_rk45_mrac_run_s"), sp,
                     f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x",
                     None if sp is None else sp >= TARGETS["forward_speedup_vs_scipy_rk45"], "s"))
@@ -883,6 +885,9 @@ def rows(res) -> list:
     c = f["ambujax_mrac_compile_s"]
     out.append(_row("compile time, MRAC simulation (first call)", c, None, None,
                     f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))
+    gc = g["gradient_compile_s"]
+    out.append(_row("compile time, design-objective gradient (first call)", gc, None, None, "-",
+                    None, "s"))
     bd = b["duration_s"]
     for kind in ("mrac", "passive"):
         for key in [k for k in b if k.startswith(f"sims_per_s_{kind}_float64_")]:
@@ -892,8 +897,9 @@ def rows(res) -> list:
             if kind == "mrac" and f.get("scipy_rk45_mrac_run_s"):
                 base = d / (10.0 * f["scipy_rk45_mrac_run_s"])
             ok = (rate10 >= TARGETS["batch_1024_f64_sims_per_s"]) if size >= 1024 else None
+            what = "; baseline: the scipy RK45 loop" if base is not None else ""
             out.append(_row(f"{kind}, {size} designs, float64: 10-s rides/s "
-                            f"(measured on {bd:g} s rides, scaled)", rate10, base,
+                            f"(measured on {bd:g} s rides, scaled{what})", rate10, base,
                             None if base is None else rate10 / base,
                             f">= {TARGETS['batch_1024_f64_sims_per_s']:g}/s", ok, "1/s"))
             gfk = f"roofline_fraction_{kind}_float64_{size}"
@@ -916,6 +922,10 @@ def rows(res) -> list:
                     f"{1 / res['settings']['dt']:g} Hz, remat", mem, None, None,
                     f"<= {TARGETS['gradient_memory_20s_MB']:g} MB",
                     mem <= TARGETS["gradient_memory_20s_MB"], "MB"))
+    for label, key in (("first iteration (compiles the gradient step)", "first_iteration_s"),
+                       ("second iteration (a recompilation shows here)", "second_iteration_s"),
+                       ("steady s/iteration", "s_per_iteration")):
+        out.append(_row(f"optimizer, {label}", o[key], None, None, "-", None, "s"))
     est = o["estimate_150_iterations_s"]
     fd150 = 150 * g["finite_difference_gradient_s"]
     out.append(_row(f"default optimization, 150 iterations (estimated from {o['iterations']}: "
@@ -1003,7 +1013,8 @@ def add_cli(subparsers) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ambujax.bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m ambujax.bench",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--tiny", action="store_true")

@@ -226,3 +226,23 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
     cfg.write_text('[optimize]\nmethod = "newton"\n')
     with pytest.raises(ValueError, match="'lbfgs' or 'adam'"):
         O.problem_from_config(O.load_config(cfg))
+
+
+def test_limit_front_meets_each_limit_without_recompiling(small_problem):
+    """A Pareto point is an optimized design that meets the swept limit at its value; changing
+    the limit changes numbers only, so the simulator is not traced again."""
+    from ambujax import pareto, simulation
+
+    settings = O.ALSettings(learning_rate=0.05, inner=4)
+    loose = pareto.limit_front(small_problem, "stroke", [0.075], max_iter=12, settings=settings)
+    traces = simulation.TRACE_COUNT
+    tight = pareto.limit_front(small_problem, "stroke", [0.05], max_iter=12, settings=settings)
+    assert simulation.TRACE_COUNT == traces
+    for p in loose + tight:
+        assert p["feasible"]
+        assert p["max_stroke"] <= p["limit"]
+    assert tight[0]["max_stroke"] <= 0.05 < 0.075
+    with pytest.raises(ValueError, match="unknown limit 'speed'"):
+        pareto.limit_front(small_problem, "speed", [1.0])
+    with pytest.raises(ValueError, match="positive"):
+        pareto.limit_front(small_problem, "stroke", [-0.05])

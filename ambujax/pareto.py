@@ -1,0 +1,122 @@
+"""Trade-off (Pareto) fronts of comfort against the motor's limits.
+
+How much comfort does a stronger motor or a longer stroke buy? `limit_front` runs the design
+optimizer (`ambujax.optimize`) once per value of one hardware limit — the motor's peak force
+(N) or its stroke limit (m) — with everything else fixed, and collects the best feasible design of
+each run. Every point of the front is an optimized design that meets *all* limits (the swept
+one at its value) in every scenario, re-simulated without smoothing; a run that found no
+feasible design is marked so. Because the optimizer keeps the best feasible iterate, a looser
+limit can only give an objective as good as a tighter one *if both runs converge*; the plotted
+front is the raw results, and the Markdown says how many iterations each point had.
+
+The limits are dynamic leaves of the problem (`Problem.space.base.motor`), so the whole front
+compiles the optimizer's step once: only the numbers change between runs.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import equinox as eqx
+import numpy as np
+
+from . import optimize as O
+
+LIMITS = {
+    "peak_force": ("motor.peak_force", "N", 1.0, "peak motor force limit (N)"),
+    "stroke": ("motor.stroke_limit", "m", 1e3, "stroke limit (mm)"),
+}
+"""Limits a front can be run over: name -> (Params path, unit, plot scale, axis label)."""
+
+
+def _with_limit(problem: O.Problem, limit: str, value: float) -> O.Problem:
+    path = LIMITS[limit][0].split(".")
+
+    def where(p):
+        node = p.space.base
+        for part in path:
+            node = getattr(node, part)
+        return node
+
+    return eqx.tree_at(where, problem, np.asarray(float(value)))
+
+
+def limit_front(problem: O.Problem, limit: str, values, *, max_iter: int = 60,
+                settings: O.ALSettings | None = None, progress=None) -> list[dict]:
+    """Optimize `problem` once per value of `limit` (``"peak_force"`` in N or ``"stroke"`` in
+    m); returns one dict per value: the limit, the objective, the mean a_w reduction over the
+    scenarios (%), the worst a_w reduction, the achieved peak command force (N) and stroke (m)
+    (maxima over the scenarios), whether every true constraint holds, and the wall time (s)."""
+    if limit not in LIMITS:
+        raise ValueError(f"unknown limit {limit!r}; choose from {', '.join(LIMITS)}.")
+    values = [float(v) for v in values]
+    if not values or not all(np.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"limit values {values} must be positive numbers ({LIMITS[limit][1]}).")
+    points = []
+    for v in values:
+        t0 = time.perf_counter()
+        prob = _with_limit(problem, limit, v)
+        res = O.optimize(prob, max_iter=max_iter, settings=settings)
+        f = res.final
+        per = f["per_scenario"]
+        points.append({
+            "limit": v, "objective": f["objective"],
+            "mean_reduction_pct": float(np.mean(per["reduction_a_w_pct"])),
+            "worst_reduction_pct": float(np.min(per["reduction_a_w_pct"])),
+            "max_force_cmd": float(np.max(per["max_force_cmd"])),
+            "max_stroke": float(np.max(per["max_stroke"])),
+            "feasible": bool(f["all_satisfied"] and f["feasible_iterate_found"]),
+            "iterations": int(res.state.iteration), "wall_time_s": time.perf_counter() - t0,
+        })
+        if progress is not None:
+            progress(points[-1])
+    return points
+
+
+def plot_front(points: list[dict], limit: str, path=None, ax=None, title=None):
+    """Comfort (mean and worst a_w reduction, %) against the limit; infeasible points hollow."""
+    import matplotlib.pyplot as plt
+
+    _, unit, scale, label = LIMITS[limit]
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+    else:
+        fig = ax.figure
+    x = np.array([p["limit"] for p in points]) * scale
+    feas = np.array([p["feasible"] for p in points])
+    for key, name, marker in (("mean_reduction_pct", "mean over scenarios", "o"),
+                              ("worst_reduction_pct", "worst scenario", "s")):
+        y = np.array([p[key] for p in points])
+        order = np.argsort(x)
+        ax.plot(x[order], y[order], "-", lw=1, color="0.6")
+        ax.scatter(x[feas], y[feas], marker=marker, label=name, zorder=3)
+        if np.any(~feas):
+            ax.scatter(x[~feas], y[~feas], marker=marker, facecolors="none", edgecolors="r",
+                       zorder=3, label=f"{name}: no feasible design")
+    ax.set_xlabel(label)
+    ax.set_ylabel("a_w reduction vs non-isolated (%)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    if path is not None:
+        from . import plots
+
+        plots._save(fig, path)
+    return fig
+
+
+def front_table(points: list[dict], limit: str) -> str:
+    """The front as a Markdown table."""
+    _, unit, scale, label = LIMITS[limit]
+    shown = "mm" if limit == "stroke" else unit
+    rows = [f"| {label} | mean a_w reduction | worst a_w reduction | objective | peak command "
+            "(N) | max stroke (mm) | all limits met | iterations |",
+            "|---:|---:|---:|---:|---:|---:|---|---:|"]
+    for p in sorted(points, key=lambda p: p["limit"]):
+        rows.append(f"| {p['limit'] * scale:.4g} {shown} | {p['mean_reduction_pct']:.1f} % | "
+                    f"{p['worst_reduction_pct']:.1f} % | {p['objective']:.4f} | "
+                    f"{p['max_force_cmd']:.0f} | {p['max_stroke'] * 1e3:.1f} | "
+                    f"{'yes' if p['feasible'] else 'no'} | {p['iterations']} |")
+    return "\n".join(rows)
