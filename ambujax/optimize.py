@@ -286,10 +286,13 @@ def _init_state(problem: Problem, settings: ALSettings) -> ALState:
     z = problem.space.initial()
     opt = _inner_optimizer(settings)
     g_shape = jax.eval_shape(lambda zz: problem.evaluate(zz)[1], z).shape
-    return ALState(z=z, opt_state=opt.init(z), multipliers=jnp.zeros(g_shape),
+    state = ALState(z=z, opt_state=opt.init(z), multipliers=jnp.zeros(g_shape),
                    penalty=jnp.asarray(settings.penalty0), step_scale=jnp.asarray(1.0),
                    best_violation=jnp.asarray(jnp.inf), iteration=jnp.asarray(0, jnp.int32),
                    rejected=jnp.asarray(0, jnp.int32))
+    # Strongly typed leaves: `_advance` returns strongly typed arrays, and a weakly typed scalar
+    # in the first state would make the second iteration compile the step again.
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), state)
 
 
 def _lagr(problem, z, lam, mu):

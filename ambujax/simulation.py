@@ -396,7 +396,6 @@ class SensorNoise(eqx.Module):
         return jnp.repeat(self.bias, 4)[None, :] + jnp.repeat(self.std, 4)[None, :] * white
 
 
-@eqx.filter_jit
 def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
     """For each leaf of the controller state: does `controller.step` return it unchanged?
     Read off the traced step (an output variable that *is* its input variable)."""
@@ -415,6 +414,7 @@ def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
     return [o is i for o, i in zip(outs, ins)]
 
 
+@eqx.filter_jit
 def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
               saturation, dtype, unroll, remat):
     global TRACE_COUNT

@@ -53,17 +53,14 @@ def test_optimizer_iterations_do_not_recompile(optimization):
                 "first_iteration_s", "final_check_s", "estimate_150_iterations_s",
                 "objective_final"])
     assert r["iterations"] == B.TINY["opt_iter"]
-    # Bounded: the initial shape evaluation, the compiled gradient step (at most once more, when
-    # the optimizer state's types settle after the first step) and the final check.
-    assert r["traces_optimize"] <= 4
+    # Bounded: the initial shape evaluation, the compiled gradient step and the final check.
+    assert r["traces_optimize"] <= 3
     # Whatever happened at the first step, later iterations never trace the simulator again.
     assert r["traces_after_second_iteration"] == 0
 
 
-@pytest.mark.xfail(strict=False, reason="the optimizer state's scalars are weakly typed before "
-                   "the first step and strongly typed after it, so the second iteration "
-                   "recompiles the gradient step once (ambujax.optimize._init_state)")
 def test_optimizer_second_iteration_does_not_recompile(optimization):
+    # (It used to: the first state's scalars were weakly typed, the advanced ones were not.)
     assert optimization["traces_during_iterations"] == 0
 
 

@@ -245,17 +245,19 @@ class MRAC(Controller):
 
     def init(self, dt):
         a_r, e, b_m = self.reference_matrices()
-        phi, g_in, _, _ = c2d(a_r, jnp.concatenate([e, b_m], axis=1), jnp.zeros((6, 0)), dt)
+        phi, g_in, _, _ = c2d(a_r, jnp.concatenate([e, b_m], axis=1),
+                              jnp.zeros((6, 0), a_r.dtype), dt)
         kx, kr, theta = self.ideal_gains(self.design)
         z6 = jnp.zeros(6, kx.dtype)
         n = self.n_preview
         # The preview bank: two identical chains (heave-like, roll-like input) of n lags.
         a = self.preview_pole
         if n:
-            chain = a * (jnp.eye(n, k=-1) - jnp.eye(n))
-            b_chain = a * jnp.eye(n, 1)
-            phi_l, g_l, _, _ = c2d(jnp.kron(jnp.eye(2), chain), jnp.kron(jnp.eye(2), b_chain),
-                                   jnp.zeros((2 * n, 0)), dt)
+            chain = a * (jnp.eye(n, k=-1, dtype=a_r.dtype) - jnp.eye(n, dtype=a_r.dtype))
+            b_chain = a * jnp.eye(n, 1, dtype=a_r.dtype)
+            eye2 = jnp.eye(2, dtype=a_r.dtype)
+            phi_l, g_l, _, _ = c2d(jnp.kron(eye2, chain), jnp.kron(eye2, b_chain),
+                                   jnp.zeros((2 * n, 0), a_r.dtype), dt)
         else:
             phi_l, g_l = jnp.zeros((0, 0), kx.dtype), jnp.zeros((0, 2), kx.dtype)
         return MRACState(x_ref=z6, k_x=kx, k_r=kr, theta=theta, error=z6, x=z6,
