@@ -73,3 +73,24 @@ def write_csv(path, columns: dict) -> Path:
     for row in zip(*arrays):
         w.writerow([repr(float(v)) for v in row])
     return atomic_write_text(path, buf.getvalue())
+
+
+def read_toml(path) -> tuple[Path, dict]:
+    """Read a TOML config file; a missing file or bad TOML raises `ValueError` saying so."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        return path, tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {path} does not exist.") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+
+
+def check_keys(path, section: str, got, allowed) -> None:
+    """Raise `ValueError` naming every key of `got` not in `allowed` (and the allowed ones)."""
+    bad = sorted(set(got) - set(allowed))
+    if bad:
+        raise ValueError(f"{path}: unknown key(s) {', '.join(bad)} in {section}; allowed: "
+                         f"{', '.join(sorted(allowed))}.")

@@ -496,26 +496,17 @@ def load_config(path) -> dict:
 
     Sections: ``[optimize]`` (max_iter, duration, dt, method, memory_size, learning_rate,
     lr_decay, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
-    remat, preview_lags — lags per input of the MRAC's front-to-rear preview bank, 0 by default), ``[[scenario]]`` (road, speed_kmh, load,
-    weight) and ``[variables."<name>"]`` (lower, upper, initial, scale, unit) to change the
+    remat, preview_lags — lags per input of the MRAC's front-to-rear preview bank, 0 by
+    default), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]`` (lower, upper, initial, scale, unit) to change the
     bounds of a default variable or promote any physical parameter by its name. Unknown keys
     raise `ValueError` naming them.
     """
-    import tomllib
+    from . import io
 
-    path = Path(path)
-    try:
-        cfg = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file {path} does not exist.") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+    path, cfg = io.read_toml(path)
 
     def check(section, got, allowed):
-        bad = sorted(set(got) - allowed)
-        if bad:
-            raise ValueError(f"{path}: unknown key(s) {', '.join(bad)} in {section}; allowed: "
-                             f"{', '.join(sorted(allowed))}.")
+        io.check_keys(path, section, got, allowed)
 
     check("the file", cfg, _CONFIG_KEYS)
     check("[optimize]", cfg.get("optimize", {}), _OPTIMIZE_KEYS)

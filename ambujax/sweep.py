@@ -1385,21 +1385,12 @@ def load_config(path) -> dict:
     (name, and values = [...] or lower, upper, num, scale). Unknown keys raise `ValueError`
     naming them and the allowed ones.
     """
-    import tomllib
+    from . import io
 
-    path = Path(path)
-    try:
-        cfg = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file {path} does not exist.") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+    path, cfg = io.read_toml(path)
 
     def check(section, got, allowed):
-        bad = sorted(set(got) - allowed)
-        if bad:
-            raise ValueError(f"{path}: unknown key(s) {', '.join(bad)} in {section}; allowed: "
-                             f"{', '.join(sorted(allowed))}.")
+        io.check_keys(path, section, got, allowed)
 
     check("the file", cfg, _CONFIG_KEYS)
     if "sweep" not in cfg or not isinstance(cfg["sweep"], dict):
