@@ -938,6 +938,17 @@ def rows(res) -> list:
     return out
 
 
+def report(res, json_path=None):
+    """What every benchmark script ends with: print the figures, and write them to
+    `json_path` (atomically) when one is given. Returns `res`."""
+    print_figures(res)
+    if json_path:
+        from . import io
+
+        io.write_json(json_path, res)
+    return res
+
+
 def print_figures(res, file=None):
     """Print a flat dict of figures, one ``key value`` line each."""
     width = max((len(k) for k in res), default=0) + 2

@@ -23,12 +23,12 @@ and its status checked.
 
 **Method.** An augmented Lagrangian for inequality constraints,
 ``L = J + Σ [max(0, λ + μ g)² − λ²] / (2μ)``, minimized over the unconstrained design vector by
-L-BFGS with a zoom line search (strong Wolfe conditions; `optax.lbfgs`) or by Adam (optax);
-every `inner` iterations the multipliers are updated, ``λ ← max(0, λ + μ g)``, and
+Adam (optax; the default) or by L-BFGS with a zoom line search (strong Wolfe conditions;
+`optax.lbfgs`); every `inner` iterations the multipliers are updated, ``λ ← max(0, λ + μ g)``, and
 the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A trial step whose
 objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
-is rejected: the previous iterate and optimizer state are restored and the step size halved. The answer is
-the best iterate (lowest objective) that met every true constraint in every scenario; at the end
+is rejected: the previous iterate and optimizer state are restored and the step size halved.
+The answer is the best iterate (lowest objective) that met every true constraint in every scenario; at the end
 the true (unsmoothed) constraints are checked again by re-simulation.
 
 **Recorder and resume.** Every iteration appends the design, objective, constraints and

@@ -78,7 +78,7 @@ def plot_front(points: list[dict], limit: str, path=None, ax=None, title=None):
     """Comfort (mean and worst a_w reduction, %) against the limit; infeasible points hollow."""
     import matplotlib.pyplot as plt
 
-    _, unit, scale, label = LIMITS[limit]
+    _, _, scale, label = LIMITS[limit]
     if ax is None:
         fig, ax = plt.subplots(figsize=(6, 4))
     else:

@@ -66,12 +66,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     res = bench(tuple(args.sizes), tuple(args.dtypes), tuple(args.controllers), args.duration,
                 args.chunk, args.repeats, args.tiny)
-    B.print_figures(res)
-    if args.json:
-        from ambujax import io
-
-        io.write_json(args.json, res)
-    return res
+    return B.report(res, args.json)
 
 
 if __name__ == "__main__":

@@ -58,12 +58,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     res = bench(args.duration, args.repeats, args.memory_duration, args.fd_pairs, args.tiny)
-    B.print_figures(res)
-    if args.json:
-        from ambujax import io
-
-        io.write_json(args.json, res)
-    return res
+    return B.report(res, args.json)
 
 
 if __name__ == "__main__":

@@ -48,12 +48,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     res = bench(args.max_iter, args.duration, args.method, args.tiny)
-    B.print_figures(res)
-    if args.json:
-        from ambujax import io
-
-        io.write_json(args.json, res)
-    return res
+    return B.report(res, args.json)
 
 
 if __name__ == "__main__":

@@ -76,12 +76,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     res = bench(duration=args.duration, repeats=args.repeats, scipy_run=not args.no_scipy,
                 scipy_duration=args.scipy_duration, tiny=args.tiny)
-    B.print_figures(res)
-    if args.json:
-        from ambujax import io
-
-        io.write_json(args.json, res)
-    return res
+    return B.report(res, args.json)
 
 
 if __name__ == "__main__":
