@@ -219,6 +219,34 @@ def test_loop_constants_of_the_controller_state_are_detected():
     assert fixed == [False] * (len(leaves) - n_const) + [True] * n_const
 
 
+def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
+    """`_adapt` carries a hand-written VJP; it must equal JAX's own derivative of the same
+    formula (clip of the Euler step), with entries inside, below and above the box."""
+    from ambujax.controllers.mrac import _adapt
+
+    rng = np.random.default_rng(3)
+    m = 13
+    k0 = jnp.asarray(rng.normal(size=(m, 3)))
+    half = jnp.asarray(rng.uniform(0.05, 0.3, size=(m, 3)))
+    args = (k0 + jnp.asarray(rng.normal(scale=0.2, size=(m, 3))),  # gains, some outside
+            jnp.asarray(rng.normal(size=m)), jnp.asarray(rng.normal(size=3)),
+            jnp.asarray(0.7), jnp.asarray(0.3), jnp.asarray(rng.uniform(0.5, 2, size=(m, 1))),
+            k0, k0 - half, k0 + half)
+
+    def plain(g, phi, epb, rate, leak, gam, k0_, lo, hi):
+        pre = g - rate * gam * (jnp.outer(phi, epb) + leak * (g - k0_))
+        return jnp.clip(pre, lo, hi)
+
+    out, vjp = jax.vjp(_adapt, *args)
+    ref, vjp_ref = jax.vjp(plain, *args)
+    np.testing.assert_allclose(out, ref, rtol=1e-14)
+    inside = (np.asarray(ref) > np.asarray(args[7])) & (np.asarray(ref) < np.asarray(args[8]))
+    assert 0 < inside.sum() < inside.size  # both regimes are exercised
+    ct = jnp.asarray(rng.normal(size=(m, 3)))
+    for a, b in zip(vjp(ct), vjp_ref(ct)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+
+
 def test_bad_preview_settings():
     with pytest.raises(ValueError, match="n_preview"):
         _mrac(n_preview=-1)

@@ -107,6 +107,70 @@ def test_passive_matches_scipy_reference():
     assert err2 < 0.5 * err
 
 
+def test_weighted_acceleration_matches_continuous_filter_reference():
+    """Wk at the pelvis: the plant *and* the Wk filter integrated together as one continuous
+    system by scipy (DOP853) against ambujax's weighted output (the exact discretization of the
+    same cascade, with the filter evaluated after the loop by the blocked recurrence). Over
+    several blocks of `_filter_outputs`, so block joins are covered."""
+    from ambujax import comfort
+
+    p = P.Params()
+    tr = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED, duration=DURATION)
+    m, (a, bu, br, ca, du, _) = _continuous(p)
+    acc = M.acceleration_output(m, m.patient_rows[:1])
+    dr = np.asarray(acc.d_r)
+    ak, bk, ck, _ = (np.asarray(v) for v in comfort.weighting_state_space("Wk"))
+    nx, nk = a.shape[0], ak.shape[0]
+    big = np.block([[a, np.zeros((nx, nk))], [bk @ ca, ak]])
+    big_r = np.concatenate([br, bk @ dr])
+    wb = float(p.geometry.wheelbase)
+
+    def f(t, x):
+        return big @ x + big_r @ _road_numpy(np.array(t), wb)
+
+    t_eval = np.asarray(tr.t)
+    edges = [0.0] + _kinks(wb) + [DURATION]
+    x0 = np.zeros(nx + nk)
+    xs = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = t_eval[(t_eval >= lo) & (t_eval < hi)]
+        sol = solve_ivp(f, (lo, hi), x0, method="DOP853", rtol=1e-11, atol=1e-13,
+                        t_eval=np.concatenate([sel, [hi]]))
+        xs.append(sol.y[:, :-1])
+        x0 = sol.y[:, -1]
+    ref = np.concatenate(xs, axis=1).T[:, nx:] @ ck[0]
+    got = np.asarray(tr.pelvis_wk)
+    # The road is exact piecewise linear only at kinks; FOH elsewhere: same bound as the
+    # unweighted comparison above.
+    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) <= 1e-3
+    # The filter part alone is exact: the same recurrence stepped one sample at a time.
+    seg = S._segment(p, "isolated", 1e-3, jnp.float64)
+    r = np.asarray(tr.road)
+    r1 = np.concatenate([r[1:], np.asarray(S.wheel_inputs(
+        R.WattHump(start=HUMP_START), SPEED, p.geometry.wheelbase, np.array([DURATION])))])
+    drive = np.asarray(seg.filter_drive(tr.x, tr.force, r, r1))
+    phi_f = np.zeros((drive.shape[1],) * 2)
+    i = 0
+    from scipy.linalg import expm
+
+    cs = []
+    for name in S._FILTERS:
+        aa, _, cc, _ = (np.asarray(v) for v in comfort.weighting_state_space(name))
+        k = aa.shape[0]
+        phi_f[i:i + k, i:i + k] = expm(aa * 1e-3)
+        c_row = np.zeros(drive.shape[1])
+        c_row[i:i + k] = cc[0]
+        cs.append(c_row)
+        i += k
+    xi = np.zeros(drive.shape[1])
+    step = np.empty((len(drive), 2))
+    for k in range(len(drive)):
+        step[k] = [c @ xi for c in cs]
+        xi = phi_f @ xi + drive[k]
+    blocked = np.asarray(S._filter_outputs(jnp.asarray(drive), 1e-3))
+    assert np.max(np.abs(blocked - step)) <= 1e-12 * np.max(np.abs(step))
+
+
 def test_skyhook_matches_sampled_data_reference():
     p = P.Params()
     gain, dt = 3000.0, 1e-3

@@ -71,16 +71,17 @@ def _f(x):
 
 
 class MRACState(eqx.Module):
-    """Internal state of `MRAC` (recorded at every sample in the trajectory)."""
+    """Internal state of `MRAC` (recorded at every sample in the trajectory).
+
+    The three estimates are kept stacked in one matrix, ``gains = [K̂_x; K̂_r; −Θ̂]`` (so that
+    ``τ = gainsᵀ [x; r; Φ]`` and one update serves all three); `k_x`, `k_r` and `theta` read
+    them back (for one state or a recorded series alike).
+    """
 
     x_ref: jax.Array
     """(6,) reference-model state ``[p_r, v_r]``."""
-    k_x: jax.Array
-    """(6, 3) estimate K̂_x."""
-    k_r: jax.Array
-    """(6 + 2 n_preview, 3) estimate K̂_r."""
-    theta: jax.Array
-    """(1, 3) estimate Θ̂."""
+    gains: jax.Array
+    """(7 + n_r, 3) stacked estimates ``[K̂_x; K̂_r; −Θ̂]``."""
     error: jax.Array
     """(6,) tracking error ``e = x − x_r`` at this sample."""
     x: jax.Array
@@ -90,8 +91,69 @@ class MRACState(eqx.Module):
     lag: jax.Array
     """(2 n_preview,) states of the front-to-rear preview bank (m/s); empty without one."""
     discrete: tuple | None
-    """Constants: the exact discretization of the reference model, the initial estimates and
-    P (not recorded in trajectories: `MRAC.record` drops them)."""
+    """Constants: the exact discretization of the reference model, the initial estimates, P and
+    the projection box (not recorded in trajectories: `MRAC.record` drops them)."""
+
+    @property
+    def k_x(self):
+        """(6, 3) estimate K̂_x."""
+        return self.gains[..., :6, :]
+
+    @property
+    def k_r(self):
+        """(n_r, 3) estimate K̂_r."""
+        return self.gains[..., 6:-1, :]
+
+    @property
+    def theta(self):
+        """(1, 3) estimate Θ̂."""
+        return -self.gains[..., -1:, :]
+
+
+@jax.custom_vjp
+def _adapt(gains, phi, epb, rate, leak, gam, k0, lo, hi):
+    """One projected update of the stacked estimates (the adaptive laws of the module
+    docstring, forward Euler, then the box projection):
+    ``clip(G − rate Γ (φ ēᵀ + leak (G − G₀)), lo, hi)``.
+
+    `gains`, `k0`, `lo`, `hi`: (m, 3); `phi`: (m,) regressor ``[x; r; Φ]``; `epb`: (3,)
+    ``(Bᵀ P e)``; `rate`, `leak`: scalars; `gam`: (m, 1) adaptation rates. Its reverse-mode
+    rule is written out (`_adapt_bwd`): the projected update is most of the controller's
+    operations, and the generic rule stores a dozen intermediates per sample; this one stores
+    the inputs and recomputes one product.
+    """
+    return _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, lo, hi)[0]
+
+
+def _adapt_pre(gains, phi, epb, rate, leak, gam, k0):
+    drift = phi[:, None] * epb[None, :] + leak * (gains - k0)
+    return gains - rate * gam * drift, drift
+
+
+def _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, lo, hi):
+    pre, _ = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
+    return jnp.clip(pre, lo, hi), (gains, phi, epb, rate, leak, gam, k0, lo, hi)
+
+
+def _adapt_bwd(res, g):
+    gains, phi, epb, rate, leak, gam, k0, lo, hi = res
+    pre, drift = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
+    zero = jnp.zeros_like(g)
+    # jnp.clip = min(max(pre, lo), hi): the cotangent goes to whichever argument is selected.
+    at_hi = pre > hi
+    at_lo = (pre < lo) & ~at_hi
+    g_pre = jnp.where(at_hi | at_lo, zero, g)
+    g_lo = jnp.where(at_lo, g, zero)
+    g_hi = jnp.where(at_hi, g, zero)
+    g_drift = -rate * gam * g_pre
+    g_gains = g_pre + leak * g_drift
+    return (g_gains, g_drift @ epb, phi @ g_drift, -jnp.sum(g_pre * gam * drift),
+            jnp.sum(g_drift * (gains - k0)),
+            -rate * jnp.sum(g_pre * drift, axis=1, keepdims=True),
+            -leak * g_drift, g_lo, g_hi)
+
+
+_adapt.defvjp(_adapt_fwd, _adapt_bwd)
 
 
 class MRAC(Controller):
@@ -260,62 +322,73 @@ class MRAC(Controller):
                                    jnp.zeros((2 * n, 0), a_r.dtype), dt)
         else:
             phi_l, g_l = jnp.zeros((0, 0), kx.dtype), jnp.zeros((0, 2), kx.dtype)
-        return MRACState(x_ref=z6, k_x=kx, k_r=kr, theta=theta, error=z6, x=z6,
+        gains0 = jnp.concatenate([kx, kr, -theta])
+        half = jnp.concatenate([jnp.broadcast_to(self.bound_x, kx.shape),
+                                jnp.broadcast_to(self.bound_r, kr.shape),
+                                jnp.broadcast_to(self.bound_theta, theta.shape)])
+        gam = jnp.concatenate([jnp.broadcast_to(self.gamma_x, (6,)),
+                               jnp.broadcast_to(self.gamma_r, (self.n_r,)),
+                               jnp.broadcast_to(self.gamma_theta, (1,))])[:, None]
+        # One matrix for the reference model's update from [x_r, v_b, r] (6 + 3 + n_r).
+        ref = jnp.concatenate([phi, g_in], axis=1)
+        return MRACState(x_ref=z6, gains=gains0, error=z6, x=z6,
                          freeze=jnp.ones((), kx.dtype), lag=jnp.zeros(2 * n, kx.dtype),
-                         discrete=(phi, g_in, kx, kr, theta, self.lyapunov_p(), phi_l, g_l))
+                         discrete=(ref, gains0, gains0 - half, gains0 + half, gam,
+                                   self.lyapunov_p(), phi_l, g_l))
 
     def record(self, state: MRACState):
-        return MRACState(x_ref=state.x_ref, k_x=state.k_x, k_r=state.k_r, theta=state.theta,
-                         error=state.error, x=state.x, freeze=state.freeze, lag=state.lag,
-                         discrete=None)
+        return MRACState(x_ref=state.x_ref, gains=state.gains, error=state.error, x=state.x,
+                         freeze=state.freeze, lag=state.lag, discrete=None)
 
-    def step(self, state: MRACState, meas, dt):
-        d = self.design
-        phi_r, g_in, kx0, kr0, th0, p_mat, phi_l, g_l = state.discrete
-        p_rel = d.to_modal(meas.stroke)
-        v = d.to_modal(meas.comp_velocity)
-        v_b = d.to_modal(meas.body_velocity)
-        a_b = d.to_modal(meas.body_acceleration)
-        x = jnp.concatenate([p_rel, v])
-        r = jnp.concatenate([v_b, a_b, state.lag])
-        regressor = jnp.ones((1,), x.dtype)
-        err = x - state.x_ref
-
-        tau = state.k_x.T @ x + state.k_r.T @ r - state.theta.T @ regressor
-        u = d.allocate(tau)
-
-        # Adaptation (forward Euler at the controller rate), frozen near saturation.
-        ratio = jnp.abs(u) / d.peak_force
+    def _rate(self, u, err, p_mat, dt):
+        """Freeze factor, ``Bᵀ P e``, adaptation step and leakage of one sample."""
+        ratio = jnp.abs(u) / self.design.peak_force
         s = jnp.clip((ratio - 0.85) / 0.15, 0.0, 1.0)
-        freeze = jnp.prod(1.0 - s * s * (3.0 - 2.0 * s))
-        epb = (p_mat @ err)[3:]  # eᵀ P B with B = [0; I]
-        vpe = err @ p_mat @ err
+        f = 1.0 - s * s * (3.0 - 2.0 * s)
+        freeze = f[0] * f[1] * f[2] * f[3]
+        pe = p_mat @ err
+        epb = pe[3:]  # eᵀ P B with B = [0; I]
+        vpe = err @ pe
         dz = self.dead_zone ** 2
         zone = jnp.where(dz > 0, jnp.clip((vpe - dz) / jnp.where(dz > 0, dz, 1.0), 0.0, 1.0), 1.0)
         rate = dt * freeze * zone
         sq = jnp.sum(epb ** 2)
         safe = jnp.where(sq > 0, sq, 1.0)  # the norm's gradient is finite at e = 0 too
         leak = self.sigma * jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
-        gx = jnp.broadcast_to(self.gamma_x, (6,))[:, None]
-        gr = jnp.broadcast_to(self.gamma_r, (self.n_r,))[:, None]
-        k_x = state.k_x - rate * gx * (jnp.outer(x, epb) + leak * (state.k_x - kx0))
-        k_r = state.k_r - rate * gr * (jnp.outer(r, epb) + leak * (state.k_r - kr0))
-        theta = state.theta + rate * self.gamma_theta * (jnp.outer(regressor, epb)
-                                                         - leak * (state.theta - th0))
-        # Box projection about the initial estimates.
-        k_x = jnp.clip(k_x, kx0 - self.bound_x, kx0 + self.bound_x)
-        k_r = jnp.clip(k_r, kr0 - self.bound_r, kr0 + self.bound_r)
-        theta = jnp.clip(theta, th0 - self.bound_theta, th0 + self.bound_theta)
+        return freeze, epb, rate, leak
 
-        x_ref = phi_r @ state.x_ref + g_in @ jnp.concatenate([v_b, r])
+    def step(self, state: MRACState, meas, dt):
+        d = self.design
+        ref, gains0, lo, hi, gam, p_mat, phi_l, g_l = state.discrete
+        # The four measured corner signals to the design model's axes, in one product.
+        corners = jnp.stack([meas.stroke, meas.comp_velocity, meas.body_velocity,
+                             meas.body_acceleration])
+        p_rel, v, v_b, a_b = corners @ d.s_pinv.T
+        x = jnp.concatenate([p_rel, v])
+        r = jnp.concatenate([v_b, a_b, state.lag])
+        phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
+        err = x - state.x_ref
+
+        tau = phi @ state.gains  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
+        u = d.allocate(tau)
+
+        # Adaptation (forward Euler at the controller rate), frozen near saturation. A chain of
+        # scalar functions: rematerialized in the backward pass (it stores u and e, not a dozen
+        # intermediates per sample).
+        freeze, epb, rate, leak = jax.checkpoint(
+            lambda u_, e_: self._rate(u_, e_, p_mat, dt), prevent_cse=False)(u, err)
+        # All three laws and the box projection about the initial estimates, in one update.
+        gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, lo, hi)
+
+        x_ref = ref @ jnp.concatenate([state.x_ref, v_b, r])
         if self.n_preview:
             vb = meas.body_velocity
             front = jnp.stack([0.5 * (vb[0] + vb[1]), 0.5 * (vb[0] - vb[1])])
             lag = phi_l @ state.lag + g_l @ front
         else:
             lag = state.lag
-        new = MRACState(x_ref=x_ref, k_x=k_x, k_r=k_r, theta=theta, error=err, x=x,
-                        freeze=freeze, lag=lag, discrete=state.discrete)
+        new = MRACState(x_ref=x_ref, gains=gains, error=err, x=x, freeze=freeze, lag=lag,
+                        discrete=state.discrete)
         return u, new
 
 
@@ -332,9 +405,8 @@ def lyapunov_function(ctrl: MRAC, states: MRACState, true_design: DesignModel):
     def used(first, series):
         return jnp.concatenate([first[None], series[:-1]])
 
-    states = eqx.tree_at(lambda s: (s.k_x, s.k_r, s.theta), states,
-                         (used(kx0, states.k_x), used(kr0, states.k_r),
-                          used(th0, states.theta)))
+    states = eqx.tree_at(lambda s: s.gains, states,
+                         used(jnp.concatenate([kx0, kr0, -th0]), states.gains))
     kx_s, kr_s, th_s = ctrl.ideal_gains(true_design)
     lam = jnp.linalg.inv(true_design.mass)
     gx = jnp.broadcast_to(ctrl.gamma_x, (6,))
