@@ -561,7 +561,7 @@ def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scen
 
     out = {}
     t0 = time.perf_counter()
-    prob = _problem(float(duration), float(dt), _scenarios(scenarios), True)
+    prob = _problem(float(duration), float(dt), _scenarios(scenarios), False)
     out["problem_setup_s"] = time.perf_counter() - t0
     out["scenarios"] = int(prob.batch.speed.shape[0])
     out["duration_s"] = duration
@@ -751,7 +751,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
 # End to end: the optimizer
 
 
-def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=True, method=None):
+def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=False, method=None):
     """Wall time of `optimize(make_problem(...), max_iter)`; s/iteration; simulator traces.
 
     `method`: the inner minimizer (`ALSettings.method`; None: the default)."""
@@ -852,7 +852,7 @@ def quick(tiny=False, log=None) -> dict:
     say("gradient: forward, reverse-mode gradient, finite differences, 20 s memory")
     res["gradient"] = gradient(cfg["grad_duration"], dt, cfg["repeats"], cfg["fd_pairs"],
                                scenarios=scen, memory_duration=cfg["memory_duration"],
-                               memory_remat=(True,))
+                               memory_remat=(False,))
     res["wall_s"] = time.perf_counter() - t_start
     res["rows"] = rows(res)
     return res
@@ -919,7 +919,7 @@ def rows(res) -> list:
     mkey = next(k for k in g if k.startswith("gradient_memory_"))
     mem = g[mkey]
     out.append(_row(f"gradient memory, {res['settings']['memory_duration']:g} s at "
-                    f"{1 / res['settings']['dt']:g} Hz, remat", mem, None, None,
+                    f"{1 / res['settings']['dt']:g} Hz, no remat", mem, None, None,
                     f"<= {TARGETS['gradient_memory_20s_MB']:g} MB",
                     mem <= TARGETS["gradient_memory_20s_MB"], "MB"))
     for label, key in (("first iteration (compiles the gradient step)", "first_iteration_s"),

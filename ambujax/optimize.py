@@ -158,7 +158,7 @@ class Problem(eqx.Module):
     """Non-isolated ambulance metrics per scenario (a_w, vdv, a_w_head) for normalization."""
     duration: float = eqx.field(static=True)
     dt: float = eqx.field(static=True)
-    remat: bool = eqx.field(static=True, default=True)
+    remat: bool = eqx.field(static=True, default=False)
 
     def simulate_batch(self, z, config="isolated"):
         space, batch = self.space, self.batch
@@ -207,7 +207,7 @@ class Problem(eqx.Module):
 
 
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
-                 duration=8.0, dt=1e-3, remat=True) -> Problem:
+                 duration=8.0, dt=1e-3, remat=False) -> Problem:
     """Build a `Problem`; the non-isolated reference metrics are simulated once here."""
     space = design_space() if space is None else space
     batch = scenario_batch(scenarios, space.base)
@@ -556,7 +556,7 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
                                float(sc.get("weight", 1.0)))
                       for sc in cfg.get("scenario", [])) or DEFAULT_SCENARIOS
     problem = make_problem(space, scenarios, duration=float(opt.get("duration", 8.0)),
-                           dt=float(opt.get("dt", 1e-3)), remat=bool(opt.get("remat", True)))
+                           dt=float(opt.get("dt", 1e-3)), remat=bool(opt.get("remat", False)))
     run = {"max_iter": int(opt.get("max_iter", 60)),
            "checkpoint_every": int(opt.get("checkpoint_every", 10)),
            "scenarios": [dataclasses.asdict(s) for s in scenarios]}

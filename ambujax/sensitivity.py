@@ -653,7 +653,7 @@ def _run_points(problem, phys, values, pts):
 
 
 def problem_for_design(design: dict | None = None, scenarios=O.DEFAULT_SCENARIOS, *,
-                       duration=6.0, dt=1e-3, remat=True):
+                       duration=6.0, dt=1e-3, remat=False):
     """The default design space and a `Problem` on `scenarios`, and the design's vector ``z``.
 
     `design` maps names to physical values (as `ambujax.design.read_design` returns): a default

@@ -39,7 +39,7 @@ def bench(duration=8.0, repeats=3, memory_duration=20.0, fd_pairs=None, tiny=Fal
         cfg = B.TINY
         duration, repeats, fd_pairs = cfg["grad_duration"], 1, cfg["fd_pairs"]
         memory_duration, dt = cfg["memory_duration"], cfg["dt"]
-        scenarios, remat = B._quick_scenarios(cfg), (True,)
+        scenarios, remat = B._quick_scenarios(cfg), (False,)
     out = B.gradient(duration, dt, repeats, fd_pairs, scenarios=scenarios,
                      memory_duration=memory_duration, memory_remat=remat)
     out["machine"] = B.machine()

@@ -113,7 +113,7 @@ def test_bench_gradient_tiny():
     _finite(r, ["forward_s", "gradient_s", "forward_compile_s", "gradient_compile_s",
                 "ratio_gradient_over_forward", "finite_difference_gradient_s",
                 "ratio_fd_over_ad_gradient", "fd_vs_ad_max_rel_diff",
-                f"gradient_memory_{B.TINY['memory_duration']:g}s_remat_True_MB"])
+                f"gradient_memory_{B.TINY['memory_duration']:g}s_remat_False_MB"])
     assert r["n_design_scalars"] > 10 and r["fd_pairs_timed"] == B.TINY["fd_pairs"]
 
 
