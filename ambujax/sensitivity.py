@@ -60,7 +60,7 @@ only runs through its own simulation; the metrics are assembled from those rows 
 their weighted mean). The top entries are cross-checked by central finite differences (relative
 step ``fd_step``, default 1e-3, with one Richardson extrapolation from ``h`` and ``h/2``); the
 same points give the second derivative (``curvature="fd"``), or it is computed exactly as a
-Hessian-vector product, ``jax.jvp`` of the gradient (``curvature="hvp"``, one more compilation).
+Hessian-vector product, the gradient of ``∇J · t`` (``curvature="hvp"``, one more compilation).
 The normalized curvature ``κ = (p² / J) ∂²J/∂p²`` gives
 ``J(p (1 + ε)) ≈ J (1 + E ε + κ ε² / 2)``; the linear model holds to within itself for
 ``|ε| < |2E/κ|`` (the "linear range").
@@ -204,7 +204,10 @@ def _objective_hvp(problem: O.Problem, phys: P.Params, values: dict, tangents):
         return jnp.sum(w * vec[:, 0]) / jnp.sum(w)
 
     grad = jax.grad(objective)
-    return jax.vmap(lambda t: jax.jvp(grad, (theta,), (t,))[1])(tangents)
+    # Reverse over reverse: ∇(∇J · t). (Forward over reverse would need a forward-mode rule
+    # for MRAC's projected update, which has a reverse-mode rule only; see `ambujax.controllers
+    # .mrac._adapt`.)
+    return jax.vmap(lambda t: jax.grad(lambda th: jnp.vdot(grad(th), t))(theta))(tangents)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -219,10 +219,11 @@ def test_loop_constants_of_the_controller_state_are_detected():
     assert fixed == [False] * (len(leaves) - n_const) + [True] * n_const
 
 
-def test_projected_update_has_the_derivatives_of_its_formula():
-    """`_adapt` carries a hand-written JVP rule; forward and reverse mode must equal JAX's own
-    derivatives of the same formula (clip of the Euler step), with entries inside, below and
-    above the box."""
+def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
+    """`_adapt` carries a hand-written VJP; it must equal JAX's own derivative of the same
+    formula (clip of the Euler step), with entries inside, below and above the box. Its
+    second derivative (reverse over reverse, as the sensitivity report's Hessian-vector
+    products use it) must match too."""
     from ambujax.controllers.mrac import _adapt
 
     rng = np.random.default_rng(3)
@@ -246,9 +247,11 @@ def test_projected_update_has_the_derivatives_of_its_formula():
     ct = jnp.asarray(rng.normal(size=(m, 3)))
     for a, b in zip(vjp(ct), vjp_ref(ct)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
-    tangents = tuple(jnp.asarray(rng.normal(size=jnp.shape(a))) for a in args)
-    np.testing.assert_allclose(jax.jvp(_adapt, args, tangents)[1],
-                               jax.jvp(plain, args, tangents)[1], rtol=1e-12, atol=1e-14)
+
+    def second(fn):
+        return jax.grad(lambda g: jnp.sum(jax.vjp(fn, g, *args[1:])[1](ct)[1] ** 2))(args[0])
+
+    np.testing.assert_allclose(second(_adapt), second(plain), rtol=1e-10, atol=1e-14)
 
 
 def test_bad_preview_settings():

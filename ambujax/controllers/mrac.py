@@ -110,40 +110,50 @@ class MRACState(eqx.Module):
         return -self.gains[..., -1:, :]
 
 
-@jax.custom_jvp
+@jax.custom_vjp
 def _adapt(gains, phi, epb, rate, leak, gam, k0, lo, hi):
     """One projected update of the stacked estimates (the adaptive laws of the module
     docstring, forward Euler, then the box projection):
     ``clip(G − rate Γ (φ ēᵀ + leak (G − G₀)), lo, hi)``.
 
     `gains`, `k0`, `lo`, `hi`: (m, 3); `phi`: (m,) regressor ``[x; r; Φ]``; `epb`: (3,)
-    ``(Bᵀ P e)``; `rate`, `leak`: scalars; `gam`: (m, 1) adaptation rates. Its derivative rule
-    is written out (`_adapt_jvp`, linear in the tangents, so reverse mode transposes it): the
-    projected update is most of the controller's operations, and the derivative JAX would
-    build from the formula keeps a dozen intermediates per sample.
+    ``(Bᵀ P e)``; `rate`, `leak`: scalars; `gam`: (m, 1) adaptation rates. Its reverse-mode
+    rule is written out (`_adapt_bwd`): the projected update is most of the controller's
+    operations, and the generic rule stores a dozen intermediates per sample; this one stores
+    the inputs and recomputes one product.
     """
-    return jnp.clip(_adapt_pre(gains, phi, epb, rate, leak, gam, k0)[0], lo, hi)
+    return _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, lo, hi)[0]
 
 
 def _adapt_pre(gains, phi, epb, rate, leak, gam, k0):
-    dev = gains - k0
-    drift = phi[:, None] * epb[None, :] + leak * dev
-    return gains - rate * gam * drift, drift, dev
+    drift = phi[:, None] * epb[None, :] + leak * (gains - k0)
+    return gains - rate * gam * drift, drift
 
 
-@_adapt.defjvp
-def _adapt_jvp(primals, tangents):
-    gains, phi, epb, rate, leak, gam, k0, lo, hi = primals
-    t_g, t_phi, t_epb, t_rate, t_leak, t_gam, t_k0, t_lo, t_hi = tangents
-    pre, drift, dev = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
-    # jnp.clip = min(max(pre, lo), hi): the tangent is that of the selected argument.
+def _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, lo, hi):
+    pre, _ = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
+    return jnp.clip(pre, lo, hi), (gains, phi, epb, rate, leak, gam, k0, lo, hi)
+
+
+def _adapt_bwd(res, g):
+    gains, phi, epb, rate, leak, gam, k0, lo, hi = res
+    pre, drift = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
+    zero = jnp.zeros_like(g)
+    # jnp.clip = min(max(pre, lo), hi): the cotangent goes to whichever argument is selected.
     at_hi = pre > hi
     at_lo = (pre < lo) & ~at_hi
-    t_drift = (t_phi[:, None] * epb[None, :] + phi[:, None] * t_epb[None, :] + t_leak * dev
-               + leak * (t_g - t_k0))
-    t_pre = t_g - (t_rate * gam + rate * t_gam) * drift - (rate * gam) * t_drift
-    return (jnp.clip(pre, lo, hi),
-            jnp.where(at_hi, t_hi, jnp.where(at_lo, t_lo, t_pre)))
+    g_pre = jnp.where(at_hi | at_lo, zero, g)
+    g_lo = jnp.where(at_lo, g, zero)
+    g_hi = jnp.where(at_hi, g, zero)
+    g_drift = -rate * gam * g_pre
+    g_gains = g_pre + leak * g_drift
+    return (g_gains, g_drift @ epb, phi @ g_drift, -jnp.sum(g_pre * gam * drift),
+            jnp.sum(g_drift * (gains - k0)),
+            -rate * jnp.sum(g_pre * drift, axis=1, keepdims=True),
+            -leak * g_drift, g_lo, g_hi)
+
+
+_adapt.defvjp(_adapt_fwd, _adapt_bwd)
 
 
 class MRAC(Controller):
