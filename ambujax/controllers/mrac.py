@@ -51,6 +51,11 @@ smoothly: every rate is multiplied by ``Π_i s(|u_i| / F_peak)`` where ``s`` fal
 of the peak to 0 at 100 % (a cubic smoothstep). The adaptive law is only valid while the plant
 receives the commanded input; freezing it while a motor saturates stops the estimates from
 drifting to compensate a deficit they cannot remove.
+
+**Differentiation.** The three estimates are stacked in one matrix and updated (laws and
+projection together) by `_adapt`, whose reverse-mode rule is written out: reverse mode
+(`jax.grad`, `jax.vjp`, also twice) works and is cheap; forward mode (`jax.jvp`,
+`jax.jacfwd`) through the MRAC does not (JAX refuses it for a function with a custom VJP).
 """
 
 from __future__ import annotations
