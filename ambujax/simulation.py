@@ -10,8 +10,8 @@ part of the same exact discretization — the plant followed by the filters is o
 system, discretized as a whole — so the weighted accelerations are exact functions of the
 continuous trajectory, not of a resampled signal. They do not feed back, so they are not stepped
 inside the loop: the loop carries only the plant, and after it the filters' states follow from the
-recorded plant trajectory as one linear, time-invariant convolution (`_filter_outputs`: its
-kernel depends only on the sample interval, the convolution runs by FFT). This keeps the loop's
+recorded plant trajectory by the same exact recurrence, regrouped into blocks of samples
+(`_filter_outputs`: its constants depend only on the sample interval). This keeps the loop's
 matrix-vector product at 44 × 20 instead of 58 × 34.
 
 At every sample the controller sees only the sensors (`ambujax.sensors`), returns commanded

@@ -251,6 +251,7 @@ def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
     def second(fn):
         return jax.grad(lambda g: jnp.sum(jax.vjp(fn, g, *args[1:])[1](ct)[1] ** 2))(args[0])
 
+    # Second order: one more level of rounding in both, hence 1e-10 instead of 1e-12.
     np.testing.assert_allclose(second(_adapt), second(plain), rtol=1e-10, atol=1e-14)
 
 

@@ -48,14 +48,13 @@ def _kinks(wheelbase):
     return sorted(t for t in ts if 0 < t < DURATION)
 
 
-def _reference_passive(params, t_eval):
-    _, (a, bu, br, ca, du, _) = _continuous(params)
-    wb = float(params.geometry.wheelbase)
-
+def _ride_over_kinks(a, br, wheelbase, t_eval):
+    """States of ``ẋ = A x + B_r r(t)`` from rest over the Watt-hump ride, by DOP853 (tight
+    tolerances), restarted at every road kink; (len(t_eval), n)."""
     def f(t, x):
-        return a @ x + br @ _road_numpy(np.array(t), wb)
+        return a @ x + br @ _road_numpy(np.array(t), wheelbase)
 
-    edges = [0.0] + _kinks(wb) + [DURATION]
+    edges = [0.0] + _kinks(wheelbase) + [DURATION]
     x0 = np.zeros(a.shape[0])
     xs = []
     for lo, hi in zip(edges[:-1], edges[1:]):
@@ -64,8 +63,12 @@ def _reference_passive(params, t_eval):
                         t_eval=np.concatenate([sel, [hi]]))
         xs.append(sol.y[:, :-1])
         x0 = sol.y[:, -1]
-    x = np.concatenate(xs, axis=1).T
-    return x @ ca.T[:, 0]
+    return np.concatenate(xs, axis=1).T
+
+
+def _reference_passive(params, t_eval):
+    _, (a, bu, br, ca, du, _) = _continuous(params)
+    return _ride_over_kinks(a, br, float(params.geometry.wheelbase), t_eval) @ ca.T[:, 0]
 
 
 def _reference_skyhook(params, gain, dt, n, continuous=False):
@@ -123,22 +126,8 @@ def test_weighted_acceleration_matches_continuous_filter_reference():
     nx, nk = a.shape[0], ak.shape[0]
     big = np.block([[a, np.zeros((nx, nk))], [bk @ ca, ak]])
     big_r = np.concatenate([br, bk @ dr])
-    wb = float(p.geometry.wheelbase)
-
-    def f(t, x):
-        return big @ x + big_r @ _road_numpy(np.array(t), wb)
-
-    t_eval = np.asarray(tr.t)
-    edges = [0.0] + _kinks(wb) + [DURATION]
-    x0 = np.zeros(nx + nk)
-    xs = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        sel = t_eval[(t_eval >= lo) & (t_eval < hi)]
-        sol = solve_ivp(f, (lo, hi), x0, method="DOP853", rtol=1e-11, atol=1e-13,
-                        t_eval=np.concatenate([sel, [hi]]))
-        xs.append(sol.y[:, :-1])
-        x0 = sol.y[:, -1]
-    ref = np.concatenate(xs, axis=1).T[:, nx:] @ ck[0]
+    states = _ride_over_kinks(big, big_r, float(p.geometry.wheelbase), np.asarray(tr.t))
+    ref = states[:, nx:] @ ck[0]
     got = np.asarray(tr.pelvis_wk)
     # The road is exact piecewise linear only at kinks; FOH elsewhere: same bound as the
     # unweighted comparison above.

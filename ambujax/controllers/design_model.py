@@ -54,11 +54,11 @@ class DesignModel(eqx.Module):
 
     def to_modal(self, corners):
         """Four mount readings (…, 4) to ``[z, θ, φ]`` (…, 3) at the rectangle centre."""
-        return corners @ self.s_pinv.T
+        return _matvec(self.s_pinv, corners)
 
     def allocate(self, tau):
         """Virtual inputs ``τ`` (…, 3) to the four motor forces (…, 4)."""
-        return tau @ self.alloc.T
+        return _matvec(self.alloc, tau)
 
     def state_space(self):
         """``(A, B, E)`` of ``x = [p, v]``: ``ẋ = A x + B τ + E v_b`` (nominal values)."""
@@ -69,6 +69,13 @@ class DesignModel(eqx.Module):
         b = jnp.concatenate([z3, m_inv])
         e = jnp.concatenate([-i3, m_inv @ self.damping])
         return a, b, e
+
+
+def _matvec(m, v):
+    """``v @ m.T`` for a small matrix `m` (k, n) and `v` (…, n), as a multiply-and-sum: inside a
+    controller's step XLA:CPU fuses this with the neighbouring operations, where a dot is an
+    operation of its own (per-operation overhead dominates the step's time)."""
+    return jnp.sum(v[..., None, :] * jnp.reshape(m, (1,) * (v.ndim - 1) + m.shape), axis=-1)
 
 
 def geometric_matrix(params: P.Params):

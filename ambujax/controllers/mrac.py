@@ -68,7 +68,7 @@ from .. import params as P
 from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
 from .base import Controller
-from .design_model import DesignModel, design_model
+from .design_model import DesignModel, _matvec, design_model
 
 
 def _f(x):
@@ -351,7 +351,7 @@ class MRAC(Controller):
         s = jnp.clip((ratio - 0.85) / 0.15, 0.0, 1.0)
         f = 1.0 - s * s * (3.0 - 2.0 * s)
         freeze = f[0] * f[1] * f[2] * f[3]
-        pe = jnp.sum(p_mat * err[None, :], axis=1)
+        pe = _matvec(p_mat, err)
         epb = pe[3:]  # eᵀ P B with B = [0; I]
         vpe = err @ pe
         dz = self.dead_zone ** 2
@@ -366,19 +366,19 @@ class MRAC(Controller):
         d = self.design
         ref, gains0, lo, hi, gam, p_mat, phi_l, g_l = state.discrete
         # The four measured corner signals to the design model's axes, in one product. The
-        # step's small products are written as multiply-and-sum: XLA:CPU fuses those with
-        # their neighbours, where a dot is an operation of its own (about 30 % of a 10 s
-        # ride's forward time on a 2-core CPU).
+        # step's small products are multiply-and-sums (`design_model._matvec`: XLA:CPU fuses
+        # them, where each dot is an operation of its own; about a quarter of a 10 s ride's
+        # forward time on a 2-core CPU).
         corners = jnp.stack([meas.stroke, meas.comp_velocity, meas.body_velocity,
                              meas.body_acceleration])
-        p_rel, v, v_b, a_b = jnp.sum(corners[:, None, :] * d.s_pinv[None, :, :], axis=-1)
+        p_rel, v, v_b, a_b = d.to_modal(corners)
         x = jnp.concatenate([p_rel, v])
         r = jnp.concatenate([v_b, a_b, state.lag])
         phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
         err = x - state.x_ref
 
-        tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
-        u = jnp.sum(d.alloc * tau[None, :], axis=1)
+        tau = _matvec(state.gains.T, phi)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
+        u = d.allocate(tau)
 
         # Adaptation (forward Euler at the controller rate), frozen near saturation. A chain of
         # scalar functions: rematerialized in the backward pass (it stores u and e, not a dozen
@@ -388,7 +388,7 @@ class MRAC(Controller):
         # All three laws and the box projection about the initial estimates, in one update.
         gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, lo, hi)
 
-        x_ref = jnp.sum(ref * jnp.concatenate([state.x_ref, v_b, r])[None, :], axis=1)
+        x_ref = _matvec(ref, jnp.concatenate([state.x_ref, v_b, r]))
         if self.n_preview:
             vb = meas.body_velocity
             front = jnp.stack([0.5 * (vb[0] + vb[1]), 0.5 * (vb[0] - vb[1])])
