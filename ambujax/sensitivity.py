@@ -204,9 +204,8 @@ def _objective_hvp(problem: O.Problem, phys: P.Params, values: dict, tangents):
         return jnp.sum(w * vec[:, 0]) / jnp.sum(w)
 
     grad = jax.grad(objective)
-    # Reverse over reverse: ∇(∇J · t). (Forward over reverse would need a forward-mode rule
-    # for MRAC's projected update, which has a reverse-mode rule only; see `ambujax.controllers
-    # .mrac._adapt`.)
+    # Reverse over reverse: ∇(∇J · t). (Forward over reverse would need forward-mode rules for
+    # the simulator's loop, which has reverse-mode rules only; see `ambujax.simulation`.)
     return jax.vmap(lambda t: jax.grad(lambda th: jnp.vdot(grad(th), t))(theta))(tangents)
 
 

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from . import model as _model
+from ._ops import split
 
 
 class Measurement(eqx.Module):
@@ -56,7 +57,7 @@ def sensor_output(model: _model.Model) -> _model.Output:
 
 def from_readings(y) -> Measurement:
     """Split the stacked (24,) readings of `sensor_output` into a `Measurement`."""
-    return Measurement(*(y[4 * i: 4 * i + 4] for i in range(len(_FIELDS))))
+    return Measurement(*split(y, (4,) * len(_FIELDS)))
 
 
 def measure(output: _model.Output, x, u_prev, r) -> Measurement:

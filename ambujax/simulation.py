@@ -19,6 +19,17 @@ motor forces, and the motors' smooth saturation is applied before the force is h
 
 Everything is differentiable end to end: `jax.grad` of any metric of the trajectory with respect
 to any physical parameter, road parameter, speed or controller gain.
+
+**Reverse mode only.** The loop has its own reverse-mode rule (`_plant_loop`). Differentiated
+generically, its backward pass would add the outer products ``λ_k ξ_kᵀ`` into the gradient of the
+constant 44 × 20 step matrix at every sample, and would read and add zeros for every output that
+the differentiated metric does not use (the recorded controller states, typically). The rule
+linearizes the scan with the step matrices held constant, transposes only the outputs that
+receive a cotangent, and forms the step matrices' gradients after the loop as two matrix
+products of the stacked cotangents and states. The motors' saturation (`_saturate`) and
+the vector cuts (`ambujax._ops.split`) have reverse-mode rules too. Reverse mode (`jax.grad`,
+`jax.vjp`, `jax.jacrev`, and reverse over reverse) works through `simulate`; forward mode
+(`jax.jvp`, `jax.jacfwd`) does not (JAX refuses it for functions with custom VJPs).
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ from . import model as _model
 from . import params as P
 from . import sensors as _sensors
 from ._lti import c2d
+from ._ops import split as _split
 from .controllers import Controller, Passive
 from .road import Road, wheel_inputs
 
@@ -128,6 +140,48 @@ def saturate(force, peak, knee=0.8):
     mag = jnp.abs(force)
     soft = lin + span * jnp.tanh((mag - lin) / span)
     return jnp.where(mag <= lin, force, jnp.sign(force) * soft)
+
+
+def _saturate_parts(force, peak, knee=0.8):
+    """`saturate` and its partial derivatives with respect to `force` and `peak`."""
+    lin = knee * peak
+    span = (1.0 - knee) * peak
+    mag = jnp.abs(force)
+    w = (mag - lin) / span
+    t = jnp.tanh(w)
+    sgn = jnp.sign(force)
+    linear = mag <= lin
+    s2 = 1.0 - t * t
+    out = jnp.where(linear, force, sgn * (lin + span * t))
+    d_force = jnp.where(linear, 1.0, s2)
+    # d/dpeak of sgn (lin + span tanh w), with lin, span ∝ peak and w = (mag − lin) / span.
+    d_peak = jnp.where(linear, 0.0,
+                       sgn * (knee + (1.0 - knee) * t - s2 * (knee + (1.0 - knee) * w)))
+    return out, (d_force, d_peak)
+
+
+@jax.custom_vjp
+def _saturate(force, peak):
+    """`saturate` (knee 0.8) as the simulator's loop applies it, with its reverse-mode rule
+    written out: the forward pass keeps the two partial derivatives, so the backward pass is
+    two products (instead of re-running the tanh branch)."""
+    return _saturate_parts(force, peak)[0]
+
+
+def _saturate_fwd(force, peak):
+    out, (d_force, d_peak) = _saturate_parts(force, peak)
+    return out, (d_force, d_peak, peak)
+
+
+def _saturate_bwd(res, g):
+    d_force, d_peak, peak = res
+    g_peak = g * d_peak
+    if jnp.ndim(peak) == 0:
+        g_peak = jnp.sum(g_peak)
+    return g * d_force, g_peak
+
+
+_saturate.defvjp(_saturate_fwd, _saturate_bwd)
 
 
 def _augmented_system(model, ss, pelvis: _model.Output, head: _model.Output, dtype):
@@ -241,7 +295,7 @@ def simulate(
     load_change, noise = _cast((load_change, noise), dtype)
     return _simulate(params, road, controller, speed, load_change, noise, config=config,
                      n_steps=n_steps, dt=dt, saturation=bool(saturation), dtype=dtype,
-                     unroll=int(unroll), remat=bool(remat))
+                     unroll=int(unroll), remat=bool(remat), adjoint=bool(_LOOP_ADJOINT))
 
 
 TRACE_COUNT = 0
@@ -415,6 +469,116 @@ def _filter_outputs(drive, dt):
     return y.reshape(n_blocks * block, n_out)[:n]
 
 
+class _LoopStatic(eqx.Module):
+    """The static settings of one closed-loop scan (hashable: part of the traced program)."""
+
+    dt: float = eqx.field(static=True)
+    nx: int = eqx.field(static=True)
+    dtype: object = eqx.field(static=True)
+    saturation: bool = eqx.field(static=True)
+    unroll: int = eqx.field(static=True)
+    remat: bool = eqx.field(static=True)
+
+
+def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
+    """The closed loop over one time-invariant stretch: ``z = F ξ + G u + w_k`` per sample.
+
+    `carry` = (plant state ξ, sensor readings y, controller state); `w_all` (N, nx + 24) are the
+    per-step additive terms (road, constant force, sensor noise). Returns the final carry and the
+    history (ξ_k, commanded force, applied force, controller record) stacked along axis 0.
+    """
+    dt, nx, dtype = static.dt, static.nx, static.dtype
+    xi0, y0, cstate0 = carry
+    # Leaves of the controller state that its step passes through unchanged (precomputed
+    # matrices such as a discretized reference model) are constants of the loop: they are
+    # closed over instead of carried, so the backward pass does not store them per step.
+    c_leaves, c_def = jax.tree_util.tree_flatten(cstate0)
+    fixed = _invariant_leaves(controller, cstate0, y0, dt)
+
+    def merge(varying):
+        it = iter(varying)
+        return jax.tree_util.tree_unflatten(
+            c_def, [c if f else next(it) for c, f in zip(c_leaves, fixed)])
+
+    def split(cstate):
+        return [c for c, f in zip(jax.tree_util.tree_leaves(cstate), fixed) if not f]
+
+    def body(carry, w_k):
+        xi, y, c_var = carry
+        cstate = merge(c_var)
+        meas = _sensors.from_readings(y)
+        u_cmd, cstate_new = controller.step(cstate, meas, dt)
+        if jnp.shape(u_cmd) != (4,):
+            raise ValueError(
+                f"{type(controller).__name__}.step returned a force of shape "
+                f"{jnp.shape(u_cmd)}; it must return one force per AVI motor, shape (4,) "
+                "(FL, FR, RL, RR).")
+        u_cmd = jnp.asarray(u_cmd, dtype)
+        u = _saturate(u_cmd, peak) if static.saturation else u_cmd
+        z = f_mat @ xi + g_mat @ u + w_k
+        xi_new, y_new = _split(z, (nx, z.shape[0] - nx))
+        return (xi_new, y_new, split(cstate_new)), (xi, u_cmd, u, controller.record(cstate_new))
+
+    if static.remat:
+        body = jax.checkpoint(body)
+    (xi, y, c_var), hist = jax.lax.scan(body, (xi0, y0, split(cstate0)), w_all,
+                                        unroll=static.unroll)
+    return (xi, y, merge(c_var)), hist
+
+
+_LOOP_ADJOINT = True
+"""Use the loop's own reverse-mode rule (`_plant_loop`); False: JAX's generic rule (benchmarks,
+tests)."""
+
+
+@eqx.filter_custom_vjp
+def _plant_loop(args, static):
+    """`_loop` with a reverse-mode rule that takes the step matrices' gradients out of the loop.
+
+    Differentiated generically, the backward scan adds ``λ_k ξ_kᵀ`` and ``λ_k u_kᵀ`` (λ_k the
+    cotangent of ``z_k``) into the gradients of the constant 44 × 20 and 44 × 4 matrices F and G at
+    every sample. Here the scan is differentiated with F and G held constant; λ_k is the cotangent
+    of the additive term ``w_k`` (``∂z_k/∂w_k = I``), which that backward pass returns for all k,
+    so ``∂J/∂F = Λᵀ Ξ`` and ``∂J/∂G = Λᵀ U`` are two matrix products after the loop.
+    """
+    return _loop(*args, static)
+
+
+@_plant_loop.def_fwd
+def _plant_loop_fwd(perturbed, args, static):
+    f_mat, g_mat, *rest = args
+    diff, nondiff = eqx.partition(rest, eqx.is_inexact_array)
+
+    def f(d):
+        return _loop(f_mat, g_mat, *eqx.combine(d, nondiff), static)
+
+    # Linearized here, transposed in the backward pass: there the outputs that receive no
+    # cotangent (typically the recorded controller states) are known and left out, so the
+    # backward scan neither reads nor adds their zeros.
+    out, lin = jax.linearize(f, diff)
+    _, hist = out
+    return out, (lin, hist[0], hist[2])
+
+
+@_plant_loop.def_bwd
+def _plant_loop_bwd(res, grad_obj, perturbed, args, static):
+    lin, xi_hist, u_hist = res
+    f_mat, g_mat, *rest = args
+    diff, _ = eqx.partition(rest, eqx.is_inexact_array)
+    cts = jax.tree_util.tree_leaves(grad_obj, is_leaf=lambda x: x is None)
+    out_leaves = jax.tree_util.tree_leaves(jax.eval_shape(lambda: _loop(*args, static)),
+                                           is_leaf=lambda x: x is None)
+    keep = [g is not None and s is not None for g, s in zip(cts, out_leaves)]
+
+    def kept(t):
+        leaves = jax.tree_util.tree_leaves(lin(t), is_leaf=lambda x: x is None)
+        return [o for o, k in zip(leaves, keep) if k]
+
+    (d_rest,) = jax.linear_transpose(kept, diff)([g for g, k in zip(cts, keep) if k])
+    d_w = d_rest[-1]
+    return (d_w.T @ xi_hist, d_w.T @ u_hist, *d_rest)
+
+
 def _after_load_change(params, change: LoadChange, config, dt, dtype):
     """The segment after `change`, the map of the plant state across it, and the new params.
 
@@ -522,7 +686,7 @@ def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
 
 @eqx.filter_jit
 def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
-              saturation, dtype, unroll, remat):
+              saturation, dtype, unroll, remat, adjoint):
     global TRACE_COUNT
     TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
     seg1 = _segment(params, config, dt, dtype)
@@ -541,45 +705,13 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
              + meas_noise[k0 + 1:k1 + 1])
         return jnp.concatenate([w, y], axis=1) + seg.const[None, :]
 
+    static = _LoopStatic(dt=dt, nx=nx, dtype=jnp.dtype(dtype),
+                         saturation=saturation, unroll=unroll, remat=remat)
+
     def run(seg, carry, w_all):
-        xi0, y0, cstate0 = carry
-        # Leaves of the controller state that its step passes through unchanged (precomputed
-        # matrices such as a discretized reference model) are constants of the loop: they are
-        # closed over instead of carried, so the backward pass does not store them per step.
-        c_leaves, c_def = jax.tree_util.tree_flatten(cstate0)
-        fixed = _invariant_leaves(controller, cstate0, y0, dt)
-
-        def merge(varying):
-            it = iter(varying)
-            return jax.tree_util.tree_unflatten(
-                c_def, [c if f else next(it) for c, f in zip(c_leaves, fixed)])
-
-        def split(cstate):
-            return [c for c, f in zip(jax.tree_util.tree_leaves(cstate), fixed) if not f]
-
-        def body(carry, w_k):
-            xi, y, c_var = carry
-            cstate = merge(c_var)
-            meas = _sensors.from_readings(y)
-            u_cmd, cstate_new = controller.step(cstate, meas, dt)
-            if jnp.shape(u_cmd) != (4,):
-                raise ValueError(
-                    f"{type(controller).__name__}.step returned a force of shape "
-                    f"{jnp.shape(u_cmd)}; it must return one force per AVI motor, shape (4,) "
-                    "(FL, FR, RL, RR).")
-            u_cmd = jnp.asarray(u_cmd, dtype)
-            # Rematerialized in the backward pass: it stores the command, not the branches.
-            u = (jax.checkpoint(saturate, prevent_cse=False)(u_cmd, peak) if saturation
-                 else u_cmd)
-            z = seg.f_mat @ xi + seg.g_mat @ u + w_k
-            return (z[:nx], z[nx:], split(cstate_new)), (xi, u_cmd, u,
-                                                               controller.record(cstate_new))
-
-        if remat:
-            body = jax.checkpoint(body)
-        (xi, y, c_var), hist = jax.lax.scan(body, (xi0, y0, split(cstate0)), w_all,
-                                            unroll=unroll)
-        return (xi, y, merge(c_var)), hist
+        if adjoint:
+            return _plant_loop((seg.f_mat, seg.g_mat, controller, peak, carry, w_all), static)
+        return _loop(seg.f_mat, seg.g_mat, controller, peak, carry, w_all, static)
 
     xi0 = jnp.zeros(nx, dtype)
     y0 = seg1.sensors(xi0, jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]

@@ -255,6 +255,64 @@ def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
     np.testing.assert_allclose(second(_adapt), second(plain), rtol=1e-10, atol=1e-14)
 
 
+
+def _rate_formula(u, err, p_mat, peak, dz, sigma, dt):
+    """The freeze / dead-zone / leakage chain of `_rate`, written plainly for autodiff."""
+    s = jnp.clip((jnp.abs(u) / peak - 0.85) / 0.15, 0.0, 1.0)
+    f = 1.0 - s * s * (3.0 - 2.0 * s)
+    freeze = jnp.prod(f)
+    pe = p_mat @ err
+    vpe = err @ pe
+    zone = jnp.where(dz > 0, jnp.clip((vpe - dz) / jnp.where(dz > 0, dz, 1.0), 0.0, 1.0), 1.0)
+    return freeze, pe[3:], dt * freeze * zone, sigma * jnp.linalg.norm(pe[3:])
+
+
+@pytest.mark.parametrize("dead_zone", [0.0, 0.5])
+def test_adaptation_rate_has_the_reverse_mode_rule_of_its_formula(dead_zone):
+    """`_rate` (freeze factor near saturation, dead zone, e-modification) carries a hand-written
+    VJP; it must equal JAX's derivative of the plain formula, with two motors inside the freeze
+    band (85–100 % of the peak) and two below it, then with one beyond the peak (frozen), the
+    dead zone's ramp active and the leakage on. Second order (reverse over reverse) must match
+    too."""
+    from ambujax.controllers.mrac import _rate
+
+    rng = np.random.default_rng(11)
+    peak = 1488.0
+    u = jnp.asarray([0.9 * peak, -0.95 * peak, -0.5 * peak, 0.3 * peak])
+    a = rng.normal(size=(6, 6))
+    p_mat = jnp.asarray(a @ a.T + 6 * np.eye(6))
+    err = jnp.asarray(rng.normal(scale=0.1, size=6))
+    vpe = float(err @ p_mat @ err)
+    # dz chosen so that the ramp (dz < eᵀPe < 2 dz) is active when the dead zone is on.
+    dz = jnp.asarray(0.0 if dead_zone == 0.0 else vpe / 1.5)
+    args = (u, err, p_mat, jnp.asarray(peak), dz, jnp.asarray(0.3))
+    dt = 1e-3
+    out = _rate(*args, dt)
+    ref = _rate_formula(*args, dt)
+    for a_, b_ in zip(out, ref):
+        np.testing.assert_allclose(a_, b_, rtol=1e-14)
+    assert 0.0 < float(out[0]) < 1.0  # the freeze factor is on its ramp
+    cts = (jnp.asarray(0.7), jnp.asarray(rng.normal(size=3)), jnp.asarray(-1.3), jnp.asarray(0.4))
+    got = jax.vjp(lambda *x: _rate(*x, dt), *args)[1](cts)
+    want = jax.vjp(lambda *x: _rate_formula(*x, dt), *args)[1](cts)
+    for i, (a_, b_) in enumerate(zip(got, want)):
+        np.testing.assert_allclose(a_, b_, rtol=1e-11, atol=1e-15, err_msg=f"argument {i}")
+    assert float(jnp.max(jnp.abs(got[0]))) > 0  # the freeze band passes gradient to u
+    if dead_zone:
+        assert float(got[4]) != 0.0
+    beyond = (u.at[2].set(1.2 * peak),) + args[1:]
+    assert float(_rate(*beyond, dt)[0]) == 0.0
+    for a_, b_ in zip(jax.vjp(lambda *x: _rate(*x, dt), *beyond)[1](cts),
+                      jax.vjp(lambda *x: _rate_formula(*x, dt), *beyond)[1](cts)):
+        np.testing.assert_allclose(a_, b_, rtol=1e-11, atol=1e-15)
+
+    def second(fn):
+        return jax.grad(lambda e: sum(
+            jnp.sum(g ** 2) for g in jax.vjp(lambda *x: fn(*x, dt), args[0], e, *args[2:])[1](
+                cts)[:2]))(args[1])
+
+    np.testing.assert_allclose(second(_rate), second(_rate_formula), rtol=1e-9, atol=1e-14)
+
 def test_bad_preview_settings():
     with pytest.raises(ValueError, match="n_preview"):
         _mrac(n_preview=-1)

@@ -281,6 +281,115 @@ def test_saturated_force_stays_below_peak():
     assert float(jnp.max(jnp.abs(tr.force))) <= 1488.0  # ...the motor does not
 
 
+
+def test_loop_saturation_has_the_reverse_mode_rule_of_saturate():
+    """The loop applies `saturate` through `_saturate`, whose VJP is written out; values, first
+    and second derivatives with respect to the force and the peak must equal JAX's derivatives
+    of `saturate`, on both sides of the knee and for both signs."""
+    f = jnp.asarray([100.0, -1000.0, 1300.0, -1400.0, 3000.0, -2500.0])  # 3 linear, 3 not
+    peak = jnp.asarray(1488.0)
+    np.testing.assert_allclose(S._saturate(f, peak), S.saturate(f, peak), rtol=1e-15)
+    ct = jnp.asarray([0.3, -1.1, 0.7, 2.0, -0.4, 1.5])
+    got = jax.vjp(S._saturate, f, peak)[1](ct)
+    want = jax.vjp(S.saturate, f, peak)[1](ct)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    assert float(got[1]) != 0.0
+
+    def second(fn):
+        return jax.grad(lambda x, p: jnp.sum(jax.vjp(fn, x, p)[1](ct)[0] ** 2)
+                        + jax.vjp(fn, x, p)[1](ct)[1] ** 2, argnums=(0, 1))(f, peak)
+
+    for a, b in zip(second(S._saturate), second(S.saturate)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-15)
+
+
+def test_split_joins_the_cotangents_of_its_pieces():
+    from ambujax._ops import split
+
+    x = jnp.arange(10.0) ** 1.5
+
+    def pieces(fn):
+        a, b, c = fn(x)
+        return jnp.sum(jnp.sin(a)) * jnp.sum(b ** 2) + jnp.prod(c)
+
+    got = jax.grad(lambda v: pieces(lambda _: split(v, (3, 5, 2))))(x)
+    want = jax.grad(lambda v: pieces(lambda _: (v[:3], v[3:8], v[8:])))(x)
+    np.testing.assert_allclose(got, want, rtol=1e-15)
+    with pytest.raises(ValueError, match="add up to 9"):
+        split(x, (4, 5))
+
+
+def _adjoint_case(name):
+    """(params, road, controller, speed, simulate keywords) of a ride for the adjoint tests."""
+    from ambujax.controllers.mrac import MRAC
+
+    params = P.table5()
+    # unroll=1 compiles several times faster; the rule does not depend on the unrolling.
+    if name == "mrac":  # saturating step, noisy sensors, leakage, dead zone, preview bank
+        ctrl = MRAC.from_params(P.Params(), gamma_x=1e6, gamma_r=1e6, gamma_theta=1e6,
+                                sigma=0.1, dead_zone=1e-4, n_preview=1)
+        kw = dict(noise=S.SensorNoise(std=(1e-4, 1e-3, 1e-3, 1e-3, 1e-2, 1e-2), seed=4),
+                  unroll=1)
+        return params, R.Step(height=0.2, start=1.0), ctrl, SPEED, kw
+    # A passenger joining: two stretches, two loops.
+    kw = dict(load_change=S.LoadChange.table5(0.5, P.Params()), unroll=1)
+    return params, R.WattHump(start=HUMP_START), Skyhook(2500.0), SPEED, kw
+
+
+@pytest.mark.parametrize("name", ["mrac", "skyhook"])
+def test_loop_adjoint_equals_generic_reverse_mode(name, monkeypatch):
+    """The loop's own reverse-mode rule (`_plant_loop`: F and G gradients after the loop, no
+    zero cotangents for unused outputs) gives JAX's generic gradient of the same scan, with
+    respect to every parameter, the controller and the speed; including an output that reads
+    the recorded controller state."""
+    params, road, ctrl, speed, kw = _adjoint_case(name)
+
+    def f(p, c, v):
+        tr = S.simulate(p, road, c, speed=v, duration=0.8, **kw)
+        m = S.ride_metrics(tr)
+        extra = jax.tree_util.tree_leaves(tr.controller_state)
+        rec = sum(jnp.sum(jnp.sin(leaf[-1])) for leaf in extra if leaf.size)
+        return m["a_w"] + 1e-4 * m["rms_force"] + 1e-3 * rec
+
+    grads = {}
+    for adjoint in (True, False):
+        monkeypatch.setattr(S, "_LOOP_ADJOINT", adjoint)
+        grads[adjoint] = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(params, ctrl,
+                                                                  jnp.asarray(speed))
+    a = jax.tree_util.tree_leaves(grads[True])
+    b = jax.tree_util.tree_leaves(grads[False])
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12 * max(1.0, float(jnp.max(
+            jnp.abs(y)))))
+    if name == "mrac":
+        assert float(jnp.max(jnp.abs(grads[True][1].gamma_x))) > 0
+        assert float(jnp.abs(grads[True][0].air_spring.volume)) > 0
+
+
+@pytest.mark.slow
+def test_loop_adjoint_second_order_equals_generic(monkeypatch):
+    """Reverse over reverse through the loop's rule (the sensitivity report's exact
+    Hessian-vector products) equals it through JAX's generic rule. Slow (about 45 s: two
+    second-order programs to compile)."""
+    params, road, ctrl, speed, kw = _adjoint_case("mrac")
+
+    def f(x):
+        p = eqx.tree_at(lambda q: (q.air_spring.volume, q.compartment.mass), params,
+                        (x[0], x[1]))
+        c = eqx.tree_at(lambda m: m.lam, ctrl, ctrl.lam * x[2])
+        return S.ride_metrics(S.simulate(p, road, c, speed=speed, duration=0.4, **kw))["a_w"]
+
+    x0 = jnp.asarray([float(params.air_spring.volume), float(params.compartment.mass), 1.0])
+    v = jnp.asarray([1e-3, 10.0, 0.1])
+    hvp = {}
+    for adjoint in (True, False):
+        monkeypatch.setattr(S, "_LOOP_ADJOINT", adjoint)
+        hvp[adjoint] = jax.jit(jax.grad(lambda x: jax.grad(f)(x) @ v))(x0)
+    np.testing.assert_allclose(hvp[True], hvp[False], rtol=1e-8)
+    assert float(jnp.max(jnp.abs(hvp[True]))) > 0
+
 @pytest.mark.parametrize("kwargs,match", [
     (dict(dt=0.0), r"dt = 0.0 s must be a positive"),
     (dict(duration=0.0), r"duration = 0.0 s must be at least one sample"),

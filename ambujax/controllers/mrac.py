@@ -53,12 +53,15 @@ receives the commanded input; freezing it while a motor saturates stops the esti
 drifting to compensate a deficit they cannot remove.
 
 **Differentiation.** The three estimates are stacked in one matrix and updated (laws and
-projection together) by `_adapt`, whose reverse-mode rule is written out: reverse mode
-(`jax.grad`, `jax.vjp`, also twice) works and is cheap; forward mode (`jax.jvp`,
-`jax.jacfwd`) through the MRAC does not (JAX refuses it for a function with a custom VJP).
+projection together) by `_adapt`; the freeze, dead-zone and leakage chain is `_rate`. Both have
+hand-written reverse-mode rules: reverse mode (`jax.grad`, `jax.vjp`, also twice) works and is
+cheap; forward mode (`jax.jvp`, `jax.jacfwd`) through the MRAC does not (JAX refuses it for a
+function with a custom VJP).
 """
 
 from __future__ import annotations
+
+import functools
 
 import equinox as eqx
 import jax
@@ -67,6 +70,7 @@ import jax.numpy as jnp
 from .. import params as P
 from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
+from .._ops import split
 from .base import Controller
 from .design_model import DesignModel, _matvec, design_model
 
@@ -159,6 +163,73 @@ def _adapt_bwd(res, g):
 
 
 _adapt.defvjp(_adapt_fwd, _adapt_bwd)
+
+
+def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
+    """`_rate` and the partial derivatives its reverse-mode rule needs."""
+    ratio = jnp.abs(u) / peak
+    s = jnp.clip((ratio - 0.85) / 0.15, 0.0, 1.0)
+    f = 1.0 - s * s * (3.0 - 2.0 * s)
+    # Products of the other three factors (no division: a factor may be 0).
+    others = jnp.stack([f[1] * f[2] * f[3], f[0] * f[2] * f[3], f[0] * f[1] * f[3],
+                        f[0] * f[1] * f[2]])
+    freeze = f[0] * others[0]
+    df = others * (-6.0 / 0.15) * s * (1.0 - s)  # ∂freeze/∂ratio_i (0 where s is 0 or 1)
+    d_u = df * jnp.sign(u) / peak
+    d_peak = -jnp.sum(df * ratio) / peak
+    pe = _matvec(p_mat, err)
+    epb = pe[3:]  # eᵀ P B with B = [0; I]
+    vpe = err @ pe
+    has = dz > 0
+    dz_safe = jnp.where(has, dz, 1.0)
+    q = (vpe - dz) / dz_safe
+    zone = jnp.where(has, jnp.clip(q, 0.0, 1.0), 1.0)
+    ramp = has & (q > 0.0) & (q < 1.0)
+    d_zone_vpe = jnp.where(ramp, 1.0 / dz_safe, 0.0)
+    d_zone_dz = jnp.where(ramp, -vpe / dz_safe ** 2, 0.0)
+    rate = dt * freeze * zone
+    sq = jnp.sum(epb ** 2)
+    pos = sq > 0
+    norm = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    unit = jnp.where(pos, epb / jnp.where(pos, norm, 1.0), 0.0)  # ∂‖Bᵀ P e‖/∂(Bᵀ P e)
+    leak = sigma * norm
+    res = (err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma, p_mat)
+    return (freeze, epb, rate, leak), res
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(6,))
+def _rate(u, err, p_mat, peak, dz, sigma, dt):
+    """Freeze factor, ``Bᵀ P e``, adaptation step and leakage of one sample.
+
+    `u` (4,) commanded motor forces (N), `err` (6,) tracking error, `p_mat` (6, 6) P, `peak` the
+    designer's peak force (N), `dz` the squared dead zone, `sigma` the e-modification gain, `dt`
+    the sample interval (s, static). The freeze factor is ``Π_i s(|u_i| / peak)`` (module
+    docstring), the step ``dt · freeze · zone`` with the dead zone's smooth ramp, the leakage
+    ``σ ‖Bᵀ P e‖``. Its reverse-mode rule (`_rate_bwd`) is written out: the forward pass keeps the
+    few partial derivatives it computes anyway, and the backward pass is a handful of products
+    instead of a rematerialized chain of scalar functions.
+    """
+    return _rate_parts(u, err, p_mat, peak, dz, sigma, dt)[0]
+
+
+def _rate_fwd(u, err, p_mat, peak, dz, sigma, dt):
+    return _rate_parts(u, err, p_mat, peak, dz, sigma, dt)
+
+
+def _rate_bwd(dt, res, g):
+    err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma, p_mat = res
+    g_freeze, g_epb, g_rate, g_leak = g
+    g_freeze = g_freeze + g_rate * dt * zone
+    g_zone = g_rate * dt * freeze
+    g_vpe = g_zone * d_zone_vpe
+    g_pe = (jnp.concatenate([jnp.zeros(3, pe.dtype), g_epb + g_leak * sigma * unit])
+            + g_vpe * err)
+    g_err = g_vpe * pe + _matvec(p_mat.T, g_pe)
+    return (g_freeze * d_u, g_err, g_pe[:, None] * err[None, :], g_freeze * d_peak,
+            g_zone * d_zone_dz, g_leak * norm)
+
+
+_rate.defvjp(_rate_fwd, _rate_bwd)
 
 
 class MRAC(Controller):
@@ -345,23 +416,6 @@ class MRAC(Controller):
         return MRACState(x_ref=state.x_ref, gains=state.gains, error=state.error, x=state.x,
                          freeze=state.freeze, lag=state.lag, discrete=None)
 
-    def _rate(self, u, err, p_mat, dt):
-        """Freeze factor, ``Bᵀ P e``, adaptation step and leakage of one sample."""
-        ratio = jnp.abs(u) / self.design.peak_force
-        s = jnp.clip((ratio - 0.85) / 0.15, 0.0, 1.0)
-        f = 1.0 - s * s * (3.0 - 2.0 * s)
-        freeze = f[0] * f[1] * f[2] * f[3]
-        pe = _matvec(p_mat, err)
-        epb = pe[3:]  # eᵀ P B with B = [0; I]
-        vpe = err @ pe
-        dz = self.dead_zone ** 2
-        zone = jnp.where(dz > 0, jnp.clip((vpe - dz) / jnp.where(dz > 0, dz, 1.0), 0.0, 1.0), 1.0)
-        rate = dt * freeze * zone
-        sq = jnp.sum(epb ** 2)
-        safe = jnp.where(sq > 0, sq, 1.0)  # the norm's gradient is finite at e = 0 too
-        leak = self.sigma * jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
-        return freeze, epb, rate, leak
-
     def step(self, state: MRACState, meas, dt):
         d = self.design
         ref, gains0, lo, hi, gam, p_mat, phi_l, g_l = state.discrete
@@ -371,20 +425,18 @@ class MRAC(Controller):
         # forward time on a 2-core CPU).
         corners = jnp.stack([meas.stroke, meas.comp_velocity, meas.body_velocity,
                              meas.body_acceleration])
-        p_rel, v, v_b, a_b = d.to_modal(corners)
+        p_rel, v, v_b, a_b = (m[0] for m in split(d.to_modal(corners), (1, 1, 1, 1)))
         x = jnp.concatenate([p_rel, v])
         r = jnp.concatenate([v_b, a_b, state.lag])
         phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
         err = x - state.x_ref
 
-        tau = _matvec(state.gains.T, phi)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
+        tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
         u = d.allocate(tau)
 
-        # Adaptation (forward Euler at the controller rate), frozen near saturation. A chain of
-        # scalar functions: rematerialized in the backward pass (it stores u and e, not a dozen
-        # intermediates per sample).
-        freeze, epb, rate, leak = jax.checkpoint(
-            lambda u_, e_: self._rate(u_, e_, p_mat, dt), prevent_cse=False)(u, err)
+        # Adaptation (forward Euler at the controller rate), frozen near saturation.
+        freeze, epb, rate, leak = _rate(u, err, p_mat, d.peak_force, self.dead_zone ** 2,
+                                        self.sigma, dt)
         # All three laws and the box projection about the initial estimates, in one update.
         gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, lo, hi)
 
