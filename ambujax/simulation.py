@@ -147,7 +147,7 @@ def _saturate_parts(force, peak, knee=0.8):
     lin = knee * peak
     span = (1.0 - knee) * peak
     mag = jnp.abs(force)
-    w = (mag - lin) / span
+    w = (mag - lin) * (1.0 / span)  # a product fuses; 1 / span is a loop constant
     t = jnp.tanh(w)
     sgn = jnp.sign(force)
     linear = mag <= lin

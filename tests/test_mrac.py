@@ -233,16 +233,17 @@ def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
     args = (k0 + jnp.asarray(rng.normal(scale=0.2, size=(m, 3))),  # gains, some outside
             jnp.asarray(rng.normal(size=m)), jnp.asarray(rng.normal(size=3)),
             jnp.asarray(0.7), jnp.asarray(0.3), jnp.asarray(rng.uniform(0.5, 2, size=(m, 1))),
-            k0, k0 - half, k0 + half)
+            k0, half)
 
-    def plain(g, phi, epb, rate, leak, gam, k0_, lo, hi):
+    def plain(g, phi, epb, rate, leak, gam, k0_, half_):
         pre = g - rate * gam * (jnp.outer(phi, epb) + leak * (g - k0_))
-        return jnp.clip(pre, lo, hi)
+        return jnp.clip(pre, k0_ - half_, k0_ + half_)
 
     out, vjp = jax.vjp(_adapt, *args)
     ref, vjp_ref = jax.vjp(plain, *args)
     np.testing.assert_allclose(out, ref, rtol=1e-14)
-    inside = (np.asarray(ref) > np.asarray(args[7])) & (np.asarray(ref) < np.asarray(args[8]))
+    lo, hi = np.asarray(k0 - half), np.asarray(k0 + half)
+    inside = (np.asarray(ref) > lo) & (np.asarray(ref) < hi)
     assert 0 < inside.sum() < inside.size  # both regimes are exercised
     ct = jnp.asarray(rng.normal(size=(m, 3)))
     for a, b in zip(vjp(ct), vjp_ref(ct)):
@@ -253,7 +254,6 @@ def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
 
     # Second order: one more level of rounding in both, hence 1e-10 instead of 1e-12.
     np.testing.assert_allclose(second(_adapt), second(plain), rtol=1e-10, atol=1e-14)
-
 
 
 def _rate_formula(u, err, p_mat, peak, dz, sigma, dt):

@@ -120,18 +120,20 @@ class MRACState(eqx.Module):
 
 
 @jax.custom_vjp
-def _adapt(gains, phi, epb, rate, leak, gam, k0, lo, hi):
+def _adapt(gains, phi, epb, rate, leak, gam, k0, half):
     """One projected update of the stacked estimates (the adaptive laws of the module
     docstring, forward Euler, then the box projection):
-    ``clip(G − rate Γ (φ ēᵀ + leak (G − G₀)), lo, hi)``.
+    ``clip(G − rate Γ (φ ēᵀ + leak (G − G₀)), G₀ − half, G₀ + half)``.
 
-    `gains`, `k0`, `lo`, `hi`: (m, 3); `phi`: (m,) regressor ``[x; r; Φ]``; `epb`: (3,)
+    `gains`, `k0` (G₀), `half`: (m, 3); `phi`: (m,) regressor ``[x; r; Φ]``; `epb`: (3,)
     ``(Bᵀ P e)``; `rate`, `leak`: scalars; `gam`: (m, 1) adaptation rates. Its reverse-mode
     rule is written out (`_adapt_bwd`): the projected update is most of the controller's
     operations, and the generic rule stores a dozen intermediates per sample; this one stores
-    the inputs and recomputes one product.
+    the inputs and recomputes one product. The box is given by its centre and half-widths (not
+    its two corners) so that the backward pass accumulates two (m, 3) gradients of loop
+    constants per sample instead of three.
     """
-    return _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, lo, hi)[0]
+    return _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, half)[0]
 
 
 def _adapt_pre(gains, phi, epb, rate, leak, gam, k0):
@@ -139,27 +141,27 @@ def _adapt_pre(gains, phi, epb, rate, leak, gam, k0):
     return gains - rate * gam * drift, drift
 
 
-def _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, lo, hi):
+def _adapt_fwd(gains, phi, epb, rate, leak, gam, k0, half):
     pre, _ = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
-    return jnp.clip(pre, lo, hi), (gains, phi, epb, rate, leak, gam, k0, lo, hi)
+    return jnp.clip(pre, k0 - half, k0 + half), (gains, phi, epb, rate, leak, gam, k0, half)
 
 
 def _adapt_bwd(res, g):
-    gains, phi, epb, rate, leak, gam, k0, lo, hi = res
+    gains, phi, epb, rate, leak, gam, k0, half = res
     pre, drift = _adapt_pre(gains, phi, epb, rate, leak, gam, k0)
     zero = jnp.zeros_like(g)
-    # jnp.clip = min(max(pre, lo), hi): the cotangent goes to whichever argument is selected.
-    at_hi = pre > hi
-    at_lo = (pre < lo) & ~at_hi
+    # jnp.clip = min(max(pre, lo), hi): the cotangent goes to whichever argument is selected;
+    # lo = G₀ − half, hi = G₀ + half.
+    at_hi = pre > k0 + half
+    at_lo = (pre < k0 - half) & ~at_hi
     g_pre = jnp.where(at_hi | at_lo, zero, g)
-    g_lo = jnp.where(at_lo, g, zero)
-    g_hi = jnp.where(at_hi, g, zero)
+    g_half = jnp.where(at_hi, g, jnp.where(at_lo, -g, zero))
     g_drift = -rate * gam * g_pre
     g_gains = g_pre + leak * g_drift
     return (g_gains, g_drift @ epb, phi @ g_drift, -jnp.sum(g_pre * gam * drift),
             jnp.sum(g_drift * (gains - k0)),
             -rate * jnp.sum(g_pre * drift, axis=1, keepdims=True),
-            -leak * g_drift, g_lo, g_hi)
+            (g - g_pre) - leak * g_drift, g_half)
 
 
 _adapt.defvjp(_adapt_fwd, _adapt_bwd)
@@ -167,31 +169,34 @@ _adapt.defvjp(_adapt_fwd, _adapt_bwd)
 
 def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
     """`_rate` and the partial derivatives its reverse-mode rule needs."""
-    ratio = jnp.abs(u) / peak
-    s = jnp.clip((ratio - 0.85) / 0.15, 0.0, 1.0)
+    # Reciprocals of loop constants (hoisted out of the loop by XLA): a product fuses with its
+    # neighbours where a division, an expensive operation, stays an operation of its own.
+    inv_peak = 1.0 / peak
+    ratio = jnp.abs(u) * inv_peak
+    s = jnp.clip((ratio - 0.85) * (1.0 / 0.15), 0.0, 1.0)
     f = 1.0 - s * s * (3.0 - 2.0 * s)
     # Products of the other three factors (no division: a factor may be 0).
-    others = jnp.stack([f[1] * f[2] * f[3], f[0] * f[2] * f[3], f[0] * f[1] * f[3],
-                        f[0] * f[1] * f[2]])
-    freeze = f[0] * others[0]
+    eye = jnp.eye(4, dtype=bool)
+    others = jnp.prod(jnp.where(eye, 1.0, f[None, :]), axis=1)
+    freeze = jnp.prod(f)
     df = others * (-6.0 / 0.15) * s * (1.0 - s)  # ∂freeze/∂ratio_i (0 where s is 0 or 1)
-    d_u = df * jnp.sign(u) / peak
-    d_peak = -jnp.sum(df * ratio) / peak
+    d_u = df * jnp.sign(u) * inv_peak
+    d_peak = -jnp.sum(df * ratio) * inv_peak
     pe = _matvec(p_mat, err)
     epb = pe[3:]  # eᵀ P B with B = [0; I]
-    vpe = err @ pe
+    vpe = jnp.sum(err * pe)
     has = dz > 0
-    dz_safe = jnp.where(has, dz, 1.0)
-    q = (vpe - dz) / dz_safe
+    inv_dz = 1.0 / jnp.where(has, dz, 1.0)
+    q = (vpe - dz) * inv_dz
     zone = jnp.where(has, jnp.clip(q, 0.0, 1.0), 1.0)
     ramp = has & (q > 0.0) & (q < 1.0)
-    d_zone_vpe = jnp.where(ramp, 1.0 / dz_safe, 0.0)
-    d_zone_dz = jnp.where(ramp, -vpe / dz_safe ** 2, 0.0)
+    d_zone_vpe = jnp.where(ramp, inv_dz, 0.0)
+    d_zone_dz = jnp.where(ramp, -vpe * inv_dz * inv_dz, 0.0)
     rate = dt * freeze * zone
     sq = jnp.sum(epb ** 2)
     pos = sq > 0
     norm = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-    unit = jnp.where(pos, epb / jnp.where(pos, norm, 1.0), 0.0)  # ∂‖Bᵀ P e‖/∂(Bᵀ P e)
+    unit = epb * jnp.where(pos, 1.0 / jnp.where(pos, norm, 1.0), 0.0)  # ∂‖Bᵀ P e‖/∂(Bᵀ P e)
     leak = sigma * norm
     res = (err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma, p_mat)
     return (freeze, epb, rate, leak), res
@@ -409,7 +414,7 @@ class MRAC(Controller):
         ref = jnp.concatenate([phi, g_in], axis=1)
         return MRACState(x_ref=z6, gains=gains0, error=z6, x=z6,
                          freeze=jnp.ones((), kx.dtype), lag=jnp.zeros(2 * n, kx.dtype),
-                         discrete=(ref, gains0, gains0 - half, gains0 + half, gam,
+                         discrete=(ref, gains0, half, gam,
                                    self.lyapunov_p(), phi_l, g_l))
 
     def record(self, state: MRACState):
@@ -418,7 +423,7 @@ class MRAC(Controller):
 
     def step(self, state: MRACState, meas, dt):
         d = self.design
-        ref, gains0, lo, hi, gam, p_mat, phi_l, g_l = state.discrete
+        ref, gains0, half, gam, p_mat, phi_l, g_l = state.discrete
         # The four measured corner signals to the design model's axes, in one product. The
         # step's small products are multiply-and-sums (`design_model._matvec`: XLA:CPU fuses
         # them, where each dot is an operation of its own; about a quarter of a 10 s ride's
@@ -438,7 +443,7 @@ class MRAC(Controller):
         freeze, epb, rate, leak = _rate(u, err, p_mat, d.peak_force, self.dead_zone ** 2,
                                         self.sigma, dt)
         # All three laws and the box projection about the initial estimates, in one update.
-        gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, lo, hi)
+        gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, half)
 
         x_ref = _matvec(ref, jnp.concatenate([state.x_ref, v_b, r]))
         if self.n_preview:
