@@ -145,3 +145,15 @@ def test_cli_bench_tiny(capsys, tmp_path):
     # The text table too.
     assert cli.main(["bench", "--tiny"]) == 0
     assert "| quantity | ambujax | baseline | ratio | target | met |" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_bench_compare_tiny():
+    """The interleaved before/after benchmark, with one checkout as both versions: it runs,
+    and the two copies give the same objective and gradient. Slow (about 60 s: two copies of
+    the package compile their own programs)."""
+    res = _script("bench_compare").bench(ROOT, ROOT, tiny=True)
+    _finite(res, ["before_forward_s", "after_gradient_s", "after_ratio_gradient_over_forward",
+                  "speedup_gradient", "objective_after"])
+    assert res["objective_rel_diff"] == 0.0
+    assert res["gradient_max_rel_diff"] == 0.0
