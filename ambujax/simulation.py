@@ -135,15 +135,12 @@ def saturate(force, peak, knee=0.8):
     function and its slope are continuous at the knee and the slope never vanishes, so
     gradients keep flowing through a saturated motor.
     """
-    lin = knee * peak
-    span = (1.0 - knee) * peak
-    mag = jnp.abs(force)
-    soft = lin + span * jnp.tanh((mag - lin) / span)
-    return jnp.where(mag <= lin, force, jnp.sign(force) * soft)
+    return _saturate_parts(force, peak, knee)[0]
 
 
 def _saturate_parts(force, peak, knee=0.8):
-    """`saturate` and its partial derivatives with respect to `force` and `peak`."""
+    """`saturate` and its partial derivatives with respect to `force` and `peak` (the one
+    formula: `saturate` returns its value, `_saturate`'s reverse-mode rule keeps the rest)."""
     lin = knee * peak
     span = (1.0 - knee) * peak
     mag = jnp.abs(force)
@@ -500,7 +497,7 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
         return jax.tree_util.tree_unflatten(
             c_def, [c if f else next(it) for c, f in zip(c_leaves, fixed)])
 
-    def split(cstate):
+    def varying(cstate):
         return [c for c, f in zip(jax.tree_util.tree_leaves(cstate), fixed) if not f]
 
     def body(carry, w_k):
@@ -517,11 +514,12 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
         u = _saturate(u_cmd, peak) if static.saturation else u_cmd
         z = f_mat @ xi + g_mat @ u + w_k
         xi_new, y_new = _split(z, (nx, z.shape[0] - nx))
-        return (xi_new, y_new, split(cstate_new)), (xi, u_cmd, u, controller.record(cstate_new))
+        return (xi_new, y_new, varying(cstate_new)), (xi, u_cmd, u,
+                                                      controller.record(cstate_new))
 
     if static.remat:
         body = jax.checkpoint(body)
-    (xi, y, c_var), hist = jax.lax.scan(body, (xi0, y0, split(cstate0)), w_all,
+    (xi, y, c_var), hist = jax.lax.scan(body, (xi0, y0, varying(cstate0)), w_all,
                                         unroll=static.unroll)
     return (xi, y, merge(c_var)), hist
 
@@ -565,10 +563,10 @@ def _plant_loop_bwd(res, grad_obj, perturbed, args, static):
     lin, xi_hist, u_hist = res
     f_mat, g_mat, *rest = args
     diff, _ = eqx.partition(rest, eqx.is_inexact_array)
+    # `grad_obj` has the outputs' structure, with None where an output gets no cotangent (and
+    # where the output itself is None or not a float array).
     cts = jax.tree_util.tree_leaves(grad_obj, is_leaf=lambda x: x is None)
-    out_leaves = jax.tree_util.tree_leaves(jax.eval_shape(lambda: _loop(*args, static)),
-                                           is_leaf=lambda x: x is None)
-    keep = [g is not None and s is not None for g, s in zip(cts, out_leaves)]
+    keep = [g is not None for g in cts]
 
     def kept(t):
         leaves = jax.tree_util.tree_leaves(lin(t), is_leaf=lambda x: x is None)

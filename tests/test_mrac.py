@@ -311,6 +311,8 @@ def test_adaptation_rate_has_the_reverse_mode_rule_of_its_formula(dead_zone):
             jnp.sum(g ** 2) for g in jax.vjp(lambda *x: fn(*x, dt), args[0], e, *args[2:])[1](
                 cts)[:2]))(args[1])
 
+    # Second order: the rounding of both first-order rules is differentiated once more (through
+    # P e, the squared norm and the smoothstep), hence 1e-9 instead of the first order's 1e-11.
     np.testing.assert_allclose(second(_rate), second(_rate_formula), rtol=1e-9, atol=1e-14)
 
 def test_bad_preview_settings():

@@ -282,16 +282,24 @@ def test_saturated_force_stays_below_peak():
 
 
 
-def test_loop_saturation_has_the_reverse_mode_rule_of_saturate():
-    """The loop applies `saturate` through `_saturate`, whose VJP is written out; values, first
-    and second derivatives with respect to the force and the peak must equal JAX's derivatives
-    of `saturate`, on both sides of the knee and for both signs."""
+def _saturate_formula(force, peak, knee=0.8):
+    """The smooth saturation, written plainly (independently of ambujax) for autodiff."""
+    lin, span = knee * peak, (1.0 - knee) * peak
+    soft = jnp.sign(force) * (lin + span * jnp.tanh((jnp.abs(force) - lin) / span))
+    return jnp.where(jnp.abs(force) <= lin, force, soft)
+
+
+def test_loop_saturation_has_the_reverse_mode_rule_of_its_formula():
+    """The loop applies the saturation through `_saturate`, whose VJP is written out; values,
+    first and second derivatives with respect to the force and the peak must equal JAX's
+    derivatives of the plain formula, on both sides of the knee and for both signs."""
     f = jnp.asarray([100.0, -1000.0, 1300.0, -1400.0, 3000.0, -2500.0])  # 3 linear, 3 not
     peak = jnp.asarray(1488.0)
-    np.testing.assert_allclose(S._saturate(f, peak), S.saturate(f, peak), rtol=1e-15)
+    for fn in (S.saturate, S._saturate):
+        np.testing.assert_allclose(fn(f, peak), _saturate_formula(f, peak), rtol=1e-14)
     ct = jnp.asarray([0.3, -1.1, 0.7, 2.0, -0.4, 1.5])
     got = jax.vjp(S._saturate, f, peak)[1](ct)
-    want = jax.vjp(S.saturate, f, peak)[1](ct)
+    want = jax.vjp(_saturate_formula, f, peak)[1](ct)
     for a, b in zip(got, want):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
     assert float(got[1]) != 0.0
@@ -300,7 +308,8 @@ def test_loop_saturation_has_the_reverse_mode_rule_of_saturate():
         return jax.grad(lambda x, p: jnp.sum(jax.vjp(fn, x, p)[1](ct)[0] ** 2)
                         + jax.vjp(fn, x, p)[1](ct)[1] ** 2, argnums=(0, 1))(f, peak)
 
-    for a, b in zip(second(S._saturate), second(S.saturate)):
+    # Second order: one more level of rounding on each side, hence 1e-10 instead of 1e-12.
+    for a, b in zip(second(S._saturate), second(_saturate_formula)):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-15)
 
 

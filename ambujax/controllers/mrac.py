@@ -217,10 +217,6 @@ def _rate(u, err, p_mat, peak, dz, sigma, dt):
     return _rate_parts(u, err, p_mat, peak, dz, sigma, dt)[0]
 
 
-def _rate_fwd(u, err, p_mat, peak, dz, sigma, dt):
-    return _rate_parts(u, err, p_mat, peak, dz, sigma, dt)
-
-
 def _rate_bwd(dt, res, g):
     err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma, p_mat = res
     g_freeze, g_epb, g_rate, g_leak = g
@@ -234,7 +230,7 @@ def _rate_bwd(dt, res, g):
             g_zone * d_zone_dz, g_leak * norm)
 
 
-_rate.defvjp(_rate_fwd, _rate_bwd)
+_rate.defvjp(_rate_parts, _rate_bwd)
 
 
 class MRAC(Controller):
