@@ -15,26 +15,32 @@ import sys
 from pathlib import Path
 
 KMH = 1.0 / 3.6  # (m/s) per (km/h)
+EXIT_BAD_INPUT = 2
+"""Exit code for input the library refused (the message says what to change)."""
+EXIT_FAILED_RIDE = 3
+"""Exit code when a simulation ran but failed (non-finite, diverged): no result to report."""
+
+
+def _number(text, rule, words):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if rule.bad(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be {words}")
+    return v
 
 
 def _positive_float(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return v
+    from ._checks import POSITIVE
+
+    return _number(text, POSITIVE, "a finite positive number")
 
 
 def _nonneg_float(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v >= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return v
+    from ._checks import NONNEGATIVE
+
+    return _number(text, NONNEGATIVE, "a finite number >= 0")
 
 
 def _parser():
@@ -66,7 +72,10 @@ def _parser():
                      help="vehicle speed in km/h (default 20; 60 on iso8608 roads)")
     sim.add_argument("--duration", type=_positive_float, default=10.0, help="simulated time (s)")
     sim.add_argument("--dt", type=_positive_float, default=1e-3,
-                     help="controller sample interval (s)")
+                     help="controller sample interval (s); refused when too coarse for the "
+                          "model's fastest mode (the dt rule, ambujax.validation)")
+    sim.add_argument("--allow-coarse-dt", action="store_true",
+                     help="run a --dt that breaks the dt rule anyway, with a warning")
     sim.add_argument("--skyhook-gain", type=_nonneg_float, default=3000.0,
                      help="skyhook damping per AVI unit (N s/m)")
     sim.add_argument("--mrac-lambda-hz", type=_positive_float, default=0.5,
@@ -131,6 +140,7 @@ def cmd_simulate(args) -> int:
             f"ambujax simulate: error: --controller {args.controller} needs the AVI motors; "
             "use --config isolated (or --controller passive)."
         )
+    _check_out_folder(args.out)
     road = R.parse_road(args.road)
     speed_kmh = args.speed_kmh
     if speed_kmh is None:
@@ -139,8 +149,10 @@ def cmd_simulate(args) -> int:
     params = _params(args.load)
     change = None if args.join_at is None else S.LoadChange.table5(args.join_at, params)
     traj = S.simulate(params, road, controller, config=args.config, speed=speed_kmh * KMH,
-                      duration=args.duration, dt=args.dt, load_change=change)
+                      duration=args.duration, dt=args.dt, load_change=change,
+                      allow_coarse_dt=args.allow_coarse_dt)
     metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
+    ok = int(traj.status) == S.STATUS_OK
     result = {
         "a_w": metrics["a_w"],
         "vdv": metrics["vdv"],
@@ -148,11 +160,12 @@ def cmd_simulate(args) -> int:
         "peak_acc": metrics["peak_acc"],
         "max_stroke": metrics["max_stroke"],
         "max_force": metrics["max_force"],
-        "comfort_class": comfort.comfort_class(metrics["a_w"]),
+        "comfort_class": comfort.comfort_class(metrics["a_w"]) if ok else None,
         "a_w_head": metrics["a_w_head"],
         "max_speed": metrics["max_speed"],
         "rms_force": metrics["rms_force"],
-        "status": S.status_message(traj.status),
+        "status": S.status_word(traj.status),
+        "reason": S.status_message(traj.status),
         "config": args.config,
         "controller": args.controller,
         "road": args.road,
@@ -163,16 +176,17 @@ def cmd_simulate(args) -> int:
         from . import io, plots
 
         out = Path(args.out)
-        io.write_csv(out / "trajectory.csv", _trajectory_columns(traj))
-        io.write_json(out / "metrics.json", result)
-        plots.plot_trajectory(traj, out / "trajectory.png",
-                              title=f"{args.config}, {args.controller}, {args.road}, "
-                                    f"{speed_kmh:g} km/h, {args.load} load")
-        result["written"] = [str(out / n) for n in ("trajectory.csv", "metrics.json",
-                                                    "trajectory.png")]
+        written = [io.write_json(out / "metrics.json", result)]  # a failed ride's record too
+        if ok:
+            written.append(io.write_csv(out / "trajectory.csv", _trajectory_columns(traj)))
+            plots.plot_trajectory(traj, out / "trajectory.png",
+                                  title=f"{args.config}, {args.controller}, {args.road}, "
+                                        f"{speed_kmh:g} km/h, {args.load} load")
+            written.append(out / "trajectory.png")
+        result["written"] = [str(p) for p in written]
     if args.json:
-        print(json.dumps(result))
-    else:
+        print(json.dumps(_jsonable(result), allow_nan=False))
+    elif ok:
         units = {"a_w": "m/s²", "vdv": "m/s^1.75", "mtvv": "m/s²", "peak_acc": "m/s²",
                  "max_stroke": "m", "max_force": "N", "a_w_head": "m/s²", "max_speed": "m/s",
                  "rms_force": "N"}
@@ -181,10 +195,12 @@ def cmd_simulate(args) -> int:
         for k, u in units.items():
             print(f"  {k:<12} {np.format_float_positional(result[k], 4, trim='-'):>12} {u}")
         print(f"  {'comfort':<12} {result['comfort_class']}")
-        if result["status"] != "ok":
-            print(f"  WARNING: {result['status']}")
         for path in result.get("written", []):
             print(f"  wrote {path}")
+    if not ok:  # a failed ride has no comfort numbers: say why, on one line, and fail
+        print(f"ambujax simulate: the ride failed ({result['status']}): {result['reason']}; no "
+              "comfort metrics.", file=sys.stderr)
+        return EXIT_FAILED_RIDE
     return 0
 
 
@@ -234,11 +250,13 @@ class _Progress:
 def cmd_optimize(args) -> int:
     from . import optimize as O
 
+    if args.max_iter is not None and args.max_iter < 0:
+        raise ValueError(f"--max-iter {args.max_iter} must be >= 0 (the total number of "
+                         "iterations).")
+    _check_out_folder(args.out)
     cfg = O.load_config(args.config) if args.config is not None else {}
     problem, settings, run = O.problem_from_config(cfg)
     max_iter = args.max_iter if args.max_iter is not None else run["max_iter"]
-    if max_iter < 0:
-        raise ValueError(f"--max-iter {max_iter} must be >= 0.")
     names = [O.Scenario(**s).name for s in run["scenarios"]]
     progress = _Progress(max_iter, sys.stderr)
     result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
@@ -252,6 +270,12 @@ def cmd_optimize(args) -> int:
         print(f"wrote {Path(args.out) / 'design.toml'}, design.json, convergence.png, "
               "optimized_design.md, log.jsonl")
     return 0
+
+
+def _check_out_folder(out) -> None:
+    """Refuse an --out that exists and is not a folder, before any compute."""
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder; give a folder for the results.")
 
 
 def _jsonable(obj):
@@ -343,7 +367,7 @@ def main(argv=None) -> int:
         return handler(args)
     except ValueError as e:  # bad input the library rejected: say what to change
         print(f"ambujax {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

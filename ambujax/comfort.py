@@ -346,13 +346,14 @@ def weight(signal, dt, name) -> jax.Array:
 
 
 def _safe_root(x, power):
-    """`x ** power` for `x ≥ 0` with a zero (not NaN) gradient at `x = 0`.
+    """`x ** power` for `x ≥ 0` with a zero (not NaN) gradient at `x = 0`; NaN stays NaN.
 
     The plain root has an infinite slope at zero; a quiet stretch of signal would then turn
-    every gradient through `jnp.max` or a sum into NaN (0 · ∞).
+    every gradient through `jnp.max` or a sum into NaN (0 · ∞). A NaN (a failed simulation) is
+    passed on, never turned into 0, which would read as perfect comfort.
     """
     positive = x > 0
-    return jnp.where(positive, jnp.where(positive, x, 1.0) ** power, 0.0)
+    return jnp.where(positive, jnp.where(positive, x, 1.0) ** power, jnp.where(x == 0, 0.0, x))
 
 
 def _window_samples(dt, tau) -> int:

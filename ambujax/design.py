@@ -182,6 +182,55 @@ class DesignSpace(eqx.Module):
                     raise ValueError(f"design variable {v.name!r} has shape {v.shape}, the "
                                      f"parameter has shape {jnp.shape(leaf)}.")
 
+    def check(self, loads=("nominal",), dt: float | None = None, config: str = "isolated"):
+        """Check, on concrete values, that every design in the space is a physical vehicle.
+
+        A physical design variable is set to its lower bound, its upper bound and its initial
+        value in turn (the others at their initial values), and then all of them to their lower
+        and to their upper bounds together; each such vehicle, with each of the `loads`, must
+        pass `ambujax.params.validate` and (with `dt`) the dt rule (`ambujax.validation`). The
+        variables' transforms are monotone and every single-field rule is an interval, so this
+        covers every design in between. A controller setting (``mrac.*``) is checked against
+        its allowed range (`ambujax.controllers.mrac.SETTING_RULES`) at its bounds and initial
+        value. Raises `ValueError` naming the variable, the value and the rule it breaks.
+        """
+        from . import validation as V
+        from ._checks import check_range
+        from .controllers.mrac import SETTING_RULES
+
+        ends = (("lower bound", "lower"), ("upper bound", "upper"), ("initial value", "initial"))
+        physical = [v for v in self.variables if not v.name.startswith("mrac.")]
+        for v in self.variables:
+            if v.name.startswith("mrac."):
+                rule, unit = SETTING_RULES[v.name[5:]]
+                for label, attr in ends:
+                    try:
+                        check_range(v.name, np.asarray(getattr(v, attr), float), rule, unit)
+                    except ValueError as e:
+                        raise ValueError(f"design variable {v.name}: its {label} is not allowed: "
+                                         f"{e} Change its bounds.") from None
+        cases = [(f"{v.name} at its {label} {np.asarray(getattr(v, attr)).tolist()}",
+                  {v.name: getattr(v, attr)}) for v in physical for label, attr in ends]
+        if len(physical) > 1:
+            cases += [(f"every hardware variable at its {label}",
+                       {v.name: getattr(v, attr) for v in physical}) for label, attr in ends[:2]]
+        initial = {v.name: v.initial for v in physical}
+        for label, values in cases:
+            p = self.base
+            for name, x in {**initial, **values}.items():
+                p = eqx.tree_at(_param_path(name), p, jnp.asarray(x, float))
+            for load in loads:
+                ride = P.load_case(load, p)
+                try:
+                    P.validate(ride)
+                    if dt is not None:
+                        V.check_dt(ride, config, dt)
+                except ValueError as e:
+                    raise ValueError(f"design space: with {label} ({load} load) the vehicle is not "
+                                     f"physical: {e} Change the bounds of that design "
+                                     "variable.") from None
+        return self
+
     def initial(self) -> dict:
         """The unconstrained vector of the initial design."""
         return {v.name: v.to_unconstrained(v.initial) for v in self.variables}
@@ -278,7 +327,23 @@ def read_design(path) -> dict:
     for name, d in data.items():
         if not isinstance(d, dict) or "value" not in d:
             raise ValueError(f"design file {path}: variable {name!r} has no 'value'.")
-        out[name] = np.asarray(d["value"], float)
+        try:
+            out[name] = np.asarray(d["value"], float)
+        except (TypeError, ValueError):
+            raise ValueError(f"design file {path}: variable {name!r} has value {d['value']!r}; "
+                             "it must be a number or a list of numbers.") from None
+        if not np.all(np.isfinite(out[name])):
+            raise ValueError(f"design file {path}: variable {name!r} = {out[name].tolist()} is "
+                             "not finite.")
     if not out:
         raise ValueError(f"design file {path} holds no design variables.")
+    # A design file describes a whole design: a default variable it lacks would silently take
+    # the paper's value, so it is refused.
+    k_ff = out.get("mrac.k_ff")
+    lags = (k_ff.shape[1] - 6) // 2 if k_ff is not None and k_ff.ndim == 2 else 0
+    missing = sorted({v.name for v in default_variables(n_preview=max(lags, 0))} - set(out))
+    if missing:
+        raise ValueError(f"design file {path} lacks the design variable(s) {', '.join(missing)}; "
+                         "a design file written by 'ambujax optimize' lists every variable. Add "
+                         "them (with their values) rather than let them default silently.")
     return out

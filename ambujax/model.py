@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from . import params as P
+from ._checks import is_traced
 
 CONFIGS = ("nonisolated", "isolated")
 CORNERS = ("fl", "fr", "rl", "rr")
@@ -122,7 +123,9 @@ def build_model(params: P.Params, config: str = "isolated", *,
 
     **Arguments:**
 
-    - `params`: an `ambujax.Params` (validated when its values are concrete).
+    - `params`: an `ambujax.Params`, validated (`ambujax.params.validate`) when its values are
+      concrete; traced values cannot be checked here (`ambujax.simulate` checks them with
+      `ambujax.params.is_valid` and fails the ride instead).
     - `config`: ``"isolated"`` (10 DOF, AVI-isolated compartment) or ``"nonisolated"`` (7 DOF).
     - `air_spring_stiffness`: (4,) air-spring rates (N/m) to use instead of those that level
       control gives for the current load (e.g. just after a load change, before re-levelling).
@@ -130,7 +133,8 @@ def build_model(params: P.Params, config: str = "isolated", *,
     **Returns:** a `Model`. Differentiable with respect to every parameter.
     """
     _check_config(config)
-    P.validate(params)
+    if not is_traced(params):
+        P.validate(params)
     isolated = config == "isolated"
     dofs = ISOLATED_DOFS if isolated else NONISOLATED_DOFS
     n = len(dofs)

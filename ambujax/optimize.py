@@ -51,11 +51,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from . import _checks as C
 from . import params as P
+from . import validation as _validation
 from .controllers import Passive
 from .design import DesignSpace, design_space
 from .road import ISO8608, Composite, Step, WattHump, iso8608_class_level
-from .simulation import STATUS_OK, ride_metrics, simulate
+from .simulation import STATUS_OK, ride_metrics, simulate, status_message, status_word
 
 SMOOTH_TAU = 0.002
 """Temperature of the smooth maximum of the normalized peaks (-)."""
@@ -210,12 +212,27 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
                  duration=8.0, dt=1e-3, remat=False) -> Problem:
     """Build a `Problem`; the non-isolated reference metrics are simulated once here."""
     space = design_space() if space is None else space
+    for i, sc in enumerate(scenarios):
+        if not isinstance(sc, Scenario):
+            raise TypeError(f"scenarios[{i}] must be an ambujax.optimize.Scenario, got "
+                            f"{type(sc).__name__}.")
+        _validation.check_speed(sc.speed_kmh / 3.6)
+    duration, dt = _validation.check_time(duration, dt)
+    # Every design the optimizer can reach is a physical vehicle, sampled finely enough.
+    space.check(loads=sorted({sc.load for sc in scenarios}), dt=dt)
     batch = scenario_batch(scenarios, space.base)
+    if not float(jnp.sum(batch.weight)) > 0:
+        raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
     tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
                   remat=remat)
     ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
     m = jax.vmap(ride_metrics)(ref_trajs)
     reference = {k: m[k] for k in ("a_w", "vdv", "a_w_head")}
+    failed = [f"{sc.name}: {status_message(code)}"
+              for sc, code in zip(scenarios, np.asarray(ref_trajs.status)) if code != STATUS_OK]
+    if failed:
+        raise ValueError("the non-isolated reference ride failed in "
+                         f"{'; '.join(failed)}; the objective is relative to it.")
     return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
                    dt=float(dt), remat=remat)
 
@@ -268,6 +285,23 @@ class ALSettings:
     tolerance: float = 1e-3
     """Violations (fractions of a limit) below this do not make the penalty grow."""
     max_penalty: float = 1e3
+    """Largest penalty μ (≥ `penalty0`)."""
+
+    def __post_init__(self):
+        C.choice("ALSettings.method", self.method, METHODS)
+        C.integer("ALSettings.memory_size", self.memory_size, low=1)
+        C.integer("ALSettings.inner", self.inner, low=1,
+                  fix="It is the number of iterations between multiplier updates")
+        for name, rule in (("learning_rate", C.POSITIVE), ("lr_decay", C.Range(0.0, 1.0, True)),
+                           ("penalty0", C.POSITIVE), ("penalty_growth", C.Range(1.0)),
+                           ("shrink", C.Range(0.0, 1.0, True)), ("tolerance", C.NONNEGATIVE),
+                           ("max_penalty", C.Range(float(self.penalty0)
+                                                   if C.is_finite(self.penalty0) else 0.0))):
+            C.number(f"ALSettings.{name}", getattr(self, name), rule)
+
+
+METHODS = ("adam", "lbfgs")
+"""Inner minimizers of the augmented Lagrangian."""
 
 
 def _lagrangian(g, lam, mu):
@@ -466,8 +500,9 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
 def final_check(problem: Problem, z) -> dict:
     """Re-simulate design `z` and report every true constraint's margin per scenario."""
     obj, g, aux = _forward(problem, z)
-    g_true = np.asarray(aux["g_true"])
     status = np.asarray(aux["status"])
+    # A failed ride has no margins (its trajectory is not a result): NaN, with its status.
+    g_true = np.where((status == STATUS_OK)[:, None], np.asarray(aux["g_true"]), np.nan)
     return {
         "objective": float(obj),
         "finite": bool(np.isfinite(float(obj)) and np.all(np.isfinite(g_true))
@@ -523,44 +558,86 @@ def load_config(path) -> dict:
 
 
 def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
-    """Build the `Problem`, the `ALSettings` and the run options from a loaded config."""
+    """Build the `Problem`, the `ALSettings` and the run options from a loaded config.
+
+    Every setting is checked first — its type (a number where a number belongs, a whole number
+    for counts, a string for names), its range, and the design variables' bounds against the
+    physics (`check_design_space`) — so that a mistake in the file is reported, naming the key,
+    before the non-isolated reference rides are simulated."""
     from .design import Variable, default_variables
 
     opt = dict(cfg.get("optimize", {}))
     base = P.Params()
-    settings = ALSettings(**{k: opt[k] for k in ("method", "memory_size", "learning_rate",
-                                                 "lr_decay", "inner", "penalty0",
-                                                 "penalty_growth", "shrink", "tolerance",
-                                                 "max_penalty") if k in opt})
-    _inner_optimizer(settings)  # an unknown method fails here, before any compute
-    lags = opt.get("preview_lags", 0)
-    if not (isinstance(lags, int) and 0 <= lags <= 16):
-        raise ValueError(f"[optimize] preview_lags = {lags!r} must be an integer from 0 to 16.")
+    floats = ("learning_rate", "lr_decay", "penalty0", "penalty_growth", "shrink", "tolerance",
+              "max_penalty")
+    kw = {k: C.number(f"[optimize] {k}", opt[k]) for k in floats if k in opt}
+    kw.update({k: C.integer(f"[optimize] {k}", opt[k], low=1)
+               for k in ("memory_size", "inner") if k in opt})
+    if "method" in opt:
+        kw["method"] = C.choice("[optimize] method", opt["method"], METHODS)
+    try:
+        settings = ALSettings(**kw)
+    except ValueError as e:
+        raise ValueError(str(e).replace("ALSettings.", "[optimize] ")) from None
+    lags = C.integer("[optimize] preview_lags", opt.get("preview_lags", 0), 0, 16)
+    duration = C.number("[optimize] duration", opt.get("duration", 8.0), C.POSITIVE, "s")
+    dt = C.number("[optimize] dt", opt.get("dt", 1e-3), C.POSITIVE, "s")
+    remat = opt.get("remat", False)
+    if not isinstance(remat, bool):
+        raise ValueError(f"[optimize] remat = {remat!r} must be true or false.")
+    run = {"max_iter": C.integer("[optimize] max_iter", opt.get("max_iter", 60), low=0),
+           "checkpoint_every": C.integer("[optimize] checkpoint_every",
+                                         opt.get("checkpoint_every", 10), low=1)}
     variables = {v.name: v for v in default_variables(base, n_preview=lags)}
     for name, spec in cfg.get("variables", {}).items():
+        where = f'[variables."{name}"]'
+        for key in ("lower", "upper", "initial"):
+            if key in spec:
+                _check_numbers(f"{where} {key}", spec[key])
+        for key in ("scale", "unit"):
+            if key in spec and not isinstance(spec[key], str):
+                raise ValueError(f"{where} {key} = {spec[key]!r} must be a string.")
         old = variables.get(name)
-        if old is None:
-            missing = {"lower", "upper", "initial"} - set(spec)
-            if missing:
-                raise ValueError(f"new design variable {name!r} needs "
-                                 f"{', '.join(sorted(missing))}.")
-            variables[name] = Variable(name, spec["lower"], spec["upper"], spec["initial"],
-                                       spec.get("scale", "linear"), spec.get("unit", ""))
-        else:
-            variables[name] = Variable(name, spec.get("lower", old.lower),
-                                       spec.get("upper", old.upper),
-                                       spec.get("initial", old.initial),
-                                       spec.get("scale", old.scale), spec.get("unit", old.unit))
+        try:
+            if old is None:
+                missing = {"lower", "upper", "initial"} - set(spec)
+                if missing:
+                    raise ValueError(f"new design variable {name!r} needs "
+                                     f"{', '.join(sorted(missing))}.")
+                variables[name] = Variable(name, spec["lower"], spec["upper"], spec["initial"],
+                                           spec.get("scale", "linear"), spec.get("unit", ""))
+            else:
+                variables[name] = Variable(name, spec.get("lower", old.lower),
+                                           spec.get("upper", old.upper),
+                                           spec.get("initial", old.initial),
+                                           spec.get("scale", old.scale),
+                                           spec.get("unit", old.unit))
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
     space = design_space(tuple(variables.values()), base)
-    scenarios = tuple(Scenario(sc["road"], float(sc["speed_kmh"]), sc.get("load", "nominal"),
-                               float(sc.get("weight", 1.0)))
-                      for sc in cfg.get("scenario", [])) or DEFAULT_SCENARIOS
-    problem = make_problem(space, scenarios, duration=float(opt.get("duration", 8.0)),
-                           dt=float(opt.get("dt", 1e-3)), remat=bool(opt.get("remat", False)))
-    run = {"max_iter": int(opt.get("max_iter", 60)),
-           "checkpoint_every": int(opt.get("checkpoint_every", 10)),
-           "scenarios": [dataclasses.asdict(s) for s in scenarios]}
+    scenarios = []
+    for i, sc in enumerate(cfg.get("scenario", [])):
+        where = f"[[scenario]] #{i + 1}"
+        if not isinstance(sc["road"], str):
+            raise ValueError(f"{where} road = {sc['road']!r} must be a string (step, watt or "
+                             "iso8608:CLASS[:SEED]).")
+        scenarios.append(Scenario(
+            sc["road"], C.number(f"{where} speed_kmh", sc["speed_kmh"], C.POSITIVE, "km/h"),
+            C.choice(f"{where} load", sc.get("load", "nominal"), P.LOAD_CASES),
+            C.number(f"{where} weight", sc.get("weight", 1.0), C.NONNEGATIVE)))
+    scenarios = tuple(scenarios) or DEFAULT_SCENARIOS
+    run["scenarios"] = [dataclasses.asdict(s) for s in scenarios]
+    problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
     return problem, settings, run
+
+
+def _check_numbers(name, value):
+    """A number or a (nested) list of numbers, all finite; else `ValueError` naming `name`."""
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_numbers(f"{name}[{i}]", v)
+    else:
+        C.number(name, value)
 
 
 def _toml_value(v):
@@ -593,12 +670,14 @@ def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
         for label, res in (("paper", before), ("optimized", after)):
             ps = res["per_scenario"]
             ok = bool(np.all(res["constraints_true"][i] <= 0) and ps["status"][i] == 0)
+            verdict = ("ok" if ok else "violated" if ps["status"][i] == 0
+                       else f"FAILED RIDE ({status_word(ps['status'][i])})")
             lines.append(
                 f"| {name} | {label} | {ps['a_w'][i]:.3f} | {ps['reduction_a_w_pct'][i]:.1f} % | "
                 f"{ps['vdv'][i]:.3f} | {ps['max_force_cmd'][i]:.0f} | "
                 f"{1e3 * ps['max_stroke'][i]:.1f} "
                 f"| {ps['max_speed'][i]:.2f} | {ps['rms_force'][i]:.0f} | "
-                f"{'ok' if ok else 'violated'} |")
+                f"{verdict} |")
     return "\n".join(lines)
 
 

@@ -34,12 +34,16 @@ Readings of the source paper taken here (the paper's Table 3 lost its row names)
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ._checks import FINITE, NONNEGATIVE, POSITIVE, Range, fmt, is_traced, message
 
 GRAVITY = 9.81
 """Gravitational acceleration (m/s²)."""
@@ -50,18 +54,28 @@ def _f(x):
     return jnp.asarray(x, dtype=float)
 
 
+GAMMA_RANGE = Range(1.0, 1.67)
+"""Allowed polytropic exponent of the air springs: isothermal (1) to adiabatic monatomic (1.67)."""
+
+
+def _field(default, rule: Range, unit: str):
+    """A dynamic float field with its allowed range and unit (read by `validate` and by the
+    error messages; the docstring under each field says what it means)."""
+    return eqx.field(converter=_f, default=default, metadata={"range": rule, "unit": unit})
+
+
 class Suspension(eqx.Module):
     """Primary suspension, per corner (the same on both sides of an axle)."""
 
-    k_front: jax.Array = eqx.field(converter=_f, default=24e3)
+    k_front: jax.Array = _field(24e3, POSITIVE, "N/m")
     """Front spring stiffness per corner (N/m)."""
-    c_front: jax.Array = eqx.field(converter=_f, default=4200.0)
+    c_front: jax.Array = _field(4200.0, NONNEGATIVE, "N s/m")
     """Front damping per corner (N s/m)."""
-    k_rear: jax.Array = eqx.field(converter=_f, default=88e3)
+    k_rear: jax.Array = _field(88e3, POSITIVE, "N/m")
     """Rear spring stiffness per corner (N/m)."""
-    c_rear: jax.Array = eqx.field(converter=_f, default=2500.0)
+    c_rear: jax.Array = _field(2500.0, NONNEGATIVE, "N s/m")
     """Rear damping per corner (N s/m)."""
-    k_antiroll_front: jax.Array = eqx.field(converter=_f, default=0.0)
+    k_antiroll_front: jax.Array = _field(0.0, NONNEGATIVE, "N/m")
     """Front anti-roll bar, as a spring on the difference of the left and right suspension
     deflections (N/m). The paper's unassigned 20 kN/m row; 0 by default."""
 
@@ -69,22 +83,22 @@ class Suspension(eqx.Module):
 class Tyres(eqx.Module):
     """Tyre vertical stiffness per wheel (rear: twin tyres). Tyre damping is neglected."""
 
-    k_front: jax.Array = eqx.field(converter=_f, default=287e3)
+    k_front: jax.Array = _field(287e3, POSITIVE, "N/m")
     """Front tyre stiffness per wheel (N/m)."""
-    k_rear: jax.Array = eqx.field(converter=_f, default=446e3)
+    k_rear: jax.Array = _field(446e3, POSITIVE, "N/m")
     """Rear (twin) tyre stiffness per wheel (N/m)."""
 
 
 class Body(eqx.Module):
     """The ambulance body *without* the patient compartment, and its wheels."""
 
-    mass: jax.Array = eqx.field(converter=_f, default=2395.0)
+    mass: jax.Array = _field(2395.0, POSITIVE, "kg")
     """Body mass without the compartment, M_b (kg)."""
-    i_yy: jax.Array = eqx.field(converter=_f, default=3500.0)
+    i_yy: jax.Array = _field(3500.0, POSITIVE, "kg m²")
     """Pitch inertia about the body's own CG (kg m²). Assumed."""
-    i_xx: jax.Array = eqx.field(converter=_f, default=900.0)
+    i_xx: jax.Array = _field(900.0, POSITIVE, "kg m²")
     """Roll inertia about the body's own CG (kg m²). Assumed."""
-    wheel_mass: jax.Array = eqx.field(converter=_f, default=60.0)
+    wheel_mass: jax.Array = _field(60.0, POSITIVE, "kg")
     """Unsprung mass of each wheel (kg)."""
 
 
@@ -97,71 +111,71 @@ class Compartment(eqx.Module):
     inertia follow by the parallel-axis theorem (`compartment_rigid_body`).
     """
 
-    mass: jax.Array = eqx.field(converter=_f, default=1105.0)
+    mass: jax.Array = _field(1105.0, POSITIVE, "kg")
     """Nominal compartment mass M_pc (kg): 925 shell + 80 patient + 20 stretcher + rest."""
-    i_yy: jax.Array = eqx.field(converter=_f, default=1139.0)
+    i_yy: jax.Array = _field(1139.0, POSITIVE, "kg m²")
     """Nominal pitch inertia about the nominal CG (kg m²)."""
-    i_xx: jax.Array = eqx.field(converter=_f, default=524.0)
+    i_xx: jax.Array = _field(524.0, POSITIVE, "kg m²")
     """Nominal roll inertia about the nominal CG (kg m²)."""
-    cg_dx: jax.Array = eqx.field(converter=_f, default=0.0)
+    cg_dx: jax.Array = _field(0.0, FINITE, "m")
     """Nominal CG offset forward of the AVI rectangle centre (m)."""
-    cg_dy: jax.Array = eqx.field(converter=_f, default=0.0)
+    cg_dy: jax.Array = _field(0.0, FINITE, "m")
     """Nominal CG offset to the left of the AVI rectangle centre (m)."""
-    payload_mass: jax.Array = eqx.field(converter=_f, default=(0.0,))
+    payload_mass: jax.Array = _field((0.0,), NONNEGATIVE, "kg")
     """Payload point masses (kg), shape (k,). The default is one empty slot so that the nominal
     and a loaded case share one PyTree structure (and can be vmapped together)."""
-    payload_dx: jax.Array = eqx.field(converter=_f, default=(0.0,))
+    payload_dx: jax.Array = _field((0.0,), FINITE, "m")
     """Payload positions forward of the AVI rectangle centre (m), shape (k,)."""
-    payload_dy: jax.Array = eqx.field(converter=_f, default=(0.0,))
+    payload_dy: jax.Array = _field((0.0,), FINITE, "m")
     """Payload positions to the left of the AVI rectangle centre (m), shape (k,)."""
 
 
 class AirSpring(eqx.Module):
     """Air spring of each AVI unit (paper Eq. 1), with level control, and its damping."""
 
-    volume: jax.Array = eqx.field(converter=_f, default=0.00724994)
+    volume: jax.Array = _field(0.00724994, POSITIVE, "m³")
     """Air volume V0 (m³) (the paper prints mm³; the value is in m³)."""
-    area: jax.Array = eqx.field(converter=_f, default=0.016587658)
+    area: jax.Array = _field(0.016587658, POSITIVE, "m²")
     """Effective area A_c (m²)."""
-    gamma: jax.Array = eqx.field(converter=_f, default=1.4)
+    gamma: jax.Array = _field(1.4, GAMMA_RANGE, "-")
     """Polytropic exponent γ (-)."""
-    damping: jax.Array = eqx.field(converter=_f, default=10.0)
+    damping: jax.Array = _field(10.0, NONNEGATIVE, "N s/m")
     """AVI damping C_a per unit (N s/m)."""
 
 
 class Motor(eqx.Module):
     """Linear shaft motor of each AVI unit (Copley ServoTube XTB3808, paper Table 1)."""
 
-    peak_force: jax.Array = eqx.field(converter=_f, default=1488.0)
+    peak_force: jax.Array = _field(1488.0, POSITIVE, "N")
     """Peak force (N); the simulated force saturates smoothly at this value."""
-    continuous_force: jax.Array = eqx.field(converter=_f, default=232.1)
+    continuous_force: jax.Array = _field(232.1, POSITIVE, "N")
     """Continuous stall force (N): the thermal limit on the r.m.s. force."""
-    max_speed: jax.Array = eqx.field(converter=_f, default=3.5)
+    max_speed: jax.Array = _field(3.5, POSITIVE, "m/s")
     """Maximum speed (m/s)."""
-    stroke_limit: jax.Array = eqx.field(converter=_f, default=0.075)
+    stroke_limit: jax.Array = _field(0.075, POSITIVE, "m")
     """Usable AVI stroke either side of the static position (m): ±75 mm."""
 
 
 class Geometry(eqx.Module):
     """Vehicle and AVI geometry in the front-axle frame."""
 
-    wheelbase: jax.Array = eqx.field(converter=_f, default=4.36375)
+    wheelbase: jax.Array = _field(4.36375, POSITIVE, "m")
     """Front axle to rear axle, a1 + b1 (m)."""
-    a1: jax.Array = eqx.field(converter=_f, default=3.281)
+    a1: jax.Array = _field(3.281, FINITE, "m")
     """Combined CG (body + nominal compartment) behind the front axle (m)."""
-    c1: jax.Array = eqx.field(converter=_f, default=0.712)
+    c1: jax.Array = _field(0.712, POSITIVE, "m")
     """Combined CG to the right wheels (m)."""
-    d1: jax.Array = eqx.field(converter=_f, default=0.714)
+    d1: jax.Array = _field(0.714, POSITIVE, "m")
     """Combined CG to the left wheels (m). The track is c1 + d1."""
-    avi_front: jax.Array = eqx.field(converter=_f, default=1.406)
+    avi_front: jax.Array = _field(1.406, FINITE, "m")
     """Front row of AVI mounts behind the front axle (m)."""
-    avi_length: jax.Array = eqx.field(converter=_f, default=2.9595)
+    avi_length: jax.Array = _field(2.9595, POSITIVE, "m")
     """Length of the AVI rectangle, front row to rear row (m)."""
-    avi_width: jax.Array = eqx.field(converter=_f, default=1.441)
+    avi_width: jax.Array = _field(1.441, POSITIVE, "m")
     """Width of the AVI rectangle, left to right mounts (m)."""
-    avi_y: jax.Array = eqx.field(converter=_f, default=0.0)
+    avi_y: jax.Array = _field(0.0, FINITE, "m")
     """Lateral position of the AVI rectangle centre, positive left (m)."""
-    footprint_margin: jax.Array = eqx.field(converter=_f, default=0.1)
+    footprint_margin: jax.Array = _field(0.1, NONNEGATIVE, "m")
     """How far AVI mounts may lie beyond the wheelbase and the track (m): the body floor
     overhangs the wheel centres. The paper's rectangle reaches 1.75 mm behind the rear axle and
     7.5 mm outside the track on each side."""
@@ -175,11 +189,11 @@ class Geometry(eqx.Module):
 class Patient(eqx.Module):
     """Where the lying patient is evaluated for comfort (on the compartment floor)."""
 
-    pelvis_dx: jax.Array = eqx.field(converter=_f, default=0.0)
+    pelvis_dx: jax.Array = _field(0.0, FINITE, "m")
     """Pelvis position forward of the nominal compartment CG (m)."""
-    pelvis_dy: jax.Array = eqx.field(converter=_f, default=0.0)
+    pelvis_dy: jax.Array = _field(0.0, FINITE, "m")
     """Pelvis position to the left of the nominal compartment CG (m)."""
-    head_dx: jax.Array = eqx.field(converter=_f, default=0.8)
+    head_dx: jax.Array = _field(0.8, FINITE, "m")
     """Head position forward of the pelvis (m) (the patient lies head forward)."""
 
 
@@ -197,7 +211,7 @@ class Params(eqx.Module):
     motor: Motor = Motor()
     geometry: Geometry = Geometry()
     patient: Patient = Patient()
-    gravity: jax.Array = eqx.field(converter=_f, default=GRAVITY)
+    gravity: jax.Array = _field(GRAVITY, POSITIVE, "m/s²")
     """Gravitational acceleration (m/s²), used for the air springs' static loads."""
 
 
@@ -392,107 +406,130 @@ def air_spring_stiffness(params: Params):
 # ----------------------------------------------------------------------------------------------
 # Validation
 
+PATIENT_FLOOR = "the AVI rectangle"
+"""Where the patient's pelvis and head may be evaluated: on the compartment floor, taken as the
+AVI rectangle (the compartment is 2.96 × 1.44 m, the rectangle 2.96 × 1.44 m)."""
 
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
+_SECTIONS = ("suspension", "tyres", "body", "compartment", "air_spring", "motor", "geometry",
+             "patient")
 
 
-def _values(x):
-    return np.asarray(x, dtype=float).ravel()
+def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
+    """Every ranged field of `params` as ``(name, value, rule, unit)``, e.g.
+    ``("air_spring.volume", V0, POSITIVE, "m³")``: the rules declared on the fields."""
+    out = []
+    for section in (*_SECTIONS, None):
+        module = params if section is None else getattr(params, section)
+        for f in dataclasses.fields(module):
+            rule = f.metadata.get("range")
+            if rule is not None:
+                name = f.name if section is None else f"{section}.{f.name}"
+                out.append((name, getattr(module, f.name), rule, f.metadata["unit"]))
+    return out
 
 
-def _check(name, value, *, low=None, high=None, low_open=False, allowed=None):
-    if not _is_concrete(value):
-        return
-    v = _values(value)
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} = {value} is not finite; give a finite number ({allowed}).")
-    bad = np.zeros(v.shape, bool)
-    if low is not None:
-        bad |= (v <= low) if low_open else (v < low)
-    if high is not None:
-        bad |= v > high
-    if np.any(bad):
-        raise ValueError(f"{name} = {np.asarray(value).tolist()} is out of range; it must be {allowed}.")
+def _violations(params: "Params"):
+    """Every rule of a physical vehicle as ``(bad, message)``: `bad` a boolean array (JAX, so
+    that it can be evaluated on traced values too), `message()` the error text (concrete values
+    only). The one list that `validate` (concrete) and `is_valid` (traced) both read."""
+    out = []
+    for name, v, rule, unit in field_rules(params):
+        out.append((rule.bad(v, jnp), functools.partial(message, name, v, rule, unit)))
+    g = params.geometry
+    wb = g.wheelbase
+    out.append(((g.a1 < 0) | (g.a1 > wb), lambda: (
+        f"geometry.a1 = {fmt(g.a1)} m is out of range; it must be in [0, wheelbase = "
+        f"{fmt(wb)}] m (the combined CG lies between the axles).")))
+    front = -g.avi_front
+    rear = -g.avi_front - g.avi_length
+    out.append(((front > g.footprint_margin) | (rear < -wb - g.footprint_margin), lambda: (
+        f"the AVI rectangle lies outside the wheelbase: its rows are at x = {fmt(front)} and "
+        f"{fmt(rear)} m, the axles at 0 and {fmt(-wb)} m (geometry.footprint_margin "
+        f"{fmt(g.footprint_margin)} m); change geometry.avi_front or geometry.avi_length.")))
+    half_track = 0.5 * (g.c1 + g.d1)
+    ymax = jnp.abs(g.avi_y) + 0.5 * g.avi_width
+    out.append((ymax > half_track + g.footprint_margin, lambda: (
+        f"the AVI rectangle lies outside the track: its mounts reach |y| = {fmt(ymax)} m, the "
+        f"wheels are at |y| = {fmt(half_track)} m (geometry.footprint_margin "
+        f"{fmt(g.footprint_margin)} m); change geometry.avi_width or geometry.avi_y.")))
+    comp = compartment_rigid_body(params)
+    xc, yc = avi_centre(params)
+    sx, sy = (comp.x - xc) / g.avi_length, (comp.y - yc) / g.avi_width
+    out.append(((jnp.abs(sx) >= 0.5) | (jnp.abs(sy) >= 0.5), lambda: (
+        f"the loaded compartment's CG lies outside the AVI rectangle (offset {fmt(comp.x - xc)} m "
+        f"forward, {fmt(comp.y - yc)} m left of its centre): the four air springs cannot carry "
+        "it; move the payload (compartment.payload_dx / payload_dy) or the nominal CG "
+        "(compartment.cg_dx / cg_dy) inwards.")))
+    px, py = patient_points(params)
+    off_x, off_y = px - xc, py - yc
+    out.append(((jnp.abs(off_x) > 0.5 * g.avi_length) | (jnp.abs(off_y) > 0.5 * g.avi_width),
+                lambda: (
+        f"the patient's pelvis and head (at {fmt(off_x)} m forward and {fmt(off_y)} m left of "
+        f"the AVI rectangle centre) must lie on the compartment floor ({PATIENT_FLOOR}, "
+        f"±{fmt(0.5 * g.avi_length)} m by ±{fmt(0.5 * g.avi_width)} m); change "
+        "patient.pelvis_dx / pelvis_dy / head_dx.")))
+    return out
+
+
+def _check_structure(params) -> None:
+    if not isinstance(params, Params):
+        raise TypeError(f"expected ambujax.Params, got {type(params).__name__}.")
+    for name, v, _, _ in field_rules(params):
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) or (
+                hasattr(v, "dtype") and jnp.issubdtype(v.dtype, jnp.number)
+                and not jnp.issubdtype(v.dtype, jnp.complexfloating))):
+            raise ValueError(f"{name} = {v!r} must be a real number (or an array of them).")
+        if name.startswith("compartment.payload_"):
+            if jnp.ndim(v) != 1:
+                raise ValueError(f"{name} has shape {jnp.shape(v)}; the payloads are 1-D arrays "
+                                 "of one shape (k,), one entry per point mass.")
+        elif jnp.ndim(v) != 0:
+            raise ValueError(f"{name} has shape {jnp.shape(v)}; it must be a scalar (a vmapped "
+                             "batch of vehicles is validated before batching, one at a time).")
+    c = params.compartment
+    shapes = [jnp.shape(v) for v in (c.payload_mass, c.payload_dx, c.payload_dy)]
+    if len(set(shapes)) != 1:
+        raise ValueError("compartment.payload_mass, payload_dx and payload_dy must be 1-D arrays "
+                         f"of one shape; got {shapes}.")
 
 
 def validate(params: Params) -> Params:
-    """Check that `params` describes a physical vehicle; raise `ValueError` naming the field and
-    its allowed range otherwise. Traced (abstract) values are skipped, so this is safe to call
-    inside `jax.jit`; call it on concrete values before heavy compute. Returns `params`."""
-    if not isinstance(params, Params):
-        raise TypeError(f"expected ambujax.Params, got {type(params).__name__}.")
-    pos = dict(low=0.0, low_open=True, allowed="> 0")
-    nonneg = dict(low=0.0, allowed=">= 0")
-    s, t, b, c, a, m, g = (params.suspension, params.tyres, params.body, params.compartment,
-                           params.air_spring, params.motor, params.geometry)
-    for name, v, rule in [
-        ("suspension.k_front", s.k_front, pos), ("suspension.k_rear", s.k_rear, pos),
-        ("suspension.c_front", s.c_front, nonneg), ("suspension.c_rear", s.c_rear, nonneg),
-        ("suspension.k_antiroll_front", s.k_antiroll_front, nonneg),
-        ("tyres.k_front", t.k_front, pos), ("tyres.k_rear", t.k_rear, pos),
-        ("body.mass", b.mass, pos), ("body.i_yy", b.i_yy, pos), ("body.i_xx", b.i_xx, pos),
-        ("body.wheel_mass", b.wheel_mass, pos),
-        ("compartment.mass", c.mass, pos), ("compartment.i_yy", c.i_yy, pos),
-        ("compartment.i_xx", c.i_xx, pos), ("compartment.payload_mass", c.payload_mass, nonneg),
-        ("air_spring.volume", a.volume, pos), ("air_spring.area", a.area, pos),
-        ("air_spring.gamma", a.gamma, dict(low=1.0, high=1.67, allowed="in [1, 1.67] "
-                                           "(isothermal to adiabatic monatomic)")),
-        ("air_spring.damping", a.damping, nonneg),
-        ("motor.peak_force", m.peak_force, pos), ("motor.continuous_force", m.continuous_force, pos),
-        ("motor.max_speed", m.max_speed, pos), ("motor.stroke_limit", m.stroke_limit, pos),
-        ("geometry.wheelbase", g.wheelbase, pos), ("geometry.c1", g.c1, pos),
-        ("geometry.d1", g.d1, pos), ("geometry.avi_length", g.avi_length, pos),
-        ("geometry.avi_width", g.avi_width, pos), ("geometry.footprint_margin", g.footprint_margin,
-                                                   nonneg),
-        ("gravity", params.gravity, pos),
-    ]:
-        _check(name, v, **rule)
-    if all(_is_concrete(v) for v in (c.payload_mass, c.payload_dx, c.payload_dy)):
-        shapes = {np.shape(c.payload_mass), np.shape(c.payload_dx), np.shape(c.payload_dy)}
-        if len(shapes) != 1 or np.ndim(c.payload_mass) != 1:
-            raise ValueError(
-                "compartment.payload_mass, payload_dx and payload_dy must be 1-D arrays of one "
-                f"shape; got {[np.shape(v) for v in (c.payload_mass, c.payload_dx, c.payload_dy)]}."
-            )
-    leaves = [g.wheelbase, g.a1, g.avi_front, g.avi_length, g.avi_width, g.avi_y, g.c1, g.d1,
-              g.footprint_margin]
-    if all(_is_concrete(v) for v in leaves):
-        _check("geometry.a1", g.a1, low=0.0, high=float(np.max(_values(g.wheelbase))),
-               allowed=f"in [0, wheelbase = {np.asarray(g.wheelbase).tolist()}] m (the combined "
-               "CG lies between the axles)")
-        margin = _values(g.footprint_margin)
-        front = -_values(g.avi_front)
-        rear = -_values(g.avi_front) - _values(g.avi_length)
-        if np.any(front > margin) or np.any(rear < -_values(g.wheelbase) - margin):
-            raise ValueError(
-                "the AVI rectangle lies outside the wheelbase: its rows are at x = "
-                f"{front.tolist()} and {rear.tolist()} m, the axles at 0 and "
-                f"{(-_values(g.wheelbase)).tolist()} m (footprint_margin "
-                f"{margin.tolist()} m); change geometry.avi_front or geometry.avi_length."
-            )
-        half_track = 0.5 * (_values(g.c1) + _values(g.d1))
-        ymax = np.abs(_values(g.avi_y)) + 0.5 * _values(g.avi_width)
-        if np.any(ymax > half_track + margin):
-            raise ValueError(
-                f"the AVI rectangle lies outside the track: its mounts reach |y| = {ymax.tolist()} m, "
-                f"the wheels are at |y| = {half_track.tolist()} m (footprint_margin "
-                f"{margin.tolist()} m); change geometry.avi_width or geometry.avi_y."
-            )
-    if all(_is_concrete(v) for v in jax.tree_util.tree_leaves(params)):
-        with jax.ensure_compile_time_eval():  # concrete values stay concrete inside a jit trace
-            comp = compartment_rigid_body(params)
-            xc, yc = avi_centre(params)
-            sx = np.asarray((comp.x - xc) / g.avi_length)
-            sy = np.asarray((comp.y - yc) / g.avi_width)
-        if np.any(np.abs(sx) >= 0.5) or np.any(np.abs(sy) >= 0.5):
-            raise ValueError(
-                "the loaded compartment's CG lies outside the AVI rectangle (offset "
-                f"{np.asarray(comp.x - xc).tolist()} m forward, {np.asarray(comp.y - yc).tolist()} m "
-                "left of its centre): the four air springs cannot carry it; move the payload "
-                "(compartment.payload_dx / payload_dy) or the nominal CG (cg_dx / cg_dy) inwards."
-            )
+    """Check that `params` describes a physical vehicle; raise `ValueError` naming the field, its
+    value and its allowed range (or the fix) otherwise. Returns `params`.
+
+    The rules: each field's range (declared on the field, `field_rules`), the combined CG between
+    the axles, the AVI rectangle inside the wheelbase and track (± `geometry.footprint_margin`),
+    the loaded compartment's CG strictly inside the AVI rectangle (the springs must carry it), and
+    the patient on the compartment floor. Every field must be a scalar (the payloads 1-D arrays
+    of one shape); NaN and infinities are refused.
+
+    Values must be concrete: `validate` raises `TypeError` on a traced `params` (inside
+    `jax.jit`, `jax.vmap` or `jax.grad`, where no value is known). Validate before
+    transforming, or use `is_valid`, which works on traced values.
+    """
+    _check_structure(params)
+    if is_traced(params):
+        raise TypeError("ambujax.params.validate needs concrete values; under jax.jit/vmap/grad "
+                        "use ambujax.params.is_valid (a traced boolean) instead.")
+    if np.any(np.asarray(_broken(params))):  # compiled once: fast on the common, valid path
+        with jax.ensure_compile_time_eval():
+            for bad, text in _violations(params):
+                if np.any(np.asarray(bad)):
+                    raise ValueError(text())
     return params
+
+
+@jax.jit
+def _broken(params):
+    return jnp.stack([jnp.any(bad) for bad, _ in _violations(params)])
+
+
+def is_valid(params: Params) -> jax.Array:
+    """Whether `params` meets every rule of `validate`, as a boolean JAX scalar; works on traced
+    values (the simulator uses it to fail a ride, `STATUS_INVALID`, whose parameters are only
+    known inside a transformation)."""
+    _check_structure(params)
+    return ~jnp.any(_broken(params))
 
 
 def describe(params: Params) -> dict:

@@ -353,11 +353,18 @@ def load_profile_csv(path: Union[str, os.PathLike]) -> SampledProfile:
     **Raises:** `ValueError`, naming the file, the line (and column) and what to change, for an
     unrecognised header (missing, extra or misordered columns), a row with the wrong number of
     values, a non-numeric or non-finite (NaN, inf) value, `x` not strictly increasing, or fewer
-    than 2 data rows.
+    than 2 data rows; and for a file that does not exist or cannot be read as text.
     """
     path = os.fspath(path)
-    with open(path, encoding="utf-8-sig", newline="") as f:
-        lines = f.read().splitlines()
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            lines = f.read().splitlines()
+    except FileNotFoundError:
+        raise ValueError(f"road profile {path!r} does not exist; give the path of a CSV file "
+                         "with the header x,z_left,z_right (m).") from None
+    except (IsADirectoryError, UnicodeDecodeError, PermissionError) as e:
+        raise ValueError(f"road profile {path!r} cannot be read as a CSV text file ({e}).") \
+            from None
     rows = [
         (lineno, line)
         for lineno, line in enumerate(lines, start=1)

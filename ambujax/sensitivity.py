@@ -1160,8 +1160,11 @@ def add_cli(subparsers) -> None:
 
 def cmd_sensitivity(args) -> int:
     """Handler of ``ambujax sensitivity``: returns the exit code."""
+    from .cli import _check_out_folder
+
     if args.top < 1:
         raise ValueError(f"--top {args.top} must be at least 1.")
+    _check_out_folder(args.out)
     scenarios = (tuple(parse_scenario(t) for t in args.scenario) if args.scenario
                  else O.DEFAULT_SCENARIOS)
     design = read_design_file(args.design) if args.design is not None else None

@@ -45,6 +45,8 @@ from . import comfort
 from . import model as _model
 from . import params as P
 from . import sensors as _sensors
+from . import validation as _validation
+from ._checks import FINITE, NONNEGATIVE, POSITIVE, check_range
 from ._lti import c2d
 from ._ops import split as _split
 from .controllers import Controller, Passive
@@ -95,8 +97,9 @@ class Trajectory(eqx.Module):
     axis 0): entry k holds what the controller computed at sample k."""
     status: jax.Array
     """Outcome code (int32 scalar; one per element of a vmapped batch): `STATUS_OK`,
-    `STATUS_NONFINITE` (a NaN or inf appeared) or `STATUS_DIVERGED` (a displacement exceeded
-    `DIVERGENCE_LIMIT`: an unstable closed loop). See `status_message`."""
+    `STATUS_NONFINITE` (a NaN or inf appeared), `STATUS_DIVERGED` (a displacement exceeded
+    `DIVERGENCE_LIMIT`: an unstable closed loop), `STATUS_INVALID` or `STATUS_COARSE_DT` (traced
+    parameters broke a rule of the validation layer). See `status_message`, `status_word`."""
     dt: float = eqx.field(static=True)
     """Sample interval (s)."""
     config: str = eqx.field(static=True)
@@ -105,6 +108,8 @@ class Trajectory(eqx.Module):
 STATUS_OK = 0
 STATUS_NONFINITE = 1
 STATUS_DIVERGED = 2
+STATUS_INVALID = 3
+STATUS_COARSE_DT = 4
 DIVERGENCE_LIMIT = 10.0
 """Displacement (m) beyond which a run is reported as diverged: far outside any stroke or
 suspension travel, where the linear model has no meaning."""
@@ -112,7 +117,16 @@ _STATUS_MESSAGES = {
     STATUS_OK: "ok",
     STATUS_NONFINITE: "non-finite values (NaN or inf) in the trajectory",
     STATUS_DIVERGED: f"diverged: a displacement exceeded {DIVERGENCE_LIMIT:g} m (unstable loop)",
+    STATUS_INVALID: ("invalid parameters: a value (only known inside jit/vmap/grad) breaks a rule "
+                     "of ambujax.params.validate; validate the concrete values to see which"),
+    STATUS_COARSE_DT: ("dt too coarse for the fastest mode of these parameters (the dt rule of "
+                       "ambujax.validation; known only inside jit/vmap/grad)"),
 }
+STATUS_CODES = tuple(_STATUS_MESSAGES)
+"""Every outcome code a `Trajectory.status` can hold."""
+STATUS_WORDS = {STATUS_OK: "ok", STATUS_NONFINITE: "nonfinite", STATUS_DIVERGED: "diverged",
+                STATUS_INVALID: "invalid", STATUS_COARSE_DT: "coarse_dt"}
+"""One word per outcome code (JSON ``status`` fields, NetCDF ``flag_meanings``)."""
 
 
 def status_message(code) -> str:
@@ -120,12 +134,21 @@ def status_message(code) -> str:
     return _STATUS_MESSAGES.get(int(code), f"unknown status {int(code)}")
 
 
-def _status(x, force):
+def status_word(code) -> str:
+    """The one-word name of a `Trajectory.status` code (host-side): ``"ok"``, ``"nonfinite"``,
+    ``"diverged"``, ``"invalid"`` or ``"coarse_dt"``."""
+    return STATUS_WORDS.get(int(code), f"unknown_{int(code)}")
+
+
+def _status(x, force, valid, fine_dt):
+    """The outcome code: the first of invalid parameters, a dt too coarse, non-finite values,
+    divergence that applies, else ok."""
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(force))
     n = x.shape[1] // 2
     bounded = jnp.max(jnp.abs(jnp.where(jnp.isfinite(x[:, :n]), x[:, :n], 0.0))) <= DIVERGENCE_LIMIT
-    return jnp.where(finite, jnp.where(bounded, STATUS_OK, STATUS_DIVERGED),
-                     STATUS_NONFINITE).astype(jnp.int32)
+    code = jnp.where(finite, jnp.where(bounded, STATUS_OK, STATUS_DIVERGED), STATUS_NONFINITE)
+    code = jnp.where(fine_dt, code, STATUS_COARSE_DT)
+    return jnp.where(valid, code, STATUS_INVALID).astype(jnp.int32)
 
 
 def saturate(force, peak, knee=0.8):
@@ -228,6 +251,7 @@ def simulate(
     load_change: "LoadChange | None" = None,
     noise: "SensorNoise | None" = None,
     remat: bool = False,
+    allow_coarse_dt: bool = False,
 ) -> Trajectory:
     """Simulate the ambulance over `road` under `controller`.
 
@@ -249,50 +273,35 @@ def simulate(
     - `noise`: a `SensorNoise` — white noise and bias on the sensors the controller reads.
     - `remat`: rematerialize each step in the backward pass (`jax.checkpoint` on the scan body):
       reverse-mode gradients then store only the per-step carry, not the step's intermediates.
+    - `allow_coarse_dt`: run a `dt` that breaks the dt rule (`ambujax.validation`) with a
+      `CoarseSampleWarning` instead of refusing it.
 
-    **Returns:** a `Trajectory` of ``N = round(duration / dt)`` samples.
+    Every argument is checked before anything is compiled (`ambujax.validation.check_ride`):
+    a bad value raises `ValueError` (or `TypeError`) naming it. Parameters that are traced
+    (inside `jax.jit`, `jax.vmap`, `jax.grad`) are checked inside the compiled program instead:
+    a ride whose parameters break a rule, or break the dt rule, comes back failed
+    (`STATUS_INVALID`, `STATUS_COARSE_DT`).
+
+    **Returns:** a `Trajectory` of ``N = round(duration / dt)`` samples. Check its `status`:
+    `ride_metrics` of a failed ride are NaN.
     """
     controller = Passive() if controller is None else controller
-    _model._check_config(config)
-    if not isinstance(road, Road):
-        raise TypeError(f"road must be an ambujax.road.Road, got {type(road).__name__}.")
-    if not isinstance(controller, Controller):
-        raise TypeError(
-            f"controller must be an ambujax.controllers.Controller, got {type(controller).__name__}."
-        )
-    if config == "nonisolated" and not isinstance(controller, Passive):
-        raise ValueError(
-            f"config='nonisolated' has no AVI motors, so controller {type(controller).__name__} "
-            "cannot act; use config='isolated' or the Passive controller."
-        )
-    dt = float(dt)
-    duration = float(duration)
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt = {dt} s must be a positive number of seconds (e.g. 1e-3).")
-    if not (np.isfinite(duration) and duration >= dt):
-        raise ValueError(f"duration = {duration} s must be at least one sample (dt = {dt} s).")
+    # Everything is checked on concrete values before anything is compiled (the validation layer).
+    duration, dt = _validation.check_ride(params, road, controller, config=config, speed=speed,
+                                          duration=duration, dt=dt, load_change=load_change,
+                                          noise=noise, allow_coarse_dt=allow_coarse_dt)
     n_steps = int(round(duration / dt))
-    if not isinstance(speed, jax.core.Tracer) and np.any(~(np.asarray(speed) > 0)):
-        raise ValueError(f"speed = {speed} m/s must be positive.")
-    P.validate(params)
 
     dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
     # Every number becomes an array leaf of one dtype *before* jit: a Python float left by
     # `eqx.tree_at` would otherwise be a static argument and recompile on every new value.
     params, road, controller = _cast((params, road, controller), dtype)
     speed = jnp.asarray(speed, dtype)
-    if load_change is not None and not isinstance(load_change, LoadChange):
-        raise TypeError(f"load_change must be an ambujax LoadChange, got "
-                        f"{type(load_change).__name__}.")
-    if noise is not None and not isinstance(noise, SensorNoise):
-        raise TypeError(f"noise must be an ambujax SensorNoise, got {type(noise).__name__}.")
-    if load_change is not None and not (0.0 < load_change.time < duration):
-        raise ValueError(f"load_change.time = {load_change.time} s must lie inside the ride "
-                         f"(0, {duration}) s.")
     load_change, noise = _cast((load_change, noise), dtype)
     return _simulate(params, road, controller, speed, load_change, noise, config=config,
                      n_steps=n_steps, dt=dt, saturation=bool(saturation), dtype=dtype,
-                     unroll=int(unroll), remat=bool(remat), adjoint=bool(_LOOP_ADJOINT))
+                     unroll=int(unroll), remat=bool(remat), adjoint=bool(_LOOP_ADJOINT),
+                     check_dt=not allow_coarse_dt)
 
 
 TRACE_COUNT = 0
@@ -614,7 +623,7 @@ def _after_load_change(params, change: LoadChange, config, dt, dtype):
         dx, dy = new.x - old.x, new.y - old.y
     t = jnp.eye(n, dtype=dtype).at[i0, i0 + 1].set(-dx).at[i0, i0 + 2].set(dy)
     t2 = jax.scipy.linalg.block_diag(t, t)
-    return seg, t2
+    return seg, t2, params_after
 
 
 class LoadChange(eqx.Module):
@@ -629,6 +638,22 @@ class LoadChange(eqx.Module):
     mass: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
     dx: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
     dy: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
+
+    def __check_init__(self):
+        # Alone, a load change can only be checked for its own ranges; where it stands and when
+        # it joins are checked against the vehicle and the ride (`validation.check_load_change`).
+        if isinstance(self.time, bool) or not isinstance(self.time, (int, float)) \
+                or not np.isfinite(self.time):
+            raise ValueError(f"LoadChange.time = {self.time!r} must be a finite number of seconds "
+                             "(static: it splits the ride).")
+        for name in ("mass", "dx", "dy"):
+            if jnp.ndim(getattr(self, name)) != 0:
+                raise ValueError(f"LoadChange.{name} has shape {jnp.shape(getattr(self, name))}; "
+                                 "one load change is one point mass (scalars).")
+        check_range("LoadChange.mass", self.mass, POSITIVE, "kg",
+                    "It is the point mass that joins the compartment.")
+        check_range("LoadChange.dx", self.dx, FINITE, "m")
+        check_range("LoadChange.dy", self.dy, FINITE, "m")
 
     @classmethod
     def table5(cls, time: float, params: P.Params | None = None):
@@ -657,6 +682,10 @@ class SensorNoise(eqx.Module):
                     f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give one "
                     "value per Measurement field, shape (6,): stroke, stroke_rate, "
                     "comp_velocity, body_velocity, comp_acceleration, body_acceleration.")
+        check_range("SensorNoise.std", self.std, NONNEGATIVE)
+        check_range("SensorNoise.bias", self.bias, FINITE)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ValueError(f"SensorNoise.seed = {self.seed!r} must be a whole number.")
 
     def sample(self, n, dtype):
         key = jax.random.PRNGKey(self.seed)
@@ -684,7 +713,7 @@ def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
 
 @eqx.filter_jit
 def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
-              saturation, dtype, unroll, remat, adjoint):
+              saturation, dtype, unroll, remat, adjoint, check_dt):
     global TRACE_COUNT
     TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
     seg1 = _segment(params, config, dt, dtype)
@@ -711,6 +740,12 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
             return _plant_loop((seg.f_mat, seg.g_mat, controller, peak, carry, w_all), static)
         return _loop(seg.f_mat, seg.g_mat, controller, peak, carry, w_all, static)
 
+    # The rules of the validation layer, evaluated on the (traced) values: a ride that breaks
+    # one is failed, not computed into numbers that read as comfort.
+    valid = P.is_valid(params) & jnp.all(jnp.isfinite(speed) & (speed > 0))
+    fine_dt = (jnp.asarray(True) if not check_dt else
+               dt * _validation.SAMPLES_PER_PERIOD * _validation.fastest_frequency(params, config)
+               <= 1.0 + 1e-12)
     xi0 = jnp.zeros(nx, dtype)
     y0 = seg1.sensors(xi0, jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]
     carry = (xi0, y0, controller.init(dt))
@@ -719,7 +754,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
     carry, hist1 = run(seg1, carry, drive(seg1, 0, k_s))
     segments = [(seg1, hist1, 0, k_s)]
     if k_s < n_steps:
-        seg2, t2 = _after_load_change(params, load_change, config, dt, dtype)
+        seg2, t2, seg2_params = _after_load_change(params, load_change, config, dt, dtype)
         xi, _, cstate = carry
         xi = t2 @ xi
         # The sensors at the switch already read the new plant (the mass is there).
@@ -727,6 +762,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
         y = seg2.sensors(xi, u_prev, r[k_s]) + seg2.sensor_offset + meas_noise[k_s]
         carry, hist2 = run(seg2, (xi, y, cstate), drive(seg2, k_s, n_steps))
         segments.append((seg2, hist2, k_s, n_steps))
+        valid = valid & P.is_valid(seg2_params)
 
     def cat(fn):
         return jnp.concatenate([fn(seg, h, a, b) for seg, h, a, b in segments])
@@ -770,7 +806,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
         suspension=out("suspension"),
         tyre_force=out("tyre_force"),
         controller_state=cstates,
-        status=_status(x, u),
+        status=_status(x, u, valid, fine_dt),
         dt=dt,
         config=config,
     )
@@ -783,11 +819,12 @@ def ride_metrics(traj: Trajectory) -> dict:
     ``vdv`` (pelvis, m/s^1.75), ``mtvv`` (pelvis, τ = 1 s, m/s²), ``crest_factor``,
     ``peak_acc`` (largest |unweighted pelvis acceleration|, m/s²), ``max_stroke`` (m),
     ``max_force`` (largest |applied motor force|, N), ``max_speed`` (largest |stroke rate|, m/s),
-    ``rms_force`` (largest r.m.s. motor force over the four motors, N).
+    ``rms_force`` (largest r.m.s. motor force over the four motors, N). Every metric of a
+    failed ride (``traj.status != STATUS_OK``) is NaN; `status_message` says why it failed.
     """
     dt = traj.dt
     a = traj.pelvis_wk
-    return {
+    metrics = {
         "a_w": comfort.rms(a),
         "a_w_head": comfort.rms(traj.head_wj),
         "vdv": comfort.vdv(a, dt),
@@ -799,3 +836,7 @@ def ride_metrics(traj: Trajectory) -> dict:
         "max_speed": jnp.max(jnp.abs(traj.stroke_rate)),
         "rms_force": jnp.max(jnp.sqrt(jnp.mean(traj.force ** 2, axis=0))),
     }
+    # A failed ride has no comfort: NaN, never a number that reads as one (a NaN trajectory
+    # would otherwise give a_w = 0 through the roots' zero branch).
+    ok = traj.status == STATUS_OK
+    return {k: jnp.where(ok, v, jnp.nan) for k, v in metrics.items()}

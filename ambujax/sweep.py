@@ -48,10 +48,11 @@ peak_force, ``margin_stroke`` = 1 − max_stroke / stroke_limit, ``margin_speed`
 max_speed and ``margin_rms_force`` = 1 − rms_force / continuous_force (limits from the point's
 ``params.motor``; the same constraints as `ambujax.optimize.Problem.evaluate`, unsmoothed; a
 margin ≥ 0 means the limit holds; the optimizer applies the r.m.s. one on random roads only, it is
-reported for every road), ``status`` (int: `ambujax.simulation.STATUS_OK`, ``STATUS_NONFINITE``,
-``STATUS_DIVERGED``; a run whose trajectory is fine but whose metrics are not finite is
-``STATUS_NONFINITE``) and ``reason`` (its `ambujax.simulation.status_message`). A failed point
-keeps its (possibly non-finite) numbers and is flagged; the other points are not affected.
+reported for every road), ``status`` (int: one of `ambujax.simulation.STATUS_CODES`; a run whose
+trajectory is fine but whose metrics are not finite is ``STATUS_NONFINITE``) and ``reason`` (its
+`ambujax.simulation.status_message`). Every metric and margin of a failed point is NaN (in the
+NetCDF and the CSV alike), never a number that reads as a result, and its ``reason`` says why;
+the other points are not affected.
 
 **Chunks.** The points are evaluated by one jitted, vmapped function in chunks of equal size (the
 last chunk is padded by repeating its last point, and the padding is dropped), so the function is
@@ -115,12 +116,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _checks as C
 from . import params as P
 from . import road as R
+from . import validation as _validation
 from .controllers import MRAC, Passive, Skyhook
 from .design import CONTROLLER_VARIABLES, _param_path, design_space, read_design
-from .simulation import (STATUS_DIVERGED, STATUS_NONFINITE, STATUS_OK, ride_metrics, simulate,
-                         status_message)
+from .simulation import (STATUS_CODES, STATUS_NONFINITE, STATUS_OK, STATUS_WORDS, ride_metrics,
+                         simulate, status_message)
 
 __all__ = [
     "Case", "Axis", "sweep", "save", "plot_heatmap", "load_config", "from_config",
@@ -218,8 +221,7 @@ MARGINS = {
                          "r.m.s. force"),
 }
 """Constraint margins: name -> (units, long name, short label)."""
-_STATUS_CODES = (STATUS_OK, STATUS_NONFINITE, STATUS_DIVERGED)
-_STATUS_WORDS = {STATUS_OK: "ok", STATUS_NONFINITE: "nonfinite", STATUS_DIVERGED: "diverged"}
+
 
 
 def _param_names() -> list[str]:
@@ -626,8 +628,7 @@ def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
                          f"they must be {rule}.")
 
     if spec.kind == "speed":
-        if np.any(values <= 0):
-            bad("> 0 m/s")
+        _validation.check_speed(values)
     elif spec.kind == "added_mass":
         if np.any(values < 0):
             bad(">= 0 kg (a mass added to the compartment)")
@@ -712,8 +713,11 @@ def _point(static: _Static, base: _Base, x: dict) -> dict:
     out["margin_speed"] = 1.0 - out["max_speed"] / m.max_speed
     out["margin_rms_force"] = 1.0 - out["rms_force"] / m.continuous_force
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out.values()]))
-    out["status"] = jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
-                              traj.status).astype(jnp.int32)
+    status = jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
+                       traj.status).astype(jnp.int32)
+    # A failed point has no metrics: all NaN, its status says why.
+    out = {k: jnp.where(status == STATUS_OK, v, jnp.nan) for k, v in out.items()}
+    out["status"] = status
     return {k: out[k] for k in _outputs()}
 
 
@@ -1006,6 +1010,11 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         raise ValueError(f"method {method!r} is unknown; choose 'grid' or 'lhs'.")
     design = _design_values(case.design)
     base = _base(case, params, design)
+    # The case's own ride through the validation layer (the dt rule on its vehicle, the speed);
+    # each point's vehicle is checked by the rules again inside the compiled sweep (a point that
+    # breaks one fails with its reason).
+    _validation.check_speed(case.speed)
+    _validation.check_dt(P.load_case(case.load, base.params), "isolated", case.dt)
     pts, layout = _points(axes, method, samples, seed)
     for a, spec in zip(axes, specs):
         check = (pts[a.name] if method == "grid" else np.array([a.lower, a.upper]))
@@ -1083,8 +1092,8 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         attrs = {"units": unit, "long_name": long}
         if k == "status":
             attrs = {"units": "1", "long_name": "outcome of the simulation",
-                     "flag_values": np.asarray(_STATUS_CODES, np.int32),
-                     "flag_meanings": " ".join(_STATUS_WORDS[s] for s in _STATUS_CODES)}
+                     "flag_values": np.asarray(STATUS_CODES, np.int32),
+                     "flag_meanings": " ".join(STATUS_WORDS[s] for s in STATUS_CODES)}
         data[k] = (dims, results[k].reshape(shape), attrs)
     reasons = np.asarray([status_message(s) for s in results["status"]], dtype=str)
     data["reason"] = (dims, reasons.reshape(shape),
@@ -1423,34 +1432,66 @@ def from_config(cfg: dict) -> dict:
         design = Path(design)
         if not design.is_absolute():
             design = base_dir / design
-    speed_kmh = float(sw.get("speed_kmh", 60.0 if str(sw.get("road", "watt")).startswith(
-        "iso8608") else 20.0))
-    case = Case(road=sw.get("road", "watt"), speed=speed_kmh / 3.6,
+    road = sw.get("road", "watt")
+    if not isinstance(road, str):
+        raise ValueError(f"[sweep] road = {road!r} must be a road spec string (step, watt, "
+                         "iso8608:CLASS[:SEED] or FILE.csv).")
+    speed_kmh = C.number("[sweep] speed_kmh", sw.get(
+        "speed_kmh", 60.0 if road.startswith("iso8608") else 20.0), C.POSITIVE, "km/h")
+    case = Case(road=road, speed=speed_kmh / 3.6,
                 load=sw.get("load", "nominal"), controller=sw.get("controller", "mrac"),
-                skyhook_gain=float(sw.get("skyhook_gain", 3000.0)), design=design,
-                duration=float(sw.get("duration", 10.0)), dt=float(sw.get("dt", 1e-3)))
+                skyhook_gain=C.number("[sweep] skyhook_gain", sw.get("skyhook_gain", 3000.0),
+                                      C.NONNEGATIVE, "N s/m"), design=design,
+                duration=C.number("[sweep] duration", sw.get("duration", 10.0), C.POSITIVE, "s"),
+                dt=C.number("[sweep] dt", sw.get("dt", 1e-3), C.POSITIVE, "s"))
+    method = C.choice("[sweep] method", sw.get("method", "grid"), METHODS)
+    samples = sw.get("samples")
+    if samples is not None:
+        samples = C.integer("[sweep] samples", samples, low=1)
+    chunk_size = sw.get("chunk_size")
+    if chunk_size is not None:
+        chunk_size = C.integer("[sweep] chunk_size", chunk_size, low=1)
+    seed = C.integer("[sweep] seed", sw.get("seed", 0), low=0)
     axes = []
-    for ax in sw["axis"]:
+    for i, ax in enumerate(sw["axis"]):
+        where = f"[[sweep.axis]] #{i + 1}"
+        if not isinstance(ax["name"], str):
+            raise ValueError(f"{where}: name = {ax['name']!r} must be a string.")
         kw = {k: v for k, v in ax.items() if k != "name"}
+        for key in ("lower", "upper"):
+            if key in kw:
+                kw[key] = C.number(f"{where} ({ax['name']}) {key}", kw[key])
+        if "num" in kw:
+            kw["num"] = C.integer(f"{where} ({ax['name']}) num", kw["num"], low=1)
         if "values" in kw:
-            kw["values"] = tuple(kw["values"])
+            if not isinstance(kw["values"], list) or not kw["values"]:
+                raise ValueError(f"{where} ({ax['name']}): values = {kw['values']!r} must be a "
+                                 "non-empty list of numbers.")
+            kw["values"] = tuple(C.number(f"{where} ({ax['name']}) values[{j}]", v)
+                                 for j, v in enumerate(kw["values"]))
         axes.append(Axis(ax["name"], **kw))
+    heatmaps = tuple(sw.get("heatmaps", ()))
+    if heatmaps and (method != "grid" or len(axes) != 2):
+        raise ValueError(f"[sweep] heatmaps = {list(heatmaps)} needs a grid over exactly two "
+                         f"axes; this sweep is method = {method!r} over {len(axes)} axis(es). "
+                         "Remove heatmaps or make it a two-axis grid.")
     known = set(_outputs()) | {"reason"}
     for key in ("metrics", "heatmaps"):
         bad = sorted(set(sw.get(key, [])) - known)
         if bad:
             raise ValueError(f"[sweep] {key}: unknown output(s) {', '.join(bad)}; choose from "
                              f"{', '.join(sorted(known))}.")
-    return {"case": case, "axes": axes, "method": sw.get("method", "grid"),
-            "samples": sw.get("samples"), "seed": int(sw.get("seed", 0)),
-            "chunk_size": sw.get("chunk_size"),
-            "metrics": tuple(sw.get("metrics", _DEFAULT_PRINT)),
-            "heatmaps": tuple(sw.get("heatmaps", ()))}
+    return {"case": case, "axes": axes, "method": method, "samples": samples, "seed": seed,
+            "chunk_size": chunk_size, "metrics": tuple(sw.get("metrics", _DEFAULT_PRINT)),
+            "heatmaps": heatmaps}
 
 
 def _cmd_sweep(args) -> int:
     from .io import to_jsonable
 
+    from .cli import _check_out_folder
+
+    _check_out_folder(args.out)
     cfg = load_config(args.config)
     run = from_config(cfg)
     out = None if args.out is None else Path(args.out)

@@ -400,9 +400,11 @@ def test_loop_adjoint_second_order_equals_generic(monkeypatch):
     assert float(jnp.max(jnp.abs(hvp[True]))) > 0
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(dt=0.0), r"dt = 0.0 s must be a positive"),
-    (dict(duration=0.0), r"duration = 0.0 s must be at least one sample"),
-    (dict(speed=-1.0), r"speed = -1.0 m/s must be positive"),
+    (dict(dt=0.0), r"dt = 0.0 is out of range; it must be > 0 s"),
+    (dict(duration=0.0), r"duration = 0.0 is out of range; it must be > 0 s"),
+    (dict(duration=1e-4), r"duration = 0.0001 s must be at least one sample"),
+    (dict(speed=-1.0), r"speed = -1.0 is out of range; it must be in \(0, 100\] m/s"),
+    (dict(dt=0.05), r"dt = 0.05 s is too coarse .* fastest mode is 15 Hz"),
     (dict(config="nonisolated", controller=Skyhook(100.0)), r"has no AVI motors"),
     (dict(config="flying"), r"unknown config 'flying'"),
 ])

@@ -68,6 +68,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import params as P
+from .._checks import FINITE, NONNEGATIVE, POSITIVE, check_range, integer
 from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
 from .._ops import split
@@ -233,6 +234,19 @@ def _rate_bwd(dt, res, g):
 _rate.defvjp(_rate_parts, _rate_bwd)
 
 
+SETTING_RULES = {
+    "lam": (POSITIVE, "rad/s"), "zeta": (POSITIVE, "-"), "k_ff": (FINITE, "1/s | -"),
+    "q": (POSITIVE, "-"), "gamma_x": (NONNEGATIVE, "-"), "gamma_r": (NONNEGATIVE, "-"),
+    "gamma_theta": (NONNEGATIVE, "-"), "bound_x": (NONNEGATIVE, "-"),
+    "bound_r": (NONNEGATIVE, "-"), "bound_theta": (NONNEGATIVE, "N | N m"),
+    "sigma": (NONNEGATIVE, "-"), "dead_zone": (NONNEGATIVE, "-"),
+    "preview_pole": (POSITIVE, "rad/s"),
+}
+"""The allowed range and unit of each MRAC setting (an adaptation rate of 0 switches that law
+off); checked on concrete values when an MRAC is built, and by `ambujax.design` at the bounds of
+its design variables."""
+
+
 class MRAC(Controller):
     """Model-reference adaptive controller (see the module docstring).
 
@@ -305,9 +319,7 @@ class MRAC(Controller):
                                  "value per axis (heave, pitch, roll), shape (3,).")
         lam = jnp.broadcast_to(_f(lam), (3,))
         zeta = jnp.broadcast_to(_f(zeta), (3,))
-        n_preview = int(n_preview)
-        if n_preview < 0:
-            raise ValueError(f"MRAC n_preview = {n_preview} must be >= 0 (0: no preview bank).")
+        n_preview = integer("MRAC.n_preview", n_preview, low=0, fix="0: no preview bank")
         n_r = 6 + 2 * n_preview
         k_ff = jnp.zeros((3, n_r)) if k_ff is None else _f(k_ff)
         if jnp.shape(k_ff) != (3, n_r):
@@ -339,18 +351,8 @@ class MRAC(Controller):
             if jnp.shape(getattr(self, name)) != shape:
                 raise ValueError(f"MRAC.{name} has shape {jnp.shape(getattr(self, name))}; "
                                  f"it must be {shape}.")
-        concrete = not any(isinstance(v, jax.core.Tracer) for v in
-                           (self.lam, self.zeta, self.q, self.gamma_x, self.gamma_r,
-                            self.gamma_theta))
-        if concrete:
-            for name, low in (("lam", 0.0), ("zeta", 0.0), ("q", 0.0)):
-                v = getattr(self, name)
-                if not bool(jnp.all(v > low)):
-                    raise ValueError(f"MRAC.{name} = {v.tolist()} must be > {low}.")
-            for name in ("gamma_x", "gamma_r", "gamma_theta"):
-                v = getattr(self, name)
-                if not bool(jnp.all(v >= 0)):
-                    raise ValueError(f"MRAC.{name} = {v.tolist()} must be >= 0 (0: no adaptation).")
+        for name, (rule, unit) in SETTING_RULES.items():
+            check_range(f"MRAC.{name}", getattr(self, name), rule, unit)  # tracers: skipped
 
     # -- the reference model and the ideal (matching) gains ------------------------------
 

@@ -1,0 +1,217 @@
+"""The validation layer: every ride is checked, on concrete values, before anything is compiled.
+
+`check_ride` is what `ambujax.simulate` runs first; the optimizer, the sweeps and the command
+line reach the simulator through it too, and check their own settings up front with the
+primitives of `ambujax._checks` (ranges, numbers, whole numbers, choices). A bad value raises
+`ValueError` naming the field, the value and what is allowed. What is checked:
+
+- the vehicle (`ambujax.params.validate`: every field's range and the rules across fields);
+- speed (0 < v ≤ `MAX_SPEED`), duration and sample interval (finite, positive, at least one
+  sample), the sample interval against the model's fastest mode (the dt rule, below);
+- the controller (every floating-point leaf finite; each controller checks its own ranges when
+  it is built), the road (finite leaves; each road checks its own ranges), the configuration;
+- a load change (a mass > 0 inside the AVI rectangle, joining inside the ride, and the vehicle
+  after it valid) and sensor noise (finite, standard deviations ≥ 0).
+
+**Traced values.** Inside `jax.jit`, `jax.vmap` or `jax.grad` the values are not known, so no
+error can be raised on them. The simulator then evaluates the same rules inside the compiled
+program (`ambujax.params.is_valid`, `fastest_frequency`) and marks a ride that breaks one as
+failed (`ambujax.simulation.STATUS_INVALID`, `STATUS_COARSE_DT`): its metrics are NaN, never
+numbers that read as comfort.
+
+**The dt rule.** Between samples the plant and the ISO 2631 weighting filters are integrated
+exactly (matrix exponential), so dt does not make the integration inexact. What dt limits is
+everything sampled: the controller acts once per sample (zero-order hold), the road is
+interpolated linearly between samples, and the comfort metrics (r.m.s., VDV, MTVV, peaks) are
+sums over the samples. Each is a quadrature of a signal whose fastest content is the fastest
+mode of the model. With ``f_max`` (Hz) the highest undamped natural frequency of the model being
+simulated (``√eig(M⁻¹K)``; about 15 Hz, the rear wheel hop, for the paper's vehicle) or the
+highest transition frequency of the weighting filters (Wk's 12.5 Hz acceleration–velocity
+transition; the band limits f1, f2 are not counted: they are integrated exactly and the signal
+has no content there), the rule is
+
+    dt ≤ 1 / (SAMPLES_PER_PERIOD · f_max),   SAMPLES_PER_PERIOD = 10,
+
+ten samples per period of the fastest mode: 6.7 ms for the paper's vehicle, whose default is
+1 ms. Measured on the paper's vehicle against dt = 0.1 ms (10 s rides; step and Watt hump at
+20 km/h, ISO 8608 class C at 60 km/h; passive, skyhook and MRAC): at the limit the weighted
+r.m.s. a_w is within about 1 % and the VDV within about 1.5 %; at 50 ms (the coarse setting that
+prompted the rule) a_w is off by 11–25 %. A fast but overdamped pole (a very stiff damper) is no
+mode: it has no natural frequency of its own in ``√eig(M⁻¹K)`` and the exact discretization
+handles it at any dt. `check_ride` refuses a coarser dt; ``allow_coarse_dt=True`` runs it with a
+`CoarseSampleWarning`.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import comfort
+from . import model as _model
+from . import params as P
+from ._checks import POSITIVE, Range, check_range, finite_leaves, is_traced
+
+SAMPLES_PER_PERIOD = 10
+"""Samples per period of the model's fastest mode that the dt rule asks for (-)."""
+MAX_SPEED = 100.0
+"""Largest vehicle speed accepted (m/s; 360 km/h, beyond any ambulance)."""
+SPEED = Range(0.0, MAX_SPEED, low_open=True)
+"""Allowed vehicle speed (m/s)."""
+
+
+class CoarseSampleWarning(UserWarning):
+    """The sample interval breaks the dt rule and the caller asked to run it anyway."""
+
+
+def _filter_frequency() -> float:
+    """Highest transition frequency of the Wk and Wj weightings (Hz), band limits excluded."""
+    fs = []
+    for name in ("Wk", "Wj"):
+        w = comfort.WEIGHTINGS[name]
+        fs += [f for f in (w.f3, w.f4, w.f5, w.f6) if f is not None and math.isfinite(f)]
+    return max(fs)
+
+
+FILTER_FREQUENCY = _filter_frequency()
+"""The weighting filters' part of ``f_max`` (Hz): Wk's a–v transition, 12.5 Hz."""
+
+
+def fastest_frequency(params: P.Params, config: str = "isolated") -> jax.Array:
+    """``f_max`` of the dt rule (Hz): the highest undamped natural frequency of the model
+    (``√eig(M⁻¹K)`` by a Cholesky factor of M, so that it works under `jax.jit` and `jax.vmap`)
+    or `FILTER_FREQUENCY`, whichever is higher. No gradient flows through it."""
+    model = _model.build_model(jax.lax.stop_gradient(params), config)
+    chol = jnp.linalg.cholesky(model.mass)
+    left = jax.scipy.linalg.solve_triangular(chol, model.stiffness, lower=True)
+    sym = jax.scipy.linalg.solve_triangular(chol, left.T, lower=True)
+    w2 = jnp.linalg.eigvalsh(0.5 * (sym + sym.T))
+    f_plant = jnp.sqrt(jnp.maximum(jnp.max(w2), 0.0)) / (2 * jnp.pi)
+    return jnp.maximum(f_plant, FILTER_FREQUENCY)
+
+
+_fastest = jax.jit(fastest_frequency, static_argnums=1)
+
+
+def max_dt(params: P.Params, config: str = "isolated") -> float:
+    """The largest sample interval the dt rule allows for concrete `params` (s)."""
+    return 1.0 / (SAMPLES_PER_PERIOD * float(_fastest(params, config)))
+
+
+def check_dt(params: P.Params, config: str, dt: float, allow_coarse_dt: bool = False) -> None:
+    """Refuse (or, with `allow_coarse_dt`, warn about) a dt that breaks the dt rule."""
+    limit = max_dt(params, config)
+    if dt <= limit * (1 + 1e-12):
+        return
+    text = (f"dt = {dt:g} s is too coarse for this vehicle: its fastest mode is "
+            f"{1.0 / (SAMPLES_PER_PERIOD * limit):.3g} Hz, and the dt rule asks for "
+            f"{SAMPLES_PER_PERIOD} samples per period, dt <= {limit:.3g} s "
+            "(ambujax.validation explains the rule)")
+    if not allow_coarse_dt:
+        raise ValueError(f"{text}; use a smaller dt, or allow_coarse_dt=True "
+                         "(--allow-coarse-dt) to run it anyway.")
+    warnings.warn(f"{text}; running it anyway (allow_coarse_dt): the comfort metrics may be "
+                  "off by several per cent.", CoarseSampleWarning, stacklevel=3)
+
+
+def check_time(duration, dt) -> tuple[float, float]:
+    """`duration` and `dt` (s) as floats: finite, positive, at least one sample."""
+    for name, v in (("dt", dt), ("duration", duration)):
+        if is_traced(v):
+            raise TypeError(f"{name} must be a concrete number of seconds (it fixes the number of "
+                            "samples); under jax.jit close over it or mark it static.")
+        try:
+            float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} = {v!r} must be a number of seconds.") from None
+        check_range(name, v, POSITIVE, "s")
+    dt, duration = float(dt), float(duration)
+    if duration < dt:
+        raise ValueError(f"duration = {duration:g} s must be at least one sample (dt = {dt:g} s).")
+    return duration, dt
+
+
+def check_speed(speed) -> None:
+    """Speed (m/s, a number or an array of them): finite, 0 < v ≤ `MAX_SPEED`."""
+    check_range("speed", speed, SPEED, "m/s", "Speeds are m/s in the Python API (km/h / 3.6).")
+
+
+def check_load_change(params: P.Params, change, duration: float) -> None:
+    """A payload joining during the ride: a positive mass on the AVI rectangle, inside the ride,
+    and the vehicle after it valid."""
+    from .simulation import LoadChange
+
+    if not isinstance(change, LoadChange):
+        raise TypeError(f"load_change must be an ambujax LoadChange, got {type(change).__name__}.")
+    if not 0.0 < change.time < duration:
+        raise ValueError(f"load_change.time = {change.time!r} s must lie inside the ride "
+                         f"(0, {duration:g}) s.")
+    g = params.geometry
+    for name, v, half in (("load_change.dx", change.dx, 0.5 * g.avi_length),
+                          ("load_change.dy", change.dy, 0.5 * g.avi_width)):
+        if is_traced(v) or is_traced(half):
+            continue
+        check_range(name, v, Range(-float(half), float(half)), "m",
+                    "The payload must stand on the compartment floor (the AVI rectangle, "
+                    "measured from its centre).")
+    if not is_traced((change, params)):
+        c = params.compartment
+        after = P.with_payload(params, jnp.concatenate([c.payload_mass, change.mass[None]]),
+                               jnp.concatenate([c.payload_dx, change.dx[None]]),
+                               jnp.concatenate([c.payload_dy, change.dy[None]]))
+        try:
+            P.validate(after)
+        except ValueError as e:
+            raise ValueError(f"after the load change: {e}") from None
+
+
+def check_noise(noise) -> None:
+    """Sensor noise: a `SensorNoise` (which checks its own ranges when it is built)."""
+    from .simulation import SensorNoise
+
+    if not isinstance(noise, SensorNoise):
+        raise TypeError(f"noise must be an ambujax SensorNoise, got {type(noise).__name__}.")
+    finite_leaves("noise", noise)
+
+
+def check_ride(params, road, controller, *, config, speed, duration, dt, load_change=None,
+               noise=None, allow_coarse_dt=False) -> tuple[float, float]:
+    """Everything `ambujax.simulate` is given, checked before it compiles anything (see the
+    module docstring). **Returns:** `(duration, dt)` as floats."""
+    from .controllers import Controller, Passive
+    from .road import Road
+
+    _model._check_config(config)
+    if not isinstance(params, P.Params):
+        raise TypeError(f"params must be ambujax.Params, got {type(params).__name__}.")
+    if not isinstance(road, Road):
+        raise TypeError(f"road must be an ambujax.road.Road, got {type(road).__name__}.")
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller must be an ambujax.controllers.Controller, got "
+                        f"{type(controller).__name__}.")
+    if config == "nonisolated" and not isinstance(controller, Passive):
+        raise ValueError(
+            f"config='nonisolated' has no AVI motors, so controller {type(controller).__name__} "
+            "cannot act; use config='isolated' or the Passive controller.")
+    duration, dt = check_time(duration, dt)
+    check_speed(speed)
+    finite_leaves(f"controller {type(controller).__name__}", controller)
+    finite_leaves(f"road {type(road).__name__}", road)
+    P._check_structure(params)
+    if not is_traced(params):
+        P.validate(params)
+        check_dt(params, config, dt, allow_coarse_dt)
+    if load_change is not None:
+        check_load_change(params, load_change, duration)
+    if noise is not None:
+        check_noise(noise)
+    return duration, dt
+
+
+__all__ = ["CoarseSampleWarning", "FILTER_FREQUENCY", "MAX_SPEED", "SAMPLES_PER_PERIOD", "SPEED",
+           "check_dt", "check_load_change", "check_noise", "check_ride", "check_speed",
+           "check_time", "fastest_frequency", "max_dt"]
