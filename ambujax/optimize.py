@@ -56,7 +56,7 @@ from . import params as P
 from . import validation as _validation
 from .controllers import Passive
 from .design import DesignSpace, design_space
-from .road import ISO8608, Composite, Step, WattHump, iso8608_class_level
+from .road import ISO8608, Composite, Step, WattHump, parse_road
 from .simulation import STATUS_OK, ride_metrics, simulate, status_message, status_word
 
 SMOOTH_TAU = 0.002
@@ -97,11 +97,8 @@ def _road_numbers(spec: str):
     if spec == "watt":
         return 0.0, 0.1, 0.0, 0
     if spec.startswith("iso8608:"):
-        parts = spec.split(":")
-        if len(parts) not in (2, 3):
-            raise ValueError(f"road {spec!r}: use iso8608:CLASS or iso8608:CLASS:SEED.")
-        seed = int(parts[2]) if len(parts) == 3 else 0
-        return 0.0, 0.0, iso8608_class_level(parts[1]), seed
+        road = parse_road(spec)  # the one parser of road specs: names a bad class or seed
+        return 0.0, 0.0, float(road.g_d_n0), int(road.seed)
     raise ValueError(f"unknown scenario road {spec!r}; use step, watt or iso8608:CLASS[:SEED].")
 
 

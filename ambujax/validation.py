@@ -32,14 +32,23 @@ has no content there), the rule is
 
     dt ≤ 1 / (SAMPLES_PER_PERIOD · f_max),   SAMPLES_PER_PERIOD = 10,
 
-ten samples per period of the fastest mode: 6.7 ms for the paper's vehicle, whose default is
-1 ms. Measured on the paper's vehicle against dt = 0.1 ms (10 s rides; step and Watt hump at
-20 km/h, ISO 8608 class C at 60 km/h; passive, skyhook and MRAC): at the limit the weighted
-r.m.s. a_w is within about 1 % and the VDV within about 1.5 %; at 50 ms (the coarse setting that
-prompted the rule) a_w is off by 11–25 %. A fast but overdamped pole (a very stiff damper) is no
-mode: it has no natural frequency of its own in ``√eig(M⁻¹K)`` and the exact discretization
-handles it at any dt. `check_ride` refuses a coarser dt; ``allow_coarse_dt=True`` runs it with a
-`CoarseSampleWarning`.
+ten samples per period of the fastest mode: 6.65 ms for the paper's vehicle (rear wheel hop,
+15.0 Hz), whose default is 1 ms. Measured on the paper's vehicle against dt = 0.1 ms (5 s rides:
+step and Watt hump at 20 km/h, ISO 8608 class C at 60 km/h; non-isolated passive, isolated
+passive and skyhook 3000 N s/m): at 7 ms, just past the limit, a_w is within 1.1 % and VDV within
+1.3 % in every case; at 10 ms up to 2.1 % and 2.8 %; at 50 ms, the kind of setting the rule is
+there to stop, up to 26 % and 29 %.
+
+What the rule does not cover is a controller's own sampled dynamics. The MRAC's adaptive laws
+are stepped once per sample, and their speed grows with the adaptation rates and the signal
+amplitude, so no fixed frequency describes them: with the default rates of
+`MRAC.from_params` (Γ = 1e7), a_w at dt = 1 ms differs from dt = 0.1 ms by 1.2 % (step), 2.7 %
+(Watt hump) and 15 % (class C), and at 4 ms by 70–620 %. Check an adaptive design's results for
+convergence in dt.
+
+A fast but overdamped pole (a very stiff damper) is no mode: it has no natural frequency of its
+own in ``√eig(M⁻¹K)`` and the exact discretization handles it at any dt. `check_ride` refuses a
+coarser dt; ``allow_coarse_dt=True`` runs it with a `CoarseSampleWarning`.
 """
 
 from __future__ import annotations
