@@ -86,12 +86,17 @@ def _parser():
     opt = sub.add_parser("optimize", help="tune the AVI hardware and the MRAC together")
     opt.add_argument("--config", type=Path, default=None,
                      help="design TOML file (default: the built-in scenario set and variables)")
-    opt.add_argument("--resume", action="store_true",
-                     help="continue from the last checkpoint in --out")
+    again = opt.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run in --out from its last good checkpoint")
+    again.add_argument("--overwrite", action="store_true",
+                       help="start a new run in --out even if it holds one: the earlier run's "
+                            "files are moved into OUT/previous-<UTC time>/ (nothing is deleted)")
     opt.add_argument("--max-iter", type=int, default=None, help="total iterations")
     opt.add_argument("--json", action="store_true", help="print the result as JSON")
     opt.add_argument("--out", type=Path, default=Path("results/optimize"),
-                     help="folder for the log, checkpoints, design and figures")
+                     help="folder for the run (manifest, log, checkpoints, design and figures); "
+                          "a folder that holds a run needs --resume or --overwrite")
 
     mod = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes")
     common(mod)
@@ -235,6 +240,9 @@ def cmd_optimize(args) -> int:
     from . import optimize as O
 
     cfg = O.load_config(args.config) if args.config is not None else {}
+    # The folder rules first, so that a refusal does not wait for the problem to compile.
+    O.check_out_folder(args.out, O.settings_from_config(cfg), {"config": cfg},
+                       resume=args.resume, overwrite=args.overwrite)
     problem, settings, run = O.problem_from_config(cfg)
     max_iter = args.max_iter if args.max_iter is not None else run["max_iter"]
     if max_iter < 0:
@@ -242,7 +250,8 @@ def cmd_optimize(args) -> int:
     names = [O.Scenario(**s).name for s in run["scenarios"]]
     progress = _Progress(max_iter, sys.stderr)
     result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
-                        resume=args.resume, checkpoint_every=run["checkpoint_every"],
+                        resume=args.resume, overwrite=args.overwrite,
+                        checkpoint_every=run["checkpoint_every"],
                         progress=progress, config_meta={"config": cfg})
     summary = O.write_results(problem, result, args.out, names)
     if args.json:
@@ -334,16 +343,33 @@ def cmd_modes(args) -> int:
 
 
 def main(argv=None) -> int:
+    import warnings
+
+    from .recorder import RunFolderWarning
+
     parser = _parser()
     args = parser.parse_args(argv)
     handlers = {"simulate": cmd_simulate, "modes": cmd_modes, "reproduce": cmd_reproduce,
                 "optimize": cmd_optimize}
     handler = handlers.get(args.command) or args.handler
-    try:
-        return handler(args)
-    except ValueError as e:  # bad input the library rejected: say what to change
-        print(f"ambujax {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        # Run-folder warnings (a damaged checkpoint skipped, an earlier run moved aside) are
+        # for the user: one plain line on stderr, every time. Others as Python shows them.
+        if issubclass(category, RunFolderWarning):
+            print(f"ambujax {args.command}: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RunFolderWarning)
+        warnings.showwarning = show
+        try:
+            return handler(args)
+        except ValueError as e:  # bad input the library rejected: say what to change
+            print(f"ambujax {args.command}: error: {e}", file=sys.stderr)
+            return 2
 
 
 if __name__ == "__main__":

@@ -32,9 +32,27 @@ The answer is the best iterate (lowest objective) that met every true constraint
 the true (unsmoothed) constraints are checked again by re-simulation.
 
 **Recorder and resume.** Every iteration appends the design, objective, constraints and
-multipliers to a JSON-lines log; the full optimizer state is checkpointed atomically every
-`checkpoint_every` iterations (NPZ, no pickle). `optimize(..., resume=True)` continues from the
-last checkpoint and ends with the same result as an uninterrupted run, bit for bit (float64).
+multipliers to a JSON-lines log; the full optimizer state is checkpointed atomically at the start
+and every `checkpoint_every` iterations (NPZ, no pickle). `optimize(..., resume=True)` continues
+from the last good checkpoint and ends with the same result as an uninterrupted run, bit for bit
+(float64). The folder `out` holds one run (`ambujax.recorder.open_run_folder`):
+
+- A new run writes ``run.json`` (the run manifest: the fingerprint `ambujax.recorder.config_hash`
+  of the configuration and settings) before anything else.
+- A new run into a folder that holds a run (``run.json``, a non-empty ``log.jsonl``,
+  ``checkpoints/`` or result files) is refused with a `ValueError` that says how to resume
+  (``--resume``, `resume=True`) or start over (``--overwrite``, `overwrite=True`).
+- `overwrite=True` moves the earlier run's files (`RUN_LAYOUT`) into
+  ``out/previous-<UTC time>/`` by renaming them; nothing is deleted.
+- `resume=True` needs a checkpoint of the same fingerprint in ``out/checkpoints``; otherwise
+  `ValueError` names the folder (or both fingerprints). A damaged latest checkpoint (truncated,
+  empty, garbage) is renamed ``*.damaged-<UTC time>`` with a warning and the previous good one
+  is used.
+- The log is never truncated: a resumed run appends a segment marker
+  (``{"run_segment": k, "start_iteration": N, "checkpoint": ...}``) and continues; the records
+  of the interrupted segment after N stay in the file. `ambujax.recorder.RunLog.history` replays
+  the log into the run's records as an uninterrupted run would have written them, and
+  `Result.history` of a resumed run holds the same (the earlier records read back from the log).
 """
 
 from __future__ import annotations
@@ -52,6 +70,7 @@ import numpy as np
 import optax
 
 from . import params as P
+from . import recorder
 from .controllers import Passive
 from .design import DesignSpace, design_space
 from .road import ISO8608, Composite, Step, WattHump, iso8608_class_level
@@ -354,6 +373,42 @@ def _forward(problem, z):
     return problem.evaluate(z)
 
 
+def run_fingerprint(settings: ALSettings | None = None, config_meta: dict | None = None) -> str:
+    """The fingerprint (`ambujax.recorder.config_hash`) that `optimize` records in the run
+    manifest and in every checkpoint: of `config_meta` and the `ALSettings` (not of `max_iter`
+    or `checkpoint_every`, which a resumed run may change).
+
+    **Arguments:** `settings` and `config_meta` as in `optimize`.
+
+    **Returns:** 64 hex digits.
+    """
+    settings = ALSettings() if settings is None else settings
+    return recorder.config_hash({"config": config_meta or {},
+                                 "settings": dataclasses.asdict(settings)})
+
+
+RUN_LAYOUT = recorder.RunLayout(
+    kind="optimization", manifest="run.json",
+    entries=("run.json", "log.jsonl", "checkpoints", "design.toml", "design.json",
+             "convergence.png", "optimized_design.md"),
+    log="log.jsonl", checkpoints="checkpoints/ckpt_*.npz",
+    resume_hint="rerun with --resume (Python: resume=True)")
+"""What an optimization run writes into its folder (`ambujax.recorder.RunLayout`): these entries
+are what makes a folder "hold a run" and what `overwrite=True` moves aside."""
+
+
+def check_out_folder(out, settings: ALSettings | None = None, config_meta: dict | None = None,
+                     *, resume=False, overwrite=False) -> str:
+    """Check, without changing anything, that `optimize(..., out=out, resume=resume,
+    overwrite=overwrite)` may use the folder (the rules of the module docstring), so that a
+    command can refuse before it builds and compiles the problem.
+
+    **Returns:** `"fresh"`, `"overwrite"` or `"resume"`; raises `ValueError` as `optimize` would.
+    """
+    return recorder.check_run_folder(Path(out), RUN_LAYOUT, run_fingerprint(settings, config_meta),
+                                     resume=resume, overwrite=overwrite)
+
+
 class Result(NamedTuple):
     state: ALState
     history: list
@@ -363,7 +418,7 @@ class Result(NamedTuple):
 
 
 def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = None,
-             out: Path | str | None = None, resume=False, checkpoint_every=10,
+             out: Path | str | None = None, resume=False, overwrite=False, checkpoint_every=10,
              progress: Callable | None = None, config_meta: dict | None = None) -> Result:
     """Run the augmented-Lagrangian design optimization (see the module docstring).
 
@@ -372,17 +427,25 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     - `problem`: a `Problem` (`make_problem`).
     - `max_iter`: total number of iterations (accepted or rejected trial steps).
     - `settings`: `ALSettings`.
-    - `out`: folder for the log (``log.jsonl``) and checkpoints (``checkpoints/``); None keeps
-      nothing on disk (and cannot resume).
-    - `resume`: continue from the last checkpoint in `out`.
-    - `checkpoint_every`: iterations between checkpoints.
+    - `out`: folder of the run: manifest (``run.json``), log (``log.jsonl``) and checkpoints
+      (``checkpoints/``); None keeps nothing on disk (and cannot resume). A folder that already
+      holds a run is refused unless `resume` or `overwrite` says what to do with it (see
+      "Recorder and resume" in the module docstring).
+    - `resume`: continue from the last good checkpoint in `out` (a `ValueError` if there is
+      none, or if it belongs to another configuration).
+    - `overwrite`: start a new run even though `out` holds one, after moving the earlier run's
+      files into ``out/previous-<UTC time>/`` (renamed, never deleted).
+    - `checkpoint_every`: iterations between checkpoints (one is also written at the start and
+      at the end).
     - `progress`: called with each iteration's log record (a dict: iteration, accepted,
       objective, worst_constraint, ...).
     - `config_meta`: JSON-serializable description of the run; a checkpoint written with a
       different one is refused on resume.
 
-    **Returns:** a `Result` with the final state, the per-iteration history, the final
-    evaluation (true constraints by re-simulation) and timings.
+    **Returns:** a `Result` with the final state, the per-iteration history (on resume, the
+    records before the checkpoint come back from the log, so the history is the whole run's),
+    the final evaluation (true constraints by re-simulation) and timings. Raises `ValueError`
+    for the folder rules above.
     """
     settings = ALSettings() if settings is None else settings
     t_start = time.perf_counter()
@@ -392,24 +455,42 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     # The answer is the best iterate that met every true constraint (objective, z); tracked in
     # the checkpoint too.
     carry = (state, state, jnp.asarray(False), state.z, jnp.asarray(jnp.inf))
-    meta = {"config": config_meta or {}, "settings": dataclasses.asdict(settings)}
     log = ckpt = chash = None
-    if out is not None:
-        from . import recorder
-
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        chash = recorder.config_hash(meta)
-        ckpt = recorder.Checkpointer(out / "checkpoints", every=checkpoint_every)
-        restored = ckpt.restore(carry, expect_meta={"config_hash": chash}) if resume else None
-        if restored is not None:
-            carry = restored[0]
-        log = recorder.RunLog(out / "log.jsonl")
-        # Records are numbered by the iteration they evaluated; a checkpoint at iteration N
-        # holds the state about to evaluate N.
-        log.truncate_after(int(carry[0].iteration) - 1)
-
     history = []
+    if out is None and resume:
+        raise ValueError("resume=True needs out= (the folder of the run to continue).")
+    if out is not None:
+        out = Path(out)
+        chash = run_fingerprint(settings, config_meta)
+        mode, manifest = recorder.open_run_folder(out, RUN_LAYOUT, chash, resume=resume,
+                                                  overwrite=overwrite)
+        ckpt = recorder.Checkpointer(out / "checkpoints", every=checkpoint_every)
+        log_path = out / "log.jsonl"
+        from_ckpt = None
+        if mode == "resume":
+            restored = ckpt.restore_good(carry, expect_meta={"config_hash": chash})
+            if restored is None:
+                raise ValueError(
+                    f"nothing to resume from: {out / 'checkpoints'} holds no checkpoint "
+                    "(ckpt_*.npz), although the folder holds a run (it was stopped before its "
+                    "first checkpoint, or its checkpoints were removed). Start over with "
+                    "--overwrite (Python: overwrite=True), which moves that run aside.")
+            carry, _, path = restored
+            from_ckpt = str(path.relative_to(out))
+            if manifest is None:  # a folder from before run manifests: record whose it is
+                recorder.write_manifest(out, RUN_LAYOUT, chash)
+        log = recorder.RunLog(log_path)
+        # Records are numbered by the iteration they evaluated; a checkpoint at iteration N
+        # holds the state about to evaluate N. Nothing is removed from the log: the records of
+        # an interrupted segment after N stay, and the segment marker tells readers (and
+        # RunLog.history) which records make up the run.
+        start = int(carry[0].iteration)
+        if from_ckpt is not None:
+            history = [r for r in recorder.RunLog.history(log_path) if r["iteration"] < start]
+        log.append(log.segment_record(start, checkpoint=from_ckpt, config_hash=chash))
+        if from_ckpt is None:  # a checkpoint of the start: a run killed early can resume too
+            ckpt.maybe_save(start, carry, {"config_hash": chash}, force=True)
+
     compile_time = None
     state, prev, has_prev, best_z, best_obj = carry
     while int(state.iteration) < max_iter:
@@ -522,17 +603,25 @@ def load_config(path) -> dict:
     return cfg
 
 
+def settings_from_config(cfg: dict) -> ALSettings:
+    """The `ALSettings` of a loaded config's ``[optimize]`` table (no compute; an unknown method
+    raises `ValueError`)."""
+    opt = dict(cfg.get("optimize", {}))
+    settings = ALSettings(**{k: opt[k] for k in ("method", "memory_size", "learning_rate",
+                                                 "lr_decay", "inner", "penalty0",
+                                                 "penalty_growth", "shrink", "tolerance",
+                                                 "max_penalty") if k in opt})
+    _inner_optimizer(settings)  # an unknown method fails here, before any compute
+    return settings
+
+
 def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     """Build the `Problem`, the `ALSettings` and the run options from a loaded config."""
     from .design import Variable, default_variables
 
     opt = dict(cfg.get("optimize", {}))
     base = P.Params()
-    settings = ALSettings(**{k: opt[k] for k in ("method", "memory_size", "learning_rate",
-                                                 "lr_decay", "inner", "penalty0",
-                                                 "penalty_growth", "shrink", "tolerance",
-                                                 "max_penalty") if k in opt})
-    _inner_optimizer(settings)  # an unknown method fails here, before any compute
+    settings = settings_from_config(cfg)
     lags = opt.get("preview_lags", 0)
     if not (isinstance(lags, int) and 0 <= lags <= 16):
         raise ValueError(f"[optimize] preview_lags = {lags!r} must be an integer from 0 to 16.")

@@ -35,11 +35,16 @@ refuse a checkpoint that another configuration wrote.
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
 import hashlib
 import io
 import json
 import os
 import re
+import warnings
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +59,17 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "Checkpointer",
+    "CheckpointDamaged",
+    "RunFolderWarning",
+    "RunLayout",
+    "run_evidence",
+    "check_run_folder",
+    "open_run_folder",
+    "move_aside",
+    "set_aside_damaged",
+    "write_manifest",
     "config_hash",
+    "short_hash",
 ]
 
 _FORMAT = "ambujax-checkpoint"
@@ -63,8 +78,10 @@ _MANIFEST = "__manifest__"
 _META = "__meta__"
 _TREEDEF = "__treedef__"
 _RESUME_HINT = (
-    "The checkpoint was written by a different configuration or code version; delete it or run "
-    "without --resume."
+    "The checkpoint was written by a different configuration or code version: resume with the "
+    "configuration (and ambujax version) that wrote it, or start over by running without "
+    "--resume and with --overwrite (Python: overwrite=True), which moves the earlier run aside "
+    "(nothing is deleted)."
 )
 _CKPT_RE = re.compile(r"^ckpt_(\d{6,})\.npz$")
 
@@ -128,7 +145,8 @@ class RunLog:
     Each [`RunLog.append`][] writes one line, then flushes and fsyncs it, so after a crash the log
     holds every record that `append` returned from, plus at most one torn last line. Opening a log
     (`RunLog(path)`) cuts such a torn line off, so that new records start on a fresh line;
-    [`RunLog.read`][] ignores it.
+    [`RunLog.read`][] ignores it. Nothing else is ever removed: a resumed run appends a segment
+    marker and continues, and [`RunLog.history`][] tells which records make up the run.
 
     **Arguments:**
 
@@ -163,8 +181,8 @@ class RunLog:
 
         - `record`: a dict of JSON-serializable values. NumPy / JAX arrays and scalars become
           (nested lists of) Python numbers via `ambujax.io.to_jsonable`, tuples become lists and
-          non-finite floats (NaN, ±inf) become `null`. Keep an `"iteration"` entry (an int) if
-          [`RunLog.truncate_after`][] is to be used.
+          non-finite floats (NaN, ±inf) become `null`. Give per-iteration records an
+          `"iteration"` entry (an int), which [`RunLog.history`][] uses.
 
         **Returns:** nothing. Raises `TypeError` if `record` is not a dict or holds a value JSON
         can't represent.
@@ -191,26 +209,55 @@ class RunLog:
         """
         return [rec for _, rec in _parse_lines(path, _complete_lines(path))]
 
-    def truncate_after(self, iteration: int) -> None:
-        """Keep only the records with `record["iteration"] <= iteration`, rewriting atomically.
+    @staticmethod
+    def history(path) -> list[dict]:
+        """The per-iteration records of the run as it was continued, from the log at `path`.
 
-        Used on resume, so that the log ends where the restored checkpoint does. Kept lines are
-        copied byte for byte. Records without an `"iteration"` entry (e.g. a header written before
-        the first iteration) are kept.
+        A run that is resumed appends a *segment marker* (a record with `"run_segment"` and
+        `"start_iteration"` entries, see [`RunLog.segment_record`][]) and then the records of
+        the iterations it computes again. Records are never removed from the file, so after a
+        resume from a checkpoint at iteration N the log can hold records of iterations ≥ N twice:
+        those of the interrupted segment, then the marker, then the new ones. This function
+        replays the log: each marker drops the records of iterations ≥ its `start_iteration`
+        gathered so far, so what is left is exactly what an uninterrupted run would have logged.
 
         **Arguments:**
 
-        - `iteration`: the last iteration to keep (usually the checkpoint's).
+        - `path`: a log written by [`RunLog`][].
 
-        **Returns:** nothing.
+        **Returns:** the records that have an integer `"iteration"` entry, in order, as the
+        continued run saw them (markers and other records without an iteration are left out).
+        Raises as [`RunLog.read`][].
         """
-        kept = [
-            line
-            for line, rec in _parse_lines(self.path, _complete_lines(self.path))
-            if rec.get("iteration") is None or rec["iteration"] <= iteration
-        ]
-        atomic_write_text(self.path, "".join(line + "\n" for line in kept))
-        _fsync_dir(self.path.parent)
+        kept: list[dict] = []
+        for rec in RunLog.read(path):
+            if "run_segment" in rec:
+                start = rec.get("start_iteration")
+                start = 0 if start is None else int(start)
+                kept = [r for r in kept if r["iteration"] < start]
+            elif isinstance(rec.get("iteration"), int) and not isinstance(rec["iteration"], bool):
+                kept.append(rec)
+        return kept
+
+    def segment_record(self, start_iteration: int, **extra) -> dict:
+        """The marker that opens a run segment, numbered after those already in the log.
+
+        **Arguments:**
+
+        - `start_iteration`: the first iteration this segment computes (0 for a fresh run, the
+          restored checkpoint's iteration on resume).
+        - `extra`: more JSON-serializable entries (e.g. the checkpoint resumed from).
+
+        **Returns:** the dict `{"run_segment": k, "start_iteration": ..., "time_utc": ...,
+        **extra}` (not yet appended; pass it to [`RunLog.append`][]). `k` is 0 in an empty log;
+        otherwise one more than the highest marker in the log, or 1 when the log has records
+        but no marker (a log written before markers existed).
+        """
+        records = RunLog.read(self.path)
+        numbers = [int(r["run_segment"]) for r in records if "run_segment" in r]
+        k = max(numbers) + 1 if numbers else (1 if records else 0)
+        return {"run_segment": k, "start_iteration": int(start_iteration),
+                "time_utc": _utc_now(), **extra}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -330,27 +377,69 @@ def save_checkpoint(path, state, meta: dict | None = None) -> Path:
     return path
 
 
+class CheckpointDamaged(ValueError):
+    """A checkpoint file that cannot be read as one: empty, truncated, not an NPZ archive, a
+    failed CRC, missing or malformed entries, or entries that need pickle.
+
+    A subclass of `ValueError`. [`Checkpointer.restore`][] skips such a file (with a
+    [`RunFolderWarning`][]) and falls back to the previous checkpoint, whereas a readable
+    checkpoint of another configuration (a plain `ValueError`) stops the resume.
+    """
+
+
+# What reading a damaged archive can raise: zipfile and zlib errors, an empty or short file
+# (EOFError, OSError), NumPy's header parser and its refusal of pickled data (ValueError), and
+# malformed manifests (KeyError, TypeError, IndexError).
+_READ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError,
+                TypeError, IndexError)
+
+
 def _read_entry(npz, path, name) -> np.ndarray:
     if name not in npz.files:
-        raise ValueError(f"{path}: entry {name!r} is missing; the checkpoint is incomplete.")
+        raise CheckpointDamaged(f"{path}: entry {name!r} is missing; the checkpoint is "
+                                "incomplete.")
     try:
         return npz[name]
     except ValueError as e:  # object arrays need pickle, which is refused
-        raise ValueError(
+        raise CheckpointDamaged(
             f"{path}: entry {name!r} could not be read without pickle ({e}); ambujax checkpoints "
             "never contain object arrays, so this file was not written by save_checkpoint."
+        ) from None
+    except _READ_ERRORS as e:  # a bad CRC, a truncated member, ...
+        raise CheckpointDamaged(
+            f"{path}: entry {name!r} is damaged ({type(e).__name__}: {e})."
         ) from None
 
 
 def _read_text(npz, path, name) -> str:
     arr = _read_entry(npz, path, name)
     if arr.dtype.kind != "U" or arr.ndim != 0:
-        raise ValueError(f"{path}: entry {name!r} is not a text entry.")
+        raise CheckpointDamaged(f"{path}: entry {name!r} is not a text entry.")
     return str(arr[()])
+
+
+def _read_json(npz, path, name):
+    try:
+        return json.loads(_read_text(npz, path, name))
+    except json.JSONDecodeError as e:
+        raise CheckpointDamaged(f"{path}: entry {name!r} is not valid JSON ({e.msg}).") from None
 
 
 def _mismatch(path, what: str) -> ValueError:
     return ValueError(f"Checkpoint {path} does not match the template: {what}. {_RESUME_HINT}")
+
+
+def _open_npz(path):
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except _READ_ERRORS as e:
+        size = path.stat().st_size if path.exists() else 0
+        raise CheckpointDamaged(
+            f"{path} is not a readable NPZ archive ({size} bytes; {type(e).__name__}: {e}); it "
+            "was cut short or overwritten."
+        ) from None
 
 
 def load_checkpoint(path, like, *, expect_meta: dict | None = None) -> tuple[Any, dict]:
@@ -369,36 +458,47 @@ def load_checkpoint(path, like, *, expect_meta: dict | None = None) -> tuple[Any
       Python scalars in the template count as 0-d arrays of NumPy's default dtype for them
       (`float` → float64, `int` → int64, `bool` → bool).
     - `expect_meta`: optional dict of metadata entries that must equal the stored ones (e.g.
-      `{"config_hash": config_hash(cfg)}`); compared after `ambujax.io.to_jsonable`.
+      `{"config_hash": config_hash(cfg)}`); compared after `ambujax.io.to_jsonable`. A
+      fingerprint (an entry whose name ends in `hash`) that differs is reported by the short
+      forms ([`short_hash`][]) of both.
 
     **Returns:** `(state, meta)`: the state with the template's structure, every leaf a JAX array
     of the stored dtype and bits, and the metadata dict. Leaves saved as Python scalars come
     back as weakly typed 0-d arrays (`int` → int64, `float` → float64 in 64-bit mode), 0-d
     weakly typed arrays keep their weak type (weakly typed arrays of higher rank, which are rare,
     come back strongly typed), and typed PRNG keys come back as typed keys of the stored
-    implementation. Raises
-    `ValueError` for a mismatch, a file that is not an ambujax checkpoint, or a 64-bit leaf while
-    JAX's 64-bit mode is off (importing `ambujax` turns it on).
+    implementation. Raises [`CheckpointDamaged`][] (a `ValueError`) for a file that cannot be
+    read as a checkpoint (empty, truncated, random bytes, missing or malformed entries, pickled
+    data), and a plain `ValueError` for a readable checkpoint that does not match (the
+    template, `expect_meta`, the format version) or a 64-bit leaf while JAX's 64-bit mode is off
+    (importing `ambujax` turns it on).
     """
     path = Path(path)
     like_with_path, like_treedef = jax.tree_util.tree_flatten_with_path(like)
-    with np.load(path, allow_pickle=False) as npz:
-        if _MANIFEST not in npz.files:
-            raise ValueError(f"{path} is not an ambujax checkpoint (it has no {_MANIFEST!r}).")
+    with _open_npz(path) as npz:
         try:
-            manifest = json.loads(_read_text(npz, path, _MANIFEST))
-        except json.JSONDecodeError:
-            manifest = None
+            files = npz.files
+        except _READ_ERRORS as e:  # pragma: no cover - NpzFile reads the directory on open
+            raise CheckpointDamaged(f"{path}: the archive's directory is damaged ({e}).") from None
+        if _MANIFEST not in files:
+            raise CheckpointDamaged(
+                f"{path} is not an ambujax checkpoint (it has no {_MANIFEST!r}).")
+        manifest = _read_json(npz, path, _MANIFEST)
         if not isinstance(manifest, dict) or manifest.get("format") != _FORMAT:
-            raise ValueError(f"{path} is not an ambujax checkpoint (no valid {_MANIFEST!r}).")
+            raise CheckpointDamaged(
+                f"{path} is not an ambujax checkpoint (no valid {_MANIFEST!r}).")
         if manifest.get("version") != _VERSION:
             raise ValueError(
                 f"{path}: checkpoint format version {manifest.get('version')!r} is not supported "
                 f"(this ambujax reads version {_VERSION}). {_RESUME_HINT}"
             )
-        meta = json.loads(_read_text(npz, path, _META))
+        meta = _read_json(npz, path, _META)
         saved_treedef = _read_text(npz, path, _TREEDEF)
-        entries = manifest["leaves"]
+        entries = manifest.get("leaves")
+        if not isinstance(meta, dict) or not isinstance(entries, list) or not all(
+                isinstance(e, dict) and {"name", "path", "shape", "dtype", "prng_impl"} <= set(e)
+                for e in entries):
+            raise CheckpointDamaged(f"{path}: the manifest or the metadata is malformed.")
 
         if len(entries) != len(like_with_path):
             raise _mismatch(
@@ -433,24 +533,39 @@ def load_checkpoint(path, like, *, expect_meta: dict | None = None) -> tuple[Any
     if expect_meta:
         expected = to_jsonable(expect_meta)
         for key, value in expected.items():
-            if meta.get(key) != value:
+            if meta.get(key) == value:
+                continue
+            if key.endswith("hash") and isinstance(value, str):
                 raise ValueError(
-                    f"Checkpoint {path} has {key} = {meta.get(key)!r}, expected {value!r}. "
+                    f"Checkpoint {path} belongs to another configuration: its {key} is "
+                    f"{short_hash(meta.get(key))}, this run's is {short_hash(value)}. "
                     f"{_RESUME_HINT}"
                 )
+            raise ValueError(
+                f"Checkpoint {path} has {key} = {meta.get(key)!r}, expected {value!r}. "
+                f"{_RESUME_HINT}"
+            )
     return jax.tree_util.tree_unflatten(like_treedef, leaves), meta
 
 
 def _decode_leaf(path, where, stored: np.ndarray, entry: dict):
     if entry["prng_impl"] is not None:
-        out = jax.random.wrap_key_data(jnp.asarray(stored), impl=entry["prng_impl"])
+        try:
+            out = jax.random.wrap_key_data(jnp.asarray(stored), impl=entry["prng_impl"])
+        except (TypeError, ValueError) as e:
+            raise CheckpointDamaged(f"{path}: {where} is not valid key data ({e}).") from None
         if str(out.dtype) != entry["dtype"] or tuple(out.shape) != tuple(entry["shape"]):
-            raise ValueError(f"{path}: {where} does not decode to a {entry['dtype']} key array.")
+            raise CheckpointDamaged(
+                f"{path}: {where} does not decode to a {entry['dtype']} key array.")
         return out
     dtype = np.dtype(jnp.dtype(entry["dtype"]))
-    arr = stored if stored.dtype == dtype else stored.view(dtype)
+    try:
+        arr = stored if stored.dtype == dtype else stored.view(dtype)
+    except ValueError as e:
+        raise CheckpointDamaged(f"{path}: {where} cannot be viewed as {dtype} ({e}).") from None
     if arr.shape != tuple(entry["shape"]):
-        raise ValueError(f"{path}: {where} is stored with shape {arr.shape}, not {entry['shape']}.")
+        raise CheckpointDamaged(
+            f"{path}: {where} is stored with shape {arr.shape}, not {entry['shape']}.")
     out = jnp.asarray(arr)
     if entry.get("weak_type") and arr.ndim == 0:
         weak = jnp.asarray(arr.item())  # a Python scalar gives a weakly typed 0-d array
@@ -467,13 +582,17 @@ def _decode_leaf(path, where, stored: np.ndarray, entry: dict):
 class Checkpointer:
     """Periodic, rotated checkpoints `ckpt_{iteration:06d}.npz` in one folder.
 
+    The folder belongs to one run (see [`open_run_folder`][]): a Checkpointer never deletes a
+    checkpoint newer than the one it saves, and a damaged checkpoint is moved aside, not
+    deleted.
+
     **Arguments:**
 
     - `folder`: where the checkpoints live (created on the first save).
     - `every`: save when `iteration % every == 0` (≥ 1).
     - `keep`: how many of the newest checkpoints to keep (≥ 1). After each successful save the
-      older ones beyond `keep` are deleted, and so are any with a higher iteration than the one
-      just saved (left over from an abandoned run in the same folder).
+      ones older than the saved one, beyond the newest `keep` in all, are deleted (the current
+      run's rotation).
     """
 
     def __init__(self, folder, every: int = 10, keep: int = 2):
@@ -502,11 +621,11 @@ class Checkpointer:
 
     def maybe_save(self, iteration: int, state, meta: dict | None = None, *,
                    force: bool = False) -> Path | None:
-        """Save `state` if `iteration % every == 0` or `force`, then delete old checkpoints.
+        """Save `state` if `iteration % every == 0` or `force`, then rotate older checkpoints.
 
         `meta` is stored with an `"iteration"` entry set to `iteration`. After the save, the
-        checkpoints older than the newest `keep` are deleted, and so are any with a higher
-        iteration (they belong to an abandoned run, and `latest()` would pick them otherwise).
+        checkpoints with a lower iteration than `iteration` are deleted except the newest
+        `keep - 1` of them. Checkpoints with a higher iteration are left alone.
 
         **Arguments:**
 
@@ -530,16 +649,8 @@ class Checkpointer:
             )
         meta["iteration"] = iteration
         path = save_checkpoint(self.path_for(iteration), state, meta)
-        older, newer = [], []
-        for p in self.checkpoints():
-            n = int(_CKPT_RE.match(p.name).group(1))
-            if n < iteration:
-                older.append(p)
-            elif n > iteration:
-                newer.append(p)
-        # Checkpoints past `iteration` belong to an abandoned run (e.g. a fresh start in the same
-        # folder); left in place, `latest()` would resume from them.
-        for p in newer + older[: max(0, len(older) - (self.keep - 1))]:
+        older = [p for p in self.checkpoints() if int(_CKPT_RE.match(p.name).group(1)) < iteration]
+        for p in older[: max(0, len(older) - (self.keep - 1))]:
             p.unlink(missing_ok=True)
         _fsync_dir(self.folder)
         return path
@@ -549,17 +660,371 @@ class Checkpointer:
         found = self.checkpoints()
         return found[-1] if found else None
 
+    def restore_good(self, like, *, expect_meta: dict | None = None
+                     ) -> tuple[Any, dict, Path] | None:
+        """Load the newest checkpoint that can be read, falling back past damaged ones.
+
+        The checkpoints are tried newest first. One that raises [`CheckpointDamaged`][]
+        (empty, truncated, random bytes, missing entries, ...) is moved aside with
+        [`set_aside_damaged`][] (renamed `ckpt_NNNNNN.npz.damaged-<UTC time>`, kept in the folder)
+        with a [`RunFolderWarning`][] naming it, and the next older one is tried. A readable
+        checkpoint that does not match `like` or `expect_meta` raises at once (it belongs to
+        another configuration: falling back to an older checkpoint of it would not help).
+
+        **Arguments:** `like` and `expect_meta` as in [`load_checkpoint`][].
+
+        **Returns:** `(state, meta, path)` of the checkpoint used, or `None` if the folder holds
+        no checkpoint. Raises `ValueError` naming every file and its damage if there are
+        checkpoints but none can be read.
+        """
+        found = self.checkpoints()
+        if not found:
+            return None
+        damaged = []
+        for path in reversed(found):
+            try:
+                state, meta = load_checkpoint(path, like, expect_meta=expect_meta)
+            except CheckpointDamaged as e:
+                older = [p for p in found if p not in damaged and p != path]
+                action = (f"falling back to {older[-1].name}" if older else
+                          "no older checkpoint is left")
+                set_aside_damaged(path, e, action)
+                damaged.append(path)
+                continue
+            return state, meta, path
+        names = ", ".join(p.name for p in damaged)
+        raise ValueError(
+            f"No checkpoint in {self.folder} can be read ({names}: damaged, moved aside as "
+            "*.damaged-<UTC time>); there is nothing to resume from. Start over by running "
+            "without --resume and with --overwrite (Python: overwrite=True), which moves the "
+            "earlier run aside."
+        )
+
     def restore(self, like, *, expect_meta: dict | None = None) -> tuple[Any, dict] | None:
-        """Load the newest checkpoint into the structure of `like`.
+        """Load the newest good checkpoint into the structure of `like` (see
+        [`Checkpointer.restore_good`][], which also returns the path used).
 
         **Arguments:** `like` and `expect_meta` as in [`load_checkpoint`][].
 
         **Returns:** `(state, meta)`, or `None` if the folder holds no checkpoint.
         """
-        path = self.latest()
-        if path is None:
-            return None
-        return load_checkpoint(path, like, expect_meta=expect_meta)
+        got = self.restore_good(like, expect_meta=expect_meta)
+        return None if got is None else got[:2]
+
+
+# ------------------------------------------------------------------------------------------------
+# Run folders
+# ------------------------------------------------------------------------------------------------
+
+
+class RunFolderWarning(UserWarning):
+    """A damaged checkpoint or chunk moved aside, or an earlier run moved aside by `overwrite`.
+    The command line prints these on stderr as ``ambujax COMMAND: warning: ...``."""
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _stamp() -> str:
+    """UTC time for file names: 20250101T120000Z."""
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+
+
+def _free_name(folder: Path, name: str) -> Path:
+    """`folder / name`, or `name-2`, `name-3`, ... if taken."""
+    candidate, k = folder / name, 1
+    while candidate.exists() or candidate.is_symlink():
+        k += 1
+        candidate = folder / f"{name}-{k}"
+    return candidate
+
+
+def short_hash(h) -> str:
+    """**Returns:** the first 12 hex digits of a fingerprint ([`config_hash`][]), or
+    `"none"` when there is none."""
+    return "none" if not isinstance(h, str) or not h else h[:12]
+
+
+def set_aside_damaged(path, reason, action: str) -> Path:
+    """Rename a damaged checkpoint or chunk file `path` to `<name>.damaged-<UTC time>` in the
+    same folder (no longer matched as a checkpoint; never deleted) and warn.
+
+    **Arguments:**
+
+    - `path`: the damaged file.
+    - `reason`: why it is damaged (an exception or text), quoted in the warning.
+    - `action`: what happens instead (e.g. `"falling back to ckpt_000020.npz"`).
+
+    **Returns:** the new path. Emits a [`RunFolderWarning`][] naming the file, the reason, the
+    new name and `action`.
+    """
+    path = Path(path)
+    dest = _free_name(path.parent, f"{path.name}.damaged-{_stamp()}")
+    os.replace(path, dest)
+    _fsync_dir(path.parent)
+    warnings.warn(f"{path} is damaged ({reason}); moved it to {dest.name} and {action}.",
+                  RunFolderWarning, stacklevel=3)
+    return dest
+
+
+@dataclasses.dataclass(frozen=True)
+class RunLayout:
+    """What a kind of run writes into its folder, for [`run_evidence`][] and [`move_aside`][].
+
+    **Arguments:**
+
+    - `kind`: a word for messages (`"optimization"`, `"sweep"`).
+    - `manifest`: the path, relative to the folder, of the run manifest (JSON, written by
+      [`open_run_folder`][]).
+    - `entries`: glob patterns of the top-level entries (files or folders) the run writes into
+      its folder, manifest, log and checkpoints included. These are what `overwrite` moves
+      aside; other files in the folder are left where they are.
+    - `log`: the name of the run's log among `entries` (an empty log is no sign of a run), or
+      `None`.
+    - `checkpoints`: a glob pattern, relative to the folder, of the run's checkpoints.
+    - `resume_hint`: how to continue such a run, for messages.
+    """
+
+    kind: str
+    manifest: str
+    entries: tuple[str, ...]
+    log: str | None = None
+    checkpoints: str = "checkpoints/ckpt_*.npz"
+    resume_hint: str = "rerun with --resume (Python: resume=True)"
+
+
+def run_evidence(folder, layout: RunLayout) -> list[str]:
+    """What in `folder` shows that it holds a run of `layout`'s kind.
+
+    A folder *holds a run* if it has any of the layout's entries, except an empty log and empty
+    sub-folders: the manifest, a log with at least one byte, a checkpoint, or a result file.
+    Earlier runs moved aside (`previous-*` folders) do not count.
+
+    **Arguments:**
+
+    - `folder`: the run folder (it need not exist).
+    - `layout`: the [`RunLayout`][] of the run about to start.
+
+    **Returns:** the evidence as short texts (e.g. `"log.jsonl (23 records)"`,
+    `"checkpoints/ckpt_000020.npz"`), empty if the folder holds no run.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = []
+    for p in _entries(folder, layout):
+        if p.is_dir():
+            inner = sorted(q for q in p.rglob("*") if q.is_file())
+            if inner:
+                shown = [str(q.relative_to(folder)) for q in inner[:3]]
+                more = f" and {len(inner) - 3} more" if len(inner) > 3 else ""
+                found.append(", ".join(shown) + more)
+        elif p.name == layout.log:
+            size = p.stat().st_size
+            if size:
+                try:
+                    found.append(f"{p.name} ({len(_complete_lines(p))} records)")
+                except (OSError, UnicodeDecodeError):
+                    found.append(f"{p.name} ({size} bytes)")
+        else:
+            found.append(p.name)
+    return found
+
+
+def _entries(folder: Path, layout: RunLayout) -> list[Path]:
+    seen, out = set(), []
+    for pattern in layout.entries:
+        for p in sorted(folder.glob(pattern)):
+            if p.name not in seen and not p.name.startswith("previous-"):
+                seen.add(p.name)
+                out.append(p)
+    return out
+
+
+def move_aside(folder, layout: RunLayout) -> Path | None:
+    """Move the entries of an earlier run (the layout's `entries` that exist) into
+    `folder/previous-<UTC time>/` (e.g. `previous-20250101T120000Z`, with `-2`, ... appended if
+    taken), by renaming: nothing is copied or deleted, every file keeps its bytes.
+
+    **Arguments:**
+
+    - `folder`: the run folder.
+    - `layout`: the [`RunLayout`][] naming the run's entries.
+
+    **Returns:** the new sub-folder, or `None` if there was nothing to move. Emits a
+    [`RunFolderWarning`][] saying where the earlier run went.
+    """
+    folder = Path(folder)
+    entries = _entries(folder, layout) if folder.is_dir() else []
+    if not entries:
+        return None
+    dest = _free_name(folder, f"previous-{_stamp()}")
+    dest.mkdir()
+    for p in entries:
+        os.replace(p, dest / p.name)
+    _fsync_dir(dest)
+    _fsync_dir(folder)
+    warnings.warn(f"moved the earlier {layout.kind} run in {folder} "
+                  f"({', '.join(p.name for p in entries)}) into {dest}.", RunFolderWarning,
+                  stacklevel=3)
+    return dest
+
+
+def _read_manifest(path: Path) -> tuple[dict | None, str | None]:
+    """(manifest, problem): the manifest dict or None, and why it can't be used, if so."""
+    if not path.exists():
+        return None, None
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        return None, f"{path.name} is damaged ({type(e).__name__})"
+    if not isinstance(rec, dict):
+        return None, f"{path.name} is damaged (not a JSON object)"
+    return rec, None
+
+
+def _fingerprint(manifest: dict | None) -> str | None:
+    if manifest is None:
+        return None
+    h = manifest.get("config_hash", manifest.get("sweep_hash"))  # sweep.json before v2: sweep_hash
+    return h if isinstance(h, str) else None
+
+
+_OVERWRITE_HINT = ("to start over, rerun with --overwrite (Python: overwrite=True), which moves "
+                   "the earlier run's files into a previous-<UTC time>/ folder inside {folder} "
+                   "(nothing is deleted); or choose another folder")
+
+
+def check_run_folder(folder, layout: RunLayout, fingerprint: str | None = None, *,
+                     resume: bool = False, overwrite: bool = False,
+                     resume_same: bool = False) -> str:
+    """Decide what a run may do with `folder`, without changing anything (the rules of
+    [`open_run_folder`][]).
+
+    **Arguments:** as in [`open_run_folder`][]; `fingerprint` may be `None` (not known yet),
+    which skips the comparisons with the manifest's.
+
+    **Returns:** `"fresh"` (start a new run: the folder holds none), `"overwrite"` (start a
+    new run after moving the earlier one aside) or `"resume"`. Raises `ValueError` naming the
+    folder, what it holds and the fix when the run may not go ahead.
+    """
+    folder = Path(folder)
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other: --resume continues the run "
+                         f"in {folder}, --overwrite moves it aside and starts a new one.")
+    evidence = run_evidence(folder, layout)
+    manifest, problem = _read_manifest(folder / layout.manifest)
+    stored = _fingerprint(manifest)
+    hint = _OVERWRITE_HINT.format(folder=folder)
+    if resume:
+        if not evidence:
+            raise ValueError(f"nothing to resume from: {folder} holds no {layout.kind} run (no "
+                             f"{layout.manifest}, log or checkpoints). Run without --resume "
+                             "(Python: resume=False) to start one.")
+        if stored is not None and fingerprint is not None and stored != fingerprint:
+            raise ValueError(
+                f"{folder} holds the {layout.kind} run of another configuration (fingerprint "
+                f"{short_hash(stored)} in {layout.manifest}; this run's is "
+                f"{short_hash(fingerprint)}). Resume it with the configuration that started it; "
+                f"{hint}.")
+        return "resume"
+    if not evidence:
+        return "fresh"
+    if overwrite:
+        return "overwrite"
+    if resume_same and stored is not None and stored == fingerprint:
+        return "resume"
+    shown = ", ".join(evidence[:4]) + (f" and {len(evidence) - 4} more" if len(evidence) > 4
+                                        else "")
+    if problem is not None:
+        whose = f"; {problem}, so whose run it is is unknown"
+    elif stored is None:
+        whose = f"; it has no {layout.manifest}, so whose run it is is unknown"
+    elif fingerprint is None:
+        whose = f" of configuration {short_hash(stored)}"
+    elif stored == fingerprint:
+        whose = f" of this same configuration ({short_hash(stored)})"
+    else:
+        whose = (f" of another configuration ({short_hash(stored)}; this run's is "
+                 f"{short_hash(fingerprint)})")
+    cont = (f"to continue it, {layout.resume_hint}" if stored is None or fingerprint is None
+            or stored == fingerprint else
+            f"to continue it, {layout.resume_hint} with the configuration that started it")
+    raise ValueError(f"{folder} already holds a {layout.kind} run ({shown}){whose}. Refusing "
+                     f"to start a new run there: {cont}; {hint}.")
+
+
+def open_run_folder(folder, layout: RunLayout, fingerprint: str, *, resume: bool = False,
+                    overwrite: bool = False, resume_same: bool = False,
+                    manifest_extra: dict | None = None, writer: bool = True
+                    ) -> tuple[str, dict | None]:
+    """Apply the run-folder rules to `folder` and prepare it for a run.
+
+    The rules (one definition, used by `ambujax.optimize.optimize` and `ambujax.sweep.sweep`):
+
+    - A folder *holds a run* when [`run_evidence`][] finds anything: the manifest, a non-empty
+      log, checkpoints or result files of the layout.
+    - A new run (`resume=False`) into a folder that holds a run is refused with a `ValueError`
+      naming what it holds and both fingerprints' short forms, and saying to resume
+      (`--resume`, or for `resume_same` layouts: rerun the same configuration) or to start over
+      with `--overwrite` (Python: `overwrite=True`).
+    - `overwrite=True` moves the earlier run's entries into `folder/previous-<UTC time>/`
+      ([`move_aside`][]) and starts a new run; nothing is deleted.
+    - With `resume_same=True` (sweeps), a folder whose manifest has the same fingerprint is
+      resumed without asking.
+    - `resume=True` needs a run in the folder (else `ValueError` naming the folder) whose
+      manifest, if there is one, has the same fingerprint (else `ValueError` naming both).
+    - A new run writes its manifest (atomically, `ambujax.io.write_json`) before anything else:
+      `{"format": "ambujax-run", "version": 1, "kind", "config_hash", "created_utc",
+      "ambujax_version", **manifest_extra}`.
+
+    **Arguments:**
+
+    - `folder`: the run folder (created if missing).
+    - `layout`: the [`RunLayout`][] of the run's kind.
+    - `fingerprint`: the run's [`config_hash`][].
+    - `resume`, `overwrite`: the caller's choices (they exclude each other).
+    - `resume_same`: resume implicitly when the folder's manifest has the same fingerprint.
+    - `manifest_extra`: more entries for a new manifest.
+    - `writer`: whether this process may change the folder (only process 0 of a multi-host run
+      writes).
+
+    **Returns:** `(mode, manifest)`: `mode` is `"fresh"` or `"resume"`, `manifest` the
+    manifest now in force (`None` when resuming a folder that has none, e.g. one written before
+    manifests existed: the caller checks its checkpoints and may then call
+    [`write_manifest`][]).
+    """
+    folder = Path(folder)
+    mode = check_run_folder(folder, layout, fingerprint, resume=resume, overwrite=overwrite,
+                            resume_same=resume_same)
+    if mode == "resume":
+        return "resume", _read_manifest(folder / layout.manifest)[0]
+    if writer:
+        if mode == "overwrite":
+            move_aside(folder, layout)
+        manifest = write_manifest(folder, layout, fingerprint, manifest_extra)
+    else:
+        manifest = {"config_hash": fingerprint, **(manifest_extra or {})}
+    return "fresh", manifest
+
+
+def write_manifest(folder, layout: RunLayout, fingerprint: str,
+                   extra: dict | None = None) -> dict:
+    """Write the run manifest of `layout` into `folder` atomically (`ambujax.io.write_json`).
+
+    **Returns:** the manifest dict written (see [`open_run_folder`][]).
+    """
+    from . import __version__
+    from .io import write_json
+
+    manifest = {"format": "ambujax-run", "version": 1, "kind": layout.kind,
+                "config_hash": fingerprint, "created_utc": _utc_now(),
+                "ambujax_version": __version__, **(extra or {})}
+    path = Path(folder) / layout.manifest
+    write_json(path, manifest)
+    _fsync_dir(path.parent)
+    return manifest
 
 
 def config_hash(obj) -> str:

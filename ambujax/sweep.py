@@ -80,12 +80,22 @@ process 0 writes checkpoints and files (`save` does nothing on the other process
 `checkpoint_dir` must be on a file system all hosts see, for a resumed run to find the chunks.
 
 **Checkpoints and resume.** With `checkpoint_dir`, every completed chunk is written atomically
-as an NPZ archive (`ambujax.recorder.save_checkpoint`: no pickle), next to ``sweep.json``, which
-holds the hash of the sweep's definition (`ambujax.recorder.config_hash` of the case, the design,
-the base parameters, the method and every point's values) and the chunk size. Running the same
-sweep again with the same folder loads the completed chunks and computes only the others (an
-interrupted sweep resumes; the results are identical to an uninterrupted run); a folder holding
-another sweep is refused.
+as an NPZ archive (`ambujax.recorder.save_checkpoint`: no pickle), next to ``sweep.json``, the
+run manifest, which holds the fingerprint of the sweep's definition
+(`ambujax.recorder.config_hash` of the case, the design, the base parameters, the method and
+every point's values) and the chunk size. The folder rules (`ambujax.recorder.open_run_folder`):
+
+- Running the *same* sweep again with the same folder resumes without being asked: it loads the
+  completed chunks and computes only the others (an interrupted sweep resumes; the results are
+  identical to an uninterrupted run). A sweep's chunks are pure results of its definition, with
+  no history to lose, so resuming is always safe; there is no `resume` switch.
+- A *different* sweep into a folder that holds a sweep (``sweep.json`` or ``chunk_*`` files) is
+  refused with a `ValueError` naming both fingerprints' short forms; `overwrite=True` (CLI:
+  ``--overwrite``) first moves the earlier sweep's files into
+  ``checkpoint_dir/previous-<UTC time>/`` (the CLI moves everything it wrote into
+  ``OUT/previous-<UTC time>/``); nothing is deleted.
+- A chunk file that can't be used (truncated, empty, garbage, another sweep's) is renamed
+  ``chunk_NNNNNN.npz.damaged-<UTC time>`` with a warning and computed again.
 
 **Progress** is shown on stderr (points done / total, points per second, estimated time left);
 ``progress=False`` turns it off, a callable ``progress(done, total)`` receives the counts
@@ -913,36 +923,53 @@ def _template(c: int) -> dict:
             for k in _outputs()}
 
 
-def _open_checkpoints(folder, chash, chunk_size, user_chunk, n_dev, n_points):
-    """The chunk size to use, after checking (or writing) the folder's manifest."""
-    folder = Path(folder)
-    man = folder / _MANIFEST
-    if man.exists():
-        try:
-            rec = json.loads(man.read_text())
-        except json.JSONDecodeError:
-            raise ValueError(f"{man} is damaged (not JSON); delete the folder {folder} or use "
-                             "another checkpoint_dir.") from None
-        if rec.get("sweep_hash") != chash:
-            raise ValueError(f"checkpoint_dir {folder} holds the chunks of a different sweep "
-                             f"(definition hash {str(rec.get('sweep_hash'))[:12]}..., this "
-                             f"sweep {chash[:12]}...); use another folder or delete it.")
-        saved = int(rec["chunk_size"])
-        if user_chunk is not None and saved != chunk_size:
-            raise ValueError(f"checkpoint_dir {folder} was written with chunk_size {saved}, "
-                             f"this run asks for {chunk_size}; omit chunk_size (the saved one "
-                             "is used) or use another folder.")
-        if saved % n_dev:
-            raise ValueError(f"checkpoint_dir {folder} was written with chunk_size {saved}, "
-                             f"which does not split over {n_dev} devices; resume on a device "
-                             "count that divides it, or use another folder.")
-        return saved
-    if _is_writer():
-        from .io import write_json
+def _layout():
+    from . import recorder
 
-        write_json(man, {"format": "ambujax-sweep", "version": 1, "sweep_hash": chash,
-                         "chunk_size": chunk_size, "n_points": n_points})
-    return chunk_size
+    return recorder.RunLayout(
+        kind="sweep", manifest=_MANIFEST, entries=(_MANIFEST, "chunk_*"),
+        checkpoints="chunk_*.npz",
+        resume_hint="rerun the same sweep (same definition) into it, which resumes")
+
+
+def _out_layout():
+    """The files `ambujax sweep --out DIR` writes into DIR (its chunks go to DIR/checkpoints)."""
+    from . import recorder
+
+    return recorder.RunLayout(
+        kind="sweep", manifest=f"checkpoints/{_MANIFEST}",
+        entries=("sweep.nc", "sweep.csv", "heatmap_*.png", "checkpoints"),
+        checkpoints="checkpoints/chunk_*.npz",
+        resume_hint="rerun the same sweep config with the same --out, which resumes")
+
+
+def _open_checkpoints(folder, chash, chunk_size, user_chunk, n_dev, n_points, overwrite=False):
+    """The chunk size to use, after applying the run-folder rules to `folder` (resume the same
+    sweep, refuse another one unless `overwrite`) and writing a new sweep's manifest."""
+    from . import recorder
+
+    folder = Path(folder)
+    mode, rec = recorder.open_run_folder(
+        folder, _layout(), chash, overwrite=overwrite, resume_same=True,
+        manifest_extra={"sweep_hash": chash, "chunk_size": chunk_size, "n_points": n_points},
+        writer=_is_writer())
+    if mode == "fresh":
+        return chunk_size
+    saved = rec.get("chunk_size")
+    if isinstance(saved, bool) or not isinstance(saved, int) or saved < 1:
+        raise ValueError(f"{folder / _MANIFEST} has chunk_size {saved!r}, not a positive integer; "
+                         "rerun with overwrite=True (CLI: --overwrite), which moves this sweep "
+                         "aside.")
+    if user_chunk is not None and saved != chunk_size:
+        raise ValueError(f"checkpoint_dir {folder} was written with chunk_size {saved}, "
+                         f"this run asks for {chunk_size}; omit chunk_size (the saved one "
+                         "is used), use another folder, or start over with overwrite=True "
+                         "(CLI: --overwrite).")
+    if saved % n_dev:
+        raise ValueError(f"checkpoint_dir {folder} was written with chunk_size {saved}, "
+                         f"which does not split over {n_dev} devices; resume on a device "
+                         "count that divides it, or use another folder.")
+    return saved
 
 
 # ------------------------------------------------------------------------------------------------
@@ -966,7 +993,7 @@ def _definition(case: Case, design: dict, base: _Base, method: str, pts: dict,
 
 def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None, seed: int = 0,
           params: P.Params | None = None, chunk_size: int | None = None,
-          memory_budget: int | None = None, checkpoint_dir=None,
+          memory_budget: int | None = None, checkpoint_dir=None, overwrite: bool = False,
           progress: bool | Callable = True, devices=None, micro_batch: int | None = None):
     """Evaluate `case` at every point of a grid or a Latin hypercube over `axes`.
 
@@ -980,7 +1007,12 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
       the load and the axes are applied.
     - `chunk_size`: points per compiled call (rounded up to a multiple of the device count);
       default: what fits `memory_budget` bytes (default `default_memory_budget`).
-    - `checkpoint_dir`: folder for completed chunks; a rerun of the same sweep resumes.
+    - `checkpoint_dir`: folder for completed chunks (see "Checkpoints and resume" in the
+      module docstring): a rerun of the same sweep resumes; a folder holding another sweep is
+      refused with a `ValueError`, unless `overwrite`.
+    - `overwrite`: start afresh even though `checkpoint_dir` holds a sweep (the same or
+      another), after moving its files (``sweep.json``, ``chunk_*``) into
+      ``checkpoint_dir/previous-<UTC time>/`` (renamed, never deleted).
     - `progress`: show progress on stderr (True), not at all (False), or a callable
       ``progress(done, total)`` called after every chunk.
     - `devices`: the devices to shard each chunk over (default ``jax.devices()``).
@@ -1025,7 +1057,7 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     chash = recorder.config_hash(definition)
     folder = None if checkpoint_dir is None else Path(checkpoint_dir)
     if folder is not None:
-        c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n)
+        c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n, overwrite)
     n_chunks = -(-n // c)
 
     micro = _micro_batch(micro_batch, devices, c)
@@ -1052,10 +1084,16 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         path = None if folder is None else _chunk_path(folder, i)
         out = None
         if path is not None and path.exists():
-            out, _ = recorder.load_checkpoint(path, _template(c),
-                                              expect_meta={"sweep_hash": chash, "chunk": i})
-            out = {k: np.asarray(v) for k, v in out.items()}
-            loaded += 1
+            try:
+                out, _ = recorder.load_checkpoint(path, _template(c),
+                                                  expect_meta={"sweep_hash": chash, "chunk": i})
+            except ValueError as e:  # damaged, or not this sweep's chunk: compute it again
+                out = None
+                if _is_writer():
+                    recorder.set_aside_damaged(path, e, "computing the chunk again")
+            else:
+                out = {k: np.asarray(v) for k, v in out.items()}
+                loaded += 1
         if out is None:
             idx = np.minimum(np.arange(lo, lo + c), n - 1)  # pad by repeating the last point
             x = {k: _put(v[idx], sharded) for k, v in pts.items()}
@@ -1453,7 +1491,20 @@ def _cmd_sweep(args) -> int:
 
     cfg = load_config(args.config)
     run = from_config(cfg)
+    from . import recorder
+
     out = None if args.out is None else Path(args.out)
+    if out is not None:
+        layout = _out_layout()
+        if args.overwrite:
+            recorder.move_aside(out, layout)
+        elif recorder.run_evidence(out, layout) and not recorder.run_evidence(
+                out / "checkpoints", _layout()):
+            # Results without the chunks' manifest: whose they are can't be told.
+            recorder.check_run_folder(out, layout, None)
+    elif args.overwrite:
+        raise ValueError("--overwrite needs --out (the folder whose earlier sweep to move "
+                         "aside).")
     ds = sweep(run["case"], run["axes"], method=run["method"], samples=run["samples"],
                seed=run["seed"], chunk_size=run["chunk_size"],
                checkpoint_dir=None if out is None else out / "checkpoints",
@@ -1516,7 +1567,10 @@ def add_cli(subparsers) -> None:
                    help="sweep TOML file ([sweep] table and [[sweep.axis]] entries)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for sweep.nc, sweep.csv, heat maps and the chunk checkpoints "
-                        "(a rerun with the same config resumes)")
+                        "(a rerun with the same config resumes; another sweep is refused)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in --out even if it holds a sweep: its files are moved "
+                        "into OUT/previous-<UTC time>/ first (nothing is deleted)")
     p.add_argument("--json", action="store_true", help="print the points as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=_cmd_sweep)

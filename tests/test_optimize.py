@@ -75,14 +75,28 @@ def test_resume_gives_bitwise_the_same_result(tmp_path, method):
     for a, b in zip(jax.tree_util.tree_leaves(straight.state),
                     jax.tree_util.tree_leaves(resumed.state)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
-    log = [json.loads(line) for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in log] == list(range(40))  # no record lost or doubled
+    from ambujax.recorder import RunLog
+
+    path = tmp_path / "b" / "log.jsonl"
+    raw = [json.loads(line) for line in path.read_text().splitlines()]
+    assert [r["iteration"] for r in raw if "iteration" in r] == list(range(40))
+    assert [r["start_iteration"] for r in raw if "run_segment" in r] == [0, 23]
+    assert [r["iteration"] for r in RunLog.history(path)] == list(range(40))
+    assert [r["iteration"] for r in resumed.history] == list(range(40))  # the whole run's
 
 
 def test_resume_refuses_a_different_configuration(tmp_path):
     O.optimize(_analytic(), max_iter=10, settings=O.ALSettings(inner=5), out=tmp_path,
                checkpoint_every=5)
-    with pytest.raises(ValueError, match="run without --resume"):
+    mine = O.run_fingerprint(O.ALSettings(inner=5))[:12]
+    other = O.run_fingerprint(O.ALSettings(inner=7))[:12]
+    with pytest.raises(ValueError, match=f"another configuration.*{mine}.*{other}.*--overwrite"):
+        O.optimize(_analytic(), max_iter=20, settings=O.ALSettings(inner=7), out=tmp_path,
+                   checkpoint_every=5, resume=True)
+    # Without the manifest (a folder from before run manifests), the checkpoint's own
+    # fingerprint refuses, naming both short forms.
+    (tmp_path / "run.json").unlink()
+    with pytest.raises(ValueError, match=f"config_hash is {mine}, this run's is {other}"):
         O.optimize(_analytic(), max_iter=20, settings=O.ALSettings(inner=7), out=tmp_path,
                    checkpoint_every=5, resume=True)
 

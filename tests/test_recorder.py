@@ -209,7 +209,8 @@ def test_mismatch_shape(saved):
     with pytest.raises(ValueError, match=r"leaf \['x'\] has shape \(3,\) in the checkpoint but "
                                          r"\(4,\) in the template") as e:
         R.load_checkpoint(path, like)
-    assert "delete it or run without --resume" in str(e.value)
+    assert "without --resume and with --overwrite" in str(e.value)
+    assert "delete it" not in str(e.value)  # the advice is never to delete a run
 
 
 def test_mismatch_dtype(saved):
@@ -346,14 +347,18 @@ def test_checkpointer_rotation_latest_restore(tmp_path):
     assert int(ck.restore(like)[0]["i"]) == 22
 
 
-def test_checkpointer_fresh_start_discards_abandoned_run(tmp_path):
-    ck = R.Checkpointer(tmp_path, every=10, keep=3)
-    like = {"x": jnp.zeros(())}
+def test_checkpointer_never_deletes_newer_checkpoints(tmp_path):
+    """Saving at a lower iteration (the current run's rotation) leaves checkpoints of higher
+    iterations alone: a folder belongs to one run, and nothing of another run is deleted."""
+    ck = R.Checkpointer(tmp_path, every=10, keep=2)
     for it in (10, 20, 30):
         ck.maybe_save(it, {"x": jnp.asarray(float(it))})
-    ck.maybe_save(0, {"x": jnp.asarray(-1.0)})  # a new run in the same folder
-    assert [p.name for p in ck.checkpoints()] == ["ckpt_000000.npz"]
-    assert float(ck.restore(like)[0]["x"]) == -1.0
+    assert [p.name for p in ck.checkpoints()] == ["ckpt_000020.npz", "ckpt_000030.npz"]
+    newer = {p.name: p.read_bytes() for p in ck.checkpoints()}
+    ck.maybe_save(0, {"x": jnp.asarray(-1.0)})
+    assert [p.name for p in ck.checkpoints()] == ["ckpt_000000.npz", "ckpt_000020.npz",
+                                                  "ckpt_000030.npz"]
+    assert {n: (tmp_path / n).read_bytes() for n in newer} == newer
 
 
 def test_checkpointer_arguments(tmp_path):
@@ -420,30 +425,35 @@ def test_runlog_torn_last_line(tmp_path):
         R.RunLog.read(path3)
 
 
-def test_runlog_truncate_after(tmp_path, monkeypatch):
+def test_runlog_history_replays_segments(tmp_path):
+    """A resumed run appends a segment marker; history() drops the interrupted segment's records
+    from the marker's start iteration on, and read() still returns every record ever written."""
     path = tmp_path / "log.jsonl"
     log = R.RunLog(path)
-    log.append({"config": "header"})
+    assert log.segment_record(0)["run_segment"] == 0
+    log.append(log.segment_record(0, checkpoint=None))
     for i in range(8):
         log.append({"iteration": i, "loss": float(i)})
     before = path.read_bytes()
-    log.truncate_after(4)
-    records = R.RunLog.read(path)
-    assert records == [{"config": "header"}] + [{"iteration": i, "loss": float(i)}
-                                                for i in range(5)]
-    assert before.startswith(path.read_bytes())  # kept lines are byte-identical
-    log.append({"iteration": 5, "loss": -1.0})
-    assert R.RunLog.read(path)[-1] == {"iteration": 5, "loss": -1.0}
-    # atomic: a crash during the rewrite leaves the log as it was, and no temp file
-    before = path.read_bytes()
-    monkeypatch.setattr(os, "replace", lambda s, d: (_ for _ in ()).throw(OSError("crash")))
-    with pytest.raises(OSError):
-        log.truncate_after(1)
-    monkeypatch.undo()
-    assert path.read_bytes() == before
-    assert os.listdir(tmp_path) == ["log.jsonl"]
-    log.truncate_after(-1)
-    assert R.RunLog.read(path) == [{"config": "header"}]
+    marker = log.segment_record(5, checkpoint="checkpoints/ckpt_000005.npz")
+    assert marker["run_segment"] == 1 and marker["start_iteration"] == 5
+    log.append(marker)
+    for i in range(5, 10):
+        log.append({"iteration": i, "loss": -float(i)})
+    assert path.read_bytes().startswith(before)  # nothing before the resume is touched
+    assert len(R.RunLog.read(path)) == 1 + 8 + 1 + 5
+    hist = R.RunLog.history(path)
+    assert [r["iteration"] for r in hist] == list(range(10))
+    assert [r["loss"] for r in hist] == [0.0, 1.0, 2.0, 3.0, 4.0, -5.0, -6.0, -7.0, -8.0, -9.0]
+    # A second resume, from further back, then a log written before markers existed.
+    log.append(log.segment_record(2))
+    log.append({"iteration": 2, "loss": 99.0})
+    assert [r["loss"] for r in R.RunLog.history(path)] == [0.0, 1.0, 99.0]
+    assert log.segment_record(0)["run_segment"] == 3
+    legacy = tmp_path / "legacy.jsonl"
+    legacy.write_text('{"iteration": 0}\n{"iteration": 1}\n')
+    assert R.RunLog(legacy).segment_record(1)["run_segment"] == 1
+    assert not hasattr(R.RunLog, "truncate_after")  # the log has no way to drop records
 
 
 # ------------------------------------------------------------------------------------------------
