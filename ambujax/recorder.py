@@ -951,8 +951,8 @@ def check_run_folder(folder, layout: RunLayout, fingerprint: str | None = None, 
     cont = (f"to continue it, {layout.resume_hint}" if stored is None or fingerprint is None
             or stored == fingerprint else
             f"to continue it, {layout.resume_hint} with the configuration that started it")
-    raise ValueError(f"{folder} already holds a {layout.kind} run ({shown}){whose}. Refusing "
-                     f"to start a new run there: {cont}; {hint}.")
+    raise ValueError(f"{folder} already holds an earlier {layout.kind} run ({shown}){whose}. "
+                     f"Refusing to start a new run there: {cont}; {hint}.")
 
 
 def open_run_folder(folder, layout: RunLayout, fingerprint: str, *, resume: bool = False,

@@ -147,8 +147,9 @@ def test_optimize_json_and_resume(capsys, tmp_path):
     code, text, _ = _run(capsys, "optimize", "--config", str(cfg), "--out", str(out), "--json",
                          "--max-iter", "5", "--resume")
     assert code == 0 and json.loads(text)["iterations"] == 5
-    lines = (out / "log.jsonl").read_text().splitlines()
-    assert [json.loads(line)["iteration"] for line in lines] == [0, 1, 2, 3, 4]
+    records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in records if "iteration" in r] == [0, 1, 2, 3, 4]
+    assert [r["start_iteration"] for r in records if "run_segment" in r] == [0, 3]
     bad = tmp_path / "bad.toml"
     bad.write_text("[optimise]\n")
     code, _, err = _run(capsys, "optimize", "--config", str(bad), "--out", str(out))
