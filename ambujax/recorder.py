@@ -3,9 +3,32 @@
 Two pieces of state leave a design run: a log of what each iteration did ([`RunLog`][]) and the
 full state needed to continue ([`save_checkpoint`][] / [`load_checkpoint`][], rotated by
 [`Checkpointer`][]). [`config_hash`][] fingerprints the configuration, so that a resumed run can
-refuse a checkpoint that another configuration wrote.
+refuse a checkpoint that another configuration wrote. The rules for the folder a run lives in
+([`open_run_folder`][]: which folders a new run may use, resume, overwrite) are defined here
+once, for `ambujax.optimize` and `ambujax.sweep`.
 
 **Guarantees.**
+
+- *Runs are never lost.* A folder holds one run, named by its manifest (a small JSON file with
+  the run's [`config_hash`][], written atomically before anything else). A new run into a folder
+  that holds a run (its manifest, a non-empty log, checkpoints or result files: see
+  [`run_evidence`][]) is refused with a `ValueError` that says how to resume (`--resume`) or to
+  start over with `--overwrite` (Python: `overwrite=True`). `--overwrite` moves the earlier run's
+  files into `FOLDER/previous-<UTC time>/` by renaming them ([`move_aside`][]); nothing is
+  deleted and every file keeps its bytes. `--resume` with nothing to resume from, or into the
+  run of another configuration, is a `ValueError` naming the folder (and both fingerprints'
+  short forms).
+- *The log is never truncated.* Records are only ever appended. A resumed run appends a segment
+  marker (`{"run_segment": k, "start_iteration": N, ...}`) and goes on; the records an
+  interrupted segment wrote after its last checkpoint stay in the file, and
+  [`RunLog.history`][] replays the markers to give the records of the run as an uninterrupted
+  run would have written them.
+- *Damaged checkpoints are set aside, not fatal.* A checkpoint that can't be read (empty,
+  truncated, random bytes, a failed CRC, missing entries: [`CheckpointDamaged`][]) is renamed
+  `NAME.damaged-<UTC time>` with a [`RunFolderWarning`][] naming it, and
+  [`Checkpointer.restore`][] falls back to the previous good one; if none is good, a plain
+  `ValueError` says so. [`Checkpointer`][] only deletes the current run's own older checkpoints
+  (rotation, `keep`), never newer ones.
 
 - *Atomic.* Checkpoints and rewritten logs go through `ambujax.io.atomic_write_bytes`: the bytes
   are written to a temporary file in the destination folder, flushed and fsynced, and then renamed

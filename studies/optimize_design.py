@@ -4,9 +4,11 @@ Runs the design optimization of ``studies/design.toml`` (or a shorter version wi
 ``--max-iter``), then writes under ``OUT/optimize/``: ``design.toml`` and ``design.json`` (the
 optimized design), ``convergence.png``, ``optimized_design.md`` (the paper's design against the
 optimized one in every scenario, every constraint's margin) and ``log.jsonl`` /
-``checkpoints/`` (the run can be resumed with ``--resume``).
+``checkpoints/`` (the run can be resumed with ``--resume``). ``OUT/optimize/`` follows the
+run-folder rules of `ambujax.optimize`: if it holds an earlier run, pass ``--resume`` to continue
+it or ``--overwrite`` to move it into ``OUT/optimize/previous-<UTC time>/`` and start again.
 
-Run: ``python studies/optimize_design.py [--out DIR] [--max-iter N] [--resume]``.
+Run: ``python studies/optimize_design.py [--out DIR] [--max-iter N] [--resume | --overwrite]``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ HERE = Path(__file__).resolve().parent
 
 
 def run(out: Path, max_iter: int | None = None, resume: bool = False,
-        config: Path = HERE / "design.toml", duration: float | None = None) -> dict:
+        config: Path = HERE / "design.toml", duration: float | None = None,
+        overwrite: bool = False) -> dict:
     cfg = O.load_config(config)
     if duration is not None:
         cfg.setdefault("optimize", {})["duration"] = duration
@@ -37,7 +40,7 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
             print(f"  iteration {rec['iteration']:4d}: {state}", flush=True)
 
     result = O.optimize(problem, max_iter=n, settings=settings, out=folder, resume=resume,
-                        checkpoint_every=opts["checkpoint_every"], progress=progress,
+                        overwrite=overwrite, checkpoint_every=opts["checkpoint_every"], progress=progress,
                         config_meta={"config": cfg, "max_iter_requested": None})
     summary = O.write_results(problem, result, folder, names)
     # The report's section (run_all collects it).
@@ -51,9 +54,11 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--max-iter", type=int, default=None)
     ap.add_argument("--duration", type=float, default=None)
-    ap.add_argument("--resume", action="store_true")
+    again = ap.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true")
+    again.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
-    run(args.out, args.max_iter, args.resume, duration=args.duration)
+    run(args.out, args.max_iter, args.resume, duration=args.duration, overwrite=args.overwrite)
     print((args.out / "optimize_design.md").read_text())
     return 0
 

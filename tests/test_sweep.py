@@ -243,8 +243,9 @@ def test_resume_after_interruption_skips_done_chunks(run_1d, tmp_path):
     again = SW.sweep(CASE, {"air_spring.damping": list(DAMPINGS)}, checkpoint_dir=folder,
                      progress=False)
     assert again.attrs["chunks_loaded"] == 3 and again.attrs["chunks_computed"] == 0
-    # Another sweep must not reuse these chunks.
-    with pytest.raises(ValueError, match="different sweep"):
+    # Another sweep must not reuse these chunks (nor touch them without overwrite=True).
+    with pytest.raises(ValueError, match="already holds an earlier sweep run .*another "
+                                         "configuration.*overwrite=True"):
         SW.sweep(CASE, {"air_spring.damping": [1.0, 2.0]}, checkpoint_dir=folder,
                  progress=False)
 
