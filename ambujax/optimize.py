@@ -391,7 +391,7 @@ RUN_LAYOUT = recorder.RunLayout(
     kind="optimization", manifest="run.json",
     entries=("run.json", "log.jsonl", "checkpoints", "design.toml", "design.json",
              "convergence.png", "optimized_design.md"),
-    log="log.jsonl", checkpoints="checkpoints/ckpt_*.npz",
+    log="log.jsonl",
     resume_hint="rerun with --resume (Python: resume=True)")
 """What an optimization run writes into its folder (`ambujax.recorder.RunLayout`): these entries
 are what makes a folder "hold a run" and what `overwrite=True` moves aside."""

@@ -805,7 +805,6 @@ class RunLayout:
       aside; other files in the folder are left where they are.
     - `log`: the name of the run's log among `entries` (an empty log is no sign of a run), or
       `None`.
-    - `checkpoints`: a glob pattern, relative to the folder, of the run's checkpoints.
     - `resume_hint`: how to continue such a run, for messages.
     """
 
@@ -813,7 +812,6 @@ class RunLayout:
     manifest: str
     entries: tuple[str, ...]
     log: str | None = None
-    checkpoints: str = "checkpoints/ckpt_*.npz"
     resume_hint: str = "rerun with --resume (Python: resume=True)"
 
 
@@ -910,7 +908,8 @@ def _read_manifest(path: Path) -> tuple[dict | None, str | None]:
 def _fingerprint(manifest: dict | None) -> str | None:
     if manifest is None:
         return None
-    h = manifest.get("config_hash", manifest.get("sweep_hash"))  # sweep.json before v2: sweep_hash
+    # (a sweep.json written before run manifests has only sweep_hash)
+    h = manifest.get("config_hash", manifest.get("sweep_hash"))
     return h if isinstance(h, str) else None
 
 

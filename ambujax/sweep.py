@@ -928,7 +928,6 @@ def _layout():
 
     return recorder.RunLayout(
         kind="sweep", manifest=_MANIFEST, entries=(_MANIFEST, "chunk_*"),
-        checkpoints="chunk_*.npz",
         resume_hint="rerun the same sweep (same definition) into it, which resumes")
 
 
@@ -939,7 +938,6 @@ def _out_layout():
     return recorder.RunLayout(
         kind="sweep", manifest=f"checkpoints/{_MANIFEST}",
         entries=("sweep.nc", "sweep.csv", "heatmap_*.png", "checkpoints"),
-        checkpoints="checkpoints/chunk_*.npz",
         resume_hint="rerun the same sweep config with the same --out, which resumes")
 
 

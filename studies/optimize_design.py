@@ -40,7 +40,8 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
             print(f"  iteration {rec['iteration']:4d}: {state}", flush=True)
 
     result = O.optimize(problem, max_iter=n, settings=settings, out=folder, resume=resume,
-                        overwrite=overwrite, checkpoint_every=opts["checkpoint_every"], progress=progress,
+                        overwrite=overwrite, checkpoint_every=opts["checkpoint_every"],
+                        progress=progress,
                         config_meta={"config": cfg, "max_iter_requested": None})
     summary = O.write_results(problem, result, folder, names)
     # The report's section (run_all collects it).

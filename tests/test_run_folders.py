@@ -76,7 +76,8 @@ def test_new_optimization_into_a_run_folder_refuses_and_touches_nothing(tmp_path
     assert f"same configuration ({O.run_fingerprint(SETTINGS)[:12]})" in msg
     other = O.ALSettings(method="adam", learning_rate=0.05, inner=6)
     mine, theirs = O.run_fingerprint(SETTINGS)[:12], O.run_fingerprint(other)[:12]
-    with pytest.raises(ValueError, match=f"another configuration \\({mine}; this run's is {theirs}"):
+    with pytest.raises(ValueError,
+                       match=f"another configuration \\({mine}; this run's is {theirs}"):
         _run(out, 10, settings=other)
     assert _snapshot(out) == before  # a refusal changes nothing
 
@@ -372,7 +373,8 @@ def test_sweep_folder_rules(tmp_path):
     with pytest.raises(ValueError) as e:
         _sweep(folder, other)
     msg = str(e.value)
-    assert "already holds an earlier sweep run" in msg and f"{first.attrs['sweep_hash'][:12]}" in msg
+    assert "already holds an earlier sweep run" in msg
+    assert first.attrs["sweep_hash"][:12] in msg
     assert "another configuration" in msg and "overwrite=True" in msg and "--overwrite" in msg
     assert _snapshot(folder) == before
     with pytest.warns(R.RunFolderWarning, match="moved the earlier sweep run"):
