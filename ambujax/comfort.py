@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import POSITIVE, check_range
 from ._lti import c2d
 
 __all__ = [
@@ -315,6 +316,7 @@ def weight(signal, dt, name) -> jax.Array:
     static) and `jax.vmap`.
     """
     params = _lookup(name)
+    check_range("dt", dt, POSITIVE, "s")  # a traced dt is not checked
     signal = jnp.asarray(signal)
     if signal.ndim == 0:
         raise ValueError("signal must have a time axis (axis 0); got a scalar.")
@@ -447,6 +449,7 @@ def vdv(a, dt) -> jax.Array:
 
     **Returns:** VDV of shape `a.shape[1:]` (m/s^1.75).
     """
+    check_range("dt", dt, POSITIVE, "s")  # a traced dt is not checked
     a = jnp.asarray(a)
     a2 = a * a
     return _safe_root(jnp.sum(a2 * a2, axis=0) * dt, 0.25)

@@ -511,7 +511,9 @@ def validate(params: Params) -> Params:
     if is_traced(params):
         raise TypeError("ambujax.params.validate needs concrete values; under jax.jit/vmap/grad "
                         "use ambujax.params.is_valid (a traced boolean) instead.")
-    if np.any(np.asarray(_broken(params))):  # compiled once: fast on the common, valid path
+    with jax.ensure_compile_time_eval():  # concrete values stay concrete inside a jit trace
+        broken = np.asarray(_broken(params))  # compiled once: fast on the common, valid path
+    if np.any(broken):
         with jax.ensure_compile_time_eval():
             for bad, text in _violations(params):
                 if np.any(np.asarray(bad)):

@@ -108,7 +108,8 @@ _fastest = jax.jit(fastest_frequency, static_argnums=1)
 
 def max_dt(params: P.Params, config: str = "isolated") -> float:
     """The largest sample interval the dt rule allows for concrete `params` (s)."""
-    return 1.0 / (SAMPLES_PER_PERIOD * float(_fastest(params, config)))
+    with jax.ensure_compile_time_eval():  # concrete values stay concrete inside a jit trace
+        return 1.0 / (SAMPLES_PER_PERIOD * float(_fastest(params, config)))
 
 
 def check_dt(params: P.Params, config: str, dt: float, allow_coarse_dt: bool = False) -> None:

@@ -182,12 +182,19 @@ def test_gradients_of_objective_and_constraints_match_finite_differences(small_p
     for name in z0:
         d = jnp.asarray(rng.normal(size=np.shape(z0[name])))
         ad = np.tensordot(np.asarray(jac[name]), np.asarray(d), axes=np.ndim(d))
-        h = 1e-5
-        zp = dict(z0)
-        zm = dict(z0)
-        zp[name] = z0[name] + h * d
-        zm[name] = z0[name] - h * d
-        fd = (np.asarray(f(zp)) - np.asarray(f(zm))) / (2 * h)
+
+        def central(h):
+            zp, zm = dict(z0), dict(z0)
+            zp[name] = z0[name] + h * d
+            zm[name] = z0[name] - h * d
+            return (np.asarray(f(zp)) - np.asarray(f(zm))) / (2 * h)
+
+        # Richardson-extrapolated central differences at h = 4e-4 (error O(h⁴)): the outputs
+        # carry round-off noise of about 1e-13 (iterative solves, the smooth maximum), which at
+        # a plain h = 1e-5 already moves the smallest derivatives here (~5e-7) by several per
+        # cent, while a plain larger h leaves an O(h²) error on the most curved ones (k_ff).
+        h = 4e-4
+        fd = (4 * central(h / 2) - central(h)) / 3
         scale = np.max(np.abs(fd))
         assert scale > 0, name
         # Relative to the largest directional derivative of the outputs (some outputs barely
@@ -238,7 +245,7 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
     with pytest.raises(ValueError, match="preview_lags"):
         O.problem_from_config(O.load_config(cfg))
     cfg.write_text('[optimize]\nmethod = "newton"\n')
-    with pytest.raises(ValueError, match="'lbfgs' or 'adam'"):
+    with pytest.raises(ValueError, match="method = 'newton' is not one of 'adam', 'lbfgs'"):
         O.problem_from_config(O.load_config(cfg))
 
 

@@ -210,7 +210,9 @@ def test_netcdf_round_trip_and_csv_rows(ds_2d, tmp_path):
     for r in rows:
         i = GRID_2D["motor.peak_force"].index(float(r["motor.peak_force"]))
         j = GRID_2D["skyhook.gain"].index(float(r["skyhook.gain"]))
-        assert float(r["a_w"]) == float(ds_2d["a_w"].values[i, j])
+        # Equal, NaN included: a failed point is NaN in the CSV as in the NetCDF.
+        np.testing.assert_array_equal(float(r["a_w"]), float(ds_2d["a_w"].values[i, j]))
+        assert np.isnan(float(r["a_w"])) == (int(r["status"]) != S.STATUS_OK)
         assert int(r["status"]) == int(ds_2d["status"].values[i, j])
         assert r["reason"] == str(ds_2d["reason"].values[i, j])
 
@@ -261,7 +263,7 @@ def test_bad_axis_names_and_values_raise_before_compute():
         SW.sweep(CASE, {"mrac.lam": [1.0]})
     with pytest.raises(ValueError, match="air_spring.volume.*not physical"):
         SW.sweep(CASE, {"air_spring.volume": [0.005, -0.001]})
-    with pytest.raises(ValueError, match="> 0 m/s"):
+    with pytest.raises(ValueError, match=r"speed = 0.0 is out of range; it must be in \(0, 100\]"):
         SW.sweep(CASE, {"speed": [0.0, 5.0]})
     with pytest.raises(ValueError, match="index"):
         SW.sweep(SW.Case(controller="mrac"), {"mrac.lam[3]": [1.0]})
@@ -284,9 +286,14 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)  # sigmoid round trip of ref
     np.testing.assert_allclose(ride.compartment.payload_mass, P.table5().compartment.payload_mass)
     # A design file: its hardware and its MRAC settings.
-    (tmp_path / "design.toml").write_text(
-        '[variables."air_spring.volume"]\nvalue = 0.01\n'
-        '[variables."mrac.zeta"]\nvalue = [0.8, 0.9, 1.1]\n')
+    # A design file lists every variable (one that lacks some is refused: they would default).
+    from ambujax import optimize as O
+
+    (tmp_path / "design.toml").write_text(O.design_toml(space.describe(space.from_values(
+        {"air_spring.volume": 0.01, "mrac.zeta": [0.8, 0.9, 1.1]}))))
+    (tmp_path / "partial.toml").write_text('[variables."air_spring.volume"]\nvalue = 0.01\n')
+    with pytest.raises(ValueError, match=r"lacks the design variable\(s\) air_spring.damping"):
+        SW._design_values(tmp_path / "partial.toml")
     values = SW._design_values(tmp_path / "design.toml")
     spec = SW._resolve_axis("mrac.lam[1]", case, P.Params())
     mass = SW._resolve_axis("added_mass", case, P.Params())

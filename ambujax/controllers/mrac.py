@@ -68,7 +68,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import params as P
-from .._checks import FINITE, NONNEGATIVE, POSITIVE, check_range, integer
+from .._checks import FINITE, NONNEGATIVE, POSITIVE, check_range, integer, is_traced
 from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
 from .._ops import split
@@ -78,6 +78,18 @@ from .design_model import DesignModel, _matvec, design_model
 
 def _f(x):
     return jnp.asarray(x, dtype=float)
+
+
+def _numbers(name, value):
+    """Refuse a setting that is not a number or an array of numbers (a string, say), naming it;
+    its range is checked when the MRAC is built (`SETTING_RULES`)."""
+    if value is None or is_traced(value):
+        return
+    try:
+        _f(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"MRAC.{name} = {value!r} must be a number or an array of "
+                         "numbers.") from None
 
 
 class MRACState(eqx.Module):
@@ -311,6 +323,13 @@ class MRAC(Controller):
           and their pole (rad/s); `k_ff` then has ``6 + 2 n_preview`` columns.
         """
         params = P.Params() if params is None else params
+        for name, v in dict(lam=lam, zeta=zeta, k_ff=k_ff, q=q, gamma_x=gamma_x, gamma_r=gamma_r,
+                            gamma_theta=gamma_theta, uncertainty=uncertainty,
+                            bound_theta=bound_theta, sigma=sigma, dead_zone=dead_zone,
+                            preview_pole=preview_pole).items():
+            _numbers(name, v)
+        check_range("MRAC uncertainty", uncertainty, NONNEGATIVE, "-",
+                    "It is the relative uncertainty of M, K and C the projection allows.")
         design = design_model(params)
         for name, v in (("lam", lam), ("zeta", zeta)):
             v = jnp.asarray(v)

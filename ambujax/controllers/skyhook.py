@@ -6,7 +6,16 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._checks import NONNEGATIVE, check_range
 from .base import Controller
+
+
+def _gain(x):
+    try:
+        return jnp.asarray(x, float)
+    except (TypeError, ValueError):
+        raise ValueError(f"Skyhook.gain = {x!r} must be a number (N s/m), or one per AVI unit, "
+                         "shape (4,).") from None
 
 
 class Skyhook(Controller):
@@ -16,7 +25,7 @@ class Skyhook(Controller):
     `gain` may be a scalar or a (4,) array of per-mount gains.
     """
 
-    gain: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float), default=3000.0)
+    gain: jax.Array = eqx.field(converter=_gain, default=3000.0)
     """Skyhook damping per AVI unit (N s/m)."""
 
     def __check_init__(self):
@@ -26,8 +35,8 @@ class Skyhook(Controller):
                 f"Skyhook gain has shape {jnp.shape(self.gain)}; give a scalar or one gain per "
                 "AVI unit, shape (4,)."
             )
-        if not isinstance(self.gain, jax.core.Tracer) and bool(jnp.any(self.gain < 0)):
-            raise ValueError(f"Skyhook gain = {self.gain} N s/m must be >= 0 (a damper).")
+        check_range("Skyhook.gain", self.gain, NONNEGATIVE, "N s/m",
+                    "It is a damper's coefficient.")  # tracers: skipped
 
     def init(self, dt):
         return ()

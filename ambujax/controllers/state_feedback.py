@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import params as P
+from .._checks import integer
 from .._linalg import lqr_gain
 from .base import Controller
 from .design_model import DesignModel, design_model
@@ -318,7 +319,7 @@ class LQR(_StateFeedback):
         self.q_velocity = _weight("LQR", "q_velocity", q_velocity, definite=False)
         self.r_force = _weight("LQR", "r_force", r_force, definite=True)
         self.q_acceleration = _weight("LQR", "q_acceleration", q_acceleration, definite=False)
-        self.iterations = int(iterations)
+        self.iterations = integer("LQR iterations", iterations)  # static: a whole number
         if self.iterations < 1:
             raise ValueError(f"LQR iterations = {iterations} must be >= 1.")
 

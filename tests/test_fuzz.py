@@ -1,0 +1,115 @@
+"""Fuzz: a few hundred random legal vehicles from wide ranges, simulated in one vmapped batch.
+
+Every ride must come back either as a result (status ok, every metric finite) or as a flagged
+failure (status not ok, every metric NaN, a reason): never silently (an ok status with a
+non-finite metric, or a failed ride with numbers). A passive vehicle with positive springs and
+non-negative dampers is a stable system, so with the motors off no legal design may fail to
+simulate: the stiff ones (dampers of up to 1e9 N s/m, whose poles lie far beyond 1/dt) included.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ambujax as aj
+from ambujax import params as P
+from ambujax import simulation as S
+
+N_DESIGNS = 192
+DURATION = 1.0  # s: the step reaches the front axle at once, the rear one at 0.79 s
+SPEED = 20.0 / 3.6
+
+# (path into Params, low, high): log-uniform, wide but legal.
+RANGES = (
+    ("air_spring.volume", 3e-4, 0.1),
+    ("air_spring.damping", 1e-1, 1e9),
+    ("suspension.k_front", 5e3, 5e5),
+    ("suspension.k_rear", 5e3, 5e5),
+    ("suspension.c_front", 1e1, 1e8),
+    ("suspension.c_rear", 1e1, 1e8),
+    ("tyres.k_front", 5e4, 2e6),
+    ("tyres.k_rear", 5e4, 2e6),
+    ("body.mass", 800.0, 8000.0),
+    ("compartment.mass", 200.0, 4000.0),
+    ("motor.peak_force", 100.0, 1e4),
+)
+
+
+def _batch(seed):
+    """`N_DESIGNS` random vehicles (a batched Params) and their payloads."""
+    rng = np.random.default_rng(seed)
+    base = P.Params()
+    values = {name: np.exp(rng.uniform(np.log(lo), np.log(hi), N_DESIGNS))
+              for name, lo, hi in RANGES}
+    g = base.geometry
+    half_l, half_w = 0.45 * float(g.avi_length), 0.45 * float(g.avi_width)
+    payload = (rng.uniform(0.0, 1500.0, N_DESIGNS), rng.uniform(-half_l, half_l, N_DESIGNS),
+               rng.uniform(-half_w, half_w, N_DESIGNS))
+
+    def one(i):
+        p = base
+        for name, v in values.items():
+            section, field = name.split(".")
+            p = eqx.tree_at(lambda q: getattr(getattr(q, section), field), p, jnp.asarray(v[i]))
+        return P.with_payload(p, payload[0][i], payload[1][i], payload[2][i])
+
+    designs = [one(i) for i in range(N_DESIGNS)]
+    for d in designs:  # each one is legal on its own (concrete validation)
+        P.validate(d)
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *designs)
+
+
+def _classify(status, metrics):
+    values = np.stack([np.asarray(v) for v in metrics.values()], axis=1)
+    finite = np.all(np.isfinite(values), axis=1)
+    all_nan = np.all(np.isnan(values), axis=1)
+    ok = (status == S.STATUS_OK) & finite
+    flagged = (status != S.STATUS_OK) & all_nan
+    return ok, flagged, ~(ok | flagged)
+
+
+def _run(params, controller):
+    def ride(p):
+        tr = aj.simulate(p, aj.Step(), controller, speed=SPEED, duration=DURATION)
+        return tr.status, aj.ride_metrics(tr)
+
+    return jax.jit(jax.vmap(ride))(params)
+
+
+@pytest.fixture(scope="module")
+def designs():
+    return _batch(seed=20261216)
+
+
+def test_passive_legal_designs_all_simulate(designs):
+    status, metrics = _run(designs, aj.Passive())
+    status = np.asarray(status)
+    ok, flagged, silent = _classify(status, metrics)
+    print(f"passive fuzz: {ok.sum()} ok, {flagged.sum()} flagged, {silent.sum()} silent; "
+          f"flag reasons {sorted({S.status_word(c) for c in status[flagged]})}")
+    assert silent.sum() == 0
+    # Stable vehicles: nothing may fail but what the dt rule refuses (a vehicle whose own
+    # fastest mode needs a finer dt), and the stiff dampers must not make any ride fail.
+    assert set(status[flagged].tolist()) <= {S.STATUS_COARSE_DT}
+    assert ok.sum() >= 0.9 * N_DESIGNS
+    stiff = np.asarray(designs.air_spring.damping) > 1e7
+    assert np.all(ok[stiff & (status != S.STATUS_COARSE_DT)])
+
+
+def test_skyhook_failures_are_flagged_never_silent(designs):
+    gains = jnp.asarray(np.exp(np.random.default_rng(3).uniform(np.log(1.0), np.log(3e5),
+                                                                 N_DESIGNS)))
+
+    def ride(p, gain):
+        tr = aj.simulate(p, aj.Step(), aj.Skyhook(gain), speed=SPEED, duration=DURATION)
+        return tr.status, aj.ride_metrics(tr)
+
+    status, metrics = jax.jit(jax.vmap(ride))(designs, gains)
+    status = np.asarray(status)
+    ok, flagged, silent = _classify(status, metrics)
+    print(f"skyhook fuzz: {ok.sum()} ok, {flagged.sum()} flagged, {silent.sum()} silent; "
+          f"flag reasons {sorted({S.status_word(c) for c in status[flagged]})}")
+    assert silent.sum() == 0
+    assert ok.sum() > 0 and flagged.sum() > 0  # the range holds both (the test can fail)
