@@ -18,6 +18,7 @@ import dataclasses
 import numbers
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -104,8 +105,12 @@ def number(name: str, value, rule: Range = FINITE, unit: str = "", fix: str = ""
     """`value` as a Python float after checking its type and `rule` (for settings read from the
     command line or a TOML file: a string or a list where a number belongs is refused, naming
     `name`)."""
-    if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.ndarray, np.generic)) \
-            or np.ndim(value) != 0:
+    if isinstance(value, jax.Array) and not is_traced(value) \
+            and jnp.issubdtype(value.dtype, jnp.number):
+        value = np.asarray(value)  # a concrete JAX scalar is a number too
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, (numbers.Real, np.ndarray, np.generic)) or np.ndim(value) != 0 \
+            or np.asarray(value).dtype.kind not in "iuf":
         raise ValueError(f"{name} = {value!r} must be a number ({rule.text(unit)}), not a "
                          f"{type(value).__name__}.")
     check_range(name, value, rule, unit, fix)
@@ -150,6 +155,23 @@ def is_finite(x) -> bool:
         return not isinstance(x, bool) and np.ndim(x) == 0 and bool(np.isfinite(float(x)))
     except (TypeError, ValueError):
         return False
+
+
+def numbers_array(name: str, value, rule: Range | None = FINITE, unit: str = "") -> np.ndarray:
+    """`value` — a number or a (nested) sequence of numbers — as a float array after checking
+    its type and `rule` (None: the type only); a string, or a list holding one, is refused
+    naming `name`."""
+    if isinstance(value, (str, bytes)) or is_traced(value):
+        if is_traced(value):
+            return value
+        raise ValueError(f"{name} = {value!r} must be a number (or a list of numbers), not text.")
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} must be a number (or a list of numbers).") from None
+    if rule is not None:
+        check_range(name, v, rule, unit)
+    return v
 
 
 def finite_leaves(name: str, tree) -> None:

@@ -141,10 +141,11 @@ def cmd_simulate(args) -> int:
     from .controllers import Passive, Skyhook
 
     if args.config == "nonisolated" and args.controller != "passive":
-        raise SystemExit(
-            f"ambujax simulate: error: --controller {args.controller} needs the AVI motors; "
-            "use --config isolated (or --controller passive)."
-        )
+        raise ValueError(f"--controller {args.controller} needs the AVI motors; use --config "
+                         "isolated (or --controller passive).")
+    if args.join_at is not None and not args.join_at < args.duration:
+        raise ValueError(f"--join-at {args.join_at:g} s must lie inside the ride (before "
+                         f"--duration {args.duration:g} s).")
     _check_out_folder(args.out)
     road = R.parse_road(args.road)
     speed_kmh = args.speed_kmh
@@ -296,6 +297,7 @@ def _jsonable(obj):
 def cmd_reproduce(args) -> int:
     from . import reproduce as R
 
+    _check_out_folder(args.out)
     if args.out is not None:
         import sys as _sys
 
@@ -344,6 +346,7 @@ def cmd_modes(args) -> int:
     from . import model as M
     from . import modes
 
+    _check_out_folder(args.out)
     params = _params(args.load)
     model = M.build_model(params, args.config)
     result = modes.modes(model)

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import params as P
+from ._checks import numbers_array
 from .controllers import MRAC
 
 CONTROLLER_VARIABLES = ("lam", "zeta", "k_ff", "preview_pole", "gamma_x", "gamma_r",
@@ -70,13 +71,20 @@ class Variable:
 
     def __post_init__(self):
         # Store numbers as (nested) tuples: a Variable is static data and must be hashable.
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"a design variable needs a name (a string), got {self.name!r}.")
         for f in ("lower", "upper", "initial"):
-            v = np.asarray(getattr(self, f), float)
+            v = numbers_array(f"design variable {self.name}: {f}", getattr(self, f))
             object.__setattr__(self, f, float(v) if v.ndim == 0 else _to_tuple(v))
         if self.scale not in ("linear", "log"):
             raise ValueError(f"design variable {self.name}: scale {self.scale!r} must be "
                              "'linear' or 'log'.")
         lo, hi, x0 = (np.asarray(v, float) for v in (self.lower, self.upper, self.initial))
+        for f, v in (("lower", lo), ("upper", hi)):
+            if v.ndim and v.shape != x0.shape:
+                raise ValueError(f"design variable {self.name}: {f} has shape {v.shape}, the "
+                                 f"initial value {x0.shape}; give a scalar bound or one of "
+                                 "the variable's shape.")
         lo, hi = np.broadcast_to(lo, x0.shape), np.broadcast_to(hi, x0.shape)
         if not np.all(hi > lo):
             raise ValueError(f"design variable {self.name}: upper bound must exceed lower bound.")
@@ -142,6 +150,17 @@ def default_variables(params: P.Params | None = None, n_preview: int = N_PREVIEW
     )
 
 
+def _mrac_shapes(k_ff_shape) -> dict:
+    """The shapes each MRAC setting may have as a design variable (`MRAC.from_params`), given
+    the feedforward's shape ``(3, 6 + 2 N)`` (N preview lags per input)."""
+    n_r = k_ff_shape[1] if len(k_ff_shape) == 2 else 6
+    k_ff_ok = len(k_ff_shape) == 2 and k_ff_shape[0] == 3 and n_r >= 6 and n_r % 2 == 0
+    return {"lam": ((), (3,)), "zeta": ((), (3,)),
+            "k_ff": ((tuple(k_ff_shape),) if k_ff_ok else ((3, 6), "(3, 6 + 2 N)")),
+            "preview_pole": ((),), "gamma_x": ((), (6,)), "gamma_r": ((), (n_r,)),
+            "gamma_theta": ((),)}
+
+
 def _param_path(name):
     parts = name.split(".")
 
@@ -164,12 +183,17 @@ class DesignSpace(eqx.Module):
         names = [v.name for v in self.variables]
         if len(set(names)) != len(names):
             raise ValueError(f"design variables must have distinct names; got {names}.")
+        k_ff_shape = next((v.shape for v in self.variables if v.name == "mrac.k_ff"), (3, 6))
         for v in self.variables:
             if v.name.startswith("mrac."):
                 if v.name[5:] not in CONTROLLER_VARIABLES:
                     raise ValueError(
                         f"unknown controller variable {v.name!r}; choose from "
                         f"{', '.join('mrac.' + n for n in CONTROLLER_VARIABLES)}.")
+                allowed = _mrac_shapes(k_ff_shape)[v.name[5:]]
+                if v.shape not in allowed:
+                    raise ValueError(f"design variable {v.name!r} has shape {v.shape}; the MRAC "
+                                     f"takes {' or '.join(map(str, allowed))}.")
             else:
                 try:
                     leaf = _param_path(v.name)(self.base)

@@ -83,6 +83,18 @@ SMOOTH_TAU = 0.002
 CONSTRAINTS = ("peak_force", "stroke", "motor_speed", "rms_force")
 
 
+def _road_numbers(spec: str):
+    """(step height m, hump height m, ISO level m³, seed) of a road spec."""
+    if spec == "step":
+        return 0.05, 0.0, 0.0, 0
+    if spec == "watt":
+        return 0.0, 0.1, 0.0, 0
+    if spec.startswith("iso8608:"):
+        road = parse_road(spec)  # the one parser of road specs: names a bad class or seed
+        return 0.0, 0.0, float(road.g_d_n0), int(road.seed)
+    raise ValueError(f"unknown scenario road {spec!r}; use step, watt or iso8608:CLASS[:SEED].")
+
+
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """One ride: road (``"step"``, ``"watt"``, ``"iso8608:C[:seed]"``), speed (km/h), load
@@ -92,6 +104,15 @@ class Scenario:
     speed_kmh: float
     load: str = "nominal"
     weight: float = 1.0
+
+    def __post_init__(self):
+        if not isinstance(self.road, str):
+            raise ValueError(f"Scenario.road = {self.road!r} must be a road spec string (step, "
+                             "watt or iso8608:CLASS[:SEED]).")
+        _road_numbers(self.road)  # an unknown road fails here
+        C.number("Scenario.speed_kmh", self.speed_kmh, C.POSITIVE, "km/h")
+        C.choice("Scenario.load", self.load, P.LOAD_CASES)
+        C.number("Scenario.weight", self.weight, C.NONNEGATIVE)
 
     @property
     def name(self):
@@ -107,18 +128,6 @@ DEFAULT_SCENARIOS = tuple(
     for road, speed in (("step", 20.0), ("watt", 20.0), ("iso8608:C", 60.0))
     for load in ("nominal", "table5")
 )
-
-
-def _road_numbers(spec: str):
-    """(step height m, hump height m, ISO level m³, seed) of a road spec."""
-    if spec == "step":
-        return 0.05, 0.0, 0.0, 0
-    if spec == "watt":
-        return 0.0, 0.1, 0.0, 0
-    if spec.startswith("iso8608:"):
-        road = parse_road(spec)  # the one parser of road specs: names a bad class or seed
-        return 0.0, 0.0, float(road.g_d_n0), int(road.seed)
-    raise ValueError(f"unknown scenario road {spec!r}; use step, watt or iso8608:CLASS[:SEED].")
 
 
 class ScenarioBatch(eqx.Module):

@@ -47,6 +47,7 @@ from . import params as P
 from . import sensors as _sensors
 from . import validation as _validation
 from ._checks import FINITE, NONNEGATIVE, POSITIVE, check_range
+from ._checks import integer as _integer
 from ._lti import c2d
 from ._ops import split as _split
 from .controllers import Controller, Passive
@@ -291,6 +292,10 @@ def simulate(
                                           duration=duration, dt=dt, load_change=load_change,
                                           noise=noise, allow_coarse_dt=allow_coarse_dt)
     n_steps = int(round(duration / dt))
+    unroll = _integer("unroll", unroll, low=1)
+    if dtype is not None and _float_dtype(dtype) is None:
+        raise ValueError(f"dtype = {dtype!r} must be float32 or float64 (or None: the default "
+                         "float type).")
 
     dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
     # Every number becomes an array leaf of one dtype *before* jit: a Python float left by
@@ -626,6 +631,25 @@ def _after_load_change(params, change: LoadChange, config, dt, dtype):
     return seg, t2, params_after
 
 
+def _float_dtype(dtype):
+    """`dtype` as float32 or float64, or None if it is neither."""
+    try:
+        d = jnp.dtype(dtype)
+    except TypeError:
+        return None
+    return d if d in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)) else None
+
+
+def _leaf(name, x):
+    """A float leaf; text where a number belongs is refused naming the field."""
+    if isinstance(x, (str, bytes)):
+        raise ValueError(f"{name} = {x!r} must be a number, not text.")
+    try:
+        return jnp.asarray(x, float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {x!r} must be a number.") from None
+
+
 class LoadChange(eqx.Module):
     """A point mass added to the compartment during the ride (someone joins), at `time`.
 
@@ -635,9 +659,9 @@ class LoadChange(eqx.Module):
     """
 
     time: float = eqx.field(static=True)
-    mass: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
-    dx: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
-    dy: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float))
+    mass: jax.Array = eqx.field(converter=lambda x: _leaf("LoadChange.mass", x))
+    dx: jax.Array = eqx.field(converter=lambda x: _leaf("LoadChange.dx", x))
+    dy: jax.Array = eqx.field(converter=lambda x: _leaf("LoadChange.dy", x))
 
     def __check_init__(self):
         # Alone, a load change can only be checked for its own ranges; where it stands and when

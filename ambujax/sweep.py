@@ -330,16 +330,13 @@ class Case:
         if self.load not in P.LOAD_CASES:
             raise ValueError(f"load {self.load!r} is unknown; choose one of "
                              f"{', '.join(P.LOAD_CASES)}.")
-        for name in ("speed", "duration", "dt"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"Case.{name} = {v!r} must be a positive number "
-                                 f"({'m/s' if name == 'speed' else 's'}).")
+        C.number("Case.speed", self.speed, _validation.SPEED, "m/s")
+        for name in ("duration", "dt"):
+            C.number(f"Case.{name}", getattr(self, name), C.POSITIVE, "s")
         if self.duration < self.dt:
             raise ValueError(f"Case.duration = {self.duration} s must be at least one sample "
                              f"(dt = {self.dt} s).")
-        if not (math.isfinite(self.skyhook_gain) and self.skyhook_gain >= 0):
-            raise ValueError(f"Case.skyhook_gain = {self.skyhook_gain} N s/m must be >= 0.")
+        C.number("Case.skyhook_gain", self.skyhook_gain, C.NONNEGATIVE, "N s/m")
         if not isinstance(self.road, str):
             raise ValueError(f"Case.road must be a road spec string, got {self.road!r}.")
 
@@ -365,7 +362,10 @@ class Axis:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"an axis needs a name (a string), got {self.name!r}.")
         if self.values is not None:
-            v = np.asarray(self.values, float)
+            if isinstance(self.values, (str, bytes)):
+                raise ValueError(f"axis {self.name!r}: values = {self.values!r} must be a list of "
+                                 "numbers, not text.")
+            v = C.numbers_array(f"axis {self.name!r}: values", self.values)
             if v.ndim != 1 or v.size == 0:
                 raise ValueError(f"axis {self.name!r}: values must be a non-empty list of "
                                  f"scalars, got shape {v.shape}.")
@@ -378,9 +378,7 @@ class Axis:
         for f in ("lower", "upper"):
             x = getattr(self, f)
             if x is not None:
-                if not math.isfinite(float(x)):
-                    raise ValueError(f"axis {self.name!r}: {f} = {x} must be finite.")
-                object.__setattr__(self, f, float(x))
+                object.__setattr__(self, f, C.number(f"axis {self.name!r}: {f}", x))
         if (self.lower is None) != (self.upper is None):
             raise ValueError(f"axis {self.name!r}: give both lower and upper.")
         if self.lower is not None:
@@ -394,10 +392,8 @@ class Axis:
                 raise ValueError(f"axis {self.name!r}: a log scale needs lower > 0 (got "
                                  f"{self.lower}).")
         if self.num is not None:
-            if int(self.num) != self.num or self.num < 1:
-                raise ValueError(f"axis {self.name!r}: num = {self.num} must be a positive "
-                                 "integer.")
-            object.__setattr__(self, "num", int(self.num))
+            object.__setattr__(self, "num", C.integer(f"axis {self.name!r}: num", self.num,
+                                                      low=1))
         if self.values is None and self.lower is None:
             raise ValueError(f"axis {self.name!r}: give values = [...] or lower and upper "
                              "(and num for a grid).")
@@ -861,9 +857,6 @@ def _micro_batch(micro_batch, devices, chunk) -> int | None:
     solve, can take every thread of the pool and wait for each other for ever (seen with 4
     virtual devices on 2 cores). One point per call keeps every factorization unbatched."""
     if micro_batch is not None:
-        if isinstance(micro_batch, bool) or int(micro_batch) != micro_batch or micro_batch < 1:
-            raise ValueError(f"micro_batch = {micro_batch!r} must be a positive integer (or "
-                             "None).")
         per_device = chunk // len(devices)
         return None if int(micro_batch) >= per_device else int(micro_batch)
     if len(devices) > 1 and devices[0].platform == "cpu":
@@ -1032,6 +1025,21 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     t_start = time.perf_counter()
     if not isinstance(case, Case):
         raise TypeError(f"case must be an ambujax.sweep.Case, got {type(case).__name__}.")
+    # The settings first, all before any compute.
+    if not (progress is True or progress is False or progress is None or callable(progress)):
+        raise ValueError(f"progress must be True, False or a callable, got {progress!r}.")
+    if micro_batch is not None:
+        C.integer("micro_batch", micro_batch, low=1,
+                  fix="None evaluates every point of a device at once")
+    seed = C.integer("seed", seed, low=0)
+    for name, v in (("samples", samples), ("chunk_size", chunk_size),
+                    ("memory_budget", memory_budget)):
+        if v is not None:
+            C.integer(name, v, low=1)
+    if checkpoint_dir is not None and Path(checkpoint_dir).exists() \
+            and not Path(checkpoint_dir).is_dir():
+        raise ValueError(f"checkpoint_dir {checkpoint_dir} is a file, not a folder; give a folder "
+                         "for the chunk checkpoints.")
     axes = _as_axes(axes)
     base_params = P.Params() if params is None else params
     shapes = _mrac_shapes() if case.controller == "mrac" else {}
@@ -1077,10 +1085,8 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
         report = _Progress(sys.stderr)
     elif progress is False or progress is None:
         report = None
-    elif callable(progress):
-        report = progress
     else:
-        raise ValueError(f"progress must be True, False or a callable, got {progress!r}.")
+        report = progress
 
     names = _outputs()
     results = {k: np.empty(n_chunks * c, np.int32 if k == "status" else float) for k in names}

@@ -63,7 +63,7 @@ import numpy as np
 from . import comfort
 from . import model as _model
 from . import params as P
-from ._checks import POSITIVE, Range, check_range, finite_leaves, is_traced
+from ._checks import POSITIVE, Range, check_range, finite_leaves, is_traced, numbers_array
 
 SAMPLES_PER_PERIOD = 10
 """Samples per period of the model's fastest mode that the dt rule asks for (-)."""
@@ -128,12 +128,21 @@ def check_dt(params: P.Params, config: str, dt: float, allow_coarse_dt: bool = F
                   "off by several per cent.", CoarseSampleWarning, stacklevel=3)
 
 
+MAX_SAMPLES = 2_000_000
+"""Most samples one ride may have (duration / dt): 2000 s at 1 kHz, whose trajectory alone takes
+about 1 GB. A longer ride is refused before anything is allocated; split it, or raise dt."""
+
+
 def check_time(duration, dt) -> tuple[float, float]:
-    """`duration` and `dt` (s) as floats: finite, positive, at least one sample."""
+    """`duration` and `dt` (s) as floats: finite, positive, at least one sample and at most
+    `MAX_SAMPLES`."""
     for name, v in (("dt", dt), ("duration", duration)):
         if is_traced(v):
             raise TypeError(f"{name} must be a concrete number of seconds (it fixes the number of "
                             "samples); under jax.jit close over it or mark it static.")
+        if isinstance(v, (str, bytes, bool)):
+            raise ValueError(f"{name} = {v!r} must be a number of seconds, not a "
+                             f"{type(v).__name__}.")
         try:
             float(v)
         except (TypeError, ValueError):
@@ -142,11 +151,16 @@ def check_time(duration, dt) -> tuple[float, float]:
     dt, duration = float(dt), float(duration)
     if duration < dt:
         raise ValueError(f"duration = {duration:g} s must be at least one sample (dt = {dt:g} s).")
+    if duration / dt > MAX_SAMPLES:
+        raise ValueError(f"duration = {duration:g} s at dt = {dt:g} s is {duration / dt:.3g} "
+                         f"samples, more than one ride may have ({MAX_SAMPLES:,}); split the "
+                         "ride or use a larger dt.")
     return duration, dt
 
 
 def check_speed(speed) -> None:
     """Speed (m/s, a number or an array of them): finite, 0 < v ≤ `MAX_SPEED`."""
+    numbers_array("speed", speed, None)  # text where a number belongs is refused by name
     check_range("speed", speed, SPEED, "m/s", "Speeds are m/s in the Python API (km/h / 3.6).")
 
 
@@ -209,6 +223,9 @@ def check_ride(params, road, controller, *, config, speed, duration, dt, load_ch
             "cannot act; use config='isolated' or the Passive controller.")
     duration, dt = check_time(duration, dt)
     check_speed(speed)
+    if np.ndim(speed) != 0:
+        raise ValueError(f"speed has shape {np.shape(speed)}; one ride has one speed (m/s), a "
+                         "scalar. For several speeds, jax.vmap the simulation over them.")
     finite_leaves(f"controller {type(controller).__name__}", controller)
     finite_leaves(f"road {type(road).__name__}", road)
     P._check_structure(params)
@@ -222,6 +239,7 @@ def check_ride(params, road, controller, *, config, speed, duration, dt, load_ch
     return duration, dt
 
 
-__all__ = ["CoarseSampleWarning", "FILTER_FREQUENCY", "MAX_SPEED", "SAMPLES_PER_PERIOD", "SPEED",
+__all__ = ["CoarseSampleWarning", "FILTER_FREQUENCY", "MAX_SAMPLES", "MAX_SPEED",
+           "SAMPLES_PER_PERIOD", "SPEED",
            "check_dt", "check_load_change", "check_noise", "check_ride", "check_speed",
            "check_time", "fastest_frequency", "max_dt"]

@@ -257,32 +257,14 @@ CASES = [
          "api-simulate-duration-zero"),
     case(sim(duration="long"), ValueError, r"duration = 'long' must be a number of seconds",
          "api-simulate-duration-word"),
-    case(sim(duration="10"), ValueError, r"duration = '10'", "api-simulate-duration-numeric-string",
-         marks=gap("simulate(duration='10') is accepted and runs a 10 s ride: "
-                   "validation.check_time converts any float()-able value, strings included "
-                   "(fix in ambujax/validation.py: refuse str, e.g. with _checks.number)")),
-    case(sim(speed="5"), ValueError, r"speed = '5'", "api-simulate-speed-string",
-         marks=gap("simulate(speed='5') is accepted (validation.check_speed converts it with "
-                   "np.asarray(..., float)) and reaches the simulator; fix in "
-                   "ambujax/validation.py: refuse a str speed")),
+    case(sim(duration="10"), ValueError, r"duration = '10'", "api-simulate-duration-numeric-string"),
+    case(sim(speed="5"), ValueError, r"speed = '5'", "api-simulate-speed-string"),
     case(sim(speed=jnp.asarray([5.0, 6.0])), ValueError, r"speed .*shape \(2,\)",
-         "api-simulate-speed-array",
-         marks=gap("simulate(speed=array of 2) passes validation.check_speed (which accepts "
-                   "arrays, for the sweep) and fails only while the simulator is traced, in "
-                   "road.wheel_inputs ('speed and wheelbase must be scalars'); fix in "
-                   "ambujax/validation.py check_ride: a scalar speed (vmap for several)")),
+         "api-simulate-speed-array"),
     case(sim(duration=1e7), ValueError, r"duration = (1e\+07|10000000\.0)",
-         "api-simulate-duration-huge",
-         marks=gap("simulate(duration=1e7) (116 days; 1e10 samples) passes validation.check_time, "
-                   "which has no upper bound, and goes on to trace and allocate the ride; fix "
-                   "in ambujax/validation.py: a ceiling on the number of samples")),
-    case(sim(unroll=0), ValueError, r"unroll = 0", "api-simulate-unroll-zero",
-         marks=gap("simulate(unroll=0) is not checked and reaches the simulator (lax.scan "
-                   "refuses it while tracing); fix in ambujax/simulation.py simulate: "
-                   "_checks.integer('unroll', unroll, low=1)")),
-    case(sim(dtype="int32"), ValueError, r"dtype", "api-simulate-dtype-integer",
-         marks=gap("simulate(dtype='int32') is not checked and reaches the simulator; fix in "
-                   "ambujax/simulation.py simulate: float32 or float64 only")),
+         "api-simulate-duration-huge"),
+    case(sim(unroll=0), ValueError, r"unroll = 0", "api-simulate-unroll-zero"),
+    case(sim(dtype="int32"), ValueError, r"dtype", "api-simulate-dtype-integer"),
     case(sim(dt=0.0), ValueError, r"dt = 0\.0 is out of range; it must be > 0 s",
          "api-simulate-dt-zero"),
     case(sim(dt=NAN), ValueError, r"dt = nan is not finite", "api-simulate-dt-nan"),
@@ -327,10 +309,7 @@ CASES = [
     case(lambda tmp: S.LoadChange(time=1.0, mass=78.0, dx=INF, dy=0.0), ValueError,
          r"LoadChange\.dx = inf is not finite", "api-loadchange-dx-inf"),
     case(lambda tmp: S.LoadChange(time=1.0, mass=78.0, dx="front", dy=0.0), ValueError,
-         r"LoadChange\.dx = 'front'", "api-loadchange-dx-string",
-         marks=gap("LoadChange(dx='front') fails in the field's converter with numpy's bare "
-                   "'could not convert string to float', naming no field (fix in "
-                   "ambujax/simulation.py LoadChange: a converter that names the field)")),
+         r"LoadChange\.dx = 'front'", "api-loadchange-dx-string"),
     case(sim(load_change=S.LoadChange(time=0.5, mass=78.0, dx=10.0, dy=0.0)), ValueError,
          r"load_change\.dx = 10\.0 is out of range; it must be in \[-1\.4[0-9]*, 1\.4[0-9]*\] m",
          "api-loadchange-10m-outside-rectangle"),
@@ -495,34 +474,16 @@ CASES = [
     case(lambda tmp: D.Variable("air_spring.volume", 0.002, 0.03, 0.007, "cubic"), ValueError,
          r"design variable air_spring\.volume: scale 'cubic'", "api-design-variable-scale"),
     case(lambda tmp: D.Variable("air_spring.volume", NAN, 0.03, 0.007), ValueError,
-         r"air_spring\.volume.*nan", "api-design-variable-lower-nan",
-         marks=gap("Variable(lower=nan) is refused with 'upper bound must exceed lower bound', "
-                   "which neither names the value nor says it is not finite (fix in "
-                   "ambujax/design.py Variable.__post_init__: check finiteness first)")),
+         r"air_spring\.volume.*nan", "api-design-variable-lower-nan"),
     case(lambda tmp: D.Variable("air_spring.volume", "small", 0.03, 0.007), ValueError,
-         r"air_spring\.volume.*lower.*'small'", "api-design-variable-lower-string",
-         marks=gap("Variable(lower='small') raises numpy's bare 'could not convert string to "
-                   "float' without the variable or the field (fix in ambujax/design.py "
-                   "Variable.__post_init__: _checks.number per entry)")),
+         r"air_spring\.volume.*lower.*'small'", "api-design-variable-lower-string"),
     case(lambda tmp: D.Variable("mrac.lam", (1.0, 2.0), 20.0, (3.0, 3.0, 3.0)), ValueError,
-         r"mrac\.lam.*lower.*shape \(2,\)", "api-design-variable-lower-shape",
-         marks=gap("Variable('mrac.lam', lower=(1, 2), initial of shape (3,)) raises numpy's "
-                   "'operands could not be broadcast together ...', naming neither the "
-                   "variable nor the bound (fix in ambujax/design.py Variable.__post_init__)")),
+         r"mrac\.lam.*lower.*shape \(2,\)", "api-design-variable-lower-shape"),
     case(lambda tmp: O.make_problem(D.design_space(
             (D.Variable("mrac.lam", 0.6, 20.0, (3.0, 3.0)),)), duration=1.0), ValueError,
-         r"mrac\.lam.*shape \(2,\).*\(3,\)", "api-design-make_problem-mrac-lam-shape",
-         marks=gap("a design variable mrac.lam of shape (2,) (the MRAC needs (3,)) passes "
-                   "DesignSpace.__check_init__ and DesignSpace.check (only Params paths get a "
-                   "shape check), so make_problem simulates the reference rides and the MRAC "
-                   "refuses the shape only inside the optimizer's compiled step; fix in "
-                   "ambujax/design.py: check mrac.* shapes against MRAC.from_params")),
+         r"mrac\.lam.*shape \(2,\).*\(3,\)", "api-design-make_problem-mrac-lam-shape"),
     case(lambda tmp: O.make_problem(scenarios=(O.Scenario("watt", "fast"),), duration=1.0),
-         ValueError, r"speed_kmh = 'fast'", "api-design-make_problem-scenario-speed-string",
-         marks=gap("make_problem with Scenario('watt', 'fast') raises a raw TypeError "
-                   "\"unsupported operand type(s) for /: 'str' and 'float'\" (sc.speed_kmh / "
-                   "3.6 before any check); fix in ambujax/optimize.py make_problem: "
-                   "_checks.number(f'scenarios[{i}].speed_kmh', ...)")),
+         ValueError, r"speed_kmh = 'fast'", "api-design-make_problem-scenario-speed-string"),
     case(space(D.Variable("suspension.k_front", -1000.0, 50e3, 24e3)), ValueError,
          r"suspension\.k_front at its lower bound -1000\.0 .*suspension\.k_front = -1000\.0 is "
          r"out of range; it must be > 0 N/m", "api-design-space-k_front-lower-negative"),
@@ -545,7 +506,7 @@ CASES = [
             (D.Variable("suspension.k_front", -1000.0, 50e3, 24e3),)), duration=1.0), ValueError,
          r"suspension\.k_front at its lower bound -1000\.0", "api-design-make_problem-bad-bounds"),
     case(lambda tmp: O.make_problem(scenarios=(O.Scenario("watt", 0.0),), duration=1.0),
-         ValueError, r"speed = 0\.0 is out of range", "api-design-make_problem-speed-zero"),
+         ValueError, r"speed_kmh = 0\.0 is out of range", "api-design-make_problem-speed-zero"),
     case(lambda tmp: O.make_problem(duration=1.0, dt=0.05), ValueError,
          r"dt = 0\.05 s is too coarse", "api-design-make_problem-dt-coarse"),
     case(lambda tmp: O.make_problem(scenarios=(("watt", 20.0),), duration=1.0), TypeError,
@@ -564,56 +525,37 @@ CASES = [
          r"variable 'air_spring\.damping' = nan is not finite", "api-design-read_design-nan"),
 
     # -- Python API: sweeps (Case, Axis, sweep) -----------------------------------------------
-    case(lambda tmp: SW.Case(speed=0.0), ValueError, r"Case\.speed = 0\.0 must be a positive",
+    case(lambda tmp: SW.Case(speed=0.0), ValueError, r"Case\.speed = 0\.0 is out of range; it must be in \(0, 100\] m/s",
          "api-sweep-case-speed-zero"),
-    case(lambda tmp: SW.Case(dt=NAN), ValueError, r"Case\.dt = nan must be a positive",
+    case(lambda tmp: SW.Case(dt=NAN), ValueError, r"Case\.dt = nan is not finite; it must be > 0 s",
          "api-sweep-case-dt-nan"),
     case(lambda tmp: SW.Case(skyhook_gain=-1.0), ValueError,
-         r"Case\.skyhook_gain = -1\.0 N s/m must be >= 0", "api-sweep-case-skyhook_gain-negative"),
+         r"Case\.skyhook_gain = -1\.0 is out of range; it must be >= 0 N s/m", "api-sweep-case-skyhook_gain-negative"),
     case(lambda tmp: SW.Case(controller="lqr"), ValueError, r"controller 'lqr' is unknown",
          "api-sweep-case-controller-unknown"),
     case(lambda tmp: SW.Axis("speed", values=(5.0, NAN)), ValueError,
-         r"axis 'speed': values \[5\.0, nan\] must be finite", "api-sweep-axis-value-nan"),
+         r"axis 'speed': values = \[ 5\. nan\] is not finite", "api-sweep-axis-value-nan"),
     case(lambda tmp: SW.Axis("speed", lower=10.0, upper=1.0, num=3), ValueError,
          r"axis 'speed': upper = 1\.0 must exceed lower = 10\.0",
          "api-sweep-axis-upper-below-lower"),
     case(lambda tmp: SW.Case(skyhook_gain="soft"), ValueError, r"Case\.skyhook_gain = 'soft'",
-         "api-sweep-case-skyhook_gain-string",
-         marks=gap("Case(skyhook_gain='soft') raises math.isfinite's raw TypeError 'must be real "
-                   "number, not str', naming no field (fix in ambujax/sweep.py "
-                   "Case.__post_init__: _checks.number)")),
+         "api-sweep-case-skyhook_gain-string"),
     case(lambda tmp: SW.Axis("speed", values="abc"), ValueError, r"axis 'speed': values",
-         "api-sweep-axis-values-string",
-         marks=gap("Axis('speed', values='abc') raises numpy's bare 'could not convert string "
-                   "to float: 'abc'' without the axis (the TOML path checks it first; fix in "
-                   "ambujax/sweep.py Axis.__post_init__)")),
+         "api-sweep-axis-values-string"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0), {"speed": [5.0]},
                               progress="yes"), ValueError,
-         r"progress must be True, False or a callable", "api-sweep-progress-type",
-         marks=gap("sweep(progress='yes') is refused only after the chunk size is estimated "
-                   "by jax.eval_shape of a point, which traces the simulator (TRACE_COUNT "
-                   "grows); fix in ambujax/sweep.py sweep: check progress with the other "
-                   "arguments, before _choose_chunk")),
+         r"progress must be True, False or a callable", "api-sweep-progress-type"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0), {"speed": [5.0]},
                               progress=False, micro_batch=0), ValueError,
-         r"micro_batch = 0 must be a positive integer", "api-sweep-micro_batch-zero",
-         marks=gap("sweep(micro_batch=0) is refused only after _choose_chunk traced the "
-                   "simulator (jax.eval_shape); fix in ambujax/sweep.py sweep: check "
-                   "micro_batch before _choose_chunk")),
+         r"micro_batch = 0 is out of range; it must be a whole number >= 1", "api-sweep-micro_batch-zero"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0),
                               [SW.Axis("speed", lower=5.0, upper=6.0)], method="lhs", samples=2,
                               seed=1.5, progress=False), ValueError,
-         r"seed = 1\.5 must be a whole number", "api-sweep-seed-float",
-         marks=gap("sweep(method='lhs', seed=1.5) runs with seed int(1.5) = 1 (the TOML path "
-                   "refuses it); fix in ambujax/sweep.py sweep/_points: _checks.integer('seed', "
-                   "seed, low=0)")),
+         r"seed = 1\.5 must be a whole number", "api-sweep-seed-float"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0), {"speed": [5.0]},
                               progress=False,
                               checkpoint_dir=_write(tmp, "taken", "a file\n")), ValueError,
-         r"checkpoint_dir .*taken", "api-sweep-checkpoint_dir-is-a-file",
-         marks=gap("sweep(checkpoint_dir=<a file>) traces the simulator (chunk-size estimate) "
-                   "and then fails with a raw NotADirectoryError when it writes sweep.json; fix "
-                   "in ambujax/sweep.py sweep: refuse a checkpoint_dir that is a file up front")),
+         r"checkpoint_dir .*taken", "api-sweep-checkpoint_dir-is-a-file"),
     case(lambda tmp: SW.sweep("watt", {"speed": [5.0]}, progress=False), TypeError,
          r"case must be an ambujax\.sweep\.Case, got str", "api-sweep-case-type"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0), {"speed": [0.0, 5.0]},
@@ -683,17 +625,9 @@ CASES = [
     case(run_cli("simulate", "--out", "{tmp}/taken", files={"taken": "a file\n"}), EXIT,
          r"--out .*taken is a file, not a folder", "cli-simulate-out-is-a-file"),
     case(run_cli("simulate", "--config", "nonisolated", "--controller", "skyhook"), EXIT,
-         r"--controller skyhook needs the AVI motors", "cli-simulate-nonisolated-skyhook",
-         marks=gap("cmd_simulate refuses --config nonisolated with an active --controller by "
-                   "raise SystemExit('...'), whose exit code is 1, not 2, and whose message "
-                   "main() does not print (the interpreter does, at exit); fix in "
-                   "ambujax/cli.py: raise ValueError instead")),
+         r"--controller skyhook needs the AVI motors", "cli-simulate-nonisolated-skyhook"),
     case(run_cli("simulate", "--join-at", "20", "--duration", "5"), EXIT,
-         r"--join-at", "cli-simulate-join-at-after-ride",
-         marks=gap("--join-at 20 --duration 5 exits 2 with 'load_change.time = 20.0 s must lie "
-                   "inside the ride (0, 5) s', which names the Python field, not the option; "
-                   "fix in ambujax/cli.py: check args.join_at < args.duration, naming "
-                   "--join-at")),
+         r"--join-at", "cli-simulate-join-at-after-ride"),
     case(run_cli("optimize", "--max-iter", "-1", "--out", "{tmp}/opt"), EXIT,
          r"optimize: error: --max-iter -1 must be >= 0", "cli-optimize-max-iter-negative"),
     case(run_cli("optimize", "--max-iter", "ten"), EXIT,
@@ -711,16 +645,9 @@ CASES = [
          r"optimize: error: design space: with suspension\.k_front at its lower bound -1000\.0",
          "cli-optimize-toml-k_front-negative-bound"),
     case(run_cli("modes", "--out", "{tmp}/taken", files={"taken": "a file\n"}), EXIT,
-         r"--out .*taken is a file, not a folder", "cli-modes-out-is-a-file",
-         marks=gap("modes --out <a file> is not checked (cmd_modes has no _check_out_folder): "
-                   "the modes are computed and then io.write_json fails with a raw "
-                   "FileExistsError traceback; fix in ambujax/cli.py cmd_modes")),
+         r"--out .*taken is a file, not a folder", "cli-modes-out-is-a-file"),
     case(run_cli("reproduce", "--out", "{tmp}/taken", files={"taken": "a file\n"}), EXIT,
-         r"--out .*taken is a file, not a folder", "cli-reproduce-out-is-a-file",
-         marks=gap("reproduce --out <a file> is not checked by cmd_reproduce: it ends in a raw "
-                   "FileExistsError traceback (from studies/paper_reproduction.run's mkdir; "
-                   "without the studies folder, after the whole reproduction is simulated); "
-                   "fix in ambujax/cli.py cmd_reproduce: _check_out_folder(args.out) first")),
+         r"--out .*taken is a file, not a folder", "cli-reproduce-out-is-a-file"),
     case(run_cli("modes", "--speed-kmh", "0"), EXIT,
          r"argument --speed-kmh: '0' must be a finite positive number", "cli-modes-speed-zero"),
     case(run_cli("modes", "--load", "heavy"), EXIT, r"argument --load: invalid choice: 'heavy'",
@@ -749,7 +676,7 @@ CASES = [
     case(run_cli("sensitivity", "--scenario", "gravel@20", "--out", "{tmp}/s"), EXIT,
          r"unknown scenario road 'gravel'", "cli-sensitivity-scenario-road"),
     case(run_cli("sensitivity", "--scenario", "watt@nan", "--out", "{tmp}/s"), EXIT,
-         r"speed = nan is not finite", "cli-sensitivity-scenario-speed-nan"),
+         r"speed_kmh = nan is not finite", "cli-sensitivity-scenario-speed-nan"),
     case(run_cli("sensitivity", "--design", "{tmp}/none.toml", "--out", "{tmp}/s"), EXIT,
          r"design file .*none\.toml does not exist", "cli-sensitivity-design-missing"),
     case(run_cli("sensitivity", "--design", "{tmp}/design.toml", "--out", "{tmp}/s",
@@ -881,11 +808,7 @@ CASES = [
          r"value 0\.05 must lie strictly inside", "toml-optimize-variable-initial-outside"),
     case(opt_toml('[variables."mrac.lam"]\nlower = [1.0, 2.0]\n'), ValueError,
          r"\[variables\.\"mrac\.lam\"\]: .*lower.*shape \(2,\)",
-         "toml-optimize-variable-lower-shape",
-         marks=gap("[variables.\"mrac.lam\"] lower = [1.0, 2.0] (the variable has shape (3,)) is "
-                   "refused with numpy's 'operands could not be broadcast together ...' after the "
-                   "section name, not saying which bound has which shape (fix in "
-                   "ambujax/design.py Variable.__post_init__)")),
+         "toml-optimize-variable-lower-shape"),
     case(opt_toml('[variables."air_spring.volume"]\nscale = 3\n'), ValueError,
          r"\[variables\.\"air_spring\.volume\"\] scale = 3 must be a string",
          "toml-optimize-variable-scale-number"),
