@@ -27,8 +27,8 @@ STUDIES = (
     ("Sensitivity of the optimized design", sensitivity_report, "sensitivity.md"),
 )
 SHORT_RUN = {"max_iter": 70, "overwrite": True}
-"""The main job runs a short version of the design optimization (``make optimize`` or
-``ambujax optimize --config studies/design.toml`` runs the full one). It starts afresh each time:
+"""The main job runs a short version of the design optimization (``ambujax optimize --config
+studies/design.toml`` runs the full one). It starts afresh each time:
 an earlier run in ``OUT/optimize`` is moved into ``OUT/optimize/previous-<UTC time>/`` (never
 deleted), so ``make demo`` can be run again."""
 

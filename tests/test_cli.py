@@ -83,8 +83,8 @@ def test_bad_cli_options_are_rejected(capsys, argv, match):
 def test_bad_road_and_incompatible_controller(capsys):
     code, _, err = _run(capsys, "simulate", "--road", "cobblestones", "--duration", "1")
     assert code == 2 and "cobblestones" in err
-    with pytest.raises(SystemExit, match="needs the AVI motors"):
-        cli.main(["simulate", "--config", "nonisolated", "--controller", "skyhook"])
+    code, _, err = _run(capsys, "simulate", "--config", "nonisolated", "--controller", "skyhook")
+    assert code == 2 and "--controller skyhook needs the AVI motors" in err
 
 
 @pytest.mark.parametrize("controller", ["pole", "lqr", "mrac"])

@@ -297,13 +297,23 @@ def test_cli_writes_reports_and_prints_json(capsys, tmp_path, case):
 
 @pytest.mark.parametrize("content, suffix, message", [
     ("not = [valid", ".toml", "not valid TOML"),
-    ('[variables."air_spring.volume"]\nvalue = 5.0\n', ".toml", "air_spring.volume"),
-    ('[variables."body.nose"]\nvalue = 1.0\n', ".toml", "body.nose"),
+    ("FULL" + '[variables."air_spring.volume"]\nvalue = 5.0\n', ".toml", "air_spring.volume"),
+    ("FULL" + '[variables."body.nose"]\nvalue = 1.0\n', ".toml", "body.nose"),
+    ('[variables."air_spring.volume"]\nvalue = 0.01\n', ".toml",
+     "lacks the design variable(s) air_spring.damping"),
     ("{}", ".json", "holds no design variables"),
     ("x", ".txt", ".toml or .json"),
 ])
 def test_bad_design_file_is_a_clear_error(capsys, tmp_path, content, suffix, message):
     path = tmp_path / f"design{suffix}"
+    if content.startswith("FULL"):  # every other variable at its initial value
+        from ambujax.design import default_variables
+        from ambujax.optimize import _toml_value
+
+        override = content[4:]
+        named = override.split('"')[1]
+        content = "".join(f'[variables."{v.name}"]\nvalue = {_toml_value(v.initial)}\n'
+                          for v in default_variables() if v.name != named) + override
     path.write_text(content)
     code = cli.main(["sensitivity", "--design", str(path), "--out", str(tmp_path)])
     err = capsys.readouterr().err

@@ -263,7 +263,8 @@ def test_bad_axis_names_and_values_raise_before_compute():
         SW.sweep(CASE, {"mrac.lam": [1.0]})
     with pytest.raises(ValueError, match="air_spring.volume.*not physical"):
         SW.sweep(CASE, {"air_spring.volume": [0.005, -0.001]})
-    with pytest.raises(ValueError, match=r"speed = 0.0 is out of range; it must be in \(0, 100\]"):
+    with pytest.raises(ValueError, match=r"speed = \[0\. 5\.\] is out of range; it must be in "
+                                         r"\(0, 100\] m/s"):
         SW.sweep(CASE, {"speed": [0.0, 5.0]})
     with pytest.raises(ValueError, match="index"):
         SW.sweep(SW.Case(controller="mrac"), {"mrac.lam[3]": [1.0]})
@@ -289,8 +290,10 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
     # A design file lists every variable (one that lacks some is refused: they would default).
     from ambujax import optimize as O
 
-    (tmp_path / "design.toml").write_text(O.design_toml(space.describe(space.from_values(
-        {"air_spring.volume": 0.01, "mrac.zeta": [0.8, 0.9, 1.1]}))))
+    values = {"air_spring.volume": 0.01, "mrac.zeta": [0.8, 0.9, 1.1]}
+    (tmp_path / "design.toml").write_text("".join(
+        f'[variables."{v.name}"]\nvalue = {O._toml_value(values.get(v.name, v.initial))}\n'
+        for v in space.variables))
     (tmp_path / "partial.toml").write_text('[variables."air_spring.volume"]\nvalue = 0.01\n')
     with pytest.raises(ValueError, match=r"lacks the design variable\(s\) air_spring.damping"):
         SW._design_values(tmp_path / "partial.toml")

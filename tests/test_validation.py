@@ -110,12 +110,15 @@ def test_failed_ride_has_nan_metrics_never_zero():
 
 
 def test_cli_reports_a_failed_ride_as_a_failure(capsys, tmp_path):
-    code = cli.main(["simulate", "--controller", "skyhook", "--skyhook-gain", "1e9", "--road",
-                     "step", "--duration", "1", "--json", "--out", str(tmp_path)])
+    # A 50 m cliff in a CSV road: the linear model's displacements leave its range (diverged).
+    road = tmp_path / "cliff.csv"
+    road.write_text("x,z_left,z_right\n0,0,0\n1,0,0\n1.01,50,50\n100,50,50\n")
+    code = cli.main(["simulate", "--road", str(road), "--duration", "1", "--json", "--out",
+                     str(tmp_path)])
     captured = capsys.readouterr()
     assert code == cli.EXIT_FAILED_RIDE
     res = json.loads(captured.out)  # strict JSON: no bare NaN
-    assert res["status"] in ("nonfinite", "diverged") and res["reason"] != "ok"
+    assert res["status"] == "diverged" and "exceeded" in res["reason"]
     assert res["a_w"] is None and res["vdv"] is None and res["comfort_class"] is None
     assert "the ride failed" in captured.err and len(captured.err.strip().splitlines()) == 1
     written = json.loads((tmp_path / "metrics.json").read_text())
