@@ -47,6 +47,8 @@ def optimization():
     return _script("bench_optimize").bench(tiny=True)
 
 
+@pytest.mark.slow  # builds a whole optimization; test_changing_design_values_does_not_retrace
+# checks the optimizer's retracing in the default run
 def test_optimizer_iterations_do_not_recompile(optimization):
     r = optimization
     _finite(r, ["make_problem_s", "optimize_wall_s", "compile_s", "s_per_iteration",
@@ -59,6 +61,7 @@ def test_optimizer_iterations_do_not_recompile(optimization):
     assert r["traces_after_second_iteration"] == 0
 
 
+@pytest.mark.slow
 def test_optimizer_second_iteration_does_not_recompile(optimization):
     # (It used to: the first state's scalars were weakly typed, the advanced ones were not.)
     assert optimization["traces_during_iterations"] == 0
@@ -91,6 +94,7 @@ def test_changing_design_values_does_not_retrace():
     assert not np.allclose(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
 def test_bench_simulate_tiny():
     r = _script("bench_simulate").bench(tiny=True)
     _finite(r, ["ambujax_passive_compile_s", "ambujax_passive_run_s", "ambujax_mrac_compile_s",
@@ -108,6 +112,7 @@ def test_bench_simulate_tiny():
     assert r["scipy_rk45_mrac_max_rel_diff_force"] < 1e-3
 
 
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
 def test_bench_gradient_tiny():
     r = _script("bench_gradient").bench(tiny=True)
     _finite(r, ["forward_s", "gradient_s", "forward_compile_s", "gradient_compile_s",
@@ -117,6 +122,7 @@ def test_bench_gradient_tiny():
     assert r["n_design_scalars"] > 10 and r["fd_pairs_timed"] == B.TINY["fd_pairs"]
 
 
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
 def test_bench_batch_tiny():
     r = _script("bench_batch").bench(tiny=True)
     n = B.TINY["batch_sizes"][0]
@@ -131,6 +137,7 @@ def test_bench_batch_tiny():
     _finite(r, keys + [f"dgemm_{B.TINY['gemm_n']}_GFLOPs"])
 
 
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
 def test_cli_bench_tiny(capsys, tmp_path):
     assert cli.main(["bench", "--tiny", "--json", "--out", str(tmp_path)]) == 0
     res = json.loads(capsys.readouterr().out)

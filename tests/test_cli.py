@@ -96,6 +96,7 @@ def test_simulate_model_based_controllers(capsys, controller):
     assert 0 < res["max_force"] < 1488.0 and res["max_stroke"] > 0
 
 
+@pytest.mark.slow  # the load change itself is tested in test_mrac and test_simulate
 def test_simulate_join_at_adds_the_specialist(capsys):
     args = ["simulate", "--controller", "mrac", "--road", "step", "--duration", "4", "--json"]
     base = json.loads(_run(capsys, *args)[1])
@@ -105,6 +106,7 @@ def test_simulate_join_at_adds_the_specialist(capsys):
     assert code == 2 and "must lie inside the ride" in err
 
 
+@pytest.mark.slow  # the whole reproduction study (make demo runs it too)
 def test_reproduce_json(capsys, tmp_path):
     code, out, _ = _run(capsys, "reproduce", "--json", "--duration", "1.5", "--out",
                         str(tmp_path))
@@ -124,6 +126,7 @@ def test_reproduce_json(capsys, tmp_path):
     assert (tmp_path / "mrac_tracking_watt.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow  # a real problem; the folder and resume rules run fast in test_run_folders
 def test_optimize_json_and_resume(capsys, tmp_path):
     cfg = tmp_path / "d.toml"
     cfg.write_text('[optimize]\nmax_iter = 3\nduration = 1.5\ncheckpoint_every = 1\n'

@@ -132,7 +132,9 @@ def test_vmap_over_gains_and_loads_equals_loop():
         assert float(batched[i]) == pytest.approx(float(run(lams[i], masses[i])), rel=1e-10)
 
 
-@pytest.mark.parametrize("name", ["lam", "zeta", "gamma"])
+# lam runs by default; zeta and gamma take the same path through the controller (slow-marked).
+@pytest.mark.parametrize("name", ["lam", pytest.param("zeta", marks=pytest.mark.slow),
+                                  pytest.param("gamma", marks=pytest.mark.slow)])
 def test_grad_matches_central_differences(name):
     def f(x):
         kw = {"lam": (2 * jnp.pi * 0.5,) * 3, "zeta": (1.0,) * 3, "gamma": 1e6}

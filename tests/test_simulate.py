@@ -201,8 +201,12 @@ def _metric(v0=0.00724994, c_a=10.0, m_pc=1105.0, length=2.9595, gain=3000.0):
     return S.ride_metrics(tr)["a_w"]
 
 
-@pytest.mark.parametrize("name,x0", [("v0", 0.00724994), ("c_a", 10.0), ("m_pc", 1105.0),
-                                     ("length", 2.9595), ("gain", 3000.0)])
+# The default run checks three of the five (the mass and the AVI length are slow-marked:
+# each costs a compile, and the geometry's gradient path is also checked by test_model).
+@pytest.mark.parametrize("name,x0", [("v0", 0.00724994), ("c_a", 10.0),
+                                     pytest.param("m_pc", 1105.0, marks=pytest.mark.slow),
+                                     pytest.param("length", 2.9595, marks=pytest.mark.slow),
+                                     ("gain", 3000.0)])
 def test_grad_matches_central_differences(name, x0):
     f = jax.jit(lambda x: _metric(**{name: x}))
     g = float(jax.grad(f)(jnp.asarray(x0)))
@@ -346,7 +350,8 @@ def _adjoint_case(name):
     return params, R.WattHump(start=HUMP_START), Skyhook(2500.0), SPEED, kw
 
 
-@pytest.mark.parametrize("name", ["mrac", "skyhook"])
+# The skyhook ride (the two-loop path of a load change) is slow-marked; the MRAC one runs.
+@pytest.mark.parametrize("name", ["mrac", pytest.param("skyhook", marks=pytest.mark.slow)])
 def test_loop_adjoint_equals_generic_reverse_mode(name, monkeypatch):
     """The loop's own reverse-mode rule (`_plant_loop`: F and G gradients after the loop, no
     zero cotangents for unused outputs) gives JAX's generic gradient of the same scan, with
