@@ -441,3 +441,110 @@ def test_unstable_element_of_a_batch_is_flagged_and_others_unaffected():
     assert "diverged" in S.status_message(status[1])
     for i in (0, 2):
         assert float(a_w[i]) == pytest.approx(float(run(gains[i])[1]), rel=1e-12)
+
+
+# ----------------------------------------------------------------------------------------------
+# Stiff but stable designs: the exact discretization far beyond ‖A·dt‖₁ ≈ 7e5 (`ambujax._lti`)
+
+STIFF = {  # legal and stable; each gave NaN (STATUS_NONFINITE) with jax.scipy.linalg.expm
+    "avi_damping": (lambda q: q.air_spring.damping, 1e10),  # ‖A·dt‖₁ = 6.5e7
+    "air_volume": (lambda q: q.air_spring.volume, 1e-8),  # 4.1e7
+    "wheel_mass": (lambda q: q.body.wheel_mass, 1e-5),  # 5.3e7
+}
+STIFF_DURATION = DURATION  # the ride of the passive reference test above (one compilation)
+
+
+def _stiff(name):
+    field, value = STIFF[name]
+    return eqx.tree_at(field, P.Params(), jnp.asarray(value))
+
+
+def _passive_recurrence(params, n, dt):
+    """Pelvis acceleration of the passive plant by a numpy recurrence on scipy's exponential of
+    the plant (first-order hold of the road samples of `_road_numpy`, as ambujax holds them)."""
+    from scipy.linalg import expm
+
+    m = M.build_model(params, "isolated")
+    ss = M.state_space(m)
+    acc = M.acceleration_output(m, m.patient_rows[:1])
+    a, br, c, dr = (np.asarray(v) for v in (ss.a, ss.b_r, acc.c, acc.d_r))
+    nx = a.shape[0]
+    big = np.zeros((nx + 8, nx + 8))
+    big[:nx, :nx], big[:nx, nx:nx + 4], big[nx:nx + 4, nx + 4:] = a, br, np.eye(4)
+    e = expm(big * dt)
+    phi, g_1 = e[:nx, :nx], e[:nx, nx + 4:] / dt
+    g_0 = e[:nx, nx:nx + 4] - g_1
+    r = _road_numpy(np.arange(n + 1) * dt, float(params.geometry.wheelbase)).T
+    x = np.zeros(nx)
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = c[0] @ x + dr[0] @ r[k]
+        x = phi @ x + g_0 @ r[k] + g_1 @ r[k + 1]
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(STIFF))
+def test_stiff_stable_design_simulates_and_matches_a_scipy_recurrence(name):
+    p = _stiff(name)
+    tr = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED,
+                    duration=STIFF_DURATION)
+    assert int(tr.status) == S.STATUS_OK, S.status_message(tr.status)
+    metrics = S.ride_metrics(tr)
+    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
+    ref = _passive_recurrence(p, tr.t.shape[0], tr.dt)
+    err = np.max(np.abs(np.asarray(tr.pelvis_acc) - ref)) / np.max(np.abs(ref))
+    assert err <= 1e-7, err
+
+
+def test_stiff_avi_rides_like_the_rigid_vehicle():
+    """A 1e-8 m³ air spring locks the compartment to the body: the isolated model's comfort is
+    that of the non-isolated (rigid) one."""
+    road = R.WattHump(start=HUMP_START)
+    stiff = S.simulate(_stiff("air_volume"), road, Passive(), speed=SPEED,
+                       duration=STIFF_DURATION)
+    rigid = S.simulate(P.Params(), road, Passive(), config="nonisolated", speed=SPEED,
+                       duration=STIFF_DURATION)
+    a_stiff = float(S.ride_metrics(stiff)["a_w"])
+    a_rigid = float(S.ride_metrics(rigid)["a_w"])
+    assert a_stiff == pytest.approx(a_rigid, rel=1e-3)
+
+
+def test_grad_through_a_stiff_design_matches_central_differences():
+    """Reverse mode through the 17 squarings of a 1e-5 kg wheel (float64), with respect to
+    parameters the ride is sensitive to. (Not the wheel mass itself: at 1e-5 kg its relative
+    sensitivity m ∂a_w/∂m / a_w is 2e-9, below the rounding floor of any evaluation.)"""
+    base = _stiff("wheel_mass")
+    x0 = np.array([4200.0, 287e3, 0.00724994, 1105.0])
+
+    def metric(x):
+        p = eqx.tree_at(lambda q: (q.suspension.c_front, q.tyres.k_front, q.air_spring.volume,
+                                   q.compartment.mass), base, tuple(x[i] for i in range(4)))
+        tr = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED,
+                        duration=STIFF_DURATION)
+        return S.ride_metrics(tr)["a_w"]
+
+    g = np.asarray(jax.jit(jax.grad(metric))(jnp.asarray(x0)))
+    for i in range(4):
+        def central(h):
+            e = np.zeros(4)
+            e[i] = h
+            return (float(metric(jnp.asarray(x0 + e)))
+                    - float(metric(jnp.asarray(x0 - e)))) / (2 * h)
+
+        h = 1e-2 * x0[i]
+        fd = (4 * central(h / 2) - central(h)) / 3  # Richardson, as in the test above
+        assert g[i] == pytest.approx(fd, rel=1e-5), (i, g[i], fd)
+        assert g[i] != 0.0
+
+
+def test_stiff_design_float32():
+    """float32 reaches the stiff designs too (its own rounding limits the accuracy: the float32
+    plant of a 1e-7 m³ air spring rides 0.7 % off the float64 one)."""
+    p = eqx.tree_at(lambda q: q.air_spring.volume, P.Params(), jnp.asarray(1e-7))
+    road = R.WattHump(start=HUMP_START)
+    t32 = S.simulate(p, road, Passive(), speed=SPEED, duration=STIFF_DURATION,
+                     dtype=jnp.float32)
+    t64 = S.simulate(p, road, Passive(), speed=SPEED, duration=STIFF_DURATION)
+    assert int(t32.status) == S.STATUS_OK and t32.x.dtype == jnp.float32
+    assert float(S.ride_metrics(t32)["a_w"]) == pytest.approx(
+        float(S.ride_metrics(t64)["a_w"]), rel=2e-2)
