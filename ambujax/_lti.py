@@ -13,35 +13,57 @@ Two kinds of input are distinguished:
 
 **The matrix exponential** (`expm`) is scaling and squaring with a diagonal Padé approximant
 (degree 13 in float64, 7 in float32), written here rather than taken from
-`jax.scipy.linalg.expm`, whose scaling count comes from ``‖A‖₁`` alone and is capped at 16
-squarings: beyond ``‖A‖₁ ≈ 5.4 · 2¹⁷ ≈ 7e5`` it returns NaN, and well before that (from
-``‖A‖₁ ≈ 1e4``) its squarings lose digits (relative error 1e-7 at ``‖A‖₁ = 4e5`` on a stiff
-plant). The augmented matrix of a stiff design (large AVI damping, a small air-spring volume,
-light wheels …) is badly scaled: ``K/M · dt`` in the velocity rows, ``dt`` in the position rows.
-Here, as in Al-Mohy & Higham (2009, SIAM J. Matrix Anal. Appl. 31(3):970–989; the algorithm of
-`scipy.linalg.expm`):
+`jax.scipy.linalg.expm`, whose squaring count comes from ``‖A‖₁`` alone and is capped at 16:
+beyond ``‖A·dt‖₁ = 5.37 · 2¹⁷ ≈ 7.0e5`` it returns NaN, and well before that its squarings lose
+digits (relative error 1.5e-7 at ``‖A·dt‖₁ = 4e5``, a 1e-6 m³ air spring). The augmented matrix
+of a stiff design (a large AVI damping, a small air-spring volume, light wheels, stiff tyres) is
+badly scaled and far from normal: ``K/M · dt`` in the velocity rows, ``dt`` in the position
+rows. Here, as in Al-Mohy & Higham (2009, SIAM J. Matrix Anal. Appl. 31(3):970–989, the
+algorithm of `scipy.linalg.expm`):
 
 1. the matrix is **balanced** by an exact diagonal similarity of powers of two
-   (``D⁻¹ A D``, `_balance`), which shrinks those ratios without any rounding;
-2. the number of squarings ``s`` is chosen from the norms of *powers*,
+   (``D⁻¹ A D``, `_balance`: no rounding);
+2. the number of squarings ``s`` comes from the norms of *powers*,
    ``η = min(max(d₆, d₈), max(d₈, d₁₀))`` with ``d_k = ‖A^k‖₁^{1/k}`` (float32:
-   ``min(max(d₄, d₆), max(d₆, d₈))``), which for these non-normal matrices is orders of
-   magnitude below ``‖A‖₁``, plus the ``ℓ`` correction of the paper (more squarings where
-   ``‖ |A|^{2m+1} ‖₁`` says the backward-error bound is not met), so the Padé approximant is
-   always used inside its float64 (float32) backward-error bound;
-3. the ``s`` squarings run in a `jax.lax.scan` of `MAX_SQUARINGS` conditional steps (under
-   `jax.vmap` a condition becomes a select, so every design then pays for all of them;
-   `MAX_SQUARINGS` is sized for that).
+   ``min(max(d₄, d₆), max(d₆, d₈))``), which for these matrices is orders of magnitude below
+   ``‖A‖₁`` (a 1e-12 m³ air spring: ``‖A·dt‖₁ = 4e11``, 8 squarings), plus the paper's ``ℓ``
+   correction (more squarings where ``‖ |A|^{2m+1} ‖₁`` says the backward-error bound is not
+   met), so the Padé approximant is always used inside its backward-error bound;
+3. the ``s`` squarings run in a `jax.lax.scan` of `MAX_SQUARINGS` conditional steps. Under
+   `jax.vmap` a condition becomes a select, so a batch pays for all of them: 32 products of
+   47 x 47 matrices per design, about 0.3 ms, next to the 15 ms of a 10 s MRAC ride in a batch.
 
-``s`` and ``D`` are integers/powers of two picked from the values (no derivative flows through
-them), so the result is differentiable in reverse mode (and forward mode) and works under
-`jax.jit` and `jax.vmap`. **Accuracy** (float64, against a 50-digit reference, the plant's
-augmented 47 × 47 ``A·dt`` of `c2d` at dt = 1 ms, `tests/test_lti.py`): relative error
-(1-norm) ≤ 1e-12 for ``‖A·dt‖₁`` up to 5e5 and ≤ 1e-10 up to 4e11 (air-spring volume down to
-1e-12 m³); for a very large AVI damping (the hardest family, ``‖A·dt‖₁ = 6.5e11`` at
-1e14 N s/m, s = 28) it grows to 1e-7, like scipy's. A matrix that needs more than
-`MAX_SQUARINGS` squarings (``η`` beyond ``5.4 · 2^MAX_SQUARINGS``) gives NaN, which the
-simulator reports as non-finite.
+``s`` and ``D`` are picked from the values (no derivative flows through them: any fixed ``s``
+and ``D`` give the same function), so the result is differentiable in reverse and forward mode
+and works under `jax.jit` and `jax.vmap`.
+
+**Accuracy and range** (float64; relative error in the 1-norm against a 50-digit mpmath
+reference, on the simulator's 47 x 47 augmented ``A·dt`` at dt = 1 ms). For a stiff matrix the
+squarings cost about ``2^s u`` (u = 1.1e-16): that is the problem's own conditioning (a relative
+change u in the entries of A moves its exponential by as much; scipy's errors are the same), so
+`MAX_SQUARINGS` = 32 bounds the error at a few 1e-6 and gives NaN beyond, which the simulator
+reports as non-finite:
+
+* default design: ``‖A·dt‖₁ = 62``, error 7e-16 (0 squarings);
+* ``air_spring.volume`` 1e-8 / 1e-12 / 1e-20 m³: ``‖A·dt‖₁`` = 4e7 / 4e11 / 4e19,
+  error 3e-15 / 1e-13 / 5e-9 (2 / 8 / 22 squarings);
+* ``air_spring.damping`` 1e8 / 1e12 / 1.8e15 N s/m: 6.5e5 / 6.5e9 / 1.2e13,
+  error 2e-13 / 7e-10 / 3e-6 (8 / 21 / 32);
+* ``body.wheel_mass`` 1e-5 / 3.4e-10 kg: 5.3e7 / 1.6e12, error 5e-11 / 1e-6 (17 / 32);
+* ``tyres.k_front`` 1e13 / 9e27 N/m: 1.7e8 / 1.5e23, error 2e-13 / 1e-5 (8 / 32).
+
+The largest norm handled is therefore not one number: the exponential stays accurate up to
+``‖A·dt‖₁ = 4e23`` where the stiffness is oscillatory (a 1e-24 m³ air spring, error 2e-7, 28
+squarings) but only to 1.2e13 where it is a huge damping (the hardest case, the cap). Before
+either limit the *plant itself* stops being meaningful in float64: below about 1e-16 m³ (air
+springs of 6e17 N/m, 1e13 times the suspension) the rounding of ``M⁻¹K`` in
+`ambujax.model.state_space` changes the ride (a_w 0.3 % off the rigid limit at 1e-16 m³, 18 % at
+1e-18 m³; an unstable plant at 1e-19 m³), whatever the exponential does.
+
+float32 (Padé 7, at most 16 squarings, error about ``2^s · 6e-8``): usable for moderately stiff
+designs (a 1e-7 m³ air spring rides 0.7 % off float64); a float32 plant of a stiff design is
+itself ill-conditioned (a 1e-10 m³ air spring is unstable in float32), so stiff studies belong
+in float64.
 """
 
 from __future__ import annotations

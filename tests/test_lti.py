@@ -5,13 +5,15 @@ legal but stiff parameter sets (a huge AVI damping, a tiny air-spring volume, ve
 very stiff tyres), augmented as `c2d` and the simulator augment them. Until `_lti.expm`
 replaced `jax.scipy.linalg.expm` (at most 16 squarings, counted from ‖A‖₁), every one of them
 came back NaN. The references are scipy's `expm` (Al-Mohy & Higham 2009), computed
-independently in numpy; its own error on these matrices, against a 50-digit reference, is
-below 5e-12 (the norms checked by hand with mpmath, see the report in the commit message).
+independently in numpy; its own error on these matrices, against a 50-digit mpmath reference
+(checked once by hand, not here: mpmath is not a dependency), is below 2e-10, ours below 6e-11.
 
-Tolerance 1e-9 (relative, 1-norm): for a stiff matrix both algorithms lose about ``2^s u`` to
-rounding in the squarings (u = 1.1e-16, s ≤ 18 squarings here: ≤ 3e-11), which is the
-problem's own conditioning (a relative change of u in the entries of A·dt moves exp(A·dt) by as
-much); 1e-9 is 30x that and 1e5 x below the NaN or O(1) errors of a broken scaling.
+Tolerance 1e-8 (relative, 1-norm). For a stiff matrix both algorithms lose about ``2^s u`` to
+rounding in the squarings (u = 1.1e-16, s ≤ 17 squarings here: 1.5e-11, times a modest factor),
+which is the problem's own conditioning (a relative change of u in the entries of A·dt moves
+exp(A·dt) by as much); ours and scipy's differ by at most 6e-10 here (g_0 = g_w − g_1 of the
+1e-5 kg wheel: a difference of two blocks). 1e-8 leaves room for another BLAS's rounding and is
+far below the NaN that `jax.scipy.linalg.expm` returns for every one of these matrices.
 """
 
 import equinox as eqx
@@ -31,7 +33,7 @@ DT = 1e-3
 # name -> (field, value): stiff but stable legal designs. ‖A·dt‖₁ of the simulator's 47 x 47
 # augmented matrix (plant + Wk/Wj filters + held inputs) at dt = 1 ms, and the squarings s:
 STIFF = {
-    "avi_damping": (lambda q: q.air_spring.damping, 1e10),  # 6.5e7, s = 16
+    "avi_damping": (lambda q: q.air_spring.damping, 1e10),  # 6.5e7, s = 15
     "air_volume": (lambda q: q.air_spring.volume, 1e-8),  # 4.1e7, s = 2
     "wheel_mass": (lambda q: q.body.wheel_mass, 1e-5),  # 5.3e7, s = 17
     "tyre_stiffness": (lambda q: q.tyres.k_front, 1e13),  # 1.7e8, s = 8
@@ -87,7 +89,7 @@ def test_c2d_of_stiff_plants_matches_scipy(name):
            "g_1": g_s}
     for key, got in zip(("phi", "g_u", "g_0", "g_1"), (phi, g_u, g_0, g_1)):
         assert np.all(np.isfinite(got)), key
-        assert _rel(got, ref[key]) <= 1e-9, (key, _rel(got, ref[key]))
+        assert _rel(got, ref[key]) <= 1e-8, (key, _rel(got, ref[key]))
 
 
 @pytest.mark.parametrize("name", sorted(STIFF))
@@ -95,12 +97,12 @@ def test_expm_of_the_simulators_stiff_matrix_matches_scipy(name):
     x = _simulator_matrix(_params(name))
     assert np.abs(x).sum(0).max() > 5.4 * 2 ** 17  # beyond jax.scipy.linalg.expm's reach
     got = np.asarray(jax.jit(_lti.expm)(jnp.asarray(x)))
-    assert _rel(got, sl.expm(x)) <= 1e-9
+    assert _rel(got, sl.expm(x)) <= 1e-8
 
 
 def test_largest_norms_within_the_squaring_cap():
     """A 1e-20 m³ air spring: ‖A·dt‖₁ = 4.1e19, yet only 22 squarings after balancing and the
-    norms of powers; error against scipy (itself 1.6e-9 from the 50-digit reference) 1e-8.
+    norms of powers; ours 2.2e-9 from scipy (both within 5e-9 of the 50-digit reference).
     An AVI damping of 1e18 N s/m needs 41 squarings (> `MAX_SQUARINGS`): NaN, not garbage."""
     x = _simulator_matrix(_params("air_volume", 1e-20))
     assert np.abs(x).sum(0).max() > 1e19
@@ -137,7 +139,7 @@ def test_expm_vmap_jit_and_derivatives_on_a_stiff_matrix():
     xs = np.stack([_simulator_matrix(P.Params()), _simulator_matrix(_params("wheel_mass"))])
     batched = np.asarray(jax.jit(jax.vmap(_lti.expm))(jnp.asarray(xs)))
     # Batched products round differently; the stiff matrix's 17 squarings amplify that (2^s u).
-    for i, tol in ((0, 1e-14), (1, 1e-9)):
+    for i, tol in ((0, 1e-14), (1, 1e-8)):
         assert _rel(batched[i], np.asarray(_lti.expm(jnp.asarray(xs[i])))) <= tol
     x = xs[1]
     n = x.shape[0]
