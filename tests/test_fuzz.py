@@ -99,11 +99,14 @@ def test_passive_legal_designs_all_simulate(designs):
 
 
 def test_skyhook_failures_are_flagged_never_silent(designs):
-    gains = jnp.asarray(np.exp(np.random.default_rng(3).uniform(np.log(1.0), np.log(3e5),
+    gains = jnp.asarray(np.exp(np.random.default_rng(3).uniform(np.log(1.0), np.log(1e7),
                                                                  N_DESIGNS)))
 
+    # Without the motors' saturation a sampled skyhook of too high a gain for the compartment
+    # (c dt / m beyond about 2) is unstable: those rides must come back flagged.
     def ride(p, gain):
-        tr = aj.simulate(p, aj.Step(), aj.Skyhook(gain), speed=SPEED, duration=DURATION)
+        tr = aj.simulate(p, aj.Step(), aj.Skyhook(gain), speed=SPEED, duration=DURATION,
+                         saturation=False)
         return tr.status, aj.ride_metrics(tr)
 
     status, metrics = jax.jit(jax.vmap(ride))(designs, gains)
