@@ -914,8 +914,8 @@ def _fingerprint(manifest: dict | None) -> str | None:
 
 
 _OVERWRITE_HINT = ("to start over, rerun with --overwrite (Python: overwrite=True), which moves "
-                   "the earlier run's files into a previous-<UTC time>/ folder inside {folder} "
-                   "(nothing is deleted); or choose another folder")
+                   "the earlier run's files aside into a previous-<UTC time>/ folder (nothing "
+                   "is deleted); or choose another folder")
 
 
 def check_run_folder(folder, layout: RunLayout, fingerprint: str | None = None, *,
