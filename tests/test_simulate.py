@@ -459,6 +459,11 @@ STIFF = {  # legal and stable; each gave NaN (STATUS_NONFINITE) with jax.scipy.l
     "wheel_mass": (lambda q: q.body.wheel_mass, 1e-5),  # 5.3e7
 }
 STIFF_DURATION = DURATION  # the ride of the passive reference test above (one compilation)
+# A 1e-8 m³ air spring (a 1.3 kHz mode) or a 1e-5 kg wheel (37 kHz) breaks the dt rule at 1 ms,
+# which guards the *sampled* quantities (controller, metrics); these tests check that the
+# exponential stays exact however stiff the plant, so they run the coarse dt on purpose.
+COARSE_OK = dict(allow_coarse_dt=True)
+coarse_ok = pytest.mark.filterwarnings("ignore::ambujax.validation.CoarseSampleWarning")
 
 
 def _stiff(name):
@@ -490,11 +495,12 @@ def _passive_recurrence(params, n, dt):
     return out
 
 
+@coarse_ok
 @pytest.mark.parametrize("name", sorted(STIFF))
 def test_stiff_stable_design_simulates_and_matches_a_scipy_recurrence(name):
     p = _stiff(name)
     tr = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED,
-                    duration=STIFF_DURATION)
+                    duration=STIFF_DURATION, **COARSE_OK)
     assert int(tr.status) == S.STATUS_OK, S.status_message(tr.status)
     metrics = S.ride_metrics(tr)
     assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
@@ -503,12 +509,13 @@ def test_stiff_stable_design_simulates_and_matches_a_scipy_recurrence(name):
     assert err <= 1e-7, err
 
 
+@coarse_ok
 def test_stiff_avi_rides_like_the_rigid_vehicle():
     """A 1e-8 m³ air spring locks the compartment to the body: the isolated model's comfort is
     that of the non-isolated (rigid) one."""
     road = R.WattHump(start=HUMP_START)
     stiff = S.simulate(_stiff("air_volume"), road, Passive(), speed=SPEED,
-                       duration=STIFF_DURATION)
+                       duration=STIFF_DURATION, **COARSE_OK)
     rigid = S.simulate(P.Params(), road, Passive(), config="nonisolated", speed=SPEED,
                        duration=STIFF_DURATION)
     a_stiff = float(S.ride_metrics(stiff)["a_w"])
@@ -516,6 +523,7 @@ def test_stiff_avi_rides_like_the_rigid_vehicle():
     assert a_stiff == pytest.approx(a_rigid, rel=1e-3)
 
 
+@coarse_ok
 def test_grad_through_a_stiff_design_matches_central_differences():
     """Reverse mode through the 17 squarings of a 1e-5 kg wheel (float64), with respect to
     parameters the ride is sensitive to. (Not the wheel mass itself: at 1e-5 kg its relative
@@ -527,7 +535,7 @@ def test_grad_through_a_stiff_design_matches_central_differences():
         p = eqx.tree_at(lambda q: (q.suspension.c_front, q.tyres.k_front, q.air_spring.volume,
                                    q.compartment.mass), base, tuple(x[i] for i in range(4)))
         tr = S.simulate(p, R.WattHump(start=HUMP_START), Passive(), speed=SPEED,
-                        duration=STIFF_DURATION)
+                        duration=STIFF_DURATION, **COARSE_OK)
         return S.ride_metrics(tr)["a_w"]
 
     g = np.asarray(jax.jit(jax.grad(metric))(jnp.asarray(x0)))
@@ -544,14 +552,15 @@ def test_grad_through_a_stiff_design_matches_central_differences():
         assert g[i] != 0.0
 
 
+@coarse_ok
 def test_stiff_design_float32():
     """float32 reaches the stiff designs too (its own rounding limits the accuracy: the float32
     plant of a 1e-7 m³ air spring rides 0.7 % off the float64 one)."""
     p = eqx.tree_at(lambda q: q.air_spring.volume, P.Params(), jnp.asarray(1e-7))
     road = R.WattHump(start=HUMP_START)
     t32 = S.simulate(p, road, Passive(), speed=SPEED, duration=STIFF_DURATION,
-                     dtype=jnp.float32)
-    t64 = S.simulate(p, road, Passive(), speed=SPEED, duration=STIFF_DURATION)
+                     dtype=jnp.float32, **COARSE_OK)
+    t64 = S.simulate(p, road, Passive(), speed=SPEED, duration=STIFF_DURATION, **COARSE_OK)
     assert int(t32.status) == S.STATUS_OK and t32.x.dtype == jnp.float32
     assert float(S.ride_metrics(t32)["a_w"]) == pytest.approx(
         float(S.ride_metrics(t64)["a_w"]), rel=2e-2)
