@@ -47,8 +47,8 @@ def optimization():
     return _script("bench_optimize").bench(tiny=True)
 
 
-@pytest.mark.slow  # builds a whole optimization; test_changing_design_values_does_not_retrace
-# checks the optimizer's retracing in the default run
+@pytest.mark.slow  # builds a whole optimization (the simulator's own no-recompilation test,
+# test_simulate.py::test_no_recompilation_for_new_values, runs by default)
 def test_optimizer_iterations_do_not_recompile(optimization):
     r = optimization
     _finite(r, ["make_problem_s", "optimize_wall_s", "compile_s", "s_per_iteration",
@@ -67,6 +67,7 @@ def test_optimizer_second_iteration_does_not_recompile(optimization):
     assert optimization["traces_during_iterations"] == 0
 
 
+@pytest.mark.slow  # compiles the default six-scenario objective
 def test_changing_design_values_does_not_retrace():
     from ambujax import params as P
 
