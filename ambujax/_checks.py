@@ -66,6 +66,17 @@ def is_traced(x) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
 
 
+def concrete_call(fn, *args):
+    """`fn(*args)` for a compiled `fn` and concrete `args`, concrete even inside an outer
+    `jax.jit` trace (there the call would give tracers; it is then evaluated at once, under
+    `jax.ensure_compile_time_eval`, which outside a trace would run it op by op, slowly)."""
+    out = fn(*args)
+    if is_traced(out):
+        with jax.ensure_compile_time_eval():
+            out = fn(*args)
+    return out
+
+
 def fmt(value) -> str:
     """A short text of a concrete number or array for an error message."""
     v = np.asarray(value)

@@ -43,7 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import FINITE, NONNEGATIVE, POSITIVE, Range, fmt, is_traced, message
+from ._checks import (FINITE, NONNEGATIVE, POSITIVE, Range, concrete_call, fmt, is_traced,
+                      message)
 
 GRAVITY = 9.81
 """Gravitational acceleration (m/s²)."""
@@ -511,8 +512,7 @@ def validate(params: Params) -> Params:
     if is_traced(params):
         raise TypeError("ambujax.params.validate needs concrete values; under jax.jit/vmap/grad "
                         "use ambujax.params.is_valid (a traced boolean) instead.")
-    with jax.ensure_compile_time_eval():  # concrete values stay concrete inside a jit trace
-        broken = np.asarray(_broken(params))  # compiled once: fast on the common, valid path
+    broken = np.asarray(concrete_call(_broken, params))  # compiled once: fast when valid
     if np.any(broken):
         with jax.ensure_compile_time_eval():
             for bad, text in _violations(params):

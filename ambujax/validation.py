@@ -53,17 +53,20 @@ coarser dt; ``allow_coarse_dt=True`` runs it with a `CoarseSampleWarning`.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from . import comfort
 from . import model as _model
 from . import params as P
-from ._checks import POSITIVE, Range, check_range, finite_leaves, is_traced, numbers_array
+from ._checks import (POSITIVE, Range, check_range, concrete_call, finite_leaves, is_traced,
+                      numbers_array)
 
 SAMPLES_PER_PERIOD = 10
 """Samples per period of the model's fastest mode that the dt rule asks for (-)."""
@@ -103,19 +106,28 @@ def fastest_frequency(params: P.Params, config: str = "isolated") -> jax.Array:
     return jnp.maximum(f_plant, FILTER_FREQUENCY)
 
 
-_fastest = jax.jit(fastest_frequency, static_argnums=1)
+@functools.partial(jax.jit, static_argnums=1)
+def _mass_stiffness(params, config):
+    model = _model.build_model(params, config)
+    return model.mass, model.stiffness
 
 
 def max_dt(params: P.Params, config: str = "isolated") -> float:
-    """The largest sample interval the dt rule allows for concrete `params` (s)."""
-    with jax.ensure_compile_time_eval():  # concrete values stay concrete inside a jit trace
-        return 1.0 / (SAMPLES_PER_PERIOD * float(_fastest(params, config)))
+    """The largest sample interval the dt rule allows for concrete `params` (s).
+
+    The same rule as `fastest_frequency`, with the eigenvalues taken on the host (LAPACK's
+    generalized symmetric solver through scipy): M and K come from one small compiled
+    function, which keeps this check cheap on a first call."""
+    m, k = (np.asarray(a, dtype=float) for a in concrete_call(_mass_stiffness, params, config))
+    w2 = scipy.linalg.eigh(k, m, eigvals_only=True)
+    f_max = max(math.sqrt(max(float(w2.max()), 0.0)) / (2 * math.pi), FILTER_FREQUENCY)
+    return 1.0 / (SAMPLES_PER_PERIOD * f_max)
 
 
 def check_dt(params: P.Params, config: str, dt: float, allow_coarse_dt: bool = False) -> None:
     """Refuse (or, with `allow_coarse_dt`, warn about) a dt that breaks the dt rule."""
     limit = max_dt(params, config)
-    if dt <= limit * (1 + 1e-12):
+    if dt <= limit * (1 + 1e-9):
         return
     text = (f"dt = {dt:g} s is too coarse for this vehicle: its fastest mode is "
             f"{1.0 / (SAMPLES_PER_PERIOD * limit):.3g} Hz, and the dt rule asks for "
