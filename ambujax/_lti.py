@@ -30,8 +30,10 @@ algorithm of `scipy.linalg.expm`):
    correction (more squarings where ``‖ |A|^{2m+1} ‖₁`` says the backward-error bound is not
    met), so the Padé approximant is always used inside its backward-error bound;
 3. the ``s`` squarings run in a `jax.lax.scan` of `MAX_SQUARINGS` conditional steps. Under
-   `jax.vmap` a condition becomes a select, so a batch pays for all of them: 32 products of
-   47 x 47 matrices per design, about 0.3 ms, next to the 15 ms of a 10 s MRAC ride in a batch.
+   `jax.vmap` a condition becomes a select, so a batch pays for all of them: the whole
+   exponential of the 47 x 47 matrix costs about 0.32 ms per design in a batch of 64
+   (`jax.scipy.linalg.expm`: 0.19 ms), next to 14 ms for a 10 s MRAC ride
+   (`benchmarks/bench_expm.py`: one `simulate` call from cold +3 %, a 64-design batch +3 %).
 
 ``s`` and ``D`` are picked from the values (no derivative flows through them: any fixed ``s``
 and ``D`` give the same function), so the result is differentiable in reverse and forward mode
