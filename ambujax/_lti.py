@@ -85,8 +85,9 @@ _PADE13 = (64764752532480000., 32382376266240000., 7771770303897600., 1187353796
            129060195264000., 10559470521600., 670442572800., 33522128640., 1323241920.,
            40840800., 960960., 16380., 182., 1.)
 _PADE7 = (17297280., 8648640., 1995840., 277200., 25200., 1512., 56., 1.)
-# Per precision: Padé degree m, θ_m (largest scaled norm within the backward-error bound; Higham
-# 2005, Table 2.3 (float64), Table 2.2 (float32)), unit roundoff u.
+# Per precision: Padé degree m, θ_m (largest scaled norm within the backward-error bound, from
+# Higham 2005, SIAM J. Matrix Anal. Appl. 26(4):1179–1193; the values jax.scipy.linalg.expm
+# uses), unit roundoff u.
 _SETTINGS = {
     "float64": (13, 5.371920351148152, 2.0 ** -53),
     "float32": (7, 3.925724783138660, 2.0 ** -24),
