@@ -30,8 +30,10 @@ algorithm of `scipy.linalg.expm`):
    correction (more squarings where ``‖ |A|^{2m+1} ‖₁`` says the backward-error bound is not
    met), so the Padé approximant is always used inside its backward-error bound;
 3. the ``s`` squarings run in a `jax.lax.scan` of `MAX_SQUARINGS` conditional steps. Under
-   `jax.vmap` a condition becomes a select, so a batch pays for all of them: 32 products of
-   47 x 47 matrices per design, about 0.3 ms, next to the 15 ms of a 10 s MRAC ride in a batch.
+   `jax.vmap` a condition becomes a select, so a batch pays for all of them: the whole
+   exponential of the 47 x 47 matrix costs about 0.32 ms per design in a batch of 64
+   (`jax.scipy.linalg.expm`: 0.19 ms), next to 14 ms for a 10 s MRAC ride
+   (`benchmarks/bench_expm.py`: one `simulate` call from cold +3 %, a 64-design batch +3 %).
 
 ``s`` and ``D`` are picked from the values (no derivative flows through them: any fixed ``s``
 and ``D`` give the same function), so the result is differentiable in reverse and forward mode
@@ -83,8 +85,9 @@ _PADE13 = (64764752532480000., 32382376266240000., 7771770303897600., 1187353796
            129060195264000., 10559470521600., 670442572800., 33522128640., 1323241920.,
            40840800., 960960., 16380., 182., 1.)
 _PADE7 = (17297280., 8648640., 1995840., 277200., 25200., 1512., 56., 1.)
-# Per precision: Padé degree m, θ_m (largest scaled norm within the backward-error bound; Higham
-# 2005, Table 2.3 (float64), Table 2.2 (float32)), unit roundoff u.
+# Per precision: Padé degree m, θ_m (largest scaled norm within the backward-error bound, from
+# Higham 2005, SIAM J. Matrix Anal. Appl. 26(4):1179–1193; the values jax.scipy.linalg.expm
+# uses), unit roundoff u.
 _SETTINGS = {
     "float64": (13, 5.371920351148152, 2.0 ** -53),
     "float32": (7, 3.925724783138660, 2.0 ** -24),
