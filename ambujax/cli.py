@@ -138,7 +138,6 @@ def cmd_simulate(args) -> int:
     from . import comfort
     from . import road as R
     from . import simulation as S
-    from .controllers import Passive, Skyhook
 
     if args.config == "nonisolated" and args.controller != "passive":
         raise ValueError(f"--controller {args.controller} needs the AVI motors; use --config "

@@ -58,7 +58,6 @@ from the last good checkpoint and ends with the same result as an uninterrupted 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from pathlib import Path
 from typing import Callable, NamedTuple

@@ -75,7 +75,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .io import atomic_write_bytes, atomic_write_text, to_jsonable
+from .io import atomic_write_bytes, to_jsonable
 
 __all__ = [
     "RunLog",
