@@ -766,10 +766,9 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
 
     # The rules of the validation layer, evaluated on the (traced) values: a ride that breaks
     # one is failed, not computed into numbers that read as comfort.
-    valid = P.is_valid(params) & jnp.all(jnp.isfinite(speed) & (speed > 0))
+    valid = P.is_valid(params) & ~jnp.any(_validation.SPEED.bad(speed, jnp))
     fine_dt = (jnp.asarray(True) if not check_dt else
-               dt * _validation.SAMPLES_PER_PERIOD * _validation.fastest_frequency(params, config)
-               <= 1.0 + 1e-12)
+               _validation.dt_fits(dt, _validation.fastest_frequency(params, config)))
     xi0 = jnp.zeros(nx, dtype)
     y0 = seg1.sensors(xi0, jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]
     carry = (xi0, y0, controller.init(dt))

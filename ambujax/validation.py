@@ -112,6 +112,12 @@ def _mass_stiffness(params, config):
     return model.mass, model.stiffness
 
 
+def dt_fits(dt, f_max):
+    """The dt rule itself, ``dt · SAMPLES_PER_PERIOD · f_max ≤ 1`` (with a relative slack of
+    1e-9 for rounding), on numbers or on traced arrays."""
+    return dt * SAMPLES_PER_PERIOD * f_max <= 1.0 + 1e-9
+
+
 def max_dt(params: P.Params, config: str = "isolated") -> float:
     """The largest sample interval the dt rule allows for concrete `params` (s).
 
@@ -127,7 +133,7 @@ def max_dt(params: P.Params, config: str = "isolated") -> float:
 def check_dt(params: P.Params, config: str, dt: float, allow_coarse_dt: bool = False) -> None:
     """Refuse (or, with `allow_coarse_dt`, warn about) a dt that breaks the dt rule."""
     limit = max_dt(params, config)
-    if dt <= limit * (1 + 1e-9):
+    if dt_fits(dt, 1.0 / (SAMPLES_PER_PERIOD * limit)):
         return
     text = (f"dt = {dt:g} s is too coarse for this vehicle: its fastest mode is "
             f"{1.0 / (SAMPLES_PER_PERIOD * limit):.3g} Hz, and the dt rule asks for "
@@ -254,4 +260,4 @@ def check_ride(params, road, controller, *, config, speed, duration, dt, load_ch
 __all__ = ["CoarseSampleWarning", "FILTER_FREQUENCY", "MAX_SAMPLES", "MAX_SPEED",
            "SAMPLES_PER_PERIOD", "SPEED",
            "check_dt", "check_load_change", "check_noise", "check_ride", "check_speed",
-           "check_time", "fastest_frequency", "max_dt"]
+           "check_time", "dt_fits", "fastest_frequency", "max_dt"]
