@@ -641,11 +641,12 @@ def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
     elif spec.kind == "skyhook":
         if np.any(values < 0):
             bad(">= 0 N s/m (a damper)")
-    elif spec.kind == "mrac":
-        if spec.target in ("lam", "zeta", "preview_pole") and np.any(values <= 0):
-            bad("> 0 (" + ("a damping ratio" if spec.target == "zeta" else "rad/s") + ")")
-        if spec.target.startswith("gamma") and np.any(values < 0):
-            bad(">= 0 (an adaptation rate; 0 switches adaptation off)")
+    elif spec.kind == "mrac":  # the MRAC's own rules (an adaptation rate of 0 is allowed)
+        from .controllers.mrac import SETTING_RULES
+
+        rule, unit = SETTING_RULES[spec.target]
+        if np.any(rule.bad(values)):
+            bad(rule.text(unit))
     else:
         get = _param_path(spec.target)
         for v in values:
