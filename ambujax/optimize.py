@@ -1,25 +1,9 @@
 """Constrained design optimization through the whole closed-loop simulation.
 
-**Scenarios.** A weighted list of (road, speed, load) rides of one common duration. Every
-scenario is expressed with one road structure — a `Composite` of a step, a Watt hump and an
-ISO 8608 road whose amplitudes are per-scenario numbers (zero where absent) — and one payload
-slot, so the whole set runs as **one jitted, vmapped simulation**. The default set is the step and
-the Watt hump at 20 km/h and ISO 8608 class C at 60 km/h, each with the nominal and the Table 5
-load (which the controller, designed on the nominal load, does not know).
-
-**Objective.** The scenario-weighted mean of the patient's comfort relative to the non-isolated
-ambulance on the same ride: ``(a_w/a_w⁰ + VDV/VDV⁰ + a_w,head/a_w,head⁰) / 3`` (Wk at the
-pelvis, Wj at the head).
-
-**Constraints** ``g ≤ 0``, in every scenario, normalized by their limits: peak *commanded*
-motor force ≤ 1488 N (the applied force saturates smoothly, so the command is what must stay
-inside the limit), |stroke| ≤ 75 mm, motor speed ≤ 3.5 m/s, and on random roads the r.m.s. motor force
-≤ 232.1 N (the continuous, thermal limit). Peaks enter through a smooth maximum, the
-log-sum-exp ``τ log Σ exp(x_i/τ)`` of the normalized magnitudes with ``τ = 0.002``: it is never
-below the true maximum (so a smooth constraint that holds implies the true one) and exceeds it by
-at most ``τ log N``; the actual gap is reported. Stability: a trial design whose simulation is not
-finite or diverges in any scenario is rejected (see below), and the final design is re-simulated
-and its status checked.
+The problem — design space, scenarios, objective and constraints — is defined in
+`ambujax.design` (`ambujax.design.evaluate`: the one evaluation pipeline every tool uses); this
+module minimizes it. Stability: a trial design whose simulation is not finite or diverges in any
+scenario is rejected (see below), and the final design is re-simulated and its status checked.
 
 **Method.** An augmented Lagrangian for inequality constraints,
 ``L = J + Σ [max(0, λ + μ g)² − λ²] / (2μ)``, minimized over the unconstrained design vector by
@@ -71,195 +55,9 @@ import optax
 from . import _checks as C
 from . import params as P
 from . import recorder
-from . import validation as _validation
-from .controllers import Passive
-from .design import DesignSpace, design_space
-from .road import ISO8608, Composite, Step, WattHump, parse_road
-from .simulation import STATUS_OK, ride_metrics, simulate, status_message, status_word
-
-SMOOTH_TAU = 0.002
-"""Temperature of the smooth maximum of the normalized peaks (-)."""
-CONSTRAINTS = ("peak_force", "stroke", "motor_speed", "rms_force")
-
-
-def _road_numbers(spec: str):
-    """(step height m, hump height m, ISO level m³, seed) of a road spec."""
-    if spec == "step":
-        return 0.05, 0.0, 0.0, 0
-    if spec == "watt":
-        return 0.0, 0.1, 0.0, 0
-    if spec.startswith("iso8608:"):
-        road = parse_road(spec)  # the one parser of road specs: names a bad class or seed
-        return 0.0, 0.0, float(road.g_d_n0), int(road.seed)
-    raise ValueError(f"unknown scenario road {spec!r}; use step, watt or iso8608:CLASS[:SEED].")
-
-
-@dataclasses.dataclass(frozen=True)
-class Scenario:
-    """One ride: road (``"step"``, ``"watt"``, ``"iso8608:C[:seed]"``), speed (km/h), load
-    (``"nominal"``, ``"table5"``) and weight in the objective."""
-
-    road: str
-    speed_kmh: float
-    load: str = "nominal"
-    weight: float = 1.0
-
-    def __post_init__(self):
-        if not isinstance(self.road, str):
-            raise ValueError(f"Scenario.road = {self.road!r} must be a road spec string (step, "
-                             "watt or iso8608:CLASS[:SEED]).")
-        _road_numbers(self.road)  # an unknown road fails here
-        C.number("Scenario.speed_kmh", self.speed_kmh, C.POSITIVE, "km/h")
-        C.choice("Scenario.load", self.load, P.LOAD_CASES)
-        C.number("Scenario.weight", self.weight, C.NONNEGATIVE)
-
-    @property
-    def name(self):
-        return f"{self.road}@{self.speed_kmh:g}/{self.load}"
-
-    @property
-    def random(self):
-        return self.road.startswith("iso8608")
-
-
-DEFAULT_SCENARIOS = tuple(
-    Scenario(road, speed, load)
-    for road, speed in (("step", 20.0), ("watt", 20.0), ("iso8608:C", 60.0))
-    for load in ("nominal", "table5")
-)
-
-
-class ScenarioBatch(eqx.Module):
-    """The scenario set as stacked arrays (leading axis: scenario)."""
-
-    road: Composite
-    speed: jax.Array
-    payload_mass: jax.Array
-    payload_dx: jax.Array
-    payload_dy: jax.Array
-    weight: jax.Array
-    random: jax.Array
-
-
-def scenario_batch(scenarios=DEFAULT_SCENARIOS, params: P.Params | None = None) -> ScenarioBatch:
-    """Stack `scenarios` into one batch (one road structure, one payload slot)."""
-    params = P.Params() if params is None else params
-    if not scenarios:
-        raise ValueError("the scenario set is empty; give at least one Scenario.")
-    roads, pay = [], []
-    for sc in scenarios:
-        if not sc.speed_kmh > 0:
-            raise ValueError(f"scenario {sc.name}: speed {sc.speed_kmh} km/h must be positive.")
-        if not sc.weight >= 0:
-            raise ValueError(f"scenario {sc.name}: weight {sc.weight} must be >= 0.")
-        h_step, h_hump, level, seed = _road_numbers(sc.road)
-        roads.append(Composite((Step(height=h_step, start=1.0), WattHump(height=h_hump, start=1.0),
-                                ISO8608(g_d_n0=level, seed=seed))))
-        c = P.load_case(sc.load, params).compartment
-        if c.payload_mass.shape != (1,):
-            raise ValueError("scenario loads must have one payload slot.")
-        pay.append((c.payload_mass[0], c.payload_dx[0], c.payload_dy[0]))
-    road = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *roads)
-    pay = np.asarray([[float(v) for v in p] for p in pay])
-    return ScenarioBatch(
-        road=road, speed=jnp.asarray([sc.speed_kmh / 3.6 for sc in scenarios]),
-        payload_mass=jnp.asarray(pay[:, 0]), payload_dx=jnp.asarray(pay[:, 1]),
-        payload_dy=jnp.asarray(pay[:, 2]),
-        weight=jnp.asarray([sc.weight for sc in scenarios], float),
-        random=jnp.asarray([sc.random for sc in scenarios]))
-
-
-def smooth_max(x, tau=SMOOTH_TAU):
-    """``τ log Σ exp(x/τ)`` over all entries: ≥ max(x), and at most ``τ log N`` above it."""
-    x = jnp.ravel(x)
-    return tau * jax.nn.logsumexp(x / tau)
-
-
-class Problem(eqx.Module):
-    """A design problem: the design space, the scenario batch and the simulation settings."""
-
-    space: DesignSpace
-    batch: ScenarioBatch
-    reference: dict
-    """Non-isolated ambulance metrics per scenario (a_w, vdv, a_w_head) for normalization."""
-    duration: float = eqx.field(static=True)
-    dt: float = eqx.field(static=True)
-    remat: bool = eqx.field(static=True, default=False)
-
-    def simulate_batch(self, z, config="isolated"):
-        space, batch = self.space, self.batch
-        base = space.params(z)
-        ctrl = space.controller(z) if config == "isolated" else Passive()
-
-        def one(road, speed, m, dx, dy):
-            p = P.with_payload(base, m, dx, dy)
-            return simulate(p, road, ctrl, config=config, speed=speed, duration=self.duration,
-                            dt=self.dt, remat=self.remat)
-
-        return jax.vmap(one)(batch.road, batch.speed, batch.payload_mass, batch.payload_dx,
-                             batch.payload_dy)
-
-    def evaluate(self, z):
-        """Objective, constraints (S, 4) and diagnostics of design `z`."""
-        trajs = self.simulate_batch(z)
-        metrics = jax.vmap(ride_metrics)(trajs)
-        motor = self.space.base.motor
-        ref = self.reference
-        comfort = (metrics["a_w"] / ref["a_w"] + metrics["vdv"] / ref["vdv"]
-                   + metrics["a_w_head"] / ref["a_w_head"]) / 3.0
-        w = self.batch.weight
-        objective = jnp.sum(w * comfort) / jnp.sum(w)
-        sm = jax.vmap(smooth_max)
-        # The *commanded* force: the motor's output saturates smoothly at the peak, so only the
-        # command shows how far beyond the limit a design asks to go.
-        f_n = jnp.abs(trajs.force_cmd) / motor.peak_force
-        s_n = jnp.abs(trajs.stroke) / motor.stroke_limit
-        v_n = jnp.abs(trajs.stroke_rate) / motor.max_speed
-        smooth = jnp.stack([sm(f_n), sm(s_n), sm(v_n)], axis=1)
-        true = jnp.stack([jnp.max(f_n, axis=(1, 2)), jnp.max(s_n, axis=(1, 2)),
-                          jnp.max(v_n, axis=(1, 2))], axis=1)
-        rms = metrics["rms_force"] / motor.continuous_force
-        rms_g = jnp.where(self.batch.random, rms - 1.0, -1.0)
-        g = jnp.concatenate([smooth - 1.0, rms_g[:, None]], axis=1)
-        g_true = jnp.concatenate([true - 1.0, rms_g[:, None]], axis=1)
-        aux = {"comfort": comfort, "g_true": g_true, "smooth_gap": smooth - true,
-               "status": trajs.status, "a_w": metrics["a_w"], "vdv": metrics["vdv"],
-               "a_w_head": metrics["a_w_head"], "max_force": metrics["max_force"],
-               "max_force_cmd": jnp.max(jnp.abs(trajs.force_cmd), axis=(1, 2)),
-               "max_stroke": metrics["max_stroke"], "max_speed": metrics["max_speed"],
-               "rms_force": metrics["rms_force"],
-               "reduction_a_w_pct": 100.0 * (1.0 - metrics["a_w"] / ref["a_w"])}
-        return objective, g, aux
-
-
-def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
-                 duration=8.0, dt=1e-3, remat=False) -> Problem:
-    """Build a `Problem`; the non-isolated reference metrics are simulated once here."""
-    space = design_space() if space is None else space
-    for i, sc in enumerate(scenarios):
-        if not isinstance(sc, Scenario):
-            raise TypeError(f"scenarios[{i}] must be an ambujax.optimize.Scenario, got "
-                            f"{type(sc).__name__}.")
-        _validation.check_speed(sc.speed_kmh / 3.6)
-    duration, dt = _validation.check_time(duration, dt)
-    # Every design the optimizer can reach is a physical vehicle, sampled finely enough.
-    space.check(loads=sorted({sc.load for sc in scenarios}), dt=dt)
-    batch = scenario_batch(scenarios, space.base)
-    if not float(jnp.sum(batch.weight)) > 0:
-        raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
-    tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
-                  remat=remat)
-    ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
-    m = jax.vmap(ride_metrics)(ref_trajs)
-    reference = {k: m[k] for k in ("a_w", "vdv", "a_w_head")}
-    failed = [f"{sc.name}: {status_message(code)}"
-              for sc, code in zip(scenarios, np.asarray(ref_trajs.status)) if code != STATUS_OK]
-    if failed:
-        raise ValueError("the non-isolated reference ride failed in "
-                         f"{'; '.join(failed)}; the objective is relative to it.")
-    return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
-                   dt=float(dt), remat=remat)
-
+from .design import (CONSTRAINT_NAMES, DEFAULT_SCENARIOS, Problem, Scenario, design_space,
+                     final_check, make_problem)
+from .simulation import STATUS_OK, status_word
 
 # ----------------------------------------------------------------------------------------------
 # The augmented-Lagrangian optimizer
@@ -405,11 +203,6 @@ def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
     best = jnp.where(update, jnp.minimum(violation, state.best_violation), state.best_violation)
     return state._replace(z=z, opt_state=opt_state, multipliers=lam, penalty=mu,
                           best_violation=best, iteration=it)
-
-
-@eqx.filter_jit
-def _forward(problem, z):
-    return problem.evaluate(z)
 
 
 def run_fingerprint(settings: ALSettings | None = None, config_meta: dict | None = None) -> str:
@@ -583,29 +376,11 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
                   compile_time_s=float(compile_time or 0.0))
 
 
-def final_check(problem: Problem, z) -> dict:
-    """Re-simulate design `z` and report every true constraint's margin per scenario."""
-    obj, g, aux = _forward(problem, z)
-    status = np.asarray(aux["status"])
-    # A failed ride has no margins (its trajectory is not a result): NaN, with its status.
-    g_true = np.where((status == STATUS_OK)[:, None], np.asarray(aux["g_true"]), np.nan)
-    return {
-        "objective": float(obj),
-        "finite": bool(np.isfinite(float(obj)) and np.all(np.isfinite(g_true))
-                       and np.all(status == 0)),
-        "constraints_true": g_true,
-        "margins": -g_true,
-        "smooth_gap": np.asarray(aux["smooth_gap"]),
-        "all_satisfied": bool(np.all(g_true <= 0) and np.all(np.asarray(aux["status"]) == 0)),
-        "per_scenario": {k: np.asarray(v) for k, v in aux.items()},
-    }
-
-
 # ----------------------------------------------------------------------------------------------
 # Configuration files and results
 
 _CONFIG_KEYS = {"optimize", "scenario", "variables"}
-_OPTIMIZE_KEYS = {"max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
+_OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
@@ -615,12 +390,15 @@ _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 def load_config(path) -> dict:
     """Read a design TOML file (see ``studies/design.toml``) and check every key.
 
-    Sections: ``[optimize]`` (max_iter, duration, dt, method, memory_size, learning_rate,
+    Sections: ``[optimize]`` (controller — the registry name of the controller to design,
+    ``"mrac"`` by default, see `ambujax.controllers.names` — max_iter, duration, dt, method, memory_size, learning_rate,
     lr_decay, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
     remat, preview_lags — lags per input of the MRAC's front-to-rear preview bank, 0 by
-    default), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]`` (lower, upper, initial, scale, unit) to change the
-    bounds of a default variable or promote any physical parameter by its name. Unknown keys
-    raise `ValueError` naming them.
+    default), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]``
+    (lower, upper, initial, scale, unit) to change the bounds of a default variable, or to
+    promote any tunable of the controller (``"NAME.FIELD"``: missing keys take the tunable's
+    declared bounds and default) or any physical parameter (by its path: lower, upper and
+    initial needed) to a design variable. Unknown keys raise `ValueError` naming them.
     """
     from . import io
 
@@ -667,12 +445,18 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     for counts, a string for names), its range, and the design variables' bounds against the
     physics (`DesignSpace.check`) — so that a mistake in the file is reported, naming the key,
     before the non-isolated reference rides are simulated."""
-    from .design import Variable, default_variables
+    from . import controllers
+    from .design import DEFAULT_CONTROLLER, Variable, controller_variable, default_variables
+    from .design import resolve
 
     opt = dict(cfg.get("optimize", {}))
     base = P.Params()
     settings = settings_from_config(cfg)
-    lags = C.integer("[optimize] preview_lags", opt.get("preview_lags", 0), 0, 16)
+    controller = C.choice("[optimize] controller", opt.get("controller", DEFAULT_CONTROLLER),
+                          controllers.names())
+    options = {}
+    if "preview_lags" in opt:
+        options["preview_lags"] = C.integer("[optimize] preview_lags", opt["preview_lags"], 0, 16)
     duration = C.number("[optimize] duration", opt.get("duration", 8.0), C.POSITIVE, "s")
     dt = C.number("[optimize] dt", opt.get("dt", 1e-3), C.POSITIVE, "s")
     remat = opt.get("remat", False)
@@ -680,8 +464,13 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
         raise ValueError(f"[optimize] remat = {remat!r} must be true or false.")
     run = {"max_iter": C.integer("[optimize] max_iter", opt.get("max_iter", 60), low=0),
            "checkpoint_every": C.integer("[optimize] checkpoint_every",
-                                         opt.get("checkpoint_every", 10), low=1)}
-    variables = {v.name: v for v in default_variables(base, n_preview=lags)}
+                                         opt.get("checkpoint_every", 10), low=1),
+           "controller": controller}
+    try:
+        variables = {v.name: v for v in default_variables(base, controller, **options)}
+    except ValueError as e:
+        raise ValueError(f"[optimize]: {e}") from None
+    spec_c = controllers.get(controller)
     for name, spec in cfg.get("variables", {}).items():
         where = f'[variables."{name}"]'
         for key in ("lower", "upper", "initial"):
@@ -690,15 +479,19 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
         for key in ("scale", "unit"):
             if key in spec and not isinstance(spec[key], str):
                 raise ValueError(f"{where} {key} = {spec[key]!r} must be a string.")
-        old = variables.get(name)
         try:
+            kind, target = resolve(name, controller)
+            old = variables.get(name)
+            if old is None and kind == "controller":  # a tunable outside the default space
+                old = controller_variable(controller, spec_c.tunable(target))
             if old is None:
                 missing = {"lower", "upper", "initial"} - set(spec)
                 if missing:
                     raise ValueError(f"new design variable {name!r} needs "
                                      f"{', '.join(sorted(missing))}.")
                 variables[name] = Variable(name, spec["lower"], spec["upper"], spec["initial"],
-                                           spec.get("scale", "linear"), spec.get("unit", ""))
+                                           spec.get("scale", "linear"),
+                                           spec.get("unit", P.field_info(name)["unit"]))
             else:
                 variables[name] = Variable(name, spec.get("lower", old.lower),
                                            spec.get("upper", old.upper),
@@ -707,7 +500,7 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
                                            spec.get("unit", old.unit))
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
-    space = design_space(tuple(variables.values()), base)
+    space = design_space(tuple(variables.values()), base, controller)
     scenarios = []
     for i, sc in enumerate(cfg.get("scenario", [])):
         where = f"[[scenario]] #{i + 1}"
@@ -743,9 +536,12 @@ def _toml_value(v):
     return repr(float(v))
 
 
-def design_toml(described: dict, header: str = "") -> str:
-    """A design (from `DesignSpace.describe`) as TOML: one table per variable."""
+def design_toml(described: dict, header: str = "", controller: str | None = None) -> str:
+    """A design (from `DesignSpace.describe`) as TOML: its controller (registry name) and one
+    table per variable."""
     lines = [f"# {line}" for line in header.splitlines()] + [""]
+    if controller is not None:
+        lines += [f"controller = {_toml_value(controller)}", ""]
     for name, d in described.items():
         lines.append(f'[variables."{name}"]')
         for key in ("value", "unit", "lower", "upper", "scale"):
@@ -798,8 +594,10 @@ def write_results(problem: Problem, result: Result, out, names, before: dict | N
     before = final_check(problem, problem.space.initial()) if before is None else before
     described = problem.space.describe(result.state.z)
     io.atomic_write_text(out / "design.toml", design_toml(
-        described, "ambujax optimized design (values inside their bounds; SI units)"))
+        described, "ambujax optimized design (values inside their bounds; SI units)",
+        problem.space.controller_name))
     summary = {
+        "controller": problem.space.controller_name,
         "design": described,
         "objective": result.final["objective"],
         "objective_paper_design": before["objective"],
@@ -813,7 +611,7 @@ def write_results(problem: Problem, result: Result, out, names, before: dict | N
                    ("a_w", "vdv", "a_w_head", "max_force", "max_force_cmd", "max_stroke",
                     "max_speed", "rms_force", "reduction_a_w_pct")}
             | {"margins": {c: float(result.final["margins"][i, j])
-                           for j, c in enumerate(CONSTRAINTS)}}
+                           for j, c in enumerate(CONSTRAINT_NAMES)}}
             for i, name in enumerate(names)},
     }
     io.write_json(out / "design.json", summary)

@@ -59,24 +59,27 @@ GAMMA_RANGE = Range(1.0, 1.67)
 """Allowed polytropic exponent of the air springs: isothermal (1) to adiabatic monatomic (1.67)."""
 
 
-def _field(default, rule: Range, unit: str):
-    """A dynamic float field with its allowed range and unit (read by `validate` and by the
-    error messages; the docstring under each field says what it means)."""
-    return eqx.field(converter=_f, default=default, metadata={"range": rule, "unit": unit})
+def _field(default, rule: Range, unit: str, label: str):
+    """A dynamic float field with its metadata: allowed range, unit and a short label. This is
+    the one place a parameter's range and unit are defined: `validate`, the error messages, the
+    design space, sweeps and sensitivity reports read them (`field_info`); the docstring under
+    each field says what it means."""
+    return eqx.field(converter=_f, default=default,
+                     metadata={"range": rule, "unit": unit, "label": label})
 
 
 class Suspension(eqx.Module):
     """Primary suspension, per corner (the same on both sides of an axle)."""
 
-    k_front: jax.Array = _field(24e3, POSITIVE, "N/m")
+    k_front: jax.Array = _field(24e3, POSITIVE, "N/m", "front suspension stiffness per corner")
     """Front spring stiffness per corner (N/m)."""
-    c_front: jax.Array = _field(4200.0, NONNEGATIVE, "N s/m")
+    c_front: jax.Array = _field(4200.0, NONNEGATIVE, "N s/m", "front suspension damping per corner")
     """Front damping per corner (N s/m)."""
-    k_rear: jax.Array = _field(88e3, POSITIVE, "N/m")
+    k_rear: jax.Array = _field(88e3, POSITIVE, "N/m", "rear suspension stiffness per corner")
     """Rear spring stiffness per corner (N/m)."""
-    c_rear: jax.Array = _field(2500.0, NONNEGATIVE, "N s/m")
+    c_rear: jax.Array = _field(2500.0, NONNEGATIVE, "N s/m", "rear suspension damping per corner")
     """Rear damping per corner (N s/m)."""
-    k_antiroll_front: jax.Array = _field(0.0, NONNEGATIVE, "N/m")
+    k_antiroll_front: jax.Array = _field(0.0, NONNEGATIVE, "N/m", "front anti-roll stiffness")
     """Front anti-roll bar, as a spring on the difference of the left and right suspension
     deflections (N/m). The paper's unassigned 20 kN/m row; 0 by default."""
 
@@ -84,22 +87,22 @@ class Suspension(eqx.Module):
 class Tyres(eqx.Module):
     """Tyre vertical stiffness per wheel (rear: twin tyres). Tyre damping is neglected."""
 
-    k_front: jax.Array = _field(287e3, POSITIVE, "N/m")
+    k_front: jax.Array = _field(287e3, POSITIVE, "N/m", "front tyre stiffness per wheel")
     """Front tyre stiffness per wheel (N/m)."""
-    k_rear: jax.Array = _field(446e3, POSITIVE, "N/m")
+    k_rear: jax.Array = _field(446e3, POSITIVE, "N/m", "rear (twin) tyre stiffness per wheel")
     """Rear (twin) tyre stiffness per wheel (N/m)."""
 
 
 class Body(eqx.Module):
     """The ambulance body *without* the patient compartment, and its wheels."""
 
-    mass: jax.Array = _field(2395.0, POSITIVE, "kg")
+    mass: jax.Array = _field(2395.0, POSITIVE, "kg", "body mass without the compartment")
     """Body mass without the compartment, M_b (kg)."""
-    i_yy: jax.Array = _field(3500.0, POSITIVE, "kg m²")
+    i_yy: jax.Array = _field(3500.0, POSITIVE, "kg m²", "body pitch inertia")
     """Pitch inertia about the body's own CG (kg m²). Assumed."""
-    i_xx: jax.Array = _field(900.0, POSITIVE, "kg m²")
+    i_xx: jax.Array = _field(900.0, POSITIVE, "kg m²", "body roll inertia")
     """Roll inertia about the body's own CG (kg m²). Assumed."""
-    wheel_mass: jax.Array = _field(60.0, POSITIVE, "kg")
+    wheel_mass: jax.Array = _field(60.0, POSITIVE, "kg", "unsprung mass per wheel")
     """Unsprung mass of each wheel (kg)."""
 
 
@@ -112,71 +115,71 @@ class Compartment(eqx.Module):
     inertia follow by the parallel-axis theorem (`compartment_rigid_body`).
     """
 
-    mass: jax.Array = _field(1105.0, POSITIVE, "kg")
+    mass: jax.Array = _field(1105.0, POSITIVE, "kg", "nominal compartment mass")
     """Nominal compartment mass M_pc (kg): 925 shell + 80 patient + 20 stretcher + rest."""
-    i_yy: jax.Array = _field(1139.0, POSITIVE, "kg m²")
+    i_yy: jax.Array = _field(1139.0, POSITIVE, "kg m²", "nominal compartment pitch inertia")
     """Nominal pitch inertia about the nominal CG (kg m²)."""
-    i_xx: jax.Array = _field(524.0, POSITIVE, "kg m²")
+    i_xx: jax.Array = _field(524.0, POSITIVE, "kg m²", "nominal compartment roll inertia")
     """Nominal roll inertia about the nominal CG (kg m²)."""
-    cg_dx: jax.Array = _field(0.0, FINITE, "m")
+    cg_dx: jax.Array = _field(0.0, FINITE, "m", "compartment CG forward of the AVI centre")
     """Nominal CG offset forward of the AVI rectangle centre (m)."""
-    cg_dy: jax.Array = _field(0.0, FINITE, "m")
+    cg_dy: jax.Array = _field(0.0, FINITE, "m", "compartment CG left of the AVI centre")
     """Nominal CG offset to the left of the AVI rectangle centre (m)."""
-    payload_mass: jax.Array = _field((0.0,), NONNEGATIVE, "kg")
+    payload_mass: jax.Array = _field((0.0,), NONNEGATIVE, "kg", "payload point mass")
     """Payload point masses (kg), shape (k,). The default is one empty slot so that the nominal
     and a loaded case share one PyTree structure (and can be vmapped together)."""
-    payload_dx: jax.Array = _field((0.0,), FINITE, "m")
+    payload_dx: jax.Array = _field((0.0,), FINITE, "m", "payload forward of the AVI centre")
     """Payload positions forward of the AVI rectangle centre (m), shape (k,)."""
-    payload_dy: jax.Array = _field((0.0,), FINITE, "m")
+    payload_dy: jax.Array = _field((0.0,), FINITE, "m", "payload left of the AVI centre")
     """Payload positions to the left of the AVI rectangle centre (m), shape (k,)."""
 
 
 class AirSpring(eqx.Module):
     """Air spring of each AVI unit (paper Eq. 1), with level control, and its damping."""
 
-    volume: jax.Array = _field(0.00724994, POSITIVE, "m³")
+    volume: jax.Array = _field(0.00724994, POSITIVE, "m³", "air-spring volume V0")
     """Air volume V0 (m³) (the paper prints mm³; the value is in m³)."""
-    area: jax.Array = _field(0.016587658, POSITIVE, "m²")
+    area: jax.Array = _field(0.016587658, POSITIVE, "m²", "air-spring effective area A_c")
     """Effective area A_c (m²)."""
-    gamma: jax.Array = _field(1.4, GAMMA_RANGE, "-")
+    gamma: jax.Array = _field(1.4, GAMMA_RANGE, "-", "air-spring polytropic exponent")
     """Polytropic exponent γ (-)."""
-    damping: jax.Array = _field(10.0, NONNEGATIVE, "N s/m")
+    damping: jax.Array = _field(10.0, NONNEGATIVE, "N s/m", "AVI damping C_a per unit")
     """AVI damping C_a per unit (N s/m)."""
 
 
 class Motor(eqx.Module):
     """Linear shaft motor of each AVI unit (Copley ServoTube XTB3808, paper Table 1)."""
 
-    peak_force: jax.Array = _field(1488.0, POSITIVE, "N")
+    peak_force: jax.Array = _field(1488.0, POSITIVE, "N", "motor peak force")
     """Peak force (N); the simulated force saturates smoothly at this value."""
-    continuous_force: jax.Array = _field(232.1, POSITIVE, "N")
+    continuous_force: jax.Array = _field(232.1, POSITIVE, "N", "motor continuous force")
     """Continuous stall force (N): the thermal limit on the r.m.s. force."""
-    max_speed: jax.Array = _field(3.5, POSITIVE, "m/s")
+    max_speed: jax.Array = _field(3.5, POSITIVE, "m/s", "motor maximum speed")
     """Maximum speed (m/s)."""
-    stroke_limit: jax.Array = _field(0.075, POSITIVE, "m")
+    stroke_limit: jax.Array = _field(0.075, POSITIVE, "m", "AVI stroke limit")
     """Usable AVI stroke either side of the static position (m): ±75 mm."""
 
 
 class Geometry(eqx.Module):
     """Vehicle and AVI geometry in the front-axle frame."""
 
-    wheelbase: jax.Array = _field(4.36375, POSITIVE, "m")
+    wheelbase: jax.Array = _field(4.36375, POSITIVE, "m", "wheelbase")
     """Front axle to rear axle, a1 + b1 (m)."""
-    a1: jax.Array = _field(3.281, FINITE, "m")
+    a1: jax.Array = _field(3.281, FINITE, "m", "combined CG behind the front axle")
     """Combined CG (body + nominal compartment) behind the front axle (m)."""
-    c1: jax.Array = _field(0.712, POSITIVE, "m")
+    c1: jax.Array = _field(0.712, POSITIVE, "m", "combined CG to the right wheels")
     """Combined CG to the right wheels (m)."""
-    d1: jax.Array = _field(0.714, POSITIVE, "m")
+    d1: jax.Array = _field(0.714, POSITIVE, "m", "combined CG to the left wheels")
     """Combined CG to the left wheels (m). The track is c1 + d1."""
-    avi_front: jax.Array = _field(1.406, FINITE, "m")
+    avi_front: jax.Array = _field(1.406, FINITE, "m", "front AVI row behind the front axle")
     """Front row of AVI mounts behind the front axle (m)."""
-    avi_length: jax.Array = _field(2.9595, POSITIVE, "m")
+    avi_length: jax.Array = _field(2.9595, POSITIVE, "m", "AVI rectangle length")
     """Length of the AVI rectangle, front row to rear row (m)."""
-    avi_width: jax.Array = _field(1.441, POSITIVE, "m")
+    avi_width: jax.Array = _field(1.441, POSITIVE, "m", "AVI rectangle width")
     """Width of the AVI rectangle, left to right mounts (m)."""
-    avi_y: jax.Array = _field(0.0, FINITE, "m")
+    avi_y: jax.Array = _field(0.0, FINITE, "m", "AVI rectangle centre, left of the centre line")
     """Lateral position of the AVI rectangle centre, positive left (m)."""
-    footprint_margin: jax.Array = _field(0.1, NONNEGATIVE, "m")
+    footprint_margin: jax.Array = _field(0.1, NONNEGATIVE, "m", "AVI footprint margin")
     """How far AVI mounts may lie beyond the wheelbase and the track (m): the body floor
     overhangs the wheel centres. The paper's rectangle reaches 1.75 mm behind the rear axle and
     7.5 mm outside the track on each side."""
@@ -190,11 +193,11 @@ class Geometry(eqx.Module):
 class Patient(eqx.Module):
     """Where the lying patient is evaluated for comfort (on the compartment floor)."""
 
-    pelvis_dx: jax.Array = _field(0.0, FINITE, "m")
+    pelvis_dx: jax.Array = _field(0.0, FINITE, "m", "pelvis forward of the compartment CG")
     """Pelvis position forward of the nominal compartment CG (m)."""
-    pelvis_dy: jax.Array = _field(0.0, FINITE, "m")
+    pelvis_dy: jax.Array = _field(0.0, FINITE, "m", "pelvis left of the compartment CG")
     """Pelvis position to the left of the nominal compartment CG (m)."""
-    head_dx: jax.Array = _field(0.8, FINITE, "m")
+    head_dx: jax.Array = _field(0.8, FINITE, "m", "head forward of the pelvis")
     """Head position forward of the pelvis (m) (the patient lies head forward)."""
 
 
@@ -212,7 +215,7 @@ class Params(eqx.Module):
     motor: Motor = Motor()
     geometry: Geometry = Geometry()
     patient: Patient = Patient()
-    gravity: jax.Array = _field(GRAVITY, POSITIVE, "m/s²")
+    gravity: jax.Array = _field(GRAVITY, POSITIVE, "m/s²", "gravitational acceleration")
     """Gravitational acceleration (m/s²), used for the air springs' static loads."""
 
 
@@ -427,6 +430,63 @@ def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
                 name = f.name if section is None else f"{section}.{f.name}"
                 out.append((name, getattr(module, f.name), rule, f.metadata["unit"]))
     return out
+
+
+def field_info(name: str) -> dict:
+    """The metadata of the `Params` field at path `name` (e.g. ``"air_spring.volume"``):
+    ``{"range": Range, "unit": str, "label": str}``. `ValueError` if `name` is not a field."""
+    parts = name.split(".") if isinstance(name, str) else []
+    cls = Params
+    for i, part in enumerate(parts):
+        fields = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) \
+            else {}
+        f = fields.get(part)
+        if f is None:
+            break
+        if i == len(parts) - 1 and "range" in f.metadata:
+            return {k: f.metadata[k] for k in ("range", "unit", "label")}
+        cls = type(f.default) if f.default is not dataclasses.MISSING else None
+    raise ValueError(f"{name!r} is not a parameter of ambujax.Params; the parameters are "
+                     f"{', '.join(leaf_names())}.")
+
+
+@functools.lru_cache(maxsize=1)
+def _leaf_names() -> tuple:
+    return tuple(name for name, *_ in field_rules(Params()))
+
+
+def leaf_names() -> tuple:
+    """The paths of every parameter of `Params`, e.g. ``"suspension.k_front"``."""
+    return _leaf_names()
+
+
+def get_path(params: "Params", name: str):
+    """The leaf of `params` at path `name` (``"air_spring.volume"``); `ValueError` if `name` is
+    not a parameter."""
+    if name not in leaf_names():
+        field_info(name)  # raises, listing the parameters
+    obj = params
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def set_path(params: "Params", name: str, value) -> "Params":
+    """`params` with the leaf at path `name` replaced by `value` (a float array of the leaf's
+    shape; works on traced values)."""
+    leaf = get_path(params, name)
+    value = jnp.asarray(value, dtype=jnp.result_type(leaf))
+    if value.shape != jnp.shape(leaf):
+        raise ValueError(f"{name} has shape {jnp.shape(leaf)}; the value given has shape "
+                         f"{value.shape}.")
+    parts = name.split(".")
+
+    def where(p):
+        for part in parts:
+            p = getattr(p, part)
+        return p
+
+    return eqx.tree_at(where, params, value)
 
 
 def _violations(params: "Params"):

@@ -835,15 +835,31 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
     )
 
 
+METRICS = {
+    "a_w": ("m/s²", "Wk-weighted r.m.s. acceleration at the pelvis"),
+    "a_w_head": ("m/s²", "Wj-weighted r.m.s. acceleration at the head"),
+    "vdv": ("m/s^1.75", "vibration dose value at the pelvis (Wk)"),
+    "mtvv": ("m/s²", "maximum transient vibration value at the pelvis (Wk, 1 s)"),
+    "crest_factor": ("-", "crest factor of the Wk-weighted pelvis acceleration"),
+    "peak_acc": ("m/s²", "largest |unweighted pelvis acceleration|"),
+    "max_stroke": ("m", "largest |AVI stroke|"),
+    "max_force": ("N", "largest |applied motor force|"),
+    "max_speed": ("m/s", "largest |motor speed| (stroke rate)"),
+    "rms_force": ("N", "largest r.m.s. motor force over the four motors"),
+    "max_force_cmd": ("N", "largest |commanded motor force|"),
+}
+"""The metrics of `ride_metrics`, in order: name -> (unit, label). The one definition of their
+units, read by the command line, sweeps, sensitivity reports and the design reports."""
+
+
 def ride_metrics(traj: Trajectory) -> dict:
     """Comfort and hardware metrics of a trajectory, as a dict of scalar arrays (differentiable).
 
-    Keys: ``a_w`` (Wk-weighted r.m.s. at the pelvis, m/s²), ``a_w_head`` (Wj at the head),
-    ``vdv`` (pelvis, m/s^1.75), ``mtvv`` (pelvis, τ = 1 s, m/s²), ``crest_factor``,
-    ``peak_acc`` (largest |unweighted pelvis acceleration|, m/s²), ``max_stroke`` (m),
-    ``max_force`` (largest |applied motor force|, N), ``max_speed`` (largest |stroke rate|, m/s),
-    ``rms_force`` (largest r.m.s. motor force over the four motors, N). Every metric of a
-    failed ride (``traj.status != STATUS_OK``) is NaN; `status_message` says why it failed.
+    Keys and units: `METRICS` — the ISO 2631-1 comfort metrics of the patient (``a_w`` at the
+    pelvis, Wk; ``a_w_head``, Wj; ``vdv``; ``mtvv`` with τ = 1 s; ``crest_factor``), the largest
+    unweighted pelvis acceleration and the hardware's peaks: stroke, applied and commanded motor
+    force, motor speed, and the largest r.m.s. motor force over the four motors. Every metric of
+    a failed ride (``traj.status != STATUS_OK``) is NaN; `status_message` says why it failed.
     """
     dt = traj.dt
     a = traj.pelvis_wk
@@ -858,6 +874,7 @@ def ride_metrics(traj: Trajectory) -> dict:
         "max_force": jnp.max(jnp.abs(traj.force)),
         "max_speed": jnp.max(jnp.abs(traj.stroke_rate)),
         "rms_force": jnp.max(jnp.sqrt(jnp.mean(traj.force ** 2, axis=0))),
+        "max_force_cmd": jnp.max(jnp.abs(traj.force_cmd)),
     }
     # A failed ride has no comfort: NaN, never a number that reads as one (a NaN trajectory
     # would otherwise give a_w = 0 through the roots' zero branch).

@@ -61,11 +61,14 @@ function with a custom VJP).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import params as P
 from .._checks import FINITE, NONNEGATIVE, POSITIVE, check_range, integer, is_traced
@@ -74,6 +77,7 @@ from .._lti import c2d
 from .._ops import split
 from .base import Controller
 from .design_model import DesignModel, _matvec, design_model
+from .registry import ControllerSpec, Tunable, register
 
 
 def _f(x):
@@ -246,6 +250,16 @@ def _rate_bwd(dt, res, g):
 _rate.defvjp(_rate_parts, _rate_bwd)
 
 
+DEFAULT_LAM = 2 * math.pi * 0.5
+"""Default reference-model natural frequency of every axis (rad/s): 0.5 Hz, the paper's."""
+DEFAULT_ZETA = 1.0
+"""Default reference-model damping ratio of every axis (-): critical, the paper's Kd = 2λ."""
+DEFAULT_GAMMA = 3e6
+"""Default adaptation rate of all three laws (-): the rate of the paper's design as reproduced
+(`ambujax.reproduce`) and the start of the design optimizer."""
+DEFAULT_PREVIEW_POLE = 2 * math.pi * 2.0
+"""Default pole of the preview bank's lags (rad/s)."""
+
 SETTING_RULES = {
     "lam": (POSITIVE, "rad/s"), "zeta": (POSITIVE, "-"), "k_ff": (FINITE, "1/s | -"),
     "q": (POSITIVE, "-"), "gamma_x": (NONNEGATIVE, "-"), "gamma_r": (NONNEGATIVE, "-"),
@@ -289,7 +303,7 @@ class MRAC(Controller):
     """e-modification gain (0: off)."""
     dead_zone: jax.Array = eqx.field(converter=_f)
     """Dead zone on ``sqrt(eᵀPe)`` (0: off)."""
-    preview_pole: jax.Array = eqx.field(converter=_f, default=2 * jnp.pi * 2.0)
+    preview_pole: jax.Array = eqx.field(converter=_f, default=DEFAULT_PREVIEW_POLE)
     """Pole ``a`` of the preview bank's lags (rad/s)."""
     n_preview: int = eqx.field(static=True, default=0)
     """Lags per input of the front-to-rear preview bank (0: none)."""
@@ -300,18 +314,19 @@ class MRAC(Controller):
         return 6 + 2 * self.n_preview
 
     @classmethod
-    def from_params(cls, params: P.Params | None = None, *, lam=(2 * jnp.pi * 0.5,) * 3,
-                    zeta=(1.0, 1.0, 1.0), k_ff=None, q=(1.0,) * 6, gamma_x=1e7, gamma_r=1e7,
-                    gamma_theta=1e7, uncertainty=0.2, bound_theta=2000.0,
-                    sigma=0.0, dead_zone=0.0, n_preview=0, preview_pole=2 * jnp.pi * 2.0):
+    def from_params(cls, params: P.Params | None = None, *, lam=DEFAULT_LAM, zeta=DEFAULT_ZETA,
+                    k_ff=None, q=(1.0,) * 6, gamma_x=DEFAULT_GAMMA, gamma_r=DEFAULT_GAMMA,
+                    gamma_theta=DEFAULT_GAMMA, uncertainty=0.2, bound_theta=2000.0,
+                    sigma=0.0, dead_zone=0.0, n_preview=0, preview_pole=DEFAULT_PREVIEW_POLE):
         """MRAC designed on the nominal parameters `params` (default: the paper's).
 
         **Arguments:**
 
-        - `lam`, `zeta`: reference-model natural frequency (rad/s) and damping ratio per axis.
+        - `lam`, `zeta`: reference-model natural frequency (rad/s) and damping ratio per axis
+          (defaults `DEFAULT_LAM`, `DEFAULT_ZETA`: 0.5 Hz, critically damped).
         - `k_ff`: (3, 6) reference feedforward from ``[v_b, a_b]``; zero by default.
         - `q`: diagonal of the Lyapunov weight Q.
-        - `gamma_*`: adaptation rates (0 switches adaptation off).
+        - `gamma_*`: adaptation rates (0 switches adaptation off); default `DEFAULT_GAMMA`.
         - `uncertainty`: relative uncertainty u of the compartment's mass matrix, air springs and
           dampers that the projection allows: each entry of K̂_x and K̂_r may move from its
           nominal ideal value by at most the change that a ±u change of M, K and C can cause
@@ -505,3 +520,77 @@ def lyapunov_function(ctrl: MRAC, states: MRACState, true_design: DesignModel):
         return v
 
     return jax.vmap(one)(states)
+
+
+# ----------------------------------------------------------------------------------------------
+# Registration: the MRAC's tunables (its default design space, model.md §6)
+
+_TWO_PI = 2 * math.pi
+K_FF_LIMITS = (20.0, 2.0)
+"""Optimizer bounds of the feedforward ``|K_ff|``: 20 1/s on the body-velocity and preview-lag
+columns, 2 (-) on the body-acceleration columns."""
+
+
+def _k_ff_units(shape):
+    """Units of the feedforward's entries: columns 3–5 multiply the body acceleration (-), the
+    others a velocity (1/s)."""
+    return ["-" if len(shape) == 2 and 3 <= j < 6 else "1/s" for _, j in np.ndindex(*shape)]
+
+
+def _k_ff_tunable(n_preview: int = 0) -> Tunable:
+    v, a = K_FF_LIMITS
+    hi = np.concatenate([np.full((3, 3), v), np.full((3, 3), a), np.full((3, 2 * n_preview), v)],
+                        axis=1)
+    return Tunable("k_ff", np.zeros((3, 6 + 2 * n_preview)), -hi, hi, "linear", "1/s | -",
+                   "MRAC reference feedforward (body velocity, acceleration, preview lags)",
+                   FINITE, element_units=_k_ff_units)
+
+
+def _gamma(name, label):
+    return Tunable(name, DEFAULT_GAMMA, 1e4, 1e8, "log", "-", label, NONNEGATIVE)
+
+
+TUNABLES = (
+    Tunable("lam", np.full(3, DEFAULT_LAM), _TWO_PI * 0.1, _TWO_PI * 3.0, "log", "rad/s",
+            "MRAC reference natural frequency", POSITIVE),
+    Tunable("zeta", np.full(3, DEFAULT_ZETA), 0.3, 3.0, "log", "-",
+            "MRAC reference damping ratio", POSITIVE),
+    _k_ff_tunable(0),
+    Tunable("preview_pole", DEFAULT_PREVIEW_POLE, _TWO_PI * 0.2, _TWO_PI * 10.0, "log", "rad/s",
+            "MRAC preview-bank pole", POSITIVE, in_space=False),
+    _gamma("gamma_x", "MRAC adaptation rate Gamma_x"),
+    _gamma("gamma_r", "MRAC adaptation rate Gamma_r"),
+    _gamma("gamma_theta", "MRAC adaptation rate Gamma_theta"),
+)
+"""The MRAC's tunables: reference model (λ, ζ_r per axis), feedforward K_ff, preview-bank pole
+and the three adaptation rates. Defaults are the paper's design; bounds those of model.md §6."""
+
+
+def _space(preview_lags: int = 0) -> tuple:
+    """The MRAC's default design variables with `preview_lags` lags per input in the preview
+    bank: the feedforward gets their columns, and the bank's pole becomes a variable."""
+    lags = integer("preview_lags", preview_lags, low=0, high=16, fix="0: no preview bank")
+    out = []
+    for t in TUNABLES:
+        if t.name == "k_ff":
+            out.append(_k_ff_tunable(lags))
+        elif t.name == "preview_pole":
+            if lags:
+                out.append(dataclasses.replace(t, in_space=True))
+        else:
+            out.append(t)
+    return tuple(out)
+
+
+def _build(params, *, k_ff, **settings) -> MRAC:
+    """`MRAC.from_params` on `params`; the preview bank's size follows from the feedforward's
+    columns, ``6 + 2 N``."""
+    shape = jnp.shape(k_ff)
+    n_preview = max((shape[1] - 6) // 2, 0) if len(shape) == 2 else 0
+    return MRAC.from_params(params, k_ff=k_ff, n_preview=n_preview, **settings)
+
+
+SPEC = register(ControllerSpec(
+    name="mrac", cls=MRAC, build=_build, tunables=TUNABLES, space=_space,
+    options=("preview_lags",),
+    summary="model-reference adaptive control of heave, pitch and roll (the paper's §5)"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .base import Controller
+from .registry import ControllerSpec, register
 
 
 class Passive(Controller):
@@ -15,3 +16,7 @@ class Passive(Controller):
 
     def step(self, state, meas, dt):
         return jnp.zeros_like(meas.stroke), state
+
+
+SPEC = register(ControllerSpec(name="passive", cls=Passive, build=lambda params: Passive(),
+                               summary="motors off: air springs and dampers only"))

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 
 from .._checks import NONNEGATIVE, check_range
 from .base import Controller
+from .registry import ControllerSpec, Tunable, register
 
 
 def _gain(x):
@@ -18,6 +19,10 @@ def _gain(x):
                          "shape (4,).") from None
 
 
+DEFAULT_GAIN = 3000.0
+"""Default skyhook damping per AVI unit (N s/m)."""
+
+
 class Skyhook(Controller):
     """Each motor pushes against the compartment's absolute vertical velocity at its mount, as a
     damper to an inertial "sky" would: ``F_i = −c_sky v_i`` (the classical skyhook of Karnopp).
@@ -25,7 +30,7 @@ class Skyhook(Controller):
     `gain` may be a scalar or a (4,) array of per-mount gains.
     """
 
-    gain: jax.Array = eqx.field(converter=_gain, default=3000.0)
+    gain: jax.Array = eqx.field(converter=_gain, default=DEFAULT_GAIN)
     """Skyhook damping per AVI unit (N s/m)."""
 
     def __check_init__(self):
@@ -43,3 +48,10 @@ class Skyhook(Controller):
 
     def step(self, state, meas, dt):
         return -self.gain * meas.comp_velocity, state
+
+
+SPEC = register(ControllerSpec(
+    name="skyhook", cls=Skyhook, build=lambda params, gain: Skyhook(gain),
+    tunables=(Tunable("gain", DEFAULT_GAIN, 100.0, 3e4, "log", "N s/m",
+                      "skyhook damping per AVI unit", NONNEGATIVE),),
+    summary="skyhook damping of the compartment's absolute velocity at each mount"))

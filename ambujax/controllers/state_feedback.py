@@ -39,10 +39,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import params as P
-from .._checks import integer
+from .._checks import POSITIVE, integer
 from .._linalg import lqr_gain
 from .base import Controller
 from .design_model import DesignModel, design_model
+from .registry import ControllerSpec, Tunable, register
 
 _AXES = "heave, pitch, roll"
 
@@ -392,3 +393,30 @@ class LQR(_StateFeedback):
 
     def gain(self):
         return self._solve()[0]
+
+
+# ----------------------------------------------------------------------------------------------
+# Registration
+
+_TWO_PI = 2 * np.pi
+
+POLE_SPEC = register(ControllerSpec(
+    name="pole", cls=PolePlacement,
+    build=lambda params, omega, zeta: PolePlacement.from_params(params, omega, zeta),
+    tunables=(Tunable("omega", DEFAULT_OMEGA, _TWO_PI * 0.2, _TWO_PI * 10.0, "log", "rad/s",
+                      "closed-loop natural frequency per axis", POSITIVE),
+              Tunable("zeta", DEFAULT_ZETA, 0.1, 3.0, "log", "-",
+                      "closed-loop damping ratio per axis", POSITIVE)),
+    summary="pole placement per axis (heave, pitch, roll) on the compartment design model"))
+
+LQR_SPEC = register(ControllerSpec(
+    name="lqr", cls=LQR,
+    build=lambda params, stroke_scale, velocity_scale, force_scale: LQR.from_params(
+        params, stroke_scale, velocity_scale, force_scale),
+    tunables=(Tunable("stroke_scale", DEFAULT_STROKE_SCALE, 1e-3, 0.5, "log", "m",
+                      "LQR stroke scale (Bryson's rule)", POSITIVE),
+              Tunable("velocity_scale", DEFAULT_VELOCITY_SCALE, 1e-3, 10.0, "log", "m/s",
+                      "LQR absolute-velocity scale (Bryson's rule)", POSITIVE),
+              Tunable("force_scale", DEFAULT_FORCE_SCALE, 10.0, 1e5, "log", "N",
+                      "LQR motor-force scale (Bryson's rule)", POSITIVE)),
+    summary="linear-quadratic regulator on the compartment design model"))

@@ -1,8 +1,9 @@
 """Design variables, their bounds, and the differentiable map to a vehicle and a controller.
 
-A design is a set of named variables, each with documented bounds. The optimizer works on an
-unconstrained vector ``z`` (a dict name -> array); each variable is mapped into its bounds by a
-smooth, monotone transform:
+A design is a controller (by its registry name, `ambujax.controllers.registry`) and a set of
+named variables, each with documented bounds. The optimizer works on an unconstrained vector
+``z`` (a dict name -> array); each variable is mapped into its bounds by a smooth, monotone
+transform:
 
 * ``linear``: ``x = lo + (hi − lo) · sigmoid(z)``;
 * ``log``: ``x = exp(log lo + (log hi − log lo) · sigmoid(z))`` (for rates and volumes that span
@@ -11,46 +12,40 @@ smooth, monotone transform:
 Both are differentiable everywhere and never leave the bounds, so no step of the optimizer can
 produce a non-physical design.
 
-Variable names are either controller settings (``mrac.lam``, ``mrac.zeta``, ``mrac.k_ff``,
-``mrac.gamma_x``, ``mrac.gamma_r``, ``mrac.gamma_theta``) or paths into `ambujax.Params`
-(``air_spring.volume``, ``air_spring.damping``, ``suspension.k_front``, ...): any physical
-parameter can be promoted to a design variable by its name.
+A variable name is either ``"NAME.FIELD"``, tunable FIELD of the design's controller NAME
+(``mrac.lam``, ``skyhook.gain``, ``lqr.force_scale``: the tunables each controller declares in
+its `ambujax.controllers.ControllerSpec`), or a path into `ambujax.Params`
+(``air_spring.volume``, ``suspension.k_front``, ...): any physical parameter can be promoted to a
+design variable by its name (`resolve`).
 
-Default bounds (model.md §6):
+The default design space (`default_variables`) is the two hardware variables below and the
+default tunables of the controller (their bounds, scales and defaults are declared with the
+controller; the MRAC's are model.md §6's):
 
 | variable | bounds | scale | why |
 |---|---|---|---|
 | ``air_spring.volume`` V0 | 2 L – 30 L | log | air spring plus an auxiliary reservoir |
 | ``air_spring.damping`` C_a | 1 – 5000 N s/m | log | per AVI unit; 1 (not 0) so that a log scale is possible — any real damper has some damping |
-| ``mrac.lam`` λ (3,) | 2π·0.1 – 2π·3 rad/s | log | reference-model natural frequency per axis |
-| ``mrac.zeta`` ζ_r (3,) | 0.3 – 3 | log | reference-model damping per axis |
-| ``mrac.k_ff`` (3, 6 + 2N) | ±20 1/s (body velocity, preview lags), ±2 (body acceleration) | linear | feedforward of the measured mount motion and of the optional front-to-rear preview bank (N lags per input, 0 by default), coupled across axes |
-| ``mrac.preview_pole`` (only with N > 0) | 2π·0.2 – 2π·10 rad/s | log | pole of the preview bank's lags (its k-th kernel peaks after (k − 1)/a s) |
-| ``mrac.gamma_*`` | 1e4 – 1e8 | log | adaptation rates Γ_x, Γ_r, Γ_Θ |
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
+import json
+import tomllib
+from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import params as P
-from ._checks import numbers_array
-from .controllers import MRAC
+from .. import controllers as _controllers
+from .. import params as P
+from .._checks import check_range, numbers_array
 
-CONTROLLER_VARIABLES = ("lam", "zeta", "k_ff", "preview_pole", "gamma_x", "gamma_r",
-                        "gamma_theta")
-N_PREVIEW = 0
-"""Lags per input of the MRAC's front-to-rear preview bank in the default design space (0: no
-bank). With 4 lags the Watt-hump-only problem improved (a_w reduction 80.7 % against 75.3 %
-after 150 Adam iterations), but on the default six-scenario problem 150 iterations ended at a
-higher objective (0.132 against 0.124) with the 24 extra variables, so the bank is opt-in:
-``[optimize] preview_lags = 4`` in a design file, or ``default_variables(n_preview=4)``."""
+DEFAULT_CONTROLLER = "mrac"
+"""The controller of a design space, a design file and a sweep when none is named."""
 
 
 def _to_tuple(a):
@@ -76,7 +71,7 @@ class Variable:
         for f in ("lower", "upper", "initial"):
             v = numbers_array(f"design variable {self.name}: {f}", getattr(self, f))
             object.__setattr__(self, f, float(v) if v.ndim == 0 else _to_tuple(v))
-        if self.scale not in ("linear", "log"):
+        if self.scale not in _controllers.registry.SCALES:
             raise ValueError(f"design variable {self.name}: scale {self.scale!r} must be "
                              "'linear' or 'log'.")
         lo, hi, x0 = (np.asarray(v, float) for v in (self.lower, self.upper, self.initial))
@@ -121,90 +116,106 @@ class Variable:
         return jnp.log(u) - jnp.log1p(-u)
 
 
-def _k_ff_bounds(n_preview=N_PREVIEW):
-    hi = np.concatenate([np.full((3, 3), 20.0), np.full((3, 3), 2.0),
-                         np.full((3, 2 * n_preview), 20.0)], axis=1)
-    return -hi, hi
+def _hardware(name, lower, upper, initial, scale):
+    return Variable(name, lower, upper, initial, scale, P.field_info(name)["unit"])
 
 
-def default_variables(params: P.Params | None = None, n_preview: int = N_PREVIEW
-                      ) -> tuple[Variable, ...]:
-    """The default design variables, starting at the paper's design (see the module table);
-    `n_preview` lags per input in the MRAC's front-to-rear preview bank (0: none)."""
+def hardware_variables(params: P.Params | None = None) -> tuple[Variable, ...]:
+    """The hardware variables of every default design space (see the module table), starting at
+    the values of `params` (default: the paper's)."""
     params = P.Params() if params is None else params
-    lo_ff, hi_ff = _k_ff_bounds(n_preview)
-    two_pi = 2 * math.pi
     return (
-        Variable("air_spring.volume", 0.002, 0.030, float(params.air_spring.volume), "log", "m³"),
-        Variable("air_spring.damping", 1.0, 5000.0, max(float(params.air_spring.damping), 2.0),
-                 "log", "N s/m"),
-        Variable("mrac.lam", two_pi * 0.1, two_pi * 3.0, np.full(3, two_pi * 0.5), "log", "rad/s"),
-        Variable("mrac.zeta", 0.3, 3.0, np.full(3, 1.0), "log", "-"),
-        Variable("mrac.k_ff", lo_ff, hi_ff, np.zeros((3, 6 + 2 * n_preview)), "linear",
-                 "1/s | -"),
-        *((Variable("mrac.preview_pole", two_pi * 0.2, two_pi * 10.0, two_pi * 2.0, "log",
-                    "rad/s"),) if n_preview else ()),
-        Variable("mrac.gamma_x", 1e4, 1e8, 3e6, "log", "-"),
-        Variable("mrac.gamma_r", 1e4, 1e8, 3e6, "log", "-"),
-        Variable("mrac.gamma_theta", 1e4, 1e8, 3e6, "log", "-"),
+        _hardware("air_spring.volume", 0.002, 0.030, float(params.air_spring.volume), "log"),
+        _hardware("air_spring.damping", 1.0, 5000.0, max(float(params.air_spring.damping), 2.0),
+                  "log"),
     )
 
 
-def _mrac_shapes(k_ff_shape) -> dict:
-    """The shapes each MRAC setting may have as a design variable (`MRAC.from_params`), given
-    the feedforward's shape ``(3, 6 + 2 N)`` (N preview lags per input)."""
-    n_r = k_ff_shape[1] if len(k_ff_shape) == 2 else 6
-    k_ff_ok = len(k_ff_shape) == 2 and k_ff_shape[0] == 3 and n_r >= 6 and n_r % 2 == 0
-    return {"lam": ((), (3,)), "zeta": ((), (3,)),
-            "k_ff": ((tuple(k_ff_shape),) if k_ff_ok else ((3, 6), "(3, 6 + 2 N)")),
-            "preview_pole": ((),), "gamma_x": ((), (6,)), "gamma_r": ((), (n_r,)),
-            "gamma_theta": ((),)}
+def controller_variable(controller: str, tunable) -> Variable:
+    """The design variable ``"controller.FIELD"`` of a controller's `Tunable`."""
+    return Variable(f"{controller}.{tunable.name}", tunable.lower, tunable.upper,
+                    tunable.default, tunable.scale, tunable.unit)
 
 
-def _param_path(name):
-    parts = name.split(".")
+def default_variables(params: P.Params | None = None, controller: str = DEFAULT_CONTROLLER,
+                      **options) -> tuple[Variable, ...]:
+    """The default design variables: the hardware variables and the controller's default
+    tunables, starting at the paper's design (or at `params`' hardware); `options` are the
+    controller's design-space options (the MRAC's ``preview_lags``: lags per input of its
+    front-to-rear preview bank, 0 by default)."""
+    spec = _controllers.get(controller)
+    return hardware_variables(params) + tuple(controller_variable(spec.name, t)
+                                              for t in spec.design_tunables(**options))
 
-    def get(p):
-        for part in parts:
-            p = getattr(p, part)
-        return p
 
-    return get
+def resolve(name: str, controller: str = DEFAULT_CONTROLLER) -> tuple[str, str]:
+    """What a variable (or sweep axis) name sets: ``("controller", FIELD)`` for a tunable
+    ``"controller.FIELD"`` of the design's `controller`, ``("param", name)`` for a path into
+    `ambujax.Params`. Raises `ValueError` naming the valid kinds (and, for another registered
+    controller's tunable, the controller the design has)."""
+    if not isinstance(name, str):
+        raise ValueError(f"a design variable name must be a string, got {name!r}.")
+    prefix, _, field = name.partition(".")
+    if prefix in _controllers.names():
+        if prefix != controller:
+            raise ValueError(f"{name!r} sets the controller {prefix!r}, but this design's "
+                             f"controller is {controller!r}; select it (controller = "
+                             f"\"{prefix}\") or use {controller}'s tunables.")
+        _controllers.get(controller).tunable(field)  # raises, listing the tunables
+        return "controller", field
+    if name in P.leaf_names():
+        return "param", name
+    spec = _controllers.get(controller)
+    tunables = ", ".join(f"{controller}.{t.name}" for t in spec.tunables) or "none"
+    raise ValueError(f"unknown design variable {name!r}: neither a tunable of the controller "
+                     f"{controller!r} ({tunables}) nor a path into ambujax.Params (e.g. "
+                     "'air_spring.volume', 'suspension.k_front').")
 
 
 class DesignSpace(eqx.Module):
-    """The design variables (static description) and the fixed parts of the design."""
+    """The design variables (static description), the controller and the fixed parts of the
+    design."""
 
     variables: tuple = eqx.field(static=True)
     base: P.Params
     """Physical parameters the design starts from (the nominal load)."""
+    controller_name: str = eqx.field(static=True, default=DEFAULT_CONTROLLER)
+    """Registry name of the design's controller (`ambujax.controllers.get`)."""
 
     def __check_init__(self):
         names = [v.name for v in self.variables]
         if len(set(names)) != len(names):
             raise ValueError(f"design variables must have distinct names; got {names}.")
-        k_ff_shape = next((v.shape for v in self.variables if v.name == "mrac.k_ff"), (3, 6))
+        spec = _controllers.get(self.controller_name)
+        settings = {}
         for v in self.variables:
-            if v.name.startswith("mrac."):
-                if v.name[5:] not in CONTROLLER_VARIABLES:
-                    raise ValueError(
-                        f"unknown controller variable {v.name!r}; choose from "
-                        f"{', '.join('mrac.' + n for n in CONTROLLER_VARIABLES)}.")
-                allowed = _mrac_shapes(k_ff_shape)[v.name[5:]]
-                if v.shape not in allowed:
-                    raise ValueError(f"design variable {v.name!r} has shape {v.shape}; the MRAC "
-                                     f"takes {' or '.join(map(str, allowed))}.")
+            kind, target = resolve(v.name, spec.name)
+            if kind == "controller":
+                settings[target] = np.asarray(v.initial, float)
             else:
-                try:
-                    leaf = _param_path(v.name)(self.base)
-                except AttributeError:
-                    raise ValueError(
-                        f"unknown design variable {v.name!r}: not a path into ambujax.Params "
-                        "(e.g. 'air_spring.volume', 'suspension.k_front') nor 'mrac.<setting>'."
-                    ) from None
-                if not isinstance(leaf, jax.Array) or jnp.shape(leaf) != v.shape:
+                leaf = P.get_path(self.base, v.name)
+                if jnp.shape(leaf) != v.shape:
                     raise ValueError(f"design variable {v.name!r} has shape {v.shape}, the "
                                      f"parameter has shape {jnp.shape(leaf)}.")
+        if settings and not any(isinstance(x, jax.core.Tracer)
+                                for x in jax.tree_util.tree_leaves(self.base)):
+            try:  # the controller's own constructor checks the settings' shapes
+                spec.make(self.base, settings)
+            except (ValueError, TypeError) as e:
+                shapes = ", ".join(f"{spec.name}.{k} {np.shape(x)}" for k, x in settings.items())
+                raise ValueError(f"the controller variables ({shapes}) do not make a "
+                                 f"{spec.cls.__name__}: {e}") from None
+
+    @property
+    def spec(self):
+        """The `ControllerSpec` of the design's controller."""
+        return _controllers.get(self.controller_name)
+
+    def _split(self):
+        ctrl, phys = [], []
+        for v in self.variables:
+            (ctrl if resolve(v.name, self.controller_name)[0] == "controller" else phys).append(v)
+        return ctrl, phys
 
     def check(self, loads=("nominal",), dt: float | None = None, config: str = "isolated"):
         """Check, on concrete values, that every design in the space is a physical vehicle.
@@ -214,25 +225,22 @@ class DesignSpace(eqx.Module):
         and to their upper bounds together; each such vehicle, with each of the `loads`, must
         pass `ambujax.params.validate` and (with `dt`) the dt rule (`ambujax.validation`). The
         variables' transforms are monotone and every single-field rule is an interval, so this
-        covers every design in between. A controller setting (``mrac.*``) is checked against
-        its allowed range (`ambujax.controllers.mrac.SETTING_RULES`) at its bounds and initial
-        value. Raises `ValueError` naming the variable, the value and the rule it breaks.
+        covers every design in between. A controller variable is checked against its tunable's
+        allowed range (`ambujax.controllers.Tunable.rule`) at its bounds and initial value.
+        Raises `ValueError` naming the variable, the value and the rule it breaks.
         """
-        from . import validation as V
-        from ._checks import check_range
-        from .controllers.mrac import SETTING_RULES
+        from .. import validation as V
 
         ends = (("lower bound", "lower"), ("upper bound", "upper"), ("initial value", "initial"))
-        physical = [v for v in self.variables if not v.name.startswith("mrac.")]
-        for v in self.variables:
-            if v.name.startswith("mrac."):
-                rule, unit = SETTING_RULES[v.name[5:]]
-                for label, attr in ends:
-                    try:
-                        check_range(v.name, np.asarray(getattr(v, attr), float), rule, unit)
-                    except ValueError as e:
-                        raise ValueError(f"design variable {v.name}: its {label} is not allowed: "
-                                         f"{e} Change its bounds.") from None
+        controller, physical = self._split()
+        for v in controller:
+            t = self.spec.tunable(resolve(v.name, self.controller_name)[1])
+            for label, attr in ends:
+                try:
+                    check_range(v.name, np.asarray(getattr(v, attr), float), t.rule, t.unit)
+                except ValueError as e:
+                    raise ValueError(f"design variable {v.name}: its {label} is not allowed: "
+                                     f"{e} Change its bounds.") from None
         cases = [(f"{v.name} at its {label} {np.asarray(getattr(v, attr)).tolist()}",
                   {v.name: getattr(v, attr)}) for v in physical for label, attr in ends]
         if len(physical) > 1:
@@ -242,7 +250,7 @@ class DesignSpace(eqx.Module):
         for label, values in cases:
             p = self.base
             for name, x in {**initial, **values}.items():
-                p = eqx.tree_at(_param_path(name), p, jnp.asarray(x, float))
+                p = P.set_path(p, name, jnp.asarray(x, float))
             for load in loads:
                 ride = P.load_case(load, p)
                 try:
@@ -263,27 +271,33 @@ class DesignSpace(eqx.Module):
         """Physical values of the design variables (name -> array)."""
         return {v.name: v.to_value(z[v.name]) for v in self.variables}
 
-    def params(self, z: dict) -> P.Params:
-        """The physical parameters of design `z` (nominal load)."""
-        vals = self.values(z)
-        p = self.base
+    def params_of(self, values: dict, base: P.Params | None = None) -> P.Params:
+        """The physical parameters (nominal load) of a design given by its physical `values`
+        (name -> array), on `base` (default: the space's)."""
+        p = self.base if base is None else base
         for v in self.variables:
-            if not v.name.startswith("mrac."):
-                p = eqx.tree_at(_param_path(v.name), p, vals[v.name])
+            if resolve(v.name, self.controller_name)[0] == "param":
+                p = P.set_path(p, v.name, values[v.name])
         return p
 
-    def controller(self, z: dict, defaults: dict | None = None) -> MRAC:
-        """The MRAC of design `z`, designed on the design's nominal parameters."""
-        vals = self.values(z)
-        kw = {"lam": 2 * math.pi * 0.5, "zeta": 1.0, "gamma_x": 3e6, "gamma_r": 3e6,
-              "gamma_theta": 3e6}
-        kw.update(defaults or {})
+    def controller_of(self, values: dict, base: P.Params | None = None, defaults=None):
+        """The controller of a design given by its physical `values`, designed on the design's
+        nominal parameters (`params_of`); tunables that are not variables take `defaults`
+        (name -> value) or else the controller's declared defaults."""
+        settings = dict(defaults or {})
         for v in self.variables:
-            if v.name.startswith("mrac."):
-                kw[v.name[5:]] = vals[v.name]
-        if "k_ff" in kw:  # the preview bank's size follows from the feedforward's columns
-            kw.setdefault("n_preview", (np.shape(kw["k_ff"])[1] - 6) // 2)
-        return MRAC.from_params(self.params(z), **kw)
+            kind, target = resolve(v.name, self.controller_name)
+            if kind == "controller":
+                settings[target] = values[v.name]
+        return self.spec.make(self.params_of(values, base), settings)
+
+    def params(self, z: dict) -> P.Params:
+        """The physical parameters of design `z` (nominal load)."""
+        return self.params_of(self.values(z))
+
+    def controller(self, z: dict, defaults: dict | None = None):
+        """The controller of design `z`, designed on the design's nominal parameters."""
+        return self.controller_of(self.values(z), defaults=defaults)
 
     def from_values(self, values: dict) -> dict:
         """The unconstrained vector of a design given by physical values (name -> value); a
@@ -320,35 +334,44 @@ class DesignSpace(eqx.Module):
         return out
 
 
-def design_space(variables=None, base: P.Params | None = None) -> DesignSpace:
-    """A `DesignSpace` over `variables` (default: `default_variables`) starting from `base`."""
+def design_space(variables=None, base: P.Params | None = None,
+                 controller: str = DEFAULT_CONTROLLER) -> DesignSpace:
+    """A `DesignSpace` of `controller` over `variables` (default: `default_variables`) starting
+    from `base`."""
     base = P.Params() if base is None else base
-    variables = default_variables(base) if variables is None else tuple(variables)
-    return DesignSpace(variables=variables, base=base)
+    variables = (default_variables(base, controller) if variables is None
+                 else tuple(variables))
+    return DesignSpace(variables=variables, base=base, controller_name=controller)
 
 
-def read_design(path) -> dict:
-    """Physical design values (name -> numpy array) from a design file written by
-    ``ambujax optimize``: ``design.toml`` (one ``[variables."name"]`` table with a ``value`` per
-    variable) or ``design.json`` (its ``"design"`` entry). Use `DesignSpace.from_values` to turn
-    them into the optimizer's vector."""
-    import json
-    import tomllib
-    from pathlib import Path
-
+def read_design(path) -> tuple[str, dict]:
+    """The controller (registry name) and the physical design values (name -> numpy array) of a
+    design file written by ``ambujax optimize``: ``design.toml`` (a top-level ``controller`` and
+    one ``[variables."name"]`` table with a ``value`` per variable) or ``design.json`` (its
+    ``"controller"`` and ``"design"`` entries). A file without ``controller`` is an MRAC design
+    (the files written before controllers could be chosen). Use `DesignSpace.from_values` to turn
+    the values into the optimizer's vector."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"design file {path} does not exist.")
     if path.suffix == ".toml":
-        data = tomllib.loads(path.read_text()).get("variables", {})
+        doc = tomllib.loads(path.read_text())
+        data = doc.get("variables", {})
     elif path.suffix == ".json":
-        data = json.loads(path.read_text())
-        data = data.get("design", data)
+        doc = json.loads(path.read_text())
+        data = doc.get("design", doc)
     else:
         raise ValueError(f"design file {path}: use a .toml or .json file written by "
                          "'ambujax optimize'.")
+    controller = doc.get("controller", DEFAULT_CONTROLLER)
+    try:
+        _controllers.get(controller)
+    except ValueError as e:
+        raise ValueError(f"design file {path}: {e}") from None
     out = {}
     for name, d in data.items():
+        if name == "controller":
+            continue
         if not isinstance(d, dict) or "value" not in d:
             raise ValueError(f"design file {path}: variable {name!r} has no 'value'.")
         try:
@@ -361,13 +384,16 @@ def read_design(path) -> dict:
                              "not finite.")
     if not out:
         raise ValueError(f"design file {path} holds no design variables.")
+    for name in out:
+        try:
+            resolve(name, controller)
+        except ValueError as e:
+            raise ValueError(f"design file {path}: {e}") from None
     # A design file describes a whole design: a default variable it lacks would silently take
     # the paper's value, so it is refused.
-    k_ff = out.get("mrac.k_ff")
-    lags = (k_ff.shape[1] - 6) // 2 if k_ff is not None and k_ff.ndim == 2 else 0
-    missing = sorted({v.name for v in default_variables(n_preview=max(lags, 0))} - set(out))
+    missing = sorted({v.name for v in default_variables(None, controller)} - set(out))
     if missing:
         raise ValueError(f"design file {path} lacks the design variable(s) {', '.join(missing)}; "
                          "a design file written by 'ambujax optimize' lists every variable. Add "
                          "them (with their values) rather than let them default silently.")
-    return out
+    return controller, out

@@ -1,0 +1,28 @@
+"""The design problem: design spaces over any registered controller (`space`), the scenarios a
+design is judged on (`scenarios`) and the one evaluation pipeline every tool uses
+(`evaluate`: values -> vehicle and controller -> rides -> metrics -> margins -> objective)."""
+
+from .evaluate import COMFORT as COMFORT
+from .evaluate import CONSTRAINT_NAMES as CONSTRAINT_NAMES
+from .evaluate import CONSTRAINTS as CONSTRAINTS
+from .evaluate import SMOOTH_TAU as SMOOTH_TAU
+from .evaluate import Constraint as Constraint
+from .evaluate import Problem as Problem
+from .evaluate import constraint as constraint
+from .evaluate import final_check as final_check
+from .evaluate import make_problem as make_problem
+from .evaluate import ride_outputs as ride_outputs
+from .evaluate import smooth_max as smooth_max
+from .scenarios import DEFAULT_SCENARIOS as DEFAULT_SCENARIOS
+from .scenarios import Scenario as Scenario
+from .scenarios import ScenarioBatch as ScenarioBatch
+from .scenarios import scenario_batch as scenario_batch
+from .space import DEFAULT_CONTROLLER as DEFAULT_CONTROLLER
+from .space import DesignSpace as DesignSpace
+from .space import Variable as Variable
+from .space import controller_variable as controller_variable
+from .space import default_variables as default_variables
+from .space import design_space as design_space
+from .space import hardware_variables as hardware_variables
+from .space import read_design as read_design
+from .space import resolve as resolve

@@ -1,0 +1,236 @@
+"""The one evaluation pipeline: design values -> (vehicle, controller) -> rides -> metrics ->
+constraint margins -> objective.
+
+Every tool evaluates designs here: the optimizer (`ambujax.optimize`), Pareto fronts, sensitivity
+reports, sweeps (one ride per point, `ride_outputs`) and the paper reproduction. So each
+constraint, each margin and the objective are defined once, in this module.
+
+**Objective.** The scenario-weighted mean of the patient's comfort relative to the non-isolated
+ambulance on the same ride, ``(a_w/a_w⁰ + VDV/VDV⁰ + a_w,head/a_w,head⁰) / 3`` (`COMFORT`: Wk
+at the pelvis, Wj at the head).
+
+**Constraints** (`CONSTRAINTS`), each the largest value of a ride's signal as a fraction of its
+limit, ``c = value / limit``: peak *commanded* motor force ≤ ``motor.peak_force`` (the applied
+force saturates smoothly, so the command is what must stay inside the limit), |stroke| ≤
+``motor.stroke_limit``, motor speed ≤ ``motor.max_speed``, and the r.m.s. motor force ≤
+``motor.continuous_force`` (the thermal limit). The limits are the design's own parameters.
+
+- The **margin** of a constraint is ``1 − c`` (a fraction of the limit; ≥ 0 where the limit
+  holds). Sweeps report it for every ride; a failed ride's margin is NaN.
+- The optimizer's constraint is ``g = c − 1 ≤ 0`` in every scenario (``g = −margin``), with the
+  r.m.s. force applied on random roads only (``g = −1`` elsewhere). Peaks enter through a smooth
+  maximum, the log-sum-exp ``τ log Σ exp(x_i/τ)`` of the normalized magnitudes with ``τ =
+  SMOOTH_TAU``: it is never below the true maximum (so a smooth constraint that holds implies
+  the true one) and exceeds it by at most ``τ log N``; the actual gap is reported.
+
+**Problem.** `make_problem` builds a `Problem` — a design space, a scenario batch and the
+simulation settings — and simulates the non-isolated reference once; `Problem.evaluate` maps an
+unconstrained design vector to the objective, the constraints and every per-scenario metric in
+one jitted, vmapped simulation; `final_check` re-simulates a design and reports its true
+margins.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import params as P
+from .. import validation as _validation
+from ..controllers import Passive
+from ..simulation import (STATUS_NONFINITE, STATUS_OK, ride_metrics, simulate, status_message)
+from .scenarios import DEFAULT_SCENARIOS, Scenario, ScenarioBatch, scenario_batch
+from .space import DesignSpace, design_space
+
+SMOOTH_TAU = 0.002
+"""Temperature of the smooth maximum of the normalized peaks (-)."""
+COMFORT = ("a_w", "vdv", "a_w_head")
+"""The comfort metrics whose ratios to the non-isolated ride make the objective."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraint:
+    """One hardware limit of every ride.
+
+    - `name`: its name in the optimizer and the reports (``"peak_force"``).
+    - `limit`: the `ambujax.Params` path of the limit (``"motor.peak_force"``).
+    - `metric`: the `ambujax.ride_metrics` key the limit applies to (``"max_force_cmd"``).
+    - `signal`: the `ambujax.Trajectory` field whose largest magnitude `metric` is, for the
+      optimizer's smooth maximum; None for a metric that is not a peak (the r.m.s. force).
+    - `margin`: the name of its margin among a sweep's outputs (``"margin_force"``).
+    - `label`: a short description.
+    - `random_only`: applied by the optimizer on random roads only.
+    """
+
+    name: str
+    limit: str
+    metric: str
+    signal: str | None
+    margin: str
+    label: str
+    random_only: bool = False
+
+
+CONSTRAINTS = (
+    Constraint("peak_force", "motor.peak_force", "max_force_cmd", "force_cmd", "margin_force",
+               "peak motor force"),
+    Constraint("stroke", "motor.stroke_limit", "max_stroke", "stroke", "margin_stroke",
+               "AVI stroke"),
+    Constraint("motor_speed", "motor.max_speed", "max_speed", "stroke_rate", "margin_speed",
+               "motor speed"),
+    Constraint("rms_force", "motor.continuous_force", "rms_force", None, "margin_rms_force",
+               "r.m.s. motor force", random_only=True),
+)
+"""The hardware constraints, in the order of the optimizer's constraint columns."""
+CONSTRAINT_NAMES = tuple(c.name for c in CONSTRAINTS)
+
+
+def constraint(name: str) -> Constraint:
+    """The `Constraint` called `name` (``"peak_force"``, ``"stroke"``, ...)."""
+    for c in CONSTRAINTS:
+        if c.name == name:
+            return c
+    raise ValueError(f"unknown constraint {name!r}; the constraints are "
+                     f"{', '.join(CONSTRAINT_NAMES)}.")
+
+
+def smooth_max(x, tau=SMOOTH_TAU):
+    """``τ log Σ exp(x/τ)`` over all entries: ≥ max(x), and at most ``τ log N`` above it."""
+    x = jnp.ravel(x)
+    return tau * jax.nn.logsumexp(x / tau)
+
+
+def ride_outputs(traj, params: P.Params) -> dict:
+    """The scalar outputs of one ride on the vehicle `params`: every metric of `ride_metrics`,
+    every constraint's margin ``1 − value / limit`` and ``status`` (`STATUS_NONFINITE` when the
+    trajectory is fine but a metric is not finite). Every metric and margin of a failed ride is
+    NaN."""
+    out = dict(ride_metrics(traj))
+    for c in CONSTRAINTS:
+        out[c.margin] = 1.0 - out[c.metric] / P.get_path(params, c.limit)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out.values()]))
+    status = jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
+                       traj.status).astype(jnp.int32)
+    out = {k: jnp.where(status == STATUS_OK, v, jnp.nan) for k, v in out.items()}
+    out["status"] = status
+    return out
+
+
+class Problem(eqx.Module):
+    """A design problem: the design space, the scenario batch and the simulation settings."""
+
+    space: DesignSpace
+    batch: ScenarioBatch
+    reference: dict
+    """Non-isolated ambulance metrics per scenario (`COMFORT`) for normalization."""
+    duration: float = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    remat: bool = eqx.field(static=True, default=False)
+
+    def rides(self, params: P.Params, controller, config="isolated"):
+        """The trajectories (leading axis: scenario) of the vehicle `params` (nominal load; each
+        scenario's load is added) under `controller`."""
+        batch = self.batch
+
+        def one(road, speed, m, dx, dy):
+            p = P.with_payload(params, m, dx, dy)
+            return simulate(p, road, controller, config=config, speed=speed,
+                            duration=self.duration, dt=self.dt, remat=self.remat)
+
+        return jax.vmap(one)(batch.road, batch.speed, batch.payload_mass, batch.payload_dx,
+                             batch.payload_dy)
+
+    def simulate_batch(self, z, config="isolated"):
+        """The trajectories of design `z` in every scenario (``config="nonisolated"``: the
+        ambulance without isolation, motors off)."""
+        params = self.space.params(z)
+        ctrl = self.space.controller(z) if config == "isolated" else Passive()
+        return self.rides(params, ctrl, config)
+
+    def evaluate(self, z):
+        """Objective, constraints (S, 4) and diagnostics of design `z`."""
+        return self.evaluate_design(self.space.params(z), self.space.controller(z))
+
+    def evaluate_design(self, params: P.Params, controller):
+        """Objective, constraints ``g`` (S, 4) and per-scenario diagnostics of the vehicle
+        `params` under `controller` (see the module docstring)."""
+        trajs = self.rides(params, controller)
+        metrics = jax.vmap(ride_metrics)(trajs)
+        ref = self.reference
+        comfort = sum(metrics[k] / ref[k] for k in COMFORT) / len(COMFORT)
+        w = self.batch.weight
+        objective = jnp.sum(w * comfort) / jnp.sum(w)
+        smooth, true, g = [], [], []
+        for c in CONSTRAINTS:
+            limit = P.get_path(params, c.limit)
+            value = metrics[c.metric] / limit  # the true value c; the margin is 1 − c
+            if c.signal is not None:
+                smooth.append(jax.vmap(smooth_max)(jnp.abs(getattr(trajs, c.signal)) / limit))
+                true.append(value)
+            g.append(jnp.where(self.batch.random, value - 1.0, -1.0) if c.random_only
+                     else None)
+        smooth, true = jnp.stack(smooth, axis=1), jnp.stack(true, axis=1)
+        rest = jnp.stack([x for x in g if x is not None], axis=1)
+        g_smooth = jnp.concatenate([smooth - 1.0, rest], axis=1)
+        g_true = jnp.concatenate([true - 1.0, rest], axis=1)
+        aux = {"comfort": comfort, "g_true": g_true, "smooth_gap": smooth - true,
+               "status": trajs.status,
+               **{k: metrics[k] for k in ("a_w", "vdv", "a_w_head", "max_force",
+                                          "max_force_cmd", "max_stroke", "max_speed",
+                                          "rms_force")},
+               "reduction_a_w_pct": 100.0 * (1.0 - metrics["a_w"] / ref["a_w"])}
+        return objective, g_smooth, aux
+
+
+def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
+                 duration=8.0, dt=1e-3, remat=False) -> Problem:
+    """Build a `Problem`; the non-isolated reference metrics are simulated once here."""
+    space = design_space() if space is None else space
+    for i, sc in enumerate(scenarios):
+        if not isinstance(sc, Scenario):
+            raise TypeError(f"scenarios[{i}] must be an ambujax.design.Scenario, got "
+                            f"{type(sc).__name__}.")
+        _validation.check_speed(sc.speed_kmh / 3.6)
+    duration, dt = _validation.check_time(duration, dt)
+    # Every design the optimizer can reach is a physical vehicle, sampled finely enough.
+    space.check(loads=sorted({sc.load for sc in scenarios}), dt=dt)
+    batch = scenario_batch(scenarios, space.base)
+    if not float(jnp.sum(batch.weight)) > 0:
+        raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
+    tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
+                  remat=remat)
+    ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
+    m = jax.vmap(ride_metrics)(ref_trajs)
+    reference = {k: m[k] for k in COMFORT}
+    failed = [f"{sc.name}: {status_message(code)}"
+              for sc, code in zip(scenarios, np.asarray(ref_trajs.status)) if code != STATUS_OK]
+    if failed:
+        raise ValueError("the non-isolated reference ride failed in "
+                         f"{'; '.join(failed)}; the objective is relative to it.")
+    return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
+                   dt=float(dt), remat=remat)
+
+
+_FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))
+
+
+def final_check(problem: Problem, z) -> dict:
+    """Re-simulate design `z` and report every true constraint's margin per scenario."""
+    obj, g, aux = _FORWARD(problem, z)
+    status = np.asarray(aux["status"])
+    # A failed ride has no margins (its trajectory is not a result): NaN, with its status.
+    g_true = np.where((status == STATUS_OK)[:, None], np.asarray(aux["g_true"]), np.nan)
+    return {
+        "objective": float(obj),
+        "finite": bool(np.isfinite(float(obj)) and np.all(np.isfinite(g_true))
+                       and np.all(status == 0)),
+        "constraints_true": g_true,
+        "margins": -g_true,
+        "smooth_gap": np.asarray(aux["smooth_gap"]),
+        "all_satisfied": bool(np.all(g_true <= 0) and np.all(status == 0)),
+        "per_scenario": {k: np.asarray(v) for k, v in aux.items()},
+    }
