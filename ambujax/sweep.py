@@ -14,20 +14,19 @@ force, the normalized constraint margins and a status. The result is an `xarray.
   controller is not told (as the optimizer's Table 5 load);
 * a path into `ambujax.Params`, e.g. ``"air_spring.volume"`` (V0, m³), ``"air_spring.damping"``
   (C_a, N s/m), ``"suspension.k_front"`` (N/m), ``"motor.peak_force"`` (N); units are those of
-  the field (SI). This covers the hardware variables of the default design space. A swept
-  parameter changes the vehicle *and* the parameters the MRAC is designed on (a point is a
-  different vehicle, designed for as the optimizer does); the load (`Case.load`, ``added_mass``)
-  is never known to the controller;
-* an MRAC setting (`ambujax.design.CONTROLLER_VARIABLES`): ``"mrac.lam"`` (rad/s),
-  ``"mrac.zeta"``, ``"mrac.k_ff"``, ``"mrac.preview_pole"`` (rad/s), ``"mrac.gamma_x"``,
-  ``"mrac.gamma_r"``, ``"mrac.gamma_theta"`` (controller ``"mrac"``; the others keep the values
-  of the case's design, as `DesignSpace.controller` builds it), or ``"skyhook.gain"`` (N s/m,
-  controller ``"skyhook"``).
+  the field (SI, `ambujax.params.field_info`). This covers the hardware variables of the default
+  design space. A swept parameter changes the vehicle *and* the parameters a model-based
+  controller is designed on (a point is a different vehicle, designed for as the optimizer
+  does); the load (`Case.load`, ``added_mass``) is never known to the controller;
+* a tunable of the case's controller, ``"NAME.FIELD"`` (declared with the controller, see
+  `ambujax.controllers.registry`): ``"mrac.lam"`` (rad/s), ``"mrac.gamma_x"``,
+  ``"skyhook.gain"`` (N s/m), ``"lqr.force_scale"`` (N), ``"pole.omega"`` (rad/s), ...; the
+  other tunables keep the values of the case's design, or else their declared defaults.
 
 Every axis value is a scalar. For an array-valued variable (``mrac.lam`` has shape (3,),
 ``mrac.k_ff`` (3, 6 + 2N) with N preview lags) the scalar is **broadcast to every entry**; append an index to sweep one
 entry only, the others keeping their case values: ``"mrac.lam[1]"`` (pitch),
-``"mrac.k_ff[0,3]"``, ``"skyhook.gain[2]"``. Unknown names raise `ValueError` listing the valid
+``"mrac.k_ff[0,3]"``, ``"pole.omega[2]"``. Unknown names raise `ValueError` listing the valid
 kinds before anything is computed; so do non-physical values (a negative volume, a zero speed):
 every parameter value is checked with `ambujax.params.validate` on the case's vehicle (grid: each
 value of each axis; Latin hypercube: the two bounds of each axis). Values outside the
@@ -130,17 +129,16 @@ from . import _checks as C
 from . import params as P
 from . import road as R
 from . import validation as _validation
-from .controllers import MRAC, Passive, Skyhook
-from .design import CONTROLLER_VARIABLES, _param_path, design_space, read_design
-from .simulation import (STATUS_CODES, STATUS_NONFINITE, STATUS_OK, STATUS_WORDS, ride_metrics,
-                         simulate, status_message)
+from . import controllers as _controllers
+from .design import (CONSTRAINTS, DEFAULT_CONTROLLER, design_space, read_design, resolve,
+                     ride_outputs)
+from .simulation import METRICS, STATUS_CODES, STATUS_OK, STATUS_WORDS, simulate, status_message
 
 __all__ = [
     "Case", "Axis", "sweep", "save", "plot_heatmap", "load_config", "from_config",
     "default_memory_budget", "add_cli", "CHUNK_TRACE_COUNT", "MARGINS", "sweep_outputs",
 ]
 
-CONTROLLERS = ("passive", "skyhook", "mrac")
 METHODS = ("grid", "lhs")
 MESH_AXIS = "points"
 """Name of the mesh axis the points are sharded over."""
@@ -153,135 +151,53 @@ _MEMORY_FRACTION = 0.25
 # Names, units and long names
 # ------------------------------------------------------------------------------------------------
 
-_PARAM_INFO = {
-    "suspension.k_front": ("N/m", "front suspension stiffness per corner"),
-    "suspension.c_front": ("N s/m", "front suspension damping per corner"),
-    "suspension.k_rear": ("N/m", "rear suspension stiffness per corner"),
-    "suspension.c_rear": ("N s/m", "rear suspension damping per corner"),
-    "suspension.k_antiroll_front": ("N/m", "front anti-roll stiffness"),
-    "tyres.k_front": ("N/m", "front tyre stiffness per wheel"),
-    "tyres.k_rear": ("N/m", "rear (twin) tyre stiffness per wheel"),
-    "body.mass": ("kg", "body mass without the compartment"),
-    "body.i_yy": ("kg m^2", "body pitch inertia"),
-    "body.i_xx": ("kg m^2", "body roll inertia"),
-    "body.wheel_mass": ("kg", "unsprung mass per wheel"),
-    "compartment.mass": ("kg", "nominal compartment mass"),
-    "compartment.i_yy": ("kg m^2", "nominal compartment pitch inertia"),
-    "compartment.i_xx": ("kg m^2", "nominal compartment roll inertia"),
-    "compartment.cg_dx": ("m", "compartment CG forward of the AVI centre"),
-    "compartment.cg_dy": ("m", "compartment CG left of the AVI centre"),
-    "compartment.payload_mass": ("kg", "payload point mass"),
-    "compartment.payload_dx": ("m", "payload forward of the AVI centre"),
-    "compartment.payload_dy": ("m", "payload left of the AVI centre"),
-    "air_spring.volume": ("m^3", "air-spring volume V0"),
-    "air_spring.area": ("m^2", "air-spring effective area A_c"),
-    "air_spring.gamma": ("1", "air-spring polytropic exponent"),
-    "air_spring.damping": ("N s/m", "AVI damping C_a per unit"),
-    "motor.peak_force": ("N", "motor peak force"),
-    "motor.continuous_force": ("N", "motor continuous force"),
-    "motor.max_speed": ("m/s", "motor maximum speed"),
-    "motor.stroke_limit": ("m", "AVI stroke limit"),
-    "geometry.wheelbase": ("m", "wheelbase"),
-    "geometry.a1": ("m", "combined CG behind the front axle"),
-    "geometry.c1": ("m", "combined CG to the right wheels"),
-    "geometry.d1": ("m", "combined CG to the left wheels"),
-    "geometry.avi_front": ("m", "front AVI row behind the front axle"),
-    "geometry.avi_length": ("m", "AVI rectangle length"),
-    "geometry.avi_width": ("m", "AVI rectangle width"),
-    "geometry.avi_y": ("m", "AVI rectangle centre, left of the centre line"),
-    "geometry.footprint_margin": ("m", "AVI footprint margin"),
-    "patient.pelvis_dx": ("m", "pelvis forward of the compartment CG"),
-    "patient.pelvis_dy": ("m", "pelvis left of the compartment CG"),
-    "patient.head_dx": ("m", "head forward of the pelvis"),
-    "gravity": ("m/s^2", "gravitational acceleration"),
-}
-_CONTROLLER_INFO = {
-    "mrac.lam": ("rad/s", "MRAC reference natural frequency"),
-    "mrac.zeta": ("1", "MRAC reference damping ratio"),
-    "mrac.k_ff": ("1/s | 1", "MRAC reference feedforward (body velocity, acceleration, "
-                             "preview lags)"),
-    "mrac.preview_pole": ("rad/s", "MRAC preview-bank pole"),
-    "mrac.gamma_x": ("1", "MRAC adaptation rate Gamma_x"),
-    "mrac.gamma_r": ("1", "MRAC adaptation rate Gamma_r"),
-    "mrac.gamma_theta": ("1", "MRAC adaptation rate Gamma_theta"),
-    "skyhook.gain": ("N s/m", "skyhook damping per AVI unit"),
-}
 _SPECIAL_INFO = {
     "speed": ("m/s", "vehicle speed"),
     "added_mass": ("kg", "mass added at the compartment CG"),
 }
-_METRIC_INFO = {
-    "a_w": ("m/s^2", "Wk-weighted r.m.s. acceleration at the pelvis"),
-    "a_w_head": ("m/s^2", "Wj-weighted r.m.s. acceleration at the head"),
-    "vdv": ("m/s^1.75", "vibration dose value at the pelvis (Wk)"),
-    "mtvv": ("m/s^2", "maximum transient vibration value at the pelvis (Wk, 1 s)"),
-    "crest_factor": ("1", "crest factor of the Wk-weighted pelvis acceleration"),
-    "peak_acc": ("m/s^2", "largest |unweighted pelvis acceleration|"),
-    "max_stroke": ("m", "largest |AVI stroke|"),
-    "max_force": ("N", "largest |applied motor force|"),
-    "max_speed": ("m/s", "largest |motor speed| (stroke rate)"),
-    "rms_force": ("N", "largest r.m.s. motor force over the four motors"),
-    "max_force_cmd": ("N", "largest |commanded motor force|"),
-}
-MARGINS = {
-    "margin_force": ("1", "peak-force margin, 1 - max_force_cmd / peak_force", "force"),
-    "margin_stroke": ("1", "stroke margin, 1 - max_stroke / stroke_limit", "stroke"),
-    "margin_speed": ("1", "motor-speed margin, 1 - max_speed / max_speed limit", "speed"),
-    "margin_rms_force": ("1", "r.m.s.-force margin, 1 - rms_force / continuous_force",
-                         "r.m.s. force"),
-}
-"""Constraint margins: name -> (units, long name, short label)."""
-
-
-
-def _param_names() -> list[str]:
-    leaves = jax.tree_util.tree_flatten_with_path(P.Params())[0]
-    return [jax.tree_util.keystr(k).lstrip(".") for k, _ in leaves]
-
-
-def _metric_names() -> tuple[str, ...]:
-    """The keys of `ride_metrics` (from an abstract trajectory: nothing is simulated or traced
-    through the simulator), then ``max_force_cmd``."""
-    from .simulation import Trajectory
-
-    def a(*shape):
-        return jax.ShapeDtypeStruct(shape, jnp.result_type(float))
-
-    n = 8
-    probe = Trajectory(
-        t=a(n), x=a(n, 20), road=a(n, 4), force_cmd=a(n, 4), force=a(n, 4), pelvis_acc=a(n),
-        head_acc=a(n), pelvis_wk=a(n), head_wj=a(n), comp_rot_acc=a(n, 2), stroke=a(n, 4),
-        stroke_rate=a(n, 4), patient_disp=a(n, 2), body_disp=a(n), suspension=a(n, 4),
-        tyre_force=a(n, 4), controller_state=(), status=jax.ShapeDtypeStruct((), jnp.int32),
-        dt=1e-3, config="isolated")
-    names = [k for k, v in jax.eval_shape(ride_metrics, probe).items() if v.shape == ()]
-    return tuple(names) + ("max_force_cmd",)
-
-
-_OUTPUT_CACHE: list = []
+MARGINS = {c.margin: ("1", f"{c.label} margin, 1 - {c.metric} / {c.limit.split('.')[-1]}",
+                      c.label) for c in CONSTRAINTS}
+"""Constraint margins (`ambujax.design.CONSTRAINTS`): name -> (units, long name, short label)."""
 
 
 def sweep_outputs() -> tuple[str, ...]:
-    """Names of the per-point numeric outputs, in order: the scalar metrics of `ride_metrics`,
-    ``max_force_cmd``, the margins (`MARGINS`) and ``status``."""
-    if not _OUTPUT_CACHE:
-        _OUTPUT_CACHE.append(_metric_names() + tuple(MARGINS) + ("status",))
-    return _OUTPUT_CACHE[0]
+    """Names of the per-point numeric outputs, in order: the metrics of `ride_metrics`
+    (`ambujax.simulation.METRICS`), the margins (`MARGINS`) and ``status``."""
+    return tuple(METRICS) + tuple(MARGINS) + ("status",)
 
 
 _outputs = sweep_outputs
 
 
+def _udunits(unit: str) -> str:
+    """A unit as UDUNITS / CF attributes spell it: ASCII powers, ``1`` for dimensionless."""
+    unit = unit.replace("²", "^2").replace("³", "^3").replace("⁴", "^4")
+    return "1" if unit in ("-", "") else unit
+
+
 def _info(name) -> tuple[str, str]:
-    """(units, long_name) of an output, an axis or a coordinate."""
-    base = _split_index(name)[0]
-    idx = _split_index(name)[1]
-    for table in (_METRIC_INFO, _PARAM_INFO, _CONTROLLER_INFO, _SPECIAL_INFO):
-        if base in table:
-            unit, long = table[base][:2]
-            if idx is not None:
-                long = f"{long}, entry {list(idx)}"
-            return unit, long
+    """(units, long_name) of an output, an axis or a coordinate (units as CF spells them)."""
+    base, idx = _split_index(name)
+    info = None
+    if base in METRICS:
+        info = METRICS[base]
+    elif base in _SPECIAL_INFO:
+        info = _SPECIAL_INFO[base]
+    elif base in P.leaf_names():
+        meta = P.field_info(base)
+        info = meta["unit"], meta["label"]
+    elif base.partition(".")[0] in _controllers.names():
+        prefix, _, field = base.partition(".")
+        try:
+            t = _controllers.get(prefix).tunable(field)
+            info = t.unit, t.label
+        except ValueError:
+            pass
+    if info is not None:
+        unit, long = info
+        if idx is not None:
+            long = f"{long}, entry {list(idx)}"
+        return _udunits(unit), long
     if base in MARGINS:
         return MARGINS[base][:2]
     if base == "status":
@@ -304,29 +220,30 @@ class Case:
       (`ambujax.road.parse_road`).
     - `speed`: vehicle speed (m/s).
     - `load`: ``"nominal"`` or ``"table5"`` (the controller is designed on the nominal load).
-    - `controller`: ``"passive"`` (motors off), ``"skyhook"`` (gain `skyhook_gain`, N s/m) or
-      ``"mrac"`` (the MRAC of `design`).
-    - `design`: the design the vehicle and the MRAC come from: ``None`` for the paper's initial
-      design (``design_space().initial()``), a design file written by ``ambujax optimize``
-      (``design.toml`` / ``design.json``, read by `ambujax.design.read_design` and checked by
-      `DesignSpace.from_values`), or a dict name -> physical value. Its hardware variables
-      (``air_spring.*``) apply to every controller, its ``mrac.*`` settings to the MRAC.
+    - `controller`: the registry name of the controller (`ambujax.controllers.names`:
+      ``"passive"``, ``"skyhook"``, ``"pole"``, ``"lqr"``, ``"mrac"``, or one registered by
+      the user), designed on each point's nominal vehicle with the settings of `design`.
+    - `design`: the design the vehicle and the controller come from: ``None`` for the paper's
+      vehicle and the controller's declared defaults, a design file written by
+      ``ambujax optimize`` (``design.toml`` / ``design.json``, read by
+      `ambujax.design.read_design` and checked against its design space), or a dict name ->
+      physical value (``"air_spring.volume"``, ``"skyhook.gain"``, ...). Its physical
+      parameters apply to every controller; its controller settings (``"NAME.FIELD"``) apply
+      when NAME is the case's controller, and are ignored otherwise (a sweep of the skyhook on
+      the hardware of an optimized MRAC design).
     - `duration`: simulated time (s); `dt`: controller sample interval (s).
     """
 
     road: str = "watt"
     speed: float = 20.0 / 3.6
     load: str = "nominal"
-    controller: str = "mrac"
-    skyhook_gain: float = 3000.0
+    controller: str = DEFAULT_CONTROLLER
     design: object = None
     duration: float = 10.0
     dt: float = 1e-3
 
     def __post_init__(self):
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller {self.controller!r} is unknown; choose one of "
-                             f"{', '.join(CONTROLLERS)}.")
+        _controllers.get(self.controller)  # an unknown name lists the registered ones
         if self.load not in P.LOAD_CASES:
             raise ValueError(f"load {self.load!r} is unknown; choose one of "
                              f"{', '.join(P.LOAD_CASES)}.")
@@ -336,7 +253,6 @@ class Case:
         if self.duration < self.dt:
             raise ValueError(f"Case.duration = {self.duration} s must be at least one sample "
                              f"(dt = {self.dt} s).")
-        C.number("Case.skyhook_gain", self.skyhook_gain, C.NONNEGATIVE, "N s/m")
         if not isinstance(self.road, str):
             raise ValueError(f"Case.road must be a road spec string, got {self.road!r}.")
 
@@ -426,56 +342,38 @@ class _AxisSpec:
     """A resolved axis (static: it decides what the compiled function replaces)."""
 
     name: str
-    kind: str  # "speed" | "added_mass" | "param" | "mrac" | "skyhook"
+    kind: str  # "speed" | "added_mass" | "param" | "controller"
     target: str
     index: tuple | None
     shape: tuple
 
 
 def _valid_kinds_text(controller: str) -> str:
-    params = ", ".join(_param_names())
+    spec = _controllers.get(controller)
+    tunables = ", ".join(f"'{controller}.{t.name}'" for t in spec.tunables) or "none"
     return ("a sweep axis is one of: 'speed' (m/s); 'added_mass' (kg, at the compartment CG); a "
-            f"path into ambujax.Params ({params}); a controller setting "
-            f"{', '.join('mrac.' + n for n in CONTROLLER_VARIABLES)} (with controller 'mrac') or "
-            "'skyhook.gain' (with controller 'skyhook'); append [i] or [i,j] to sweep one entry "
-            f"of an array-valued one (e.g. 'mrac.lam[1]'). This sweep's controller is "
-            f"{controller!r}.")
+            f"path into ambujax.Params ({', '.join(P.leaf_names())}); a tunable of the case's "
+            f"controller {controller!r} ({tunables}); append [i] or [i,j] to sweep one entry "
+            "of an array-valued one (e.g. 'mrac.lam[1]').")
 
 
-def _resolve_axis(name: str, case: Case, base: P.Params, mrac_shapes: dict | None = None
-                  ) -> _AxisSpec:
+def _resolve_axis(name: str, case: Case, base: P.Params, settings: dict) -> _AxisSpec:
+    """What axis `name` sets, and its shape (`settings`: the case controller's settings)."""
     root, index = _split_index(name)
     if _INDEX_RE.match(name) is None:
         raise ValueError(f"unknown sweep axis {name!r}: not a valid name. "
                          + _valid_kinds_text(case.controller))
     if root in ("speed", "added_mass"):
         kind, target, shape = root, "", ()
-    elif root.startswith("mrac.") or root == "mrac":
-        var = root[5:]
-        if var not in CONTROLLER_VARIABLES:
-            raise ValueError(f"unknown sweep axis {name!r}: " + _valid_kinds_text(case.controller))
-        if case.controller != "mrac":
-            raise ValueError(f"sweep axis {name!r} sets the MRAC, but the case's controller is "
-                             f"{case.controller!r}; use controller='mrac'.")
-        kind, target = "mrac", var
-        shapes = _mrac_shapes() if mrac_shapes is None else mrac_shapes
-        if var not in shapes:
-            raise ValueError(f"sweep axis {name!r}: the MRAC has no setting {var!r}; it has "
-                             f"{', '.join('mrac.' + k for k in shapes)}.")
-        shape = shapes[var]
-    elif root == "skyhook.gain":
-        if case.controller != "skyhook":
-            raise ValueError(f"sweep axis {name!r} sets the skyhook gain, but the case's "
-                             f"controller is {case.controller!r}; use controller='skyhook'.")
-        kind, target, shape = "skyhook", "gain", (4,)
     else:
         try:
-            leaf = _param_path(root)(base)
-        except AttributeError:
-            leaf = None
-        if not isinstance(leaf, jax.Array):
-            raise ValueError(f"unknown sweep axis {name!r}: " + _valid_kinds_text(case.controller))
-        kind, target, shape = "param", root, tuple(jnp.shape(leaf))
+            kind, target = resolve(root, case.controller)
+        except ValueError as e:
+            raise ValueError(f"sweep axis {name!r}: {e} " if "sets the controller" in str(e)
+                             else f"unknown sweep axis {name!r}: "
+                             + _valid_kinds_text(case.controller)) from None
+        shape = (np.shape(settings[target]) if kind == "controller"
+                 else tuple(jnp.shape(P.get_path(base, target))))
     if index is not None:
         if len(index) != len(shape) or any(not 0 <= i < n for i, n in zip(index, shape)):
             raise ValueError(f"sweep axis {name!r}: index {list(index)} does not fit the "
@@ -505,7 +403,7 @@ def _as_axes(axes) -> list[Axis]:
     names = [a.name for a in axes]
     if len(set(names)) != len(names):
         raise ValueError(f"sweep axes must have distinct names; got {names}.")
-    reserved = {"sample"} | set(_METRIC_INFO) | set(MARGINS) | {"status", "reason"}
+    reserved = {"sample"} | set(METRICS) | set(MARGINS) | {"status", "reason"}
     for n in names:
         if n in reserved:
             raise ValueError(f"sweep axis name {n!r} is reserved for an output.")
@@ -517,53 +415,47 @@ def _as_axes(axes) -> list[Axis]:
 # ------------------------------------------------------------------------------------------------
 
 
-def _design_values(design) -> dict:
-    """Physical design values (name -> numpy array), checked against the default design space."""
+def _design_values(design, controller: str) -> dict:
+    """Physical design values (name -> numpy array) of `design` for a case with `controller`:
+    every value checked against its design space (bounds and shapes); the settings of another
+    controller are dropped."""
     if design is None:
         return {}
     if isinstance(design, (str, os.PathLike)):
-        values = read_design(design)
+        owner, values = read_design(design)
     elif isinstance(design, Mapping):
-        values = {k: np.asarray(v, float) for k, v in design.items()}
+        values = {k: C.numbers_array(f"Case.design[{k!r}]", v) for k, v in design.items()}
+        prefixes = {k.partition(".")[0] for k in values} & set(_controllers.names())
+        if len(prefixes) > 1:
+            raise ValueError(f"Case.design sets several controllers ({', '.join(sorted(prefixes))});"
+                             " give the settings of one.")
+        owner = prefixes.pop() if prefixes else controller
     else:
         raise ValueError(f"Case.design must be None, a design file or a dict of values; got "
                          f"{type(design).__name__}.")
-    space = design_space()
+    space = design_space(controller=owner)
     known = {v.name for v in space.variables}
+    for k in values:
+        resolve(k, owner)  # an unknown name lists the valid ones
     space.from_values({k: v for k, v in values.items() if k in known})  # bounds and shapes
-    params_names = set(_param_names())
-    for k, v in values.items():
-        if k not in known and k not in params_names:
-            raise ValueError(f"design variable {k!r} is neither in the default design space "
-                             f"({', '.join(sorted(known))}) nor a path into ambujax.Params.")
+    if owner != controller:
+        values = {k: v for k, v in values.items() if resolve(k, owner)[0] == "param"}
     return values
 
 
-_DEFAULT_MRAC: list = []
-
-
-def _mrac_shapes() -> dict:
-    """Shapes of the MRAC settings of the default design (computed once)."""
-    if not _DEFAULT_MRAC:
-        _DEFAULT_MRAC.append(_mrac_settings({})[1])
-    return _DEFAULT_MRAC[0]
-
-
-def _mrac_settings(design: dict) -> tuple[dict, dict, int]:
-    """The MRAC settings of a design (name -> numpy array), their shapes and the preview bank's
-    size, as `DesignSpace.controller` builds them: its defaults, then the default design
-    space's initial values, then the design's values."""
-    space = design_space()
-    kw = {"lam": 2 * math.pi * 0.5, "zeta": 1.0, "gamma_x": 3e6, "gamma_r": 3e6,
-          "gamma_theta": 3e6}
-    kw.update({v.name[5:]: np.asarray(v.initial, float) for v in space.variables
-               if v.name.startswith("mrac.")})
-    kw.update({k[5:]: np.asarray(v, float) for k, v in design.items() if k.startswith("mrac.")})
-    n_preview = (np.shape(kw["k_ff"])[1] - 6) // 2 if "k_ff" in kw else 0
-    ref = MRAC.from_params(P.Params(), n_preview=n_preview, **kw)  # canonical shapes, checks
-    settings = {name: np.asarray(getattr(ref, name), float) for name in CONTROLLER_VARIABLES
-                if isinstance(getattr(ref, name, None), jax.Array)}
-    return settings, {k: np.shape(v) for k, v in settings.items()}, n_preview
+def _settings(design: dict, controller: str) -> dict:
+    """The settings of the case's controller (tunable name -> numpy array): its declared
+    defaults, then the design's values; checked by building the controller once."""
+    spec = _controllers.get(controller)
+    settings = spec.defaults()
+    settings.update({resolve(k, controller)[1]: np.asarray(v, float) for k, v in design.items()
+                     if resolve(k, controller)[0] == "controller"})
+    try:
+        spec.make(P.Params(), settings)  # shapes and ranges, on concrete values
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"the case's {controller} settings do not make a controller: {e}") \
+            from None
+    return settings
 
 
 def _set(leaf, index, value):
@@ -581,8 +473,7 @@ class _Base(eqx.Module):
     params: P.Params
     road: R.Road
     speed: jax.Array
-    gain: jax.Array
-    mrac: dict
+    settings: dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -594,22 +485,16 @@ class _Static:
     load: str
     duration: float
     dt: float
-    n_preview: int = 0
 
 
 def _base(case: Case, params: P.Params | None, design: dict) -> _Base:
     params = P.Params() if params is None else params
     if not isinstance(params, P.Params):
         raise TypeError(f"params must be ambujax.Params, got {type(params).__name__}.")
-    mrac = _mrac_settings(design)[0] if case.controller == "mrac" else {}
+    settings = _settings(design, case.controller)
     for name, v in design.items():
-        if not name.startswith("mrac."):
-            get = _param_path(name)
-            leaf = get(params)
-            if np.shape(v) != jnp.shape(leaf):
-                raise ValueError(f"design value of {name!r} has shape {np.shape(v)}, the "
-                                 f"parameter has shape {jnp.shape(leaf)}.")
-            params = eqx.tree_at(get, params, jnp.asarray(v, float))
+        if resolve(name, case.controller)[0] == "param":
+            params = P.set_path(params, name, jnp.asarray(v, float))
     P.validate(P.load_case(case.load, params))
     road = R.parse_road(case.road)
     f = jnp.result_type(float)
@@ -619,8 +504,7 @@ def _base(case: Case, params: P.Params | None, design: dict) -> _Base:
 
     params, road = jax.tree_util.tree_map(cast, (params, road))
     return _Base(params=params, road=road, speed=jnp.asarray(case.speed, f),
-                 gain=jnp.full((4,), case.skyhook_gain, f),
-                 mrac={k: jnp.asarray(v, f) for k, v in mrac.items()})
+                 settings={k: jnp.asarray(v, f) for k, v in settings.items()})
 
 
 def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
@@ -638,19 +522,14 @@ def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
     elif spec.kind == "added_mass":
         if np.any(values < 0):
             bad(">= 0 kg (a mass added to the compartment)")
-    elif spec.kind == "skyhook":
-        if np.any(values < 0):
-            bad(">= 0 N s/m (a damper)")
-    elif spec.kind == "mrac":  # the MRAC's own rules (an adaptation rate of 0 is allowed)
-        from .controllers.mrac import SETTING_RULES
-
-        rule, unit = SETTING_RULES[spec.target]
-        if np.any(rule.bad(values)):
-            bad(rule.text(unit))
+    elif spec.kind == "controller":  # the range the controller accepts, declared with it
+        t = _controllers.get(case.controller).tunable(spec.target)
+        if np.any(t.rule.bad(values)):
+            bad(t.rule.text(t.unit))
     else:
-        get = _param_path(spec.target)
         for v in values:
-            p = eqx.tree_at(get, base.params, _set(get(base.params), spec.index, v))
+            leaf = P.get_path(base.params, spec.target)
+            p = P.set_path(base.params, spec.target, _set(leaf, spec.index, v))
             try:
                 P.validate(P.load_case(case.load, p))
             except ValueError as e:
@@ -676,27 +555,20 @@ def _add_mass_at_cg(params: P.Params, mass) -> P.Params:
 def _point_ride(static: _Static, base: _Base, x: dict):
     """(ride params, road, controller, speed) of one point with axis values `x` (name -> 0-d)."""
     p = base.params
-    kw = dict(base.mrac)
-    gain, speed, added = base.gain, base.speed, None
+    settings = dict(base.settings)
+    speed, added = base.speed, None
     for ax in static.axes:
         v = x[ax.name]
         if ax.kind == "param":
-            get = _param_path(ax.target)
-            p = eqx.tree_at(get, p, _set(get(p), ax.index, v))
-        elif ax.kind == "mrac":
-            kw[ax.target] = _set(kw[ax.target], ax.index, v)
-        elif ax.kind == "skyhook":
-            gain = _set(gain, ax.index, v)
+            p = P.set_path(p, ax.target, _set(P.get_path(p, ax.target), ax.index, v))
+        elif ax.kind == "controller":
+            settings[ax.target] = _set(settings[ax.target], ax.index, v)
         elif ax.kind == "speed":
             speed = v
         else:
             added = v
-    if static.controller == "passive":
-        ctrl = Passive()
-    elif static.controller == "skyhook":
-        ctrl = Skyhook(gain)
-    else:  # designed on the point's nominal vehicle, as DesignSpace.controller does
-        ctrl = MRAC.from_params(p, n_preview=static.n_preview, **kw)
+    # Designed on the point's nominal vehicle, as `DesignSpace.controller` does.
+    ctrl = _controllers.get(static.controller).make(p, settings)
     ride = P.load_case(static.load, p)
     if added is not None:
         ride = _add_mass_at_cg(ride, added)
@@ -712,19 +584,7 @@ def _point(static: _Static, base: _Base, x: dict) -> dict:
     """Every per-point output (0-d arrays) of one point."""
     ride, road, ctrl, speed = _point_ride(static, base, x)
     traj = simulate(ride, road, ctrl, speed=speed, duration=static.duration, dt=static.dt)
-    out = dict(ride_metrics(traj))
-    out["max_force_cmd"] = jnp.max(jnp.abs(traj.force_cmd))
-    m = ride.motor
-    out["margin_force"] = 1.0 - out["max_force_cmd"] / m.peak_force
-    out["margin_stroke"] = 1.0 - out["max_stroke"] / m.stroke_limit
-    out["margin_speed"] = 1.0 - out["max_speed"] / m.max_speed
-    out["margin_rms_force"] = 1.0 - out["rms_force"] / m.continuous_force
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out.values()]))
-    status = jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
-                       traj.status).astype(jnp.int32)
-    # A failed point has no metrics: all NaN, its status says why.
-    out = {k: jnp.where(status == STATUS_OK, v, jnp.nan) for k, v in out.items()}
-    out["status"] = status
+    out = ride_outputs(traj, ride)  # a failed point: every metric NaN, its status says why
     return {k: out[k] for k in _outputs()}
 
 
@@ -1043,11 +903,11 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
                          "for the chunk checkpoints.")
     axes = _as_axes(axes)
     base_params = P.Params() if params is None else params
-    shapes = _mrac_shapes() if case.controller == "mrac" else {}
-    specs = tuple(_resolve_axis(a.name, case, base_params, shapes) for a in axes)  # names first
+    design = _design_values(case.design, case.controller)
+    settings = _settings(design, case.controller)
+    specs = tuple(_resolve_axis(a.name, case, base_params, settings) for a in axes)
     if method not in METHODS:
         raise ValueError(f"method {method!r} is unknown; choose 'grid' or 'lhs'.")
-    design = _design_values(case.design)
     base = _base(case, params, design)
     # The case's own ride through the validation layer (the dt rule on its vehicle, the speed);
     # each point's vehicle is checked by the rules again inside the compiled sweep (a point that
@@ -1058,9 +918,8 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     for a, spec in zip(axes, specs):
         check = (pts[a.name] if method == "grid" else np.array([a.lower, a.upper]))
         _check_values(spec, check, case, base)
-    n_preview = (np.shape(base.mrac["k_ff"])[1] - 6) // 2 if "k_ff" in base.mrac else 0
     static = _Static(axes=specs, controller=case.controller, load=case.load,
-                     duration=float(case.duration), dt=float(case.dt), n_preview=n_preview)
+                     duration=float(case.duration), dt=float(case.dt))
     n = int(np.prod(layout["shape"]))
 
     devices = list(jax.devices() if devices is None else devices)
@@ -1421,7 +1280,7 @@ def plot_heatmap(ds, var: str, x: str, y: str, *, margins=None, select: dict | N
 # ------------------------------------------------------------------------------------------------
 
 _CONFIG_KEYS = {"sweep"}
-_SWEEP_KEYS = {"road", "speed_kmh", "load", "controller", "skyhook_gain", "design", "duration",
+_SWEEP_KEYS = {"road", "speed_kmh", "load", "controller", "design", "duration",
                "dt", "method", "samples", "seed", "chunk_size", "metrics", "heatmaps", "axis"}
 _AXIS_KEYS = {"name", "values", "lower", "upper", "num", "scale"}
 _DEFAULT_PRINT = ("a_w", "vdv", "max_force_cmd", "max_stroke", "margin_force", "margin_stroke")
@@ -1430,8 +1289,9 @@ _DEFAULT_PRINT = ("a_w", "vdv", "max_force_cmd", "max_stroke", "margin_force", "
 def load_config(path) -> dict:
     """Read a sweep TOML file (see ``studies/sweep_v0_ca.toml``) and check every key.
 
-    One ``[sweep]`` table — road, speed_kmh (km/h), load, controller, skyhook_gain (N s/m),
-    design (a design file, relative to the config file's folder), duration (s), dt (s),
+    One ``[sweep]`` table — road, speed_kmh (km/h), load, controller (a registry name), design
+    (a design file, relative to the config file's folder, or an inline table of values such as
+    ``design = {"skyhook.gain" = 5000.0}``), duration (s), dt (s),
     method (``"grid"`` | ``"lhs"``), samples, seed, chunk_size, metrics (names to print),
     heatmaps (metrics to draw over the two axes of a 2-D grid) — and ``[[sweep.axis]]`` entries
     (name, and values = [...] or lower, upper, num, scale). Unknown keys raise `ValueError`
@@ -1471,7 +1331,12 @@ def from_config(cfg: dict) -> dict:
     sw = dict(cfg["sweep"])
     base_dir = Path(cfg.get("_base_dir", "."))
     design = sw.get("design")
-    if design is not None:
+    if isinstance(design, dict):
+        design = {k: C.numbers_array(f"[sweep] design.{k}", v) for k, v in design.items()}
+    elif design is not None:
+        if not isinstance(design, str):
+            raise ValueError(f"[sweep] design = {design!r} must be a design file (a string) or a "
+                             "table of values.")
         design = Path(design)
         if not design.is_absolute():
             design = base_dir / design
@@ -1482,9 +1347,9 @@ def from_config(cfg: dict) -> dict:
     speed_kmh = C.number("[sweep] speed_kmh", sw.get(
         "speed_kmh", 60.0 if road.startswith("iso8608") else 20.0), C.POSITIVE, "km/h")
     case = Case(road=road, speed=speed_kmh / 3.6,
-                load=sw.get("load", "nominal"), controller=sw.get("controller", "mrac"),
-                skyhook_gain=C.number("[sweep] skyhook_gain", sw.get("skyhook_gain", 3000.0),
-                                      C.NONNEGATIVE, "N s/m"), design=design,
+                load=sw.get("load", "nominal"),
+                controller=C.choice("[sweep] controller", sw.get("controller", DEFAULT_CONTROLLER),
+                                    _controllers.names()), design=design,
                 duration=C.number("[sweep] duration", sw.get("duration", 10.0), C.POSITIVE, "s"),
                 dt=C.number("[sweep] dt", sw.get("dt", 1e-3), C.POSITIVE, "s"))
     method = C.choice("[sweep] method", sw.get("method", "grid"), METHODS)
