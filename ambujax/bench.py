@@ -126,23 +126,18 @@ def versions() -> dict:
 # Shared compiled programs (cached per process)
 
 
-def mrac_controller(params=None):
-    """The benchmark's MRAC: the paper's design, adaptation rates 3e6."""
-    from .controllers import MRAC
-
-    return MRAC.from_params(params, gamma_x=3e6, gamma_r=3e6, gamma_theta=3e6)
-
-
 def _controller(kind, params=None):
-    from .controllers import Passive, Skyhook
+    """The registered controller `kind` with its declared defaults (the MRAC: the paper's
+    design), designed on `params` (default: the paper's)."""
+    from . import controllers
+    from . import params as P
 
-    if kind == "passive":
-        return Passive()
-    if kind == "skyhook":
-        return Skyhook(3000.0)
-    if kind == "mrac":
-        return mrac_controller(params)
-    raise ValueError(f"unknown controller {kind!r}; use passive, skyhook or mrac.")
+    return controllers.get(kind).make(P.Params() if params is None else params)
+
+
+def mrac_controller(params=None):
+    """The benchmark's MRAC: the paper's design (the registry's defaults)."""
+    return _controller("mrac", params)
 
 
 @functools.lru_cache(maxsize=None)
@@ -486,16 +481,16 @@ def _forward_on(params, duration, bd, dt):
 
 @functools.lru_cache(maxsize=None)
 def _problem(duration, dt, scenarios, remat):
-    from . import optimize as O
+    from . import design as D
 
-    return O.make_problem(scenarios=scenarios, duration=duration, dt=dt, remat=remat)
+    return D.make_problem(scenarios=scenarios, duration=duration, dt=dt, remat=remat)
 
 
 def _scenarios(spec):
-    from . import optimize as O
+    from . import design as D
 
     if spec is None:
-        return O.DEFAULT_SCENARIOS
+        return D.DEFAULT_SCENARIOS
     return tuple(spec)
 
 
@@ -530,15 +525,13 @@ def gradient_memory_mb(duration=20.0, dt=1e-3, remat=True):
     import jax
     import jax.numpy as jnp
 
-    from . import optimize as O
-    from .design import design_space
+    from . import design as D
 
     key = ("gradient_memory", float(duration), float(dt), bool(remat))
     if key not in _COMPILED:
-        space = design_space()
-        sc = O.scenario_batch((O.Scenario("watt", 20.0),), space.base)
-        one = O.Problem(space=space, batch=sc,
-                        reference={k: jnp.ones(1) for k in ("a_w", "vdv", "a_w_head")},
+        space = D.design_space()
+        sc = D.scenario_batch((D.Scenario("watt", 20.0),), space.base)
+        one = D.Problem(space=space, batch=sc, reference={k: jnp.ones(1) for k in D.COMFORT},
                         duration=float(duration), dt=float(dt), remat=bool(remat))
         zz = one.space.initial()
         _COMPILED[key] = jax.jit(jax.grad(lambda q: one.evaluate(q)[0])).lower(zz).compile()
@@ -819,9 +812,9 @@ inner steps: an L-BFGS step compiles the simulator's gradient again inside its l
 
 
 def _quick_scenarios(cfg):
-    from . import optimize as O
+    from . import design as D
 
-    return None if cfg["scenarios"] is None else (O.Scenario(cfg["scenarios"], 20.0),)
+    return None if cfg["scenarios"] is None else (D.Scenario(cfg["scenarios"], 20.0),)
 
 
 def quick(tiny=False, log=None) -> dict:

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+
+import numpy as np
 
 KMH = 1.0 / 3.6  # (m/s) per (km/h)
 EXIT_BAD_INPUT = 2
@@ -61,10 +64,21 @@ def _parser():
 
     sim = sub.add_parser("simulate", help="simulate one ride and print comfort and motor metrics")
     common(sim)
-    sim.add_argument("--controller", choices=("passive", "skyhook", "pole", "lqr", "mrac"),
-                     default="passive",
-                     help="motors off, skyhook, pole placement, LQR or MRAC (the model-based "
-                          "ones are designed on the nominal load)")
+    from . import controllers
+
+    sim.add_argument("--controller", choices=controllers.names(), default=None,
+                     help="a registered controller: "
+                          + "; ".join(f"{n}: {controllers.get(n).summary}"
+                                      for n in controllers.names())
+                          + " (the model-based ones are designed on the nominal load; default: "
+                            "passive, or the controller of --design)")
+    sim.add_argument("--design", type=Path, default=None, metavar="FILE",
+                     help="a design.toml or design.json written by 'ambujax optimize': its "
+                          "vehicle and controller settings")
+    sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="set a tunable of the controller (e.g. skyhook.gain=5000, "
+                          "mrac.lam=3.1,3.1,6.3) or a vehicle parameter by its path (e.g. "
+                          "air_spring.volume=0.01), in SI units; repeat for several")
     sim.add_argument("--road", default="watt",
                      help="step, watt, iso8608:CLASS[:SEED] (e.g. iso8608:C) or FILE.csv "
                           "(columns x,z_left,z_right in m)")
@@ -76,14 +90,14 @@ def _parser():
                           "model's fastest mode (the dt rule, ambujax.validation)")
     sim.add_argument("--allow-coarse-dt", action="store_true",
                      help="run a --dt that breaks the dt rule anyway, with a warning")
-    sim.add_argument("--skyhook-gain", type=_nonneg_float, default=3000.0,
-                     help="skyhook damping per AVI unit (N s/m)")
-    sim.add_argument("--mrac-lambda-hz", type=_positive_float, default=0.5,
+    sim.add_argument("--skyhook-gain", type=_nonneg_float, default=None,
+                     help="skyhook damping per AVI unit (N s/m); short for --set skyhook.gain=")
+    sim.add_argument("--mrac-lambda-hz", type=_positive_float, default=None,
                      help="MRAC reference-model natural frequency, all axes (Hz)")
-    sim.add_argument("--mrac-zeta", type=_positive_float, default=1.0,
+    sim.add_argument("--mrac-zeta", type=_positive_float, default=None,
                      help="MRAC reference-model damping ratio, all axes")
-    sim.add_argument("--mrac-gamma", type=_nonneg_float, default=3e6,
-                     help="MRAC adaptation rate (0: adaptation off)")
+    sim.add_argument("--mrac-gamma", type=_nonneg_float, default=None,
+                     help="MRAC adaptation rate of all three laws (0: adaptation off)")
     sim.add_argument("--join-at", type=_positive_float, default=None, metavar="T",
                      help="the Table 5 specialist (78 kg) joins the compartment at T seconds")
 
@@ -136,9 +150,12 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     from . import comfort
+    from . import params as P
     from . import road as R
     from . import simulation as S
 
+    name, params, controller = _controller(args)
+    args.controller = name
     if args.config == "nonisolated" and args.controller != "passive":
         raise ValueError(f"--controller {args.controller} needs the AVI motors; use --config "
                          "isolated (or --controller passive).")
@@ -150,8 +167,7 @@ def cmd_simulate(args) -> int:
     speed_kmh = args.speed_kmh
     if speed_kmh is None:
         speed_kmh = 60.0 if args.road.startswith("iso8608") else 20.0
-    controller = _controller(args)
-    params = _params(args.load)
+    params = P.load_case(args.load, params)
     change = None if args.join_at is None else S.LoadChange.table5(args.join_at, params)
     traj = S.simulate(params, road, controller, config=args.config, speed=speed_kmh * KMH,
                       duration=args.duration, dt=args.dt, load_change=change,
@@ -192,9 +208,9 @@ def cmd_simulate(args) -> int:
     if args.json:
         print(json.dumps(_jsonable(result), allow_nan=False))
     elif ok:
-        units = {"a_w": "m/s²", "vdv": "m/s^1.75", "mtvv": "m/s²", "peak_acc": "m/s²",
-                 "max_stroke": "m", "max_force": "N", "a_w_head": "m/s²", "max_speed": "m/s",
-                 "rms_force": "N"}
+        units = {k: S.METRICS[k][0] for k in ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke",
+                                              "max_force", "a_w_head", "max_speed",
+                                              "rms_force")}
         print(f"{args.config} / {args.controller} / {args.road} at {speed_kmh:g} km/h, "
               f"{args.load} load, {args.duration:g} s")
         for k, u in units.items():
@@ -209,24 +225,65 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+_SHORTCUTS = (("skyhook_gain", "--skyhook-gain", "skyhook", ("gain",), 1.0),
+              ("mrac_lambda_hz", "--mrac-lambda-hz", "mrac", ("lam",), 2 * math.pi),
+              ("mrac_zeta", "--mrac-zeta", "mrac", ("zeta",), 1.0),
+              ("mrac_gamma", "--mrac-gamma", "mrac", ("gamma_x", "gamma_r", "gamma_theta"), 1.0))
+"""Command-line shortcuts for controller tunables: (attribute, option, controller, tunables,
+factor from the option's unit to the tunable's)."""
+
+
+def _setting(text):
+    """``NAME=VALUE`` of ``--set``: the name and the value (a number or comma-separated
+    numbers)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise ValueError(f"--set {text!r}: write NAME=VALUE, e.g. skyhook.gain=5000 or "
+                         "air_spring.volume=0.01.")
+    try:
+        numbers = [float(v) for v in value.split(",")]
+    except ValueError:
+        raise ValueError(f"--set {text!r}: the value must be a number or comma-separated "
+                         "numbers (SI units).") from None
+    return name.strip(), np.asarray(numbers[0] if len(numbers) == 1 else numbers)
+
+
 def _controller(args):
-    import math
-
+    """(controller name, nominal vehicle, controller) of ``ambujax simulate``: the design file's
+    vehicle and settings, then the shortcuts and ``--set`` values, checked before any compute.
+    A model-based controller is designed on the nominal vehicle (the load is not known to it)."""
+    from . import controllers
+    from . import design as D
     from . import params as P
-    from .controllers import LQR, MRAC, Passive, PolePlacement, Skyhook
 
-    nominal = P.Params()  # model-based controllers are designed on the nominal load
-    if args.controller == "passive":
-        return Passive()
-    if args.controller == "skyhook":
-        return Skyhook(args.skyhook_gain)
-    if args.controller == "pole":
-        return PolePlacement.from_params(nominal)
-    if args.controller == "lqr":
-        return LQR.from_params(nominal)
-    g = args.mrac_gamma
-    return MRAC.from_params(nominal, lam=2 * math.pi * args.mrac_lambda_hz, zeta=args.mrac_zeta,
-                            gamma_x=g, gamma_r=g, gamma_theta=g)
+    values, name = {}, args.controller
+    if args.design is not None:
+        owner, values = D.read_design(args.design)
+        if name is not None and name != owner:  # keep the hardware, drop the other's settings
+            values = {k: v for k, v in values.items() if D.resolve(k, owner)[0] == "param"}
+        name = name or owner
+    name = name or "passive"
+    for attr, option, ctrl, tunables, factor in _SHORTCUTS:
+        value = getattr(args, attr)
+        if value is not None:
+            if ctrl != name:
+                raise ValueError(f"{option} sets the {ctrl} controller; this ride's controller is "
+                                 f"{name!r} (--controller {ctrl}).")
+            values.update({f"{ctrl}.{t}": np.asarray(value * factor) for t in tunables})
+    for text in args.set:
+        key, value = _setting(text)
+        D.resolve(key, name)  # an unknown name, or another controller's, says what is valid
+        values[key] = value
+    params, settings = P.Params(), {}
+    for key, value in values.items():
+        kind, target = D.resolve(key, name)
+        if kind == "param":
+            params = P.set_path(params, key, np.broadcast_to(value, np.shape(P.get_path(
+                params, key))))
+        else:
+            settings[target] = value
+    P.validate(params)
+    return name, params, controllers.get(name).make(params, settings)
 
 
 class _Progress:

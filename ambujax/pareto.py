@@ -16,30 +16,30 @@ compiles the optimizer's step once: only the numbers change between runs.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import equinox as eqx
 import numpy as np
 
 from . import optimize as O
+from . import params as P
+from .design import constraint
+
+
+def _limit(name, scale, label):
+    path = constraint(name).limit  # the constraint's own limit (ambujax.design.CONSTRAINTS)
+    return path, P.field_info(path)["unit"], scale, label
+
 
 LIMITS = {
-    "peak_force": ("motor.peak_force", "N", 1.0, "peak motor force limit (N)"),
-    "stroke": ("motor.stroke_limit", "m", 1e3, "stroke limit (mm)"),
+    "peak_force": _limit("peak_force", 1.0, "peak motor force limit (N)"),
+    "stroke": _limit("stroke", 1e3, "stroke limit (mm)"),
 }
 """Limits a front can be run over: name -> (Params path, unit, plot scale, axis label)."""
 
 
 def _with_limit(problem: O.Problem, limit: str, value: float) -> O.Problem:
-    path = LIMITS[limit][0].split(".")
-
-    def where(p):
-        node = p.space.base
-        for part in path:
-            node = getattr(node, part)
-        return node
-
-    return eqx.tree_at(where, problem, np.asarray(float(value)))
+    base = P.set_path(problem.space.base, LIMITS[limit][0], float(value))
+    return eqx.tree_at(lambda p: p.space.base, problem, base)
 
 
 def limit_front(problem: O.Problem, limit: str, values, *, max_iter: int = 60,

@@ -15,18 +15,17 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import comfort
+from . import controllers as _controllers
 from . import params as P
-from .controllers import LQR, MRAC, Passive, PolePlacement
+from .design import CONSTRAINTS, ride_outputs
 from .road import Step, WattHump
 from .simulation import LoadChange, ride_metrics, simulate, status_message
 
 SPEED_KMH = 20.0
 ROADS = {"step": Step(height=0.05, start=1.0), "watt": WattHump(start=1.0)}
 LOADS = ("nominal", "table5")
-MRAC_GAMMA = 3e6
 
 #: What the paper reports (model.md §7): reductions of the vertical acceleration at the patient.
 PAPER_CLAIMS = {
@@ -40,17 +39,14 @@ PAPER_CLAIMS = {
 
 def controllers(nominal: P.Params):
     """label -> (config, controller), all designed on `nominal`."""
-    two_pi = 2 * math.pi
+    get = _controllers.get
     return {
-        "non-isolated": ("nonisolated", Passive()),
-        "pole placement": ("isolated", PolePlacement.from_params(nominal)),
-        "LQR": ("isolated", LQR.from_params(nominal)),
-        "MRAC, λ = 0.5 Hz": ("isolated", MRAC.from_params(
-            nominal, lam=two_pi * 0.5, zeta=1.0, gamma_x=MRAC_GAMMA, gamma_r=MRAC_GAMMA,
-            gamma_theta=MRAC_GAMMA)),
-        "MRAC, λ = 3 Hz, ζ = 0.7": ("isolated", MRAC.from_params(
-            nominal, lam=two_pi * 3.0, zeta=0.7, gamma_x=MRAC_GAMMA, gamma_r=MRAC_GAMMA,
-            gamma_theta=MRAC_GAMMA)),
+        "non-isolated": ("nonisolated", get("passive").make(nominal)),
+        "pole placement": ("isolated", get("pole").make(nominal)),
+        "LQR": ("isolated", get("lqr").make(nominal)),
+        "MRAC, λ = 0.5 Hz": ("isolated", get("mrac").make(nominal)),
+        "MRAC, λ = 3 Hz, ζ = 0.7": ("isolated", get("mrac").make(
+            nominal, {"lam": 2 * math.pi * 3.0, "zeta": 0.7})),
     }
 
 
@@ -67,22 +63,25 @@ def run(duration: float = 10.0) -> dict:
     nominal = P.Params()
     batch = _stack([P.load_case(name) for name in LOADS])
     speed = SPEED_KMH / 3.6
-    motor = nominal.motor
     rows, trajectories = [], {}
+    # The limits of the paper's study: the peaks (the r.m.s. force is a random-road limit).
+    peaks = {c.name: c.margin for c in CONSTRAINTS if not c.random_only}
     for road_name, road in ROADS.items():
         for label, (config, ctrl) in controllers(nominal).items():
             trajs = jax.vmap(lambda p: simulate(p, road, ctrl, config=config, speed=speed,
                                                 duration=duration))(batch)
-            metrics = jax.vmap(ride_metrics)(trajs)
+            metrics = jax.vmap(ride_outputs)(trajs, batch)  # metrics and margins
             for i, load in enumerate(LOADS):
-                m = {k: float(v[i]) for k, v in metrics.items()}
+                m = {k: float(v[i]) for k, v in metrics.items() if k != "status"}
                 rows.append({
                     "road": road_name, "load": load, "controller": label, **m,
                     "comfort_class": comfort.comfort_class(m["a_w"]),
                     "status": status_message(trajs.status[i]),
-                    "stroke_ok": m["max_stroke"] <= float(motor.stroke_limit),
-                    "force_ok": m["max_force"] <= float(motor.peak_force),
-                    "speed_ok": m["max_speed"] <= float(motor.max_speed),
+                    # A limit holds where its margin (ambujax.design.ride_outputs) is >= 0;
+                    # the force limit is on the commanded force, as the optimizer's.
+                    "stroke_ok": m[peaks["stroke"]] >= 0.0,
+                    "force_ok": m[peaks["peak_force"]] >= 0.0,
+                    "speed_ok": m[peaks["motor_speed"]] >= 0.0,
                 })
                 trajectories[(road_name, load, label)] = _index(trajs, i)
     for r in rows:
@@ -102,9 +101,10 @@ def _load_change_run(nominal, duration):
     change = LoadChange.table5(0.2 * duration)
     road = WattHump(start=0.36 * duration * SPEED_KMH / 3.6)
     out = {}
-    for label, gamma in (("MRAC adapting", MRAC_GAMMA), ("MRAC, Γ = 0", 0.0)):
-        ctrl = MRAC.from_params(nominal, lam=2 * math.pi * 0.5, zeta=1.0, gamma_x=gamma,
-                                gamma_r=gamma, gamma_theta=gamma)
+    mrac = _controllers.get("mrac")
+    for label, gamma in (("MRAC adapting", None), ("MRAC, Γ = 0", 0.0)):
+        off = {} if gamma is None else {g: gamma for g in ("gamma_x", "gamma_r", "gamma_theta")}
+        ctrl = mrac.make(nominal, off)
         tr = simulate(nominal, road, ctrl, speed=SPEED_KMH / 3.6, duration=duration,
                       load_change=change)
         e = tr.controller_state.error

@@ -71,12 +71,10 @@ PNG, inline CSS), JSON (every entry) and the tornado figures, all atomically.
 
 from __future__ import annotations
 
-import ast
 import base64
 import dataclasses
 import functools
 import html
-import inspect
 import io as _io
 import json
 import re
@@ -90,13 +88,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from . import design as D
 from . import io
-from . import optimize as O
 from . import params as P
-from .design import DesignSpace, default_variables, design_space, read_design
-from .simulation import STATUS_OK, status_message
+from .design import Problem, design_space, read_design, resolve
+from .design.scenarios import _road_numbers
+from .simulation import METRICS, STATUS_OK, status_message
 
-PER_SCENARIO = ("comfort", "a_w", "vdv") + O.CONSTRAINTS
+PER_SCENARIO = ("comfort", "a_w", "vdv") + D.CONSTRAINT_NAMES
 """The seven quantities differentiated per scenario: comfort relative to the non-isolated
 ambulance (-), a_w (m/s²), VDV (m/s^1.75) and the four smooth constraint values ``g + 1``."""
 FAMILIES = (("Comfort (the objective)", "objective"), ("Peak force limit", "peak_force"),
@@ -112,8 +111,8 @@ ZERO_STEP_SCALE = {"suspension.k_antiroll_front": 20e3}
 """Reference magnitude of parameters that are zero, for the finite-difference step (their unit;
 1 where not listed; a design variable uses the larger magnitude of its bounds). The anti-roll
 bar: the paper's unassigned 20 kN/m row."""
-METRIC_UNITS = {"objective": "-", "a_w": "m/s²", "vdv": "m/s^1.75", "peak_force": "-",
-                "stroke": "-", "motor_speed": "-", "rms_force": "-"}
+METRIC_UNITS = {"objective": "-", "a_w": METRICS["a_w"][0], "vdv": METRICS["vdv"][0],
+                **{c: "-" for c in D.CONSTRAINT_NAMES}}
 _METRIC_TITLES = {"objective": "comfort (objective)", "peak_force": "peak motor force",
                   "stroke": "AVI stroke", "motor_speed": "motor speed",
                   "rms_force": "r.m.s. motor force"}
@@ -123,31 +122,18 @@ _METRIC_TITLES = {"objective": "comfort (objective)", "peak_force": "peak motor 
 # The differentiable map (physical parameters, design values) -> per-scenario metrics
 
 
-class _ValueSpace(eqx.Module):
-    """A design space whose "unconstrained" vector is the design values themselves, on given
-    physical parameters: `DesignSpace`'s own `params` and `controller` glue, with the identity
-    instead of the bounded transform, so the derivative is with respect to the values."""
-
-    variables: tuple = eqx.field(static=True)
-    base: P.Params
-
-    def values(self, z: dict) -> dict:
-        return dict(z)
-
-    params = DesignSpace.params
-    controller = DesignSpace.controller
-
-
-def _scenario_metrics(problem: O.Problem, phys: P.Params, values: dict, batch, reference):
+def _scenario_metrics(problem: Problem, phys: P.Params, values: dict, batch, reference):
     """The seven `PER_SCENARIO` quantities (7,) and the status of one scenario (a slice of
-    `problem.batch` and `problem.reference`), through `Problem.evaluate` on a one-scenario
-    problem whose base parameters are `phys`."""
+    `problem.batch` and `problem.reference`), through `Problem.evaluate_design` on a
+    one-scenario problem, for the design of physical `values` on the parameters `phys`."""
     one = jax.tree_util.tree_map(lambda x: x[None], batch)
     one = eqx.tree_at(lambda b: b.weight, one, jnp.ones_like(one.weight))
-    sub = O.Problem(space=_ValueSpace(problem.space.variables, phys), batch=one,
-                    reference={k: v[None] for k, v in reference.items()},
-                    duration=problem.duration, dt=problem.dt, remat=problem.remat)
-    obj, g, aux = sub.evaluate(values)
+    sub = Problem(space=problem.space, batch=one,
+                  reference={k: v[None] for k, v in reference.items()},
+                  duration=problem.duration, dt=problem.dt, remat=problem.remat)
+    space = problem.space
+    obj, g, aux = sub.evaluate_design(space.params_of(values, phys),
+                                      space.controller_of(values, phys))
     vec = jnp.concatenate([obj[None], aux["a_w"], aux["vdv"], g[0] + 1.0])
     return vec, aux["status"][0]
 
@@ -165,7 +151,7 @@ shorter total on CPU (measured on the project's 2-core machine)."""
 
 
 @functools.partial(eqx.filter_jit, compiler_options=_JACOBIAN_COMPILER_OPTIONS)
-def _jacobian(problem: O.Problem, phys: P.Params, values: dict):
+def _jacobian(problem: Problem, phys: P.Params, values: dict):
     """Per-scenario quantities (S, 7), their Jacobian (S, 7, N) with respect to the flat
     vector of (phys, values), and the status (S,). One compiled function."""
     theta, unravel = ravel_pytree((phys, values))
@@ -187,14 +173,14 @@ _FD_CHUNK = 4
 
 
 @eqx.filter_jit
-def _evaluate_points(problem: O.Problem, phys: P.Params, values: dict, thetas):
+def _evaluate_points(problem: Problem, phys: P.Params, values: dict, thetas):
     """Per-scenario quantities (C, S, 7) and status (C, S) at `_FD_CHUNK` flat points."""
     _, unravel = ravel_pytree((phys, values))
     return jax.vmap(lambda th: _all_scenarios(problem, th, unravel))(thetas)
 
 
 @functools.partial(eqx.filter_jit, compiler_options=_JACOBIAN_COMPILER_OPTIONS)
-def _objective_hvp(problem: O.Problem, phys: P.Params, values: dict, tangents):
+def _objective_hvp(problem: Problem, phys: P.Params, values: dict, tangents):
     """Exact ``(∇²J) t`` of the objective for each row of `tangents` (k, N)."""
     theta, unravel = ravel_pytree((phys, values))
     w = problem.batch.weight
@@ -213,56 +199,19 @@ def _objective_hvp(problem: O.Problem, phys: P.Params, values: dict, tangents):
 # Names, units and the flat parameter vector
 
 
-@functools.lru_cache(maxsize=1)
-def _field_docs() -> dict:
-    """(class name, field) -> docstring of every field in `ambujax.params` (read from source)."""
-    tree = ast.parse(inspect.getsource(P))
-    docs = {}
-    for node in tree.body:
-        if not isinstance(node, ast.ClassDef):
-            continue
-        body = node.body
-        for a, b in zip(body, body[1:]):
-            if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name)
-                    and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
-                    and isinstance(b.value.value, str)):
-                docs[(node.name, a.target.id)] = " ".join(b.value.value.split())
-    return docs
-
-
-def _unit_from_doc(doc: str) -> str:
-    """The unit of a field: the first short parenthesized group of its docstring."""
-    for group in re.findall(r"\(([^()]*)\)", doc):
-        if 0 < len(group) <= 10 and len(group.split()) <= 2:
-            return group
-    return ""
-
-
-def _param_info(params: P.Params, path: tuple) -> tuple[str, str]:
-    """(unit, description) of the Params leaf at attribute `path`."""
-    obj = params
-    for part in path[:-1]:
-        obj = getattr(obj, part)
-    doc = _field_docs().get((type(obj).__name__, path[-1]), "")
-    return _unit_from_doc(doc), doc
-
-
 def _element_names(name, shape):
     if not shape:
         return [name]
     return [f"{name}[{','.join(str(i) for i in idx)}]" for idx in np.ndindex(*shape)]
 
 
-def _design_units(var, shape):
-    """Per-element units of a design variable; ``"a | b"`` splits the last axis in blocks.
-    ``mrac.k_ff`` follows the MRAC's ``r = [v_b (1/s), a_b (-), preview lags (1/s)]``."""
+def _design_units(space, var, shape):
+    """Per-element units of a design variable: a controller tunable's own (`Tunable.units`,
+    e.g. the MRAC feedforward's 1/s and - columns), a parameter's from its metadata."""
+    kind, target = resolve(var.name, space.controller_name)
+    if kind == "controller":
+        return space.spec.tunable(target).units(shape)
     n = int(np.prod(shape)) if shape else 1
-    if var.name == "mrac.k_ff" and len(shape) == 2:
-        return ["-" if 3 <= idx[1] < 6 else "1/s" for idx in np.ndindex(*shape)]
-    parts = [u.strip() for u in var.unit.split("|")]
-    if len(parts) > 1 and shape and shape[-1] % len(parts) == 0:
-        block = shape[-1] // len(parts)
-        return [parts[idx[-1] // block] for idx in np.ndindex(*shape)]
     return [var.unit] * n
 
 
@@ -289,7 +238,8 @@ def _layout(space, phys: P.Params, values: dict) -> _Layout:
         if top == 0:  # physical parameters
             parts = tuple(k.name for k in path[1:])
             name = ".".join(parts)
-            unit, doc = _param_info(phys, parts)
+            meta = P.field_info(name)
+            unit, doc = meta["unit"], meta["label"]
             if name in SKIPPED:
                 kind = "skipped"
             elif name in variables:
@@ -303,7 +253,7 @@ def _layout(space, phys: P.Params, values: dict) -> _Layout:
             var = variables[name]
             kind, doc = "design", f"design variable ({var.scale} scale, bounds "\
                 f"{np.min(var.lower):.4g} to {np.max(var.upper):.4g})"
-            el_units = _design_units(var, arr.shape)
+            el_units = _design_units(space, var, arr.shape)
             bound = np.maximum(np.abs(np.broadcast_to(np.asarray(var.lower, float), arr.shape)),
                                np.abs(np.broadcast_to(np.asarray(var.upper, float), arr.shape)))
             el_scale = list(np.ravel(bound))
@@ -435,8 +385,8 @@ def _rel_error(a, b):
         return np.where(den > 0, np.abs(a - b) / den, 0.0)
 
 
-def sensitivity(problem: O.Problem, z: dict | None = None, *, top: int = 5,
-                fd: bool = True, fd_metrics=("objective",) + O.CONSTRAINTS,
+def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
+                fd: bool = True, fd_metrics=("objective",) + D.CONSTRAINT_NAMES,
                 fd_step: float = 1e-3, curvature: str | None = "fd",
                 scenario_names=None, progress=None) -> Sensitivity:
     """Sensitivities of every metric to every physical parameter and design value at `z`.
@@ -481,10 +431,10 @@ def sensitivity(problem: O.Problem, z: dict | None = None, *, top: int = 5,
                 else tuple(f"s{i}" for i in range(n_sc)))
     if len(names_sc) != n_sc:
         raise ValueError(f"{len(names_sc)} scenario names for {n_sc} scenarios.")
-    bad_metric = sorted(set(fd_metrics) - {"objective", *O.CONSTRAINTS})
+    bad_metric = sorted(set(fd_metrics) - {"objective", *D.CONSTRAINT_NAMES})
     if bad_metric:
         raise ValueError(f"fd_metrics {bad_metric} unknown; choose from objective, "
-                         f"{', '.join(O.CONSTRAINTS)}.")
+                         f"{', '.join(D.CONSTRAINT_NAMES)}.")
 
     timing = {}
     t0 = time.perf_counter()
@@ -618,7 +568,7 @@ def _metric_rows(per, jac, w, names_sc):
     for k, q in ((1, "a_w"), (2, "vdv")):
         for s, n in enumerate(names_sc):
             rows[f"{q}[{n}]"] = (float(per[s, k]), jac[s, k], s)
-    for j, c in enumerate(O.CONSTRAINTS):
+    for j, c in enumerate(D.CONSTRAINT_NAMES):
         s = int(np.argmax(per[:, 3 + j]))
         rows[c] = (float(per[s, 3 + j]), jac[s, 3 + j], s)
     return rows
@@ -631,7 +581,7 @@ def _metric_values(per, w, names_sc, rows):
     for k, q in ((1, "a_w"), (2, "vdv")):
         for s, n in enumerate(names_sc):
             out[f"{q}[{n}]"] = float(per[s, k])
-    for j, c in enumerate(O.CONSTRAINTS):
+    for j, c in enumerate(D.CONSTRAINT_NAMES):
         out[c] = float(per[rows[c][2], 3 + j])
     return out
 
@@ -654,41 +604,33 @@ def _run_points(problem, phys, values, pts):
 # Designs from files
 
 
-def problem_for_design(design: dict | None = None, scenarios=O.DEFAULT_SCENARIOS, *,
-                       duration=6.0, dt=1e-3, remat=False):
-    """The default design space and a `Problem` on `scenarios`, and the design's vector ``z``.
+def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS, *,
+                       duration=6.0, dt=1e-3, remat=False, controller: str | None = None):
+    """The default design space of `controller` and a `Problem` on `scenarios`, and the design's
+    vector ``z``.
 
-    `design` maps names to physical values (as `ambujax.design.read_design` returns): a default
-    design variable takes its value (strictly inside its bounds); any other name that is a path
-    into `Params` sets that physical parameter (it then appears among the physical parameters).
-    Returns ``(problem, z)``.
+    `design` maps names to physical values (as `ambujax.design.read_design` returns them): a
+    default design variable takes its value (strictly inside its bounds); any other name that is
+    a path into `Params` sets that physical parameter (it then appears among the physical
+    parameters). `controller` is the design's controller (default ``"mrac"``). Returns
+    ``(problem, z)``.
     """
+    controller = D.DEFAULT_CONTROLLER if controller is None else controller
     design = dict(design or {})
     base = P.Params()
-    defaults = {v.name for v in default_variables(base)}
-    extra = {k: v for k, v in design.items() if k not in defaults}
-    for name, value in extra.items():
-        if name.startswith("mrac."):
-            settings = ", ".join(sorted(d for d in defaults if d.startswith("mrac.")))
-            raise ValueError(f"design value {name!r}: not a controller setting of the default "
-                             f"design space ({settings}).")
-        parts = name.split(".")
-        try:
-            leaf = functools.reduce(getattr, parts, base)
-        except AttributeError:
-            raise ValueError(f"design value {name!r} is neither a default design variable "
-                             f"({', '.join(sorted(defaults))}) nor a path into ambujax.Params "
-                             "(e.g. 'suspension.k_front').") from None
-        value = np.asarray(value, float)
-        if not isinstance(leaf, jax.Array) or value.shape != jnp.shape(leaf):
-            raise ValueError(f"design value {name!r} has shape {value.shape}; the parameter has "
-                             f"shape {jnp.shape(leaf)}.")
-        base = eqx.tree_at(lambda q, parts=parts: functools.reduce(getattr, parts, q), base,
-                           jnp.asarray(value))
+    defaults = {v.name for v in D.default_variables(base, controller)}
+    for name, value in design.items():
+        if name in defaults:
+            continue
+        kind, _ = resolve(name, controller)  # an unknown name lists the valid ones
+        if kind == "controller":
+            raise ValueError(f"design value {name!r}: not a variable of the default design "
+                             f"space of {controller!r} ({', '.join(sorted(defaults))}).")
+        base = P.set_path(base, name, np.asarray(value, float))
     P.validate(base)
-    space = design_space(None, base)
+    space = design_space(None, base, controller)
     z = space.from_values({k: v for k, v in design.items() if k in defaults})
-    problem = O.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
+    problem = D.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
     return problem, z
 
 
@@ -786,10 +728,6 @@ def _curvature_rows(sens):
     return head, rows
 
 
-_LIMITS = {"peak_force": "motor.peak_force", "stroke": "motor.stroke_limit",
-           "motor_speed": "motor.max_speed", "rms_force": "motor.continuous_force"}
-
-
 def _describe_top(sens, metric, k=3, exclude=()):
     m = sens.metrics[metric]
     if not m.defined:
@@ -819,7 +757,7 @@ def summary_text(sens: Sensitivity) -> list[str]:
         if not m.defined:
             lines.append(f"**{fam.capitalize()}.** Inactive in every scenario (no random road).")
             continue
-        limit = _LIMITS[metric]
+        limit = D.constraint(metric).limit
         own = ""
         if limit in sens.names:
             e = m.elasticity[sens.names.index(limit)]
@@ -920,7 +858,7 @@ def _value_text(m: Metric) -> str:
     if m.name == "objective":
         return (f"Objective {m.value:.5g} (comfort relative to the non-isolated ambulance, "
                 "dimensionless; lower is better).")
-    if m.name in O.CONSTRAINTS:
+    if m.name in D.CONSTRAINT_NAMES:
         return (f"Smooth constraint value g + 1 = {m.value:.5g} (fraction of the limit), worst "
                 f"in {m.scenario}.")
     return f"Value {m.value:.5g} {m.unit}."
@@ -1092,8 +1030,9 @@ def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = 1
 # Command line
 
 
-def read_design_file(path) -> dict:
-    """`ambujax.design.read_design`, with parse errors that name the file."""
+def read_design_file(path) -> tuple[str, dict]:
+    """`ambujax.design.read_design` (controller, values), with parse errors that name the
+    file."""
     import tomllib
 
     try:
@@ -1107,7 +1046,7 @@ def read_design_file(path) -> dict:
                          f"(one [variables.\"name\"] table with a value each): {e}") from None
 
 
-def parse_scenario(text: str) -> O.Scenario:
+def parse_scenario(text: str) -> D.Scenario:
     """A `Scenario` from its name, ``ROAD@KMH[/LOAD]`` (``watt@20/table5``, ``iso8608:C@60``)."""
     road, sep, rest = text.partition("@")
     speed, _, load = rest.partition("/")
@@ -1122,8 +1061,8 @@ def parse_scenario(text: str) -> O.Scenario:
     if load not in P.LOAD_CASES:
         raise ValueError(f"scenario {text!r}: unknown load {load!r}; choose one of "
                          f"{', '.join(P.LOAD_CASES)}.")
-    O._road_numbers(road)  # raises on an unknown road
-    return O.Scenario(road, kmh, load)
+    _road_numbers(road)  # raises on an unknown road
+    return D.Scenario(road, kmh, load)
 
 
 def add_cli(subparsers) -> None:
@@ -1166,9 +1105,11 @@ def cmd_sensitivity(args) -> int:
         raise ValueError(f"--top {args.top} must be at least 1.")
     _check_out_folder(args.out)
     scenarios = (tuple(parse_scenario(t) for t in args.scenario) if args.scenario
-                 else O.DEFAULT_SCENARIOS)
-    design = read_design_file(args.design) if args.design is not None else None
-    problem, z = problem_for_design(design, scenarios, duration=args.duration, dt=args.dt)
+                 else D.DEFAULT_SCENARIOS)
+    controller, design = (read_design_file(args.design) if args.design is not None
+                          else (None, None))
+    problem, z = problem_for_design(design, scenarios, duration=args.duration, dt=args.dt,
+                                    controller=controller)
     names = [s.name for s in scenarios]
     sens = sensitivity(problem, z, top=args.top, fd=not args.no_fd,
                        curvature=None if args.no_fd else "fd", scenario_names=names,
