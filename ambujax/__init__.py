@@ -10,6 +10,7 @@ _jax.config.update("jax_enable_x64", True)
 
 from . import comfort as comfort  # noqa: E402
 from . import controllers as controllers  # noqa: E402
+from . import design as design  # noqa: E402
 from . import model as model  # noqa: E402
 from . import modes as modes  # noqa: E402
 from . import params as params  # noqa: E402
@@ -21,6 +22,12 @@ from .controllers import Skyhook as Skyhook  # noqa: E402
 from .controllers import MRAC as MRAC  # noqa: E402
 from .controllers import LQR as LQR  # noqa: E402
 from .controllers import PolePlacement as PolePlacement  # noqa: E402
+from .controllers import ControllerSpec as ControllerSpec  # noqa: E402
+from .controllers import Tunable as Tunable  # noqa: E402
+from .controllers import register as register_controller  # noqa: E402
+from .design import Scenario as Scenario  # noqa: E402
+from .design import design_space as design_space  # noqa: E402
+from .design import make_problem as make_problem  # noqa: E402
 from .model import build_model as build_model  # noqa: E402
 from .model import state_space as state_space  # noqa: E402
 from .modes import modes as modal_analysis  # noqa: E402

@@ -369,7 +369,7 @@ def _resolve_axis(name: str, case: Case, base: P.Params, settings: dict) -> _Axi
         try:
             kind, target = resolve(root, case.controller)
         except ValueError as e:
-            raise ValueError(f"sweep axis {name!r}: {e} " if "sets the controller" in str(e)
+            raise ValueError(f"sweep axis {name!r}: {e}" if "is a tunable of" in str(e)
                              else f"unknown sweep axis {name!r}: "
                              + _valid_kinds_text(case.controller)) from None
         shape = (np.shape(settings[target]) if kind == "controller"
@@ -430,14 +430,15 @@ def _design_values(design, controller: str) -> dict:
             raise ValueError(f"Case.design sets several controllers ({', '.join(sorted(prefixes))});"
                              " give the settings of one.")
         owner = prefixes.pop() if prefixes else controller
+        for k in values:  # checked by the rules when the vehicle and the controller are built
+            resolve(k, owner)  # an unknown name lists the valid ones
     else:
         raise ValueError(f"Case.design must be None, a design file or a dict of values; got "
                          f"{type(design).__name__}.")
-    space = design_space(controller=owner)
-    known = {v.name for v in space.variables}
-    for k in values:
-        resolve(k, owner)  # an unknown name lists the valid ones
-    space.from_values({k: v for k, v in values.items() if k in known})  # bounds and shapes
+    if not isinstance(design, Mapping):  # a design file: inside its design space's bounds
+        space = design_space(controller=owner)
+        known = {v.name for v in space.variables}
+        space.from_values({k: v for k, v in values.items() if k in known})
     if owner != controller:
         values = {k: v for k, v in values.items() if resolve(k, owner)[0] == "param"}
     return values

@@ -22,7 +22,7 @@ from ambujax import simulation as S
 from ambujax import sweep as SW
 from ambujax.controllers import MRAC
 
-settings, _, n_preview = SW._mrac_settings({})
+settings = SW._settings({}, "mrac")
 base = aj.Params()
 
 
@@ -30,7 +30,7 @@ def ride(peak, gamma, speed, ramp):
     p = eqx.tree_at(lambda q: q.motor.peak_force, base, peak)
     kw = {k: jnp.asarray(v) for k, v in settings.items()}
     kw["gamma_x"] = gamma
-    tr = S.simulate(p, aj.road.Step(ramp=ramp), MRAC.from_params(p, n_preview=n_preview, **kw),
+    tr = S.simulate(p, aj.road.Step(ramp=ramp), aj.controllers.get("mrac").make(p, kw),
                     speed=speed, duration=3.0)
     return S.ride_metrics(tr)["a_w"]
 

@@ -64,7 +64,7 @@ def run(road_spec="step", duration=3.0, dt=1e-3, eager_points=(0, -1)):
     a_sweep = np.array([float(ds["a_w"].sel(s)) for s in sel])
     f_sweep = np.array([float(ds["max_force_cmd"].sel(s)) for s in sel])
 
-    settings, _, n_preview = SW._mrac_settings({})
+    settings = SW._settings({}, "mrac")
     road = aj.road.parse_road(case.road)
     base = aj.Params()
 
@@ -72,7 +72,7 @@ def run(road_spec="step", duration=3.0, dt=1e-3, eager_points=(0, -1)):
         if how == "sweep":
             kw = {k: jnp.asarray(v, dtype) for k, v in settings.items()}
             kw["gamma_x"] = jnp.asarray(gamma, dtype)
-            return MRAC.from_params(p, n_preview=n_preview, **kw)
+            return aj.controllers.get("mrac").make(p, kw)
         if how == "from_params_defaults":
             return MRAC.from_params(p, gamma_x=gamma)
         return controller(base, gamma, "sweep", dtype)  # designed on the default vehicle

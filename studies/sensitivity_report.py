@@ -40,10 +40,13 @@ def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: in
     source = "the paper's design"
     if isinstance(design, (str, Path)):
         source = str(design)
-        design = SE.read_design_file(design)
+        controller, design = SE.read_design_file(design)
+    else:
+        controller = None
     scenarios = O.DEFAULT_SCENARIOS
     names = [s.name for s in scenarios]
-    problem, z = SE.problem_for_design(design, scenarios, duration=duration, dt=dt)
+    problem, z = SE.problem_for_design(design, scenarios, duration=duration, dt=dt,
+                                       controller=controller)
     t_problem = time.perf_counter() - t0
     sens = SE.sensitivity(problem, z, top=fd_top, fd_metrics=("objective", "peak_force",
                                                                 "stroke"),

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import ambujax as aj
+from ambujax import design as D
 from ambujax import optimize as O
 from ambujax.design import Variable, design_space, default_variables
 
@@ -140,7 +141,8 @@ def test_bad_design_variables_and_config(tmp_path):
         design_space((Variable("air_spring.colour", 0.0, 1.0, 0.5),))
     with pytest.raises(ValueError, match="must lie strictly inside its bounds"):
         Variable("air_spring.volume", 0.002, 0.03, 0.05, "log")
-    with pytest.raises(ValueError, match="unknown controller variable 'mrac.kp'"):
+    with pytest.raises(ValueError, match="the controller 'mrac' has no tunable 'kp'; its "
+                                         "tunables: mrac.lam"):
         design_space((Variable("mrac.kp", 0.0, 1.0, 0.5),))
     bad = tmp_path / "bad.toml"
     bad.write_text("[optimize]\nmax_iters = 3\n")
@@ -150,13 +152,13 @@ def test_bad_design_variables_and_config(tmp_path):
     with pytest.raises(ValueError, match="unknown key.*colour"):
         O.load_config(bad)
     with pytest.raises(ValueError, match="unknown scenario road 'gravel'"):
-        O.scenario_batch((O.Scenario("gravel", 20.0),))
+        D.scenario_batch((D.Scenario("gravel", 20.0),))
 
 
 def test_smooth_max_bounds_the_true_max():
     x = jnp.array([0.2, 0.9, 0.899, -3.0])
-    sm = float(O.smooth_max(x))
-    assert 0.9 <= sm <= 0.9 + O.SMOOTH_TAU * np.log(x.size)
+    sm = float(D.smooth_max(x))
+    assert 0.9 <= sm <= 0.9 + D.SMOOTH_TAU * np.log(x.size)
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +229,7 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
     controller of a design gets the bank; a bad value or method fails before any compute."""
     from ambujax.design import design_space as make_space, read_design
 
-    variables = default_variables(n_preview=2)
+    variables = default_variables(preview_lags=2)
     names = {v.name: v for v in variables}
     assert names["mrac.k_ff"].shape == (3, 10) and "mrac.preview_pole" in names
     space = make_space(variables)
@@ -235,7 +237,9 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
     assert ctrl.n_preview == 2 and ctrl.k_ff.shape == (3, 10)
     # A design written by the optimizer reads back to the same unconstrained vector.
     (tmp_path / "design.toml").write_text(O.design_toml(space.describe(space.initial())))
-    z = space.from_values(read_design(tmp_path / "design.toml"))
+    controller, values = read_design(tmp_path / "design.toml")
+    assert controller == "mrac"  # a file without a controller key is an MRAC design
+    z = space.from_values(values)
     for k, v in space.initial().items():
         np.testing.assert_allclose(np.asarray(z[k]), np.asarray(v), atol=1e-12)
     with pytest.raises(ValueError, match="unknown variables"):

@@ -56,7 +56,7 @@ def _metric(problem, space, z, sens, metric):
         return float(obj)
     if metric.startswith("a_w["):
         return float(aux["a_w"][NAMES.index(metric[4:-1])])
-    j = O.CONSTRAINTS.index(metric)
+    j = O.CONSTRAINT_NAMES.index(metric)
     return float(g[NAMES.index(sens.metrics[metric].scenario), j]) + 1.0
 
 
@@ -106,7 +106,7 @@ def test_values_are_the_optimizers(case):
     problem, z, sens = case
     obj, g, aux = _evaluate(problem, z)
     assert sens.metrics["objective"].value == pytest.approx(float(obj), rel=1e-12)
-    for j, c in enumerate(O.CONSTRAINTS):
+    for j, c in enumerate(O.CONSTRAINT_NAMES):
         assert sens.metrics[c].value == pytest.approx(float(np.max(g[:, j])) + 1.0, rel=1e-12)
     for s, n in enumerate(NAMES):
         assert sens.metrics[f"a_w[{n}]"].value == pytest.approx(float(aux["a_w"][s]), rel=1e-12)

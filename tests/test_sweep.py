@@ -135,8 +135,10 @@ def test_every_variable_and_coordinate_has_units_and_long_name(ds_2d, ds_lhs):
             assert ds[name].attrs["units"] != "unknown", name
     assert ds_2d["motor.peak_force"].attrs["units"] == "N"
     assert ds_2d["skyhook.gain"].attrs["units"] == "N s/m"
-    # Every parameter that can be an axis has a unit.
-    assert set(SW._param_names()) <= set(SW._PARAM_INFO)
+    # Every parameter that can be an axis has a unit and a label (from its field metadata).
+    for name in P.leaf_names():
+        unit, long = SW._info(name)
+        assert unit != "unknown" and long and long != name, name
 
 
 def test_lhs_samples_in_bounds_and_stratified(ds_lhs):
@@ -259,7 +261,10 @@ def test_bad_axis_names_and_values_raise_before_compute():
     msg = str(e.value)
     for kind in ("'speed'", "'added_mass'", "air_spring.volume", "mrac.lam", "skyhook.gain"):
         assert kind in msg
-    with pytest.raises(ValueError, match="controller='mrac'"):
+    with pytest.raises(ValueError, match=r"sweep axis 'mrac.lam': 'mrac.lam' is a tunable of "
+                                         r"the controller 'mrac', but the controller here is "
+                                         r"'skyhook'; select 'mrac' \(controller = \"mrac\"\) "
+                                         r"or use the tunables of 'skyhook' \(skyhook.gain\)"):
         SW.sweep(CASE, {"mrac.lam": [1.0]})
     with pytest.raises(ValueError, match="air_spring.volume.*not physical"):
         SW.sweep(CASE, {"air_spring.volume": [0.005, -0.001]})
@@ -278,9 +283,7 @@ def test_bad_axis_names_and_values_raise_before_compute():
 def test_paper_mrac_design_file_and_added_mass(tmp_path):
     space = design_space()
     case = SW.Case(controller="mrac", load="table5")
-    n_preview = SW._mrac_settings({})[2]
-    static = SW._Static(axes=(), controller="mrac", load="table5", duration=1.0, dt=1e-3,
-                        n_preview=n_preview)
+    static = SW._Static(axes=(), controller="mrac", load="table5", duration=1.0, dt=1e-3)
     ride, _, ctrl, _ = SW._point_ride(static, SW._base(case, None, {}), {})
     ref = space.controller(space.initial())
     for a, b in zip(jax.tree_util.tree_leaves(ctrl), jax.tree_util.tree_leaves(ref)):
@@ -296,16 +299,17 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
         for v in space.variables))
     (tmp_path / "partial.toml").write_text('[variables."air_spring.volume"]\nvalue = 0.01\n')
     with pytest.raises(ValueError, match=r"lacks the design variable\(s\) air_spring.damping"):
-        SW._design_values(tmp_path / "partial.toml")
-    values = SW._design_values(tmp_path / "design.toml")
-    spec = SW._resolve_axis("mrac.lam[1]", case, P.Params())
-    mass = SW._resolve_axis("added_mass", case, P.Params())
+        SW._design_values(tmp_path / "partial.toml", "mrac")
+    values = SW._design_values(tmp_path / "design.toml", "mrac")
+    settings = SW._settings(values, "mrac")
+    spec = SW._resolve_axis("mrac.lam[1]", case, P.Params(), settings)
+    mass = SW._resolve_axis("added_mass", case, P.Params(), settings)
     static = SW._Static(axes=(spec, mass), controller="mrac", load="table5", duration=1.0,
-                        dt=1e-3, n_preview=n_preview)
+                        dt=1e-3)
     ride, _, ctrl, _ = SW._point_ride(static, SW._base(case, None, values),
                                       {"mrac.lam[1]": jnp.asarray(2.0),
                                        "added_mass": jnp.asarray(100.0)})
-    ref = space.controller(space.from_values(read_design(tmp_path / "design.toml")))
+    ref = space.controller(space.from_values(read_design(tmp_path / "design.toml")[1]))
     np.testing.assert_allclose(ctrl.zeta, [0.8, 0.9, 1.1], rtol=1e-12)
     np.testing.assert_allclose(ctrl.lam, [np.pi, 2.0, np.pi], rtol=1e-12)
     np.testing.assert_allclose(ctrl.design.mass, ref.design.mass, rtol=1e-12)
@@ -320,7 +324,7 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
 
 def test_chunk_size_from_memory_budget_rounds_to_devices():
     case = SW.Case(controller="skyhook", duration=0.5, dt=1e-3)
-    spec = SW._resolve_axis("speed", case, P.Params())
+    spec = SW._resolve_axis("speed", case, P.Params(), SW._settings({}, "skyhook"))
     static = SW._Static(axes=(spec,), controller="skyhook", load="nominal", duration=0.5,
                         dt=1e-3)
     base = SW._base(case, None, {})

@@ -158,9 +158,11 @@ def resolve(name: str, controller: str = DEFAULT_CONTROLLER) -> tuple[str, str]:
     prefix, _, field = name.partition(".")
     if prefix in _controllers.names():
         if prefix != controller:
-            raise ValueError(f"{name!r} sets the controller {prefix!r}, but this design's "
-                             f"controller is {controller!r}; select it (controller = "
-                             f"\"{prefix}\") or use {controller}'s tunables.")
+            own = ", ".join(f"{controller}.{t.name}" for t in
+                            _controllers.get(controller).tunables) or "none"
+            raise ValueError(f"{name!r} is a tunable of the controller {prefix!r}, but the "
+                             f"controller here is {controller!r}; select {prefix!r} (controller "
+                             f"= \"{prefix}\") or use the tunables of {controller!r} ({own}).")
         _controllers.get(controller).tunable(field)  # raises, listing the tunables
         return "controller", field
     if name in P.leaf_names():
