@@ -178,12 +178,12 @@ def ambujax_forward(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
     ctl = _controller(kind, params)
     speed = jnp.asarray(20 * KMH)
     run = _sim_program(float(duration), float(dt), dtype)
-    before = S.TRACE_COUNT
+    before = S.traces()
     t0 = time.perf_counter()
     traj = jax.block_until_ready(run(params, road, ctl, speed))
     compile_s = time.perf_counter() - t0
     run_s = _best(lambda: run(params, road, ctl, speed), repeats)
-    return {"compile_s": compile_s, "run_s": run_s, "traces": S.TRACE_COUNT - before}, traj
+    return {"compile_s": compile_s, "run_s": run_s, "traces": S.traces() - before}, traj
 
 
 # ----------------------------------------------------------------------------------------------
@@ -756,23 +756,23 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=Fals
     settings = O.ALSettings() if method is None else dataclasses.replace(O.ALSettings(),
                                                                          method=method)
     out = {"max_iter": max_iter, "method": settings.method}
-    before = S.TRACE_COUNT
+    before = S.traces()
     t0 = time.perf_counter()
     prob = _problem(float(duration), float(dt), _scenarios(scenarios), bool(remat))
     out["make_problem_s"] = time.perf_counter() - t0
-    out["traces_make_problem"] = S.TRACE_COUNT - before
+    out["traces_make_problem"] = S.traces() - before
     marks = []
 
     def progress(rec):
-        marks.append((time.perf_counter(), S.TRACE_COUNT))
+        marks.append((time.perf_counter(), S.traces()))
 
-    before = S.TRACE_COUNT
+    before = S.traces()
     t_call = time.perf_counter()
     res = O.optimize(prob, max_iter=max_iter, settings=settings, progress=progress)
     t_end = time.perf_counter()
     out["optimize_wall_s"] = res.wall_time_s
     out["compile_s"] = res.compile_time_s
-    out["traces_optimize"] = S.TRACE_COUNT - before
+    out["traces_optimize"] = S.traces() - before
     # The first iteration's progress mark comes after its gradient and its inner step were
     # compiled and run: any trace after it is a recompilation.
     out["first_iteration_s"] = marks[0][0] - t_call if marks else float("nan")

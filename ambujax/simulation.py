@@ -309,8 +309,6 @@ def simulate(
                      check_dt=not allow_coarse_dt)
 
 
-TRACE_COUNT = 0
-"""How many times the simulator has been traced (compiled) in this process."""
 
 
 class _Segment(eqx.Module):
@@ -735,11 +733,17 @@ def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
     return [o is i for o, i in zip(outs, ins)]
 
 
+def traces() -> int:
+    """How many times the simulator's loop has been traced (each trace is a compilation) in
+    this process, counted by `equinox.debug.assert_max_traces`: a diagnostic for benchmarks,
+    and the way to check that new values reuse a compiled program."""
+    return eqx.debug.get_num_traces(_simulate)
+
+
 @eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
 def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
               saturation, dtype, unroll, remat, adjoint, check_dt):
-    global TRACE_COUNT
-    TRACE_COUNT += 1  # runs only while tracing: counts compilations (tests, benchmarks)
     seg1 = _segment(params, config, dt, dtype)
     nx = seg1.n_plant
     t = jnp.arange(n_steps + 1, dtype=dtype) * dt

@@ -136,7 +136,7 @@ from .simulation import METRICS, STATUS_CODES, STATUS_OK, STATUS_WORDS, simulate
 
 __all__ = [
     "Case", "Axis", "sweep", "save", "plot_heatmap", "load_config", "from_config",
-    "default_memory_budget", "add_cli", "CHUNK_TRACE_COUNT", "MARGINS", "sweep_outputs",
+    "default_memory_budget", "add_cli", "chunk_traces", "MARGINS", "sweep_outputs",
 ]
 
 METHODS = ("grid", "lhs")
@@ -589,12 +589,19 @@ def _point(static: _Static, base: _Base, x: dict) -> dict:
     return {k: out[k] for k in _outputs()}
 
 
-CHUNK_TRACE_COUNT = 0
+def chunk_traces() -> int:
+    """How many times the chunk function has been traced (compiled) in this process: once per
+    sweep structure (axis names, controller, load, duration, dt, chunk size), however many
+    chunks (counted by `equinox.debug.assert_max_traces`)."""
+    return eqx.debug.get_num_traces(_chunk)
+
+
 """How many times the chunk function has been traced (compiled) in this process: once per sweep
 structure (axis names, controller, load, duration, dt, chunk size), however many chunks."""
 
 
 @eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
 def _chunk(static: _Static, mesh, micro_batch, base: _Base, x: dict) -> dict:
     """The outputs of a chunk of points `x` (name -> (c,)), sharded over `mesh`.
 
@@ -602,8 +609,6 @@ def _chunk(static: _Static, mesh, micro_batch, base: _Base, x: dict) -> dict:
     would otherwise gather the batch around the batched linear solves (every device computing
     every point, with collectives between them). Each device vmaps over all its points, or over
     `micro_batch` points at a time (`jax.lax.map`)."""
-    global CHUNK_TRACE_COUNT
-    CHUNK_TRACE_COUNT += 1  # runs only while tracing
     spec = jax.sharding.PartitionSpec(MESH_AXIS)
 
     def local(b, xs):

@@ -5,7 +5,7 @@ hump at 20 km/h, ISO 8608 class C at 60 km/h, nominal and Table 5 loads, 8 s at 
 default design space and `ALSettings` (as ``studies/design.toml``, which runs 150 iterations).
 Reported: problem set-up time (the non-isolated reference rides), total wall time, compile time
 (the first gradient evaluation), the first and second iterations, the steady s/iteration (median
-after the second), the final check, and the simulator traces (`ambujax.simulation.TRACE_COUNT`)
+after the second), the final check, and the simulator traces (`ambujax.simulation.traces()`)
 after the first iteration — each one a recompilation; there must be none.
 
 Run: ``python benchmarks/bench_optimize.py [--max-iter N] [--method lbfgs|adam] [--json FILE]``.

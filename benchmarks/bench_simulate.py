@@ -58,9 +58,9 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True, scipy_duration=None
 
     p = aj.Params()
     jax.block_until_ready(aj.simulate(p, aj.WattHump(), duration=10 * dt, dt=dt).x)
-    before = S.TRACE_COUNT
+    before = S.traces()
     jax.block_until_ready(aj.simulate(p, aj.WattHump(), duration=10 * dt, dt=dt).x)
-    out["public_simulate_retraces_on_second_call"] = S.TRACE_COUNT - before
+    out["public_simulate_retraces_on_second_call"] = S.traces() - before
     return out
 
 

@@ -56,7 +56,7 @@ def worker(duration=10.0, repeats=3, micro_batch=None) -> dict:
     from ambujax import sweep as SW
 
     case, axes = _sweep_args(duration)
-    before = SW.CHUNK_TRACE_COUNT
+    before = SW.chunk_traces()
     t0 = time.perf_counter()
     ds = SW.sweep(case, axes, chunk_size=64, progress=False, micro_batch=micro_batch)
     first = time.perf_counter() - t0
@@ -72,7 +72,7 @@ def worker(duration=10.0, repeats=3, micro_batch=None) -> dict:
                            else f"{per_device} one at a time" if micro == 1
                            else f"{per_device} in vmaps of {micro}"),
             "first_s": first, "steady_s": best, "points_per_s": ds.attrs["n_points"] / best,
-            "traces": SW.CHUNK_TRACE_COUNT - before, "n_failed": int(ds.attrs["n_failed"]),
+            "traces": SW.chunk_traces() - before, "n_failed": int(ds.attrs["n_failed"]),
             "a_w": ds["a_w"].values.ravel().tolist()}
 
 

@@ -12,8 +12,8 @@ checks, for every case:
    stderr;
 2. that the message matches the case's pattern;
 3. that it came before the heavy computation: the simulator was not traced
-   (`ambujax.simulation.TRACE_COUNT`), nor the sweep's chunk function
-   (`ambujax.sweep.CHUNK_TRACE_COUNT`), and neither was even called (both are replaced by a
+   (`ambujax.simulation.traces`), nor the sweep's chunk function
+   (`ambujax.sweep.chunk_traces`), and neither was even called (both are replaced by a
    tripwire during the case, so that a bad input that would reach an already compiled program is
    caught too).
 
@@ -948,15 +948,14 @@ def _tripwire(what):
 @contextlib.contextmanager
 def _nothing_heavy(monkeypatch):
     """Fail if the simulator or the sweep's chunk function is traced or even called inside."""
-    traces = (S.TRACE_COUNT, SW.CHUNK_TRACE_COUNT)
+    traces = (S.traces(), SW.chunk_traces())
     with monkeypatch.context() as m:
         m.setattr(S, "_simulate", _tripwire("the simulator (ambujax.simulation._simulate)"))
         m.setattr(SW, "_chunk", _tripwire("the sweep's chunk function (ambujax.sweep._chunk)"))
         yield
-    assert (S.TRACE_COUNT, SW.CHUNK_TRACE_COUNT) == traces, (
-        "the simulator or the sweep's chunk function was traced: "
-        f"(TRACE_COUNT, CHUNK_TRACE_COUNT) went from {traces} to "
-        f"{(S.TRACE_COUNT, SW.CHUNK_TRACE_COUNT)}")
+    after = (S.traces(), SW.chunk_traces())
+    assert after == traces, ("the simulator or the sweep's chunk function was traced: "
+                             f"(traces, chunk traces) went from {traces} to {after}")
 
 
 @pytest.mark.parametrize("call, expected, pattern", CASES)
@@ -1016,7 +1015,9 @@ def test_the_guard_catches_what_gets_through(monkeypatch):
         with _nothing_heavy(monkeypatch):
             SW.sweep(SW.Case(controller="passive", duration=1.0), {"speed": [5.0]},
                      chunk_size=1, progress=False)
-    for counter, module in (("TRACE_COUNT", S), ("CHUNK_TRACE_COUNT", SW)):
-        with pytest.raises(AssertionError, match="was traced"):
-            with _nothing_heavy(monkeypatch):
-                monkeypatch.setattr(module, counter, getattr(module, counter) + 1)
+    for counter, module in (("traces", S), ("chunk_traces", SW)):
+        real = getattr(module, counter)
+        with monkeypatch.context() as m:
+            with pytest.raises(AssertionError, match="was traced"):
+                with _nothing_heavy(monkeypatch):
+                    m.setattr(module, counter, lambda real=real: real() + 1)

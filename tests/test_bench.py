@@ -76,10 +76,10 @@ def test_changing_design_values_does_not_retrace():
     fwd, _ = B._objective_programs(prob)
     v, _ = ravel_pytree(prob.space.initial())
     f0 = float(fwd(v))
-    before = S.TRACE_COUNT
+    before = S.traces()
     f1 = float(fwd(v + 0.1))
     f2 = float(fwd(v.at[0].add(-0.5)))
-    assert S.TRACE_COUNT == before
+    assert S.traces() == before
     assert np.isfinite([f0, f1, f2]).all() and len({f0, f1, f2}) == 3
 
     # The simulator itself: new physical values and controller gains, same shapes.
@@ -88,10 +88,10 @@ def test_changing_design_values_does_not_retrace():
     road = B._bench_road(cfg["sim_duration"])
     speed = jnp.asarray(20 / 3.6)
     a = run(params, road, B.mrac_controller(params), speed).pelvis_wk
-    before = S.TRACE_COUNT
+    before = S.traces()
     heavier = P.with_payload(params, jnp.asarray([80.0]), jnp.asarray([0.3]), jnp.asarray([0.1]))
     b = run(heavier, road, B.mrac_controller(heavier), speed * 1.5).pelvis_wk
-    assert S.TRACE_COUNT == before
+    assert S.traces() == before
     assert not np.allclose(np.asarray(a), np.asarray(b))
 
 

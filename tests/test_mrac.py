@@ -132,8 +132,11 @@ def test_vmap_over_gains_and_loads_equals_loop():
         assert float(batched[i]) == pytest.approx(float(run(lams[i], masses[i])), rel=1e-10)
 
 
-# lam runs by default; zeta and gamma take the same path through the controller (slow-marked).
-@pytest.mark.parametrize("name", ["lam", pytest.param("zeta", marks=pytest.mark.slow),
+# Slow-marked (each costs a compile): by default the gradient with respect to every MRAC design
+# variable at once (lam, zeta, k_ff, the adaptation rates) is checked against a central
+# difference by tests/test_registry.py.
+@pytest.mark.parametrize("name", [pytest.param("lam", marks=pytest.mark.slow),
+                                  pytest.param("zeta", marks=pytest.mark.slow),
                                   pytest.param("gamma", marks=pytest.mark.slow)])
 def test_grad_matches_central_differences(name):
     def f(x):

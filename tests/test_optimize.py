@@ -260,9 +260,9 @@ def test_limit_front_meets_each_limit_without_recompiling(small_problem):
 
     settings = O.ALSettings(learning_rate=0.05, inner=4)
     loose = pareto.limit_front(small_problem, "stroke", [0.075], max_iter=12, settings=settings)
-    traces = simulation.TRACE_COUNT
+    traces = simulation.traces()
     tight = pareto.limit_front(small_problem, "stroke", [0.05], max_iter=12, settings=settings)
-    assert simulation.TRACE_COUNT == traces
+    assert simulation.traces() == traces
     for p in loose + tight:
         assert p["feasible"]
         assert p["max_stroke"] <= p["limit"]

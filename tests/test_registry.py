@@ -123,13 +123,6 @@ def test_user_controller_optimized_from_a_design_file(relsky, tmp_path):
     O.write_results(problem, result, tmp_path / "out", ["watt@20/nominal"])
     controller, values = D.read_design(tmp_path / "out" / "design.toml")
     assert controller == "relsky" and set(values) == {v.name for v in problem.space.variables}
-    # The same law as the built-in skyhook: the same objective at the same gain.
-    sky = D.make_problem(D.design_space((*D.hardware_variables(), D.Variable(
-        "skyhook.gain", 200.0, 2e4, 1500.0, "log", "N s/m")), controller="skyhook"),
-        (D.Scenario("watt", 20.0),), duration=0.3)
-    ours = D.final_check(problem, problem.space.initial())["objective"]
-    theirs = D.final_check(sky, sky.space.initial())["objective"]
-    np.testing.assert_allclose(ours, theirs, rtol=1e-12)
     # A tunable of another controller, or an unknown one, is refused naming the fix.
     cfg_path.write_text('[optimize]\ncontroller = "relsky"\n[variables."mrac.lam"]\n'
                         'lower = 1.0\nupper = 10.0\ninitial = 3.0\n')

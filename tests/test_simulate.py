@@ -201,12 +201,15 @@ def _metric(v0=0.00724994, c_a=10.0, m_pc=1105.0, length=2.9595, gain=3000.0):
     return S.ride_metrics(tr)["a_w"]
 
 
-# The default run checks three of the five (the mass and the AVI length are slow-marked:
-# each costs a compile, and the geometry's gradient path is also checked by test_model).
-@pytest.mark.parametrize("name,x0", [("v0", 0.00724994), ("c_a", 10.0),
-                                     pytest.param("m_pc", 1105.0, marks=pytest.mark.slow),
-                                     pytest.param("length", 2.9595, marks=pytest.mark.slow),
-                                     ("gain", 3000.0)])
+# Slow-marked: each costs a compile. By default the gradient of the hardware variables (V0,
+# C_a) and of every controller's tunables is checked against finite differences by
+# tests/test_registry.py; the geometry's gradient path by test_model.
+_SLOW = pytest.mark.slow
+@pytest.mark.parametrize("name,x0", [pytest.param("v0", 0.00724994, marks=_SLOW),
+                                     pytest.param("c_a", 10.0, marks=_SLOW),
+                                     pytest.param("m_pc", 1105.0, marks=_SLOW),
+                                     pytest.param("length", 2.9595, marks=_SLOW),
+                                     pytest.param("gain", 3000.0, marks=_SLOW)])
 def test_grad_matches_central_differences(name, x0):
     f = jax.jit(lambda x: _metric(**{name: x}))
     g = float(jax.grad(f)(jnp.asarray(x0)))
@@ -253,13 +256,18 @@ def test_float32_selectable_and_close_to_float64():
 
 
 def test_no_recompilation_for_new_values():
+    """From a cleared cache the first ride compiles the simulator exactly once (so the count
+    is live), and new values of every kind then reuse that program."""
     p = P.Params()
+    jax.clear_caches()
+    cold = S.traces()
     S.simulate(p, R.WattHump(start=HUMP_START), Skyhook(1000.0), speed=5.0, duration=1.0)
-    before = S.TRACE_COUNT
+    before = S.traces()
+    assert before == cold + 1
     p2 = eqx.tree_at(lambda q: q.air_spring.volume, p, 0.01)
     S.simulate(p2, R.WattHump(height=0.07, start=HUMP_START), Skyhook(2500.0), speed=7.0,
                duration=1.0)
-    assert S.TRACE_COUNT == before
+    assert S.traces() == before
 
 
 def test_saturation_is_smooth_and_bounded():

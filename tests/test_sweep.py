@@ -65,9 +65,9 @@ def _with(name, value, params=None):
 
 @pytest.fixture(scope="module")
 def run_1d():
-    before, sim_before = SW.CHUNK_TRACE_COUNT, S.TRACE_COUNT
+    before, sim_before = SW.chunk_traces(), S.traces()
     ds = SW.sweep(CASE, {"air_spring.damping": list(DAMPINGS)}, chunk_size=2, progress=False)
-    return ds, SW.CHUNK_TRACE_COUNT - before, S.TRACE_COUNT - sim_before
+    return ds, SW.chunk_traces() - before, S.traces() - sim_before
 
 
 @pytest.fixture(scope="module")
@@ -255,7 +255,7 @@ def test_resume_after_interruption_skips_done_chunks(run_1d, tmp_path):
 
 
 def test_bad_axis_names_and_values_raise_before_compute():
-    before = SW.CHUNK_TRACE_COUNT
+    before = SW.chunk_traces()
     with pytest.raises(ValueError, match="unknown sweep axis 'air_spring.volme'") as e:
         SW.sweep(CASE, {"air_spring.volme": [0.01]})
     msg = str(e.value)
@@ -277,7 +277,7 @@ def test_bad_axis_names_and_values_raise_before_compute():
         SW.sweep(CASE, {"speed": [5.0]}, method="lhs", samples=4)
     with pytest.raises(ValueError, match="controller"):
         SW.Case(controller="pid")
-    assert SW.CHUNK_TRACE_COUNT == before
+    assert SW.chunk_traces() == before
 
 
 def test_paper_mrac_design_file_and_added_mass(tmp_path):
