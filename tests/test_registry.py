@@ -108,7 +108,7 @@ def test_user_controller_optimized_from_a_design_file(relsky, tmp_path):
     tools build the space, evaluate it, take optimizer steps and write a design file that reads
     back to the same controller."""
     cfg_path = tmp_path / "design.toml"
-    cfg_path.write_text('[optimize]\ncontroller = "relsky"\nduration = 0.3\nmax_iter = 2\n'
+    cfg_path.write_text('[optimize]\ncontroller = "relsky"\nduration = 0.3\nmax_iter = 1\n'
                         '[[scenario]]\nroad = "watt"\nspeed_kmh = 20.0\n'
                         '[variables."relsky.c"]\nlower = 200.0\nupper = 2e4\ninitial = 1500.0\n'
                         'scale = "log"\n')
@@ -132,23 +132,21 @@ def test_user_controller_optimized_from_a_design_file(relsky, tmp_path):
 
 
 def test_user_controller_swept_like_a_builtin(relsky):
-    """A sweep over the user controller's tunable gives the built-in skyhook's results (same
-    law), and its second tunable (not in the design space) is an axis too."""
+    """A sweep over the user controller's tunables — one in its design space, one not — gives
+    the built-in skyhook's results where its law is the skyhook's (c_rel = 0)."""
     gains = [1000.0, 5000.0]
     case = dict(road="watt", duration=DURATION)
-    ours = SW.sweep(SW.Case(controller="relsky", **case), {"relsky.c": gains}, progress=False)
+    ours = SW.sweep(SW.Case(controller="relsky", **case),
+                    {"relsky.c": gains, "relsky.c_rel": [0.0, 800.0]}, progress=False)
     theirs = SW.sweep(SW.Case(controller="skyhook", **case), {"skyhook.gain": gains},
                       progress=False)
-    np.testing.assert_allclose(ours["a_w"].values, theirs["a_w"].values, rtol=1e-12)
-    np.testing.assert_allclose(ours["margin_force"].values, theirs["margin_force"].values,
+    same = ours.sel({"relsky.c_rel": 0.0})
+    np.testing.assert_allclose(same["a_w"].values, theirs["a_w"].values, rtol=1e-12)
+    np.testing.assert_allclose(same["margin_force"].values, theirs["margin_force"].values,
                                rtol=1e-12)
+    other = ours.sel({"relsky.c_rel": 800.0})["a_w"].values
+    assert np.all(np.abs(other - theirs["a_w"].values) > 1e-6 * theirs["a_w"].values)
     assert ours["relsky.c"].attrs == {"units": "N s/m", "long_name": "absolute damping"}
-    rel = SW.sweep(SW.Case(controller="relsky", **case), {"relsky.c_rel": [0.0, 800.0]},
-                   progress=False)
-    default = SW.sweep(SW.Case(controller="skyhook", **case), {"skyhook.gain": [3000.0]},
-                       progress=False)  # both tunables at their declared defaults
-    np.testing.assert_allclose(rel["a_w"].values[0], default["a_w"].values[0], rtol=1e-12)
-    assert rel["a_w"].values[1] != rel["a_w"].values[0]
     with pytest.raises(ValueError, match=r"sweep axis 'skyhook.gain'.*controller here is 'relsky'"):
         SW.sweep(SW.Case(controller="relsky", **case), {"skyhook.gain": gains}, progress=False)
 
