@@ -49,7 +49,6 @@ message (the figures are then ``None``).
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import functools
 import json
@@ -57,7 +56,6 @@ import math
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -986,44 +984,3 @@ def table(res) -> str:
                  f"benchmark wall time {res['wall_s']:.0f} s"
                  + (" (tiny: figures meaningless)" if res["tiny"] else ""))
     return "\n".join(lines)
-
-
-def _cmd_bench(args) -> int:
-    from . import io
-
-    log = None if args.json else (lambda m: print(f"... {m}", file=sys.stderr, flush=True))
-    res = quick(tiny=args.tiny, log=log)
-    if args.out is not None:
-        io.write_json(Path(args.out) / "bench.json", res)
-        io.atomic_write_text(Path(args.out) / "bench.md", table(res) + "\n")
-    if args.json:
-        print(json.dumps(io.to_jsonable(res)))
-    else:
-        print(table(res))
-    return 0
-
-
-def add_cli(subparsers) -> None:
-    """Add the ``ambujax bench`` subcommand to the CLI's subparsers."""
-    p = subparsers.add_parser(
-        "bench", help="quick benchmark against scipy / python-control / finite differences "
-                      "(about 2 min); prints one table of figures, baselines and targets")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    p.add_argument("--out", type=Path, default=None,
-                   help="folder to write bench.json and bench.md into (atomically)")
-    p.add_argument("--tiny", action="store_true",
-                   help="a seconds-long smoke run (for tests; the figures mean nothing)")
-    p.set_defaults(handler=_cmd_bench)
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ambujax.bench",
-                                 description=__doc__.splitlines()[0])
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--tiny", action="store_true")
-    return _cmd_bench(ap.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

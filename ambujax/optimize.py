@@ -627,7 +627,7 @@ def write_results(problem: Problem, result: Result, out, names, before: dict | N
     ax[1].set_xlabel("iteration")
     for a in ax:
         a.grid(alpha=0.3)
-    plots._save(fig, out / "convergence.png")
+    plots.save_figure(fig, out / "convergence.png")
     md = ["# Optimized design", "",
           f"{summary['iterations']} iterations ({summary['rejected_steps']} trial steps "
           f"rejected), wall time {result.wall_time_s:.1f} s (compile {result.compile_time_s:.1f} "

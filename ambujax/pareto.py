@@ -103,7 +103,7 @@ def plot_front(points: list[dict], limit: str, path=None, ax=None, title=None):
     if path is not None:
         from . import plots
 
-        plots._save(fig, path)
+        plots.save_figure(fig, path)
     return fig
 
 

@@ -14,7 +14,8 @@ import numpy as np  # noqa: E402
 from .io import atomic_write_bytes  # noqa: E402
 
 
-def _save(fig, path) -> Path:
+def save_figure(fig, path) -> Path:
+    """Write `fig` as a PNG (110 dpi) to `path` atomically, close it and return the path."""
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -48,7 +49,7 @@ def plot_trajectory(traj, path, title=""):
         a.grid(alpha=0.3)
     if title:
         ax[0].set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_transmissibility(params, path, *, config="isolated", speed=20 / 3.6,
@@ -74,4 +75,4 @@ def plot_transmissibility(params, path, *, config="isolated", speed=20 / 3.6,
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_ylim(1e-4, 1e2)
-    return _save(fig, path)
+    return save_figure(fig, path)

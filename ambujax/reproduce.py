@@ -12,9 +12,11 @@ Used by ``ambujax reproduce`` and ``studies/paper_reproduction.py``.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import comfort
 from . import controllers as _controllers
@@ -220,3 +222,82 @@ def markdown(result) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Files and figures
+
+
+def write_results(result, out) -> list:
+    """Write the study's files into `out`: ``paper_reproduction.md`` (tables beside the paper's
+    claims), ``paper_reproduction.json`` (per scenario and controller: metrics, reductions,
+    limits), ``paper_reproduction_<road>_<load>.png`` (patient acceleration per controller),
+    ``mrac_tracking_<road>.png`` and ``mrac_load_change.png`` (tracking and tracking error).
+    Returns the paths written."""
+    from . import io, plots  # plots first: it selects the Agg backend
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    written = [io.write_json(out / "paper_reproduction.json", summary(result)),
+               io.atomic_write_text(out / "paper_reproduction.md",
+                                    markdown(result) + _figure_list())]
+    trajs = result["trajectories"]
+    duration = result["duration_s"]
+    for road in ROADS:
+        for load in LOADS:
+            fig, ax = plt.subplots(figsize=(8, 4))
+            for (rd, ld, label), tr in trajs.items():
+                if rd == road and ld == load:
+                    ax.plot(np.asarray(tr.t), np.asarray(tr.pelvis_acc), label=label, lw=1)
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel("patient vertical acceleration (m/s²)")
+            ax.set_title(f"{road} at {SPEED_KMH:g} km/h, {load} load")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+            written.append(plots.save_figure(fig, out / f"paper_reproduction_{road}_{load}.png"))
+        written.append(_tracking(
+            trajs[(road, "table5", "MRAC, λ = 0.5 Hz")], out / f"mrac_tracking_{road}.png",
+            f"MRAC tracking its reference model, {road}, Table 5 load (unknown to it)"))
+    lc = result["load_change"]
+    written.append(_tracking(lc["MRAC adapting"]["traj"], out / "mrac_load_change.png",
+                             f"MRAC, specialist joins at t = {0.2 * duration:g} s "
+                             f"(Watt hump at {0.36 * duration:g} s)",
+                             compare=lc["MRAC, Γ = 0"]["traj"]))
+    return written
+
+
+def _tracking(tr, path, title, compare=None):
+    from . import plots  # noqa: F401  (selects the Agg backend)
+    import matplotlib.pyplot as plt
+
+    st = tr.controller_state
+    t = np.asarray(tr.t)
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    ax[0].plot(t, 1e3 * np.asarray(st.x[:, 0]), label="compartment heave rel. body (measured)")
+    ax[0].plot(t, 1e3 * np.asarray(st.x_ref[:, 0]), "--", label="reference model")
+    ax[0].set_ylabel("relative heave (mm)")
+    ax[1].plot(t, 1e3 * np.asarray(st.error[:, 0]), label="tracking error")
+    if compare is not None:
+        ax[1].plot(t, 1e3 * np.asarray(compare.controller_state.error[:, 0]), alpha=0.7,
+                   label="tracking error, same MRAC with Γ = 0")
+    ax[1].set_ylabel("heave error (mm)")
+    ax[2].plot(t, np.asarray(st.x[:, 3]), label="compartment heave velocity (measured)")
+    ax[2].plot(t, np.asarray(st.x_ref[:, 3]), "--", label="reference model")
+    ax[2].plot(t, np.gradient(np.asarray(tr.body_disp), t), alpha=0.5, label="body heave velocity")
+    ax[2].set_ylabel("velocity (m/s)")
+    ax[3].plot(t, np.asarray(st.error[:, 3]), label="velocity tracking error")
+    ax[3].set_ylabel("velocity error (m/s)")
+    ax[3].set_xlabel("time (s)")
+    ax[0].set_title(title)
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="upper right")
+    return plots.save_figure(fig, path)
+
+
+def _figure_list():
+    return ("\nFigures: `paper_reproduction_<road>_<load>.png` (patient acceleration per "
+            "controller), `mrac_tracking_<road>.png` (the paper's Figs. 14–15), "
+            "`mrac_load_change.png`.\n")
+
+

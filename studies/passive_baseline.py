@@ -106,7 +106,7 @@ def _figure(trajs, path, title):
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    plots._save(fig, path)
+    plots.save_figure(fig, path)
 
 
 def _markdown(result) -> str:

@@ -112,18 +112,18 @@ def run(out, full: bool = False, progress: bool = True) -> dict:
             mec="k", ls="", label="paper design")
     ax.legend(fontsize=8, loc="best", framealpha=0.85,
               handles=ax.get_legend().legend_handles + [ax.lines[-1]])
-    written.append(str(plots._save(fig, out / "sweep_v0_ca_a_w.png")))
+    written.append(str(plots.save_figure(fig, out / "sweep_v0_ca_a_w.png")))
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 9))
     for a, m in zip(axes.ravel(), SW.MARGINS):
         SW.plot_heatmap(hw, m, "air_spring.damping", "air_spring.volume", margins=[m], ax=a,
                         cmap="RdYlGn", title=SW.MARGINS[m][1])
     fig.tight_layout()
-    written.append(str(plots._save(fig, out / "sweep_v0_ca_margins.png")))
+    written.append(str(plots.save_figure(fig, out / "sweep_v0_ca_margins.png")))
 
     fig = SW.plot_heatmap(sm, "a_w", "speed", "added_mass", margins=HARD,
                           title=f"paper MRAC and hardware, Watt hump, {duration:g} s")
-    written.append(str(plots._save(fig, out / "sweep_speed_mass_a_w.png")))
+    written.append(str(plots.save_figure(fig, out / "sweep_speed_mass_a_w.png")))
 
     # Summary.
     i_v = int(np.argmin(np.abs(v0 - float(paper.volume))))

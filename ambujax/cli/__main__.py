@@ -1,0 +1,7 @@
+"""``python -m ambujax.cli``: the ``ambujax`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

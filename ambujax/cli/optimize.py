@@ -1,0 +1,81 @@
+"""``ambujax optimize``: the design problem of a design file, resumable (`ambujax.optimize`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ._common import check_out_folder, jsonable
+
+
+def add_parser(sub) -> None:
+    """Add this subcommand to the ``ambujax`` parser's subparsers."""
+    opt = sub.add_parser("optimize", help="tune the AVI hardware and a controller together (any "
+                                          "registered one; the MRAC by default)")
+    opt.add_argument("--config", type=Path, default=None,
+                     help="design TOML file (default: the built-in scenario set and variables)")
+    again = opt.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run in --out from its last good checkpoint")
+    again.add_argument("--overwrite", action="store_true",
+                       help="start a new run in --out even if it holds one: the earlier run's "
+                            "files are moved into OUT/previous-<UTC time>/ (nothing is deleted)")
+    opt.add_argument("--max-iter", type=int, default=None, help="total iterations")
+    opt.add_argument("--json", action="store_true", help="print the result as JSON")
+    opt.add_argument("--out", type=Path, default=Path("results/optimize"),
+                     help="folder for the run (manifest, log, checkpoints, design and figures); "
+                          "a folder that holds a run needs --resume or --overwrite")
+    opt.set_defaults(handler=run)
+
+
+class _Progress:
+    """A one-line progress bar on a terminal, a line every 10 iterations otherwise."""
+
+    def __init__(self, total, stream):
+        self.total, self.stream = total, stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def __call__(self, rec):
+        i = rec["iteration"] + 1
+        if rec.get("accepted"):
+            text = (f"iter {i:4d}/{self.total}  objective {rec['objective']:.4f}  "
+                    f"worst margin {-rec['worst_constraint']:+.3f}")
+        else:
+            text = f"iter {i:4d}/{self.total}  trial step rejected (step x{rec['step_scale']:g})"
+        width = 20
+        bar = "#" * int(width * i / max(self.total, 1))
+        line = f"[{bar:<{width}}] {text}"
+        if self.tty:
+            print("\r" + line, end="" if i < self.total else "\n", file=self.stream, flush=True)
+        elif i % 10 == 0 or i == self.total or not rec.get("accepted"):
+            print(line, file=self.stream, flush=True)
+
+
+def run(args) -> int:
+    from .. import optimize as O
+
+    if args.max_iter is not None and args.max_iter < 0:
+        raise ValueError(f"--max-iter {args.max_iter} must be >= 0 (the total number of "
+                         "iterations).")
+    check_out_folder(args.out)
+    cfg = O.load_config(args.config) if args.config is not None else {}
+    # The folder rules first, so that a refusal does not wait for the problem to compile.
+    O.check_out_folder(args.out, O.settings_from_config(cfg), {"config": cfg},
+                       resume=args.resume, overwrite=args.overwrite)
+    problem, settings, run = O.problem_from_config(cfg)
+    max_iter = args.max_iter if args.max_iter is not None else run["max_iter"]
+    names = [O.Scenario(**s).name for s in run["scenarios"]]
+    progress = _Progress(max_iter, sys.stderr)
+    result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
+                        resume=args.resume, overwrite=args.overwrite,
+                        checkpoint_every=run["checkpoint_every"],
+                        progress=progress, config_meta={"config": cfg})
+    summary = O.write_results(problem, result, args.out, names)
+    if args.json:
+        print(json.dumps(jsonable(summary)))
+    else:
+        print((Path(args.out) / "optimized_design.md").read_text())
+        print(f"wrote {Path(args.out) / 'design.toml'}, design.json, convergence.png, "
+              "optimized_design.md, log.jsonl")
+    return 0
