@@ -8,12 +8,14 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+from . import analysis as analysis  # noqa: E402
 from . import comfort as comfort  # noqa: E402
 from . import controllers as controllers  # noqa: E402
 from . import design as design  # noqa: E402
 from . import model as model  # noqa: E402
 from . import modes as modes  # noqa: E402
 from . import params as params  # noqa: E402
+from . import io as io  # noqa: E402
 from . import road as road  # noqa: E402
 from .comfort import weighting_response as weighting_response  # noqa: E402
 from .controllers import Controller as Controller  # noqa: E402

@@ -26,7 +26,7 @@ Measurements (each a function returning a dict of plain numbers, reused by the s
   Every baseline's pelvis acceleration (and, for MRAC, motor force) is compared with ambujax's:
   the maximum difference relative to the largest |value| is reported, so the comparison is one of
   equal answers.
-* `gradient` — the full design objective (`ambujax.optimize.make_problem`): one forward
+* `gradient` — the full design objective (`ambujax.analysis.optimize.make_problem`): one forward
   evaluation, its reverse-mode gradient w.r.t. every design scalar, and a *measured* central
   finite-difference gradient (2n forward evaluations; k of the n pairs timed and scaled by n/k
   when ``fd_pairs < n``), with the FD/AD agreement; peak memory of a 20 s gradient with and
@@ -748,7 +748,7 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=Fals
     `method`: the inner minimizer (`ALSettings.method`; None: the default)."""
     import dataclasses
 
-    from . import optimize as O
+    from .analysis import optimize as O
     from . import simulation as S
 
     settings = O.ALSettings() if method is None else dataclasses.replace(O.ALSettings(),

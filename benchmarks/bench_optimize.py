@@ -1,6 +1,6 @@
 """Benchmark: end to end — the default robust design optimization.
 
-``ambujax.optimize.optimize(make_problem(), max_iter=N)``: the default scenario set (step and Watt
+``ambujax.analysis.optimize.optimize(make_problem(), max_iter=N)``: the default scenario set (step and Watt
 hump at 20 km/h, ISO 8608 class C at 60 km/h, nominal and Table 5 loads, 8 s at 1 kHz), the
 default design space and `ALSettings` (as ``studies/design.toml``, which runs 150 iterations).
 Reported: problem set-up time (the non-isolated reference rides), total wall time, compile time

@@ -2,7 +2,7 @@
 
 A fixed sweep: 64 designs (an 8 x 8 grid of the air-spring volume V0, 2–30 L, and the AVI
 damping C_a, 1–5000 N s/m), each a 10 s Watt-hump ride at 20 km/h and 1 kHz under the paper's
-MRAC (re-designed for each point), evaluated by `ambujax.sweep.sweep` in one chunk of 64.
+MRAC (re-designed for each point), evaluated by `ambujax.analysis.sweep.sweep` in one chunk of 64.
 
 Measured side by side:
 
@@ -10,8 +10,8 @@ Measured side by side:
   vmapped call, and again one point at a time (``micro_batch=1``, `jax.lax.map`);
 * **4 devices** — a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``
   (four virtual CPU devices; the chunk is sharded 16 points per device over a 1-D mesh). On the
-  CPU with several devices `ambujax.sweep` evaluates each device's points one at a time (a
-  jaxlib 0.10 batched-LAPACK deadlock, see `ambujax.sweep.sweep`), so the fair single-device
+  CPU with several devices `ambujax.analysis.sweep` evaluates each device's points one at a time (a
+  jaxlib 0.10 batched-LAPACK deadlock, see `ambujax.analysis.sweep.sweep`), so the fair single-device
   baseline for the sharding itself is the one-at-a-time row.
 
 For each: the first sweep (compilation included), the steady sweep (best of N after
@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _sweep_args(duration):
-    from ambujax import sweep as SW
+    from ambujax.analysis import sweep as SW
 
     case = SW.Case(road="watt", speed=20.0 / 3.6, controller="mrac", duration=duration, dt=1e-3)
     axes = {"air_spring.volume": np.geomspace(0.002, 0.030, 8),
@@ -53,7 +53,7 @@ def worker(duration=10.0, repeats=3, micro_batch=None) -> dict:
     """Time the fixed sweep on all of this process's devices."""
     import jax
 
-    from ambujax import sweep as SW
+    from ambujax.analysis import sweep as SW
 
     case, axes = _sweep_args(duration)
     before = SW.chunk_traces()

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 import ambujax as aj
 from ambujax import simulation as S
-from ambujax import sweep as SW
+from ambujax.analysis import sweep as SW
 from ambujax.controllers import MRAC
 
 settings = SW._settings({}, "mrac")

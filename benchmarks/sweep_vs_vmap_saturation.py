@@ -3,7 +3,7 @@
 An MRAC with small motors (`motor.peak_force`) and high adaptation rates (`mrac.gamma_x`) on the
 step (or Watt-hump) road, evaluated
 
-* by `ambujax.sweep.sweep` (a grid), and
+* by `ambujax.analysis.sweep.sweep` (a grid), and
 * by a plain `jax.jit(jax.vmap(simulate))` over the same points, with the MRAC built three ways:
   as the sweep and `DesignSpace.controller` build it (designed on the *point's* vehicle, the
   design space's defaults, γ_r = γ_Θ = 3e6); `MRAC.from_params(point, gamma_x=γ)` (its own
@@ -43,7 +43,7 @@ import jax.numpy as jnp
 
 import ambujax as aj
 from ambujax import simulation as S
-from ambujax import sweep as SW
+from ambujax.analysis import sweep as SW
 from ambujax.controllers import MRAC
 
 PEAKS = (150.0, 300.0, 600.0, 1488.0)

@@ -5,7 +5,7 @@ Runs the design optimization of ``studies/design.toml`` (or a shorter version wi
 optimized design), ``convergence.png``, ``optimized_design.md`` (the paper's design against the
 optimized one in every scenario, every constraint's margin) and ``log.jsonl`` /
 ``checkpoints/`` (the run can be resumed with ``--resume``). ``OUT/optimize/`` follows the
-run-folder rules of `ambujax.optimize`: if it holds an earlier run, pass ``--resume`` to continue
+run-folder rules of `ambujax.analysis.optimize`: if it holds an earlier run, pass ``--resume`` to continue
 it or ``--overwrite`` to move it into ``OUT/optimize/previous-<UTC time>/`` and start again.
 
 Run: ``python studies/optimize_design.py [--out DIR] [--max-iter N] [--resume | --overwrite]``.
@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ambujax import optimize as O
+from ambujax.analysis import optimize as O
 
 HERE = Path(__file__).resolve().parent
 

@@ -16,11 +16,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from ambujax import reproduce as R
+from ambujax.analysis import reproduce as R
 
 
 def run(out: Path, duration: float = 10.0) -> dict:
-    """Run the study and write its files into `out` (`ambujax.reproduce.write_results`)."""
+    """Run the study and write its files into `out` (`ambujax.analysis.reproduce.write_results`)."""
     result = R.run(duration)
     R.write_results(result, out)
     return result

@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 from ambujax import io
-from ambujax import optimize as O
-from ambujax import pareto
+from ambujax.analysis import optimize as O
+from ambujax.analysis import pareto
 
 FORCES = (800.0, 1100.0, 1488.0, 2000.0)
 """Peak-force limits of the force front (N)."""

@@ -3,7 +3,7 @@
 At a design (default: the paper's; the main job passes ``results/optimize/design.toml`` when the
 optimization has run), differentiates the objective, every scenario's a_w and VDV and the four
 worst-case smooth constraints with respect to every physical parameter and design variable
-(`ambujax.sensitivity`), cross-checks the top entries of comfort, peak force and stroke by
+(`ambujax.analysis.sensitivity`), cross-checks the top entries of comfort, peak force and stroke by
 finite differences, and writes into OUT: ``sensitivity.md`` (the section `run_all` collects),
 ``sensitivity.html`` (self-contained), ``sensitivity.json`` (every elasticity) and the tornado
 figures ``sensitivity_<metric>.png``.
@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 from ambujax import io
-from ambujax import optimize as O
-from ambujax import sensitivity as SE
+from ambujax.analysis import optimize as O
+from ambujax.analysis import sensitivity as SE
 
 
 def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: int = 3,

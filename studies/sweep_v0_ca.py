@@ -1,7 +1,7 @@
 """Study: the paper's MRAC over the air-spring volume V0 x the AVI damping C_a, and over the speed
 x an added mass, on the Watt hump.
 
-Two grid sweeps (`ambujax.sweep`), nominal load, the paper's MRAC (the initial design of
+Two grid sweeps (`ambujax.analysis.sweep`), nominal load, the paper's MRAC (the initial design of
 `ambujax.design.design_space`, re-designed for each V0 and C_a as the optimizer does):
 
 1. V0 (2–30 L, log, plus the paper's 7.25 L) x C_a (1–5000 N s/m, log, plus the paper's
@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 
 from ambujax import io, plots  # noqa: E402
 from ambujax import params as P  # noqa: E402
-from ambujax import sweep as SW  # noqa: E402
+from ambujax.analysis import sweep as SW  # noqa: E402
 
 SPEED_KMH = 20.0
 HARD = ("margin_force", "margin_stroke", "margin_speed")

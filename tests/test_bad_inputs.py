@@ -13,7 +13,7 @@ checks, for every case:
 2. that the message matches the case's pattern;
 3. that it came before the heavy computation: the simulator was not traced
    (`ambujax.simulation.traces`), nor the sweep's chunk function
-   (`ambujax.sweep.chunk_traces`), and neither was even called (both are replaced by a
+   (`ambujax.analysis.sweep.chunk_traces`), and neither was even called (both are replaced by a
    tripwire during the case, so that a bad input that would reach an already compiled program is
    caught too).
 
@@ -40,11 +40,11 @@ import numpy as np
 import pytest
 
 import ambujax.simulation as S
-import ambujax.sweep as SW
+import ambujax.analysis.sweep as SW
 from ambujax import cli
 from ambujax import comfort
 from ambujax import design as D
-from ambujax import optimize as O
+from ambujax.analysis import optimize as O
 from ambujax import params as P
 from ambujax import road as R
 from ambujax.controllers import LQR, MRAC, Passive, PolePlacement, Skyhook, design_model
@@ -951,7 +951,7 @@ def _nothing_heavy(monkeypatch):
     traces = (S.traces(), SW.chunk_traces())
     with monkeypatch.context() as m:
         m.setattr(S, "_simulate", _tripwire("the simulator (ambujax.simulation._simulate)"))
-        m.setattr(SW, "_chunk", _tripwire("the sweep's chunk function (ambujax.sweep._chunk)"))
+        m.setattr(SW, "_chunk", _tripwire("the sweep's chunk function (ambujax.analysis.sweep._chunk)"))
         yield
     after = (S.traces(), SW.chunk_traces())
     assert after == traces, ("the simulator or the sweep's chunk function was traced: "

@@ -10,7 +10,7 @@ import pytest
 
 import ambujax as aj
 from ambujax import design as D
-from ambujax import optimize as O
+from ambujax.analysis import optimize as O
 from ambujax.design import Variable, design_space, default_variables
 
 
@@ -76,7 +76,7 @@ def test_resume_gives_bitwise_the_same_result(tmp_path, method):
     for a, b in zip(jax.tree_util.tree_leaves(straight.state),
                     jax.tree_util.tree_leaves(resumed.state)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
-    from ambujax.recorder import RunLog
+    from ambujax.io.recorder import RunLog
 
     path = tmp_path / "b" / "log.jsonl"
     raw = [json.loads(line) for line in path.read_text().splitlines()]
@@ -256,7 +256,7 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
 def test_limit_front_meets_each_limit_without_recompiling(small_problem):
     """A Pareto point is an optimized design that meets the swept limit at its value; changing
     the limit changes numbers only, so the simulator is not traced again."""
-    from ambujax import pareto, simulation
+    from ambujax.analysis import pareto, simulation
 
     settings = O.ALSettings(learning_rate=0.05, inner=4)
     loose = pareto.limit_front(small_problem, "stroke", [0.075], max_iter=12, settings=settings)

@@ -1,4 +1,4 @@
-"""Tests of ambujax.recorder: run log, atomic checkpoints, bitwise resume, no pickle."""
+"""Tests of ambujax.io.recorder: run log, atomic checkpoints, bitwise resume, no pickle."""
 
 import json
 import os
@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 
-from ambujax import recorder as R
+from ambujax.io import recorder as R
 
 
 # ------------------------------------------------------------------------------------------------

@@ -14,10 +14,10 @@ from jax.flatten_util import ravel_pytree
 import ambujax as aj
 from ambujax import controllers
 from ambujax import design as D
-from ambujax import optimize as O
+from ambujax.analysis import optimize as O
 from ambujax import params as P
-from ambujax import sensitivity as SE
-from ambujax import sweep as SW
+from ambujax.analysis import sensitivity as SE
+from ambujax.analysis import sweep as SW
 from ambujax.controllers import ControllerSpec, Tunable
 
 ROAD = aj.WattHump(start=0.1)

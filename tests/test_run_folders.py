@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 from ambujax import cli
-from ambujax import optimize as O
-from ambujax import recorder as R
-from ambujax import sweep as SW
+from ambujax.analysis import optimize as O
+from ambujax.io import recorder as R
+from ambujax.analysis import sweep as SW
 from test_optimize import _analytic
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -243,7 +243,7 @@ def test_kill_9_during_a_run_then_resume(tmp_path, straight):
         import sys, time
         sys.path.insert(0, {str(ROOT / "tests")!r})
         import conftest  # float64, as in this process
-        from ambujax import optimize as O
+        from ambujax.analysis import optimize as O
         from test_optimize import _analytic
         O.optimize(_analytic(), max_iter=10**6, out={str(out)!r}, checkpoint_every=7,
                    settings=O.ALSettings(method="adam", learning_rate=0.05, inner=5),

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from ambujax import cli
-from ambujax import optimize as O
-from ambujax import sensitivity as SE
+from ambujax.analysis import optimize as O
+from ambujax.analysis import sensitivity as SE
 from ambujax.design import DesignSpace
 
 SCENARIOS = (O.Scenario("watt", 20.0, "table5"), O.Scenario("iso8608:C", 60.0))
@@ -48,7 +48,7 @@ def _evaluate(problem, z):
 
 
 def _metric(problem, space, z, sens, metric):
-    """`metric` straight from `Problem.evaluate` (independent of ambujax.sensitivity's glue)."""
+    """`metric` straight from `Problem.evaluate` (independent of ambujax.analysis.sensitivity's glue)."""
     p = O.Problem(space=space, batch=problem.batch, reference=problem.reference,
                   duration=problem.duration, dt=problem.dt, remat=problem.remat)
     obj, g, aux = _evaluate(p, z)
@@ -308,7 +308,7 @@ def test_bad_design_file_is_a_clear_error(capsys, tmp_path, content, suffix, mes
     path = tmp_path / f"design{suffix}"
     if content.startswith("FULL"):  # every other variable at its initial value
         from ambujax.design import default_variables
-        from ambujax.optimize import _toml_value
+        from ambujax.analysis.optimize import _toml_value
 
         override = content[4:]
         named = override.split('"')[1]

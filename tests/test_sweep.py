@@ -26,7 +26,7 @@ import ambujax as aj
 from ambujax import cli
 from ambujax import params as P
 from ambujax import simulation as S
-from ambujax import sweep as SW
+from ambujax.analysis import sweep as SW
 from ambujax.design import design_space, read_design
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -163,7 +163,7 @@ _SHARDED = textwrap.dedent("""
     import sys
     import numpy as np
     import jax
-    from ambujax import sweep as SW
+    from ambujax.analysis import sweep as SW
     assert len(jax.devices()) == 4, jax.devices()
     case = SW.Case(road="watt", controller="skyhook", duration=2.0, dt=2e-3)
     ds = SW.sweep(case, {"motor.peak_force": [1488.0, 2000.0], "skyhook.gain": [1000.0, 3000.0]},
@@ -291,7 +291,7 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
     np.testing.assert_allclose(ride.compartment.payload_mass, P.table5().compartment.payload_mass)
     # A design file: its hardware and its MRAC settings.
     # A design file lists every variable (one that lacks some is refused: they would default).
-    from ambujax import optimize as O
+    from ambujax.analysis import optimize as O
 
     values = {"air_spring.volume": 0.01, "mrac.zeta": [0.8, 0.9, 1.1]}
     (tmp_path / "design.toml").write_text("".join(

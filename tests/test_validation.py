@@ -127,7 +127,7 @@ def test_cli_reports_a_failed_ride_as_a_failure(capsys, tmp_path):
 
 
 def test_design_space_bounds_are_checked_against_the_physics():
-    from ambujax import optimize as O
+    from ambujax.analysis import optimize as O
     from ambujax.design import Variable, default_variables, design_space
 
     bad = (*default_variables(), Variable("suspension.k_front", -1e3, 1e5, 24e3, "linear", "N/m"))

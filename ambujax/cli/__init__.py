@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     """Run the command line with `argv` (default: ``sys.argv[1:]``); returns the exit code."""
     import warnings
 
-    from ..recorder import RunFolderWarning
+    from ..io.recorder import RunFolderWarning
 
     args = _parser().parse_args(argv)
     shown = warnings.showwarning

@@ -1,4 +1,4 @@
-"""``ambujax optimize``: the design problem of a design file, resumable (`ambujax.optimize`)."""
+"""``ambujax optimize``: the design problem of a design file, resumable (`ambujax.analysis.optimize`)."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ class _Progress:
 
 
 def run(args) -> int:
-    from .. import optimize as O
+    from ..analysis import optimize as O
 
     if args.max_iter is not None and args.max_iter < 0:
         raise ValueError(f"--max-iter {args.max_iter} must be >= 0 (the total number of "

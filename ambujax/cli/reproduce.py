@@ -1,4 +1,4 @@
-"""``ambujax reproduce``: the paper-reproduction study (`ambujax.reproduce`)."""
+"""``ambujax reproduce``: the paper-reproduction study (`ambujax.analysis.reproduce`)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from .. import reproduce as R
+    from ..analysis import reproduce as R
 
     check_out_folder(args.out)
     if args.out is not None:

@@ -1,4 +1,4 @@
-"""``ambujax sensitivity``: elasticities of comfort and of the motor limits (`ambujax.sensitivity`)."""
+"""``ambujax sensitivity``: elasticities of comfort and of the motor limits (`ambujax.analysis.sensitivity`)."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def run(args) -> int:
     """Handler of ``ambujax sensitivity``: returns the exit code."""
     from .. import design as D
     from .. import io
-    from ..sensitivity import (parse_scenario, problem_for_design, read_design_file,
+    from ..analysis.sensitivity import (parse_scenario, problem_for_design, read_design_file,
                                sensitivity, summary_text, write_report)
 
     if args.top < 1:

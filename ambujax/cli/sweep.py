@@ -1,4 +1,4 @@
-"""``ambujax sweep``: a ride over a grid or a Latin hypercube of any parameters (`ambujax.sweep`)."""
+"""``ambujax sweep``: a ride over a grid or a Latin hypercube of any parameters (`ambujax.analysis.sweep`)."""
 
 from __future__ import annotations
 
@@ -27,10 +27,10 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     """Handler of ``ambujax sweep``: returns the exit code."""
-    from .. import recorder
+    from ..io import recorder
     from ..io import to_jsonable
     from ..simulation import STATUS_OK, status_message
-    from ..sweep import (_columns, _info, _layout, _out_layout, from_config, load_config,
+    from ..analysis.sweep import (_columns, _info, _layout, _out_layout, from_config, load_config,
                          plot_heatmap, save, sweep)
 
     check_out_folder(args.out)

@@ -256,7 +256,7 @@ DEFAULT_ZETA = 1.0
 """Default reference-model damping ratio of every axis (-): critical, the paper's Kd = 2λ."""
 DEFAULT_GAMMA = 3e6
 """Default adaptation rate of all three laws (-): the rate of the paper's design as reproduced
-(`ambujax.reproduce`) and the start of the design optimizer."""
+(`ambujax.analysis.reproduce`) and the start of the design optimizer."""
 DEFAULT_PREVIEW_POLE = 2 * math.pi * 2.0
 """Default pole of the preview bank's lags (rad/s)."""
 

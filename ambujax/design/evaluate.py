@@ -1,7 +1,7 @@
 """The one evaluation pipeline: design values -> (vehicle, controller) -> rides -> metrics ->
 constraint margins -> objective.
 
-Every tool evaluates designs here: the optimizer (`ambujax.optimize`), Pareto fronts, sensitivity
+Every tool evaluates designs here: the optimizer (`ambujax.analysis.optimize`), Pareto fronts, sensitivity
 reports, sweeps (one ride per point, `ride_outputs`) and the paper reproduction. So each
 constraint, each margin and the objective are defined once, in this module.
 

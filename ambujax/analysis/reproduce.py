@@ -18,12 +18,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import comfort
-from . import controllers as _controllers
-from . import params as P
-from .design import CONSTRAINTS, ride_outputs
-from .road import Step, WattHump
-from .simulation import LoadChange, ride_metrics, simulate, status_message
+from .. import comfort
+from .. import controllers as _controllers
+from .. import params as P
+from ..design import CONSTRAINTS, ride_outputs
+from ..road import Step, WattHump
+from ..simulation import LoadChange, ride_metrics, simulate, status_message
 
 SPEED_KMH = 20.0
 ROADS = {"step": Step(height=0.05, start=1.0), "watt": WattHump(start=1.0)}
@@ -234,7 +234,8 @@ def write_results(result, out) -> list:
     limits), ``paper_reproduction_<road>_<load>.png`` (patient acceleration per controller),
     ``mrac_tracking_<road>.png`` and ``mrac_load_change.png`` (tracking and tracking error).
     Returns the paths written."""
-    from . import io, plots  # plots first: it selects the Agg backend
+    from .. import io
+    from .. import plots  # plots first: it selects the Agg backend
     import matplotlib.pyplot as plt
 
     out = Path(out)
@@ -267,7 +268,7 @@ def write_results(result, out) -> list:
 
 
 def _tracking(tr, path, title, compare=None):
-    from . import plots  # noqa: F401  (selects the Agg backend)
+    from .. import plots  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
 
     st = tr.controller_state

@@ -19,9 +19,9 @@ the true (unsmoothed) constraints are checked again by re-simulation.
 multipliers to a JSON-lines log; the full optimizer state is checkpointed atomically at the start
 and every `checkpoint_every` iterations (NPZ, no pickle). `optimize(..., resume=True)` continues
 from the last good checkpoint and ends with the same result as an uninterrupted run, bit for bit
-(float64). The folder `out` holds one run (`ambujax.recorder.open_run_folder`):
+(float64). The folder `out` holds one run (`ambujax.io.recorder.open_run_folder`):
 
-- A new run writes ``run.json`` (the run manifest: the fingerprint `ambujax.recorder.config_hash`
+- A new run writes ``run.json`` (the run manifest: the fingerprint `ambujax.io.recorder.config_hash`
   of the configuration and settings) before anything else.
 - A new run into a folder that holds a run (``run.json``, a non-empty ``log.jsonl``,
   ``checkpoints/`` or result files) is refused with a `ValueError` that says how to resume
@@ -34,7 +34,7 @@ from the last good checkpoint and ends with the same result as an uninterrupted 
   is used.
 - The log is never truncated: a resumed run appends a segment marker
   (``{"run_segment": k, "start_iteration": N, "checkpoint": ...}``) and continues; the records
-  of the interrupted segment after N stay in the file. `ambujax.recorder.RunLog.history` replays
+  of the interrupted segment after N stay in the file. `ambujax.io.recorder.RunLog.history` replays
   the log into the run's records as an uninterrupted run would have written them, and
   `Result.history` of a resumed run holds the same (the earlier records read back from the log).
 """
@@ -52,12 +52,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import _checks as C
-from . import params as P
-from . import recorder
-from .design import (CONSTRAINT_NAMES, DEFAULT_SCENARIOS, Problem, Scenario, design_space,
+from .. import _checks as C
+from .. import params as P
+from ..io import recorder
+from ..design import (CONSTRAINT_NAMES, DEFAULT_SCENARIOS, Problem, Scenario, design_space,
                      final_check, make_problem)
-from .simulation import STATUS_OK, status_word
+from ..simulation import STATUS_OK, status_word
 
 # ----------------------------------------------------------------------------------------------
 # The augmented-Lagrangian optimizer
@@ -206,7 +206,7 @@ def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
 
 
 def run_fingerprint(settings: ALSettings | None = None, config_meta: dict | None = None) -> str:
-    """The fingerprint (`ambujax.recorder.config_hash`) that `optimize` records in the run
+    """The fingerprint (`ambujax.io.recorder.config_hash`) that `optimize` records in the run
     manifest and in every checkpoint: of `config_meta` and the `ALSettings` (not of `max_iter`
     or `checkpoint_every`, which a resumed run may change).
 
@@ -225,7 +225,7 @@ RUN_LAYOUT = recorder.RunLayout(
              "convergence.png", "optimized_design.md"),
     log="log.jsonl",
     resume_hint="rerun with --resume (Python: resume=True)")
-"""What an optimization run writes into its folder (`ambujax.recorder.RunLayout`): these entries
+"""What an optimization run writes into its folder (`ambujax.io.recorder.RunLayout`): these entries
 are what makes a folder "hold a run" and what `overwrite=True` moves aside."""
 
 
@@ -400,7 +400,7 @@ def load_config(path) -> dict:
     declared bounds and default) or any physical parameter (by its path: lower, upper and
     initial needed) to a design variable. Unknown keys raise `ValueError` naming them.
     """
-    from . import io
+    from .. import io
 
     path, cfg = io.read_toml(path)
 
@@ -445,9 +445,9 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     for counts, a string for names), its range, and the design variables' bounds against the
     physics (`DesignSpace.check`) — so that a mistake in the file is reported, naming the key,
     before the non-isolated reference rides are simulated."""
-    from . import controllers
-    from .design import DEFAULT_CONTROLLER, Variable, controller_variable, default_variables
-    from .design import resolve
+    from .. import controllers
+    from ..design import DEFAULT_CONTROLLER, Variable, controller_variable, default_variables
+    from ..design import resolve
 
     opt = dict(cfg.get("optimize", {}))
     base = P.Params()
@@ -588,7 +588,8 @@ def margins_table(problem: Problem, result: dict, names) -> str:
 def write_results(problem: Problem, result: Result, out, names, before: dict | None = None):
     """Write the optimized design (TOML, JSON), the convergence plot and the before/after
     tables (Markdown) into `out`. Returns the summary dict."""
-    from . import io, plots
+    from .. import io
+    from .. import plots
 
     out = Path(out)
     before = final_check(problem, problem.space.initial()) if before is None else before

@@ -1,7 +1,7 @@
 """Trade-off (Pareto) fronts of comfort against the motor's limits.
 
 How much comfort does a stronger motor or a longer stroke buy? `limit_front` runs the design
-optimizer (`ambujax.optimize`) once per value of one hardware limit — the motor's peak force
+optimizer (`ambujax.analysis.optimize`) once per value of one hardware limit — the motor's peak force
 (N) or its stroke limit (m) — with everything else fixed, and collects the best feasible design of
 each run. Every point of the front is an optimized design that meets *all* limits (the swept
 one at its value) in every scenario, re-simulated without smoothing; a run that found no
@@ -21,8 +21,8 @@ import equinox as eqx
 import numpy as np
 
 from . import optimize as O
-from . import params as P
-from .design import constraint
+from .. import params as P
+from ..design import constraint
 
 
 def _limit(name, scale, label):
@@ -101,7 +101,7 @@ def plot_front(points: list[dict], limit: str, path=None, ax=None, title=None):
     if title:
         ax.set_title(title)
     if path is not None:
-        from . import plots
+        from .. import plots
 
         plots.save_figure(fig, path)
     return fig

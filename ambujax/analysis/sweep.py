@@ -45,7 +45,7 @@ metrics of `ambujax.ride_metrics` (``a_w``, ``a_w_head``, ``vdv``, ``mtvv``, ``c
 (largest |commanded| motor force, N), the margins ``margin_force`` = 1 − max_force_cmd /
 peak_force, ``margin_stroke`` = 1 − max_stroke / stroke_limit, ``margin_speed`` = 1 − max_speed /
 max_speed and ``margin_rms_force`` = 1 − rms_force / continuous_force (limits from the point's
-``params.motor``; the same constraints as `ambujax.optimize.Problem.evaluate`, unsmoothed; a
+``params.motor``; the same constraints as `ambujax.analysis.optimize.Problem.evaluate`, unsmoothed; a
 margin ≥ 0 means the limit holds; the optimizer applies the r.m.s. one on random roads only, it is
 reported for every road), ``status`` (int: one of `ambujax.simulation.STATUS_CODES`; a run whose
 trajectory is fine but whose metrics are not finite is ``STATUS_NONFINITE``) and ``reason`` (its
@@ -80,10 +80,10 @@ process 0 writes checkpoints and files (`save` does nothing on the other process
 `checkpoint_dir` must be on a file system all hosts see, for a resumed run to find the chunks.
 
 **Checkpoints and resume.** With `checkpoint_dir`, every completed chunk is written atomically
-as an NPZ archive (`ambujax.recorder.save_checkpoint`: no pickle), next to ``sweep.json``, the
+as an NPZ archive (`ambujax.io.recorder.save_checkpoint`: no pickle), next to ``sweep.json``, the
 run manifest, which holds the fingerprint of the sweep's definition
-(`ambujax.recorder.config_hash` of the case, the design, the base parameters, the method and
-every point's values) and the chunk size. The folder rules (`ambujax.recorder.open_run_folder`):
+(`ambujax.io.recorder.config_hash` of the case, the design, the base parameters, the method and
+every point's values) and the chunk size. The folder rules (`ambujax.io.recorder.open_run_folder`):
 
 - Running the *same* sweep again with the same folder resumes without being asked: it loads the
   completed chunks and computes only the others (an interrupted sweep resumes; the results are
@@ -125,14 +125,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _checks as C
-from . import params as P
-from . import road as R
-from . import validation as _validation
-from . import controllers as _controllers
-from .design import (CONSTRAINTS, DEFAULT_CONTROLLER, design_space, read_design, resolve,
+from .. import _checks as C
+from .. import params as P
+from .. import road as R
+from .. import validation as _validation
+from .. import controllers as _controllers
+from ..design import (CONSTRAINTS, DEFAULT_CONTROLLER, design_space, read_design, resolve,
                      ride_outputs)
-from .simulation import METRICS, STATUS_CODES, STATUS_OK, STATUS_WORDS, simulate, status_message
+from ..simulation import METRICS, STATUS_CODES, STATUS_OK, STATUS_WORDS, simulate, status_message
 
 __all__ = [
     "Case", "Axis", "sweep", "save", "plot_heatmap", "load_config", "from_config",
@@ -788,7 +788,7 @@ def _template(c: int) -> dict:
 
 
 def _layout():
-    from . import recorder
+    from ..io import recorder
 
     return recorder.RunLayout(
         kind="sweep", manifest=_MANIFEST, entries=(_MANIFEST, "chunk_*"),
@@ -797,7 +797,7 @@ def _layout():
 
 def _out_layout():
     """The files `ambujax sweep --out DIR` writes into DIR (its chunks go to DIR/checkpoints)."""
-    from . import recorder
+    from ..io import recorder
 
     return recorder.RunLayout(
         kind="sweep", manifest=f"checkpoints/{_MANIFEST}",
@@ -808,7 +808,7 @@ def _out_layout():
 def _open_checkpoints(folder, chash, chunk_size, user_chunk, n_dev, n_points, overwrite=False):
     """The chunk size to use, after applying the run-folder rules to `folder` (resume the same
     sweep, refuse another one unless `overwrite`) and writing a new sweep's manifest."""
-    from . import recorder
+    from ..io import recorder
 
     folder = Path(folder)
     mode, rec = recorder.open_run_folder(
@@ -891,7 +891,7 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
 
     t_start = time.perf_counter()
     if not isinstance(case, Case):
-        raise TypeError(f"case must be an ambujax.sweep.Case, got {type(case).__name__}.")
+        raise TypeError(f"case must be an ambujax.analysis.sweep.Case, got {type(case).__name__}.")
     # The settings first, all before any compute.
     if not (progress is True or progress is False or progress is None or callable(progress)):
         raise ValueError(f"progress must be True, False or a callable, got {progress!r}.")
@@ -932,7 +932,7 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     n_dev = len(devices)
     c = _choose_chunk(static, base, pts, n, chunk_size, memory_budget, devices)
 
-    from . import recorder
+    from ..io import recorder
 
     definition = _definition(case, design, base, method, pts, layout)
     chash = recorder.config_hash(definition)
@@ -1022,7 +1022,7 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
                                                       "lower": a.lower, "upper": a.upper,
                                                       "scale": a.scale})
     n_failed = int(np.sum(results["status"] != STATUS_OK))
-    from . import __version__
+    from .. import __version__
 
     attrs = {
         "title": "ambujax sweep", "method": method, "road": case.road,
@@ -1084,7 +1084,7 @@ def save(ds, out, stem: str = "sweep") -> dict:
 
     **Returns:** dict ``{"netcdf": path, "csv": path}``.
     """
-    from .io import atomic_write_bytes, atomic_write_text
+    from ..io import atomic_write_bytes, atomic_write_text
 
     out = Path(out)
     paths = {"netcdf": out / f"{stem}.nc", "csv": out / f"{stem}.csv"}
@@ -1275,7 +1275,7 @@ def plot_heatmap(ds, var: str, x: str, y: str, *, margins=None, select: dict | N
                  f"{3.6 * float(ds.attrs.get('speed', 0)):g} km/h, {ds.attrs.get('load', '')} "
                  "load")
     if path is not None:
-        from .plots import save_figure
+        from ..plots import save_figure
 
         save_figure(fig, path)
     return fig
@@ -1303,7 +1303,7 @@ def load_config(path) -> dict:
     (name, and values = [...] or lower, upper, num, scale). Unknown keys raise `ValueError`
     naming them and the allowed ones.
     """
-    from . import io
+    from .. import io
 
     path, cfg = io.read_toml(path)
 

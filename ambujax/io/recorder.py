@@ -5,7 +5,7 @@ full state needed to continue ([`save_checkpoint`][] / [`load_checkpoint`][], ro
 [`Checkpointer`][]). [`config_hash`][] fingerprints the configuration, so that a resumed run can
 refuse a checkpoint that another configuration wrote. The rules for the folder a run lives in
 ([`open_run_folder`][]: which folders a new run may use, resume, overwrite) are defined here
-once, for `ambujax.optimize` and `ambujax.sweep`.
+once, for `ambujax.analysis.optimize` and `ambujax.analysis.sweep`.
 
 **Guarantees.**
 
@@ -75,7 +75,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .io import atomic_write_bytes, to_jsonable
+from .files import atomic_write_bytes, to_jsonable
 
 __all__ = [
     "RunLog",
@@ -983,7 +983,7 @@ def open_run_folder(folder, layout: RunLayout, fingerprint: str, *, resume: bool
                     ) -> tuple[str, dict | None]:
     """Apply the run-folder rules to `folder` and prepare it for a run.
 
-    The rules (one definition, used by `ambujax.optimize.optimize` and `ambujax.sweep.sweep`):
+    The rules (one definition, used by `ambujax.analysis.optimize.optimize` and `ambujax.analysis.sweep.sweep`):
 
     - A folder *holds a run* when [`run_evidence`][] finds anything: the manifest, a non-empty
       log, checkpoints or result files of the layout.
@@ -1037,8 +1037,8 @@ def write_manifest(folder, layout: RunLayout, fingerprint: str,
 
     **Returns:** the manifest dict written (see [`open_run_folder`][]).
     """
-    from . import __version__
-    from .io import write_json
+    from .. import __version__
+    from .files import write_json
 
     manifest = {"format": "ambujax-run", "version": 1, "kind": layout.kind,
                 "config_hash": fingerprint, "created_utc": _utc_now(),

@@ -1,6 +1,6 @@
 """Sensitivity of comfort and of the motor limits to every physical parameter and design variable.
 
-At a design ``z`` of a `ambujax.optimize.Problem`, `sensitivity` returns the derivative of every
+At a design ``z`` of a `ambujax.analysis.optimize.Problem`, `sensitivity` returns the derivative of every
 metric with respect to
 
 * every **physical parameter**: every float leaf of `ambujax.Params`, named by its path
@@ -87,12 +87,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from . import design as D
-from . import io
-from . import params as P
-from .design import Problem, design_space, read_design, resolve
-from .design.scenarios import _road_numbers
-from .simulation import METRICS, STATUS_OK, status_message
+from .. import design as D
+from .. import io
+from .. import params as P
+from ..design import Problem, design_space, read_design, resolve
+from ..design.scenarios import _road_numbers
+from ..simulation import METRICS, STATUS_OK, status_message
 
 PER_SCENARIO = ("comfort", "a_w", "vdv") + D.CONSTRAINT_NAMES
 """The seven quantities differentiated per scenario: comfort relative to the non-isolated
@@ -392,7 +392,7 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
 
     **Arguments:**
 
-    - `problem`: a `Problem` (`ambujax.optimize.make_problem`).
+    - `problem`: a `Problem` (`ambujax.analysis.optimize.make_problem`).
     - `z`: the design's unconstrained vector (default: the space's initial design, the paper's).
     - `top`: how many of the top entries (by |elasticity|) of each metric in `fd_metrics` are
       cross-checked by finite differences (and the zero-valued parameter with the largest raw
@@ -640,7 +640,7 @@ def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS
 def tornado_figure(sens: Sensitivity, metric: str, top: int = 10, title: str | None = None):
     """Horizontal bars of the `top` largest elasticities of `metric`, the largest at the top;
     physical parameters in blue, design variables in orange. Returns a matplotlib figure."""
-    from . import plots  # noqa: F401  (selects the Agg backend)
+    from .. import plots  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
 
     m = sens.metrics[metric]
