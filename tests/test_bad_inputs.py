@@ -562,7 +562,7 @@ CASES = [
                               checkpoint_dir=_write(tmp, "taken", "a file\n")), ValueError,
          r"checkpoint_dir .*taken", "api-sweep-checkpoint_dir-is-a-file"),
     case(lambda tmp: SW.sweep("watt", {"speed": [5.0]}, progress=False), TypeError,
-         r"case must be an ambujax\.sweep\.Case, got str", "api-sweep-case-type"),
+         r"case must be an ambujax\.analysis\.sweep\.Case, got str", "api-sweep-case-type"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0), {"speed": [0.0, 5.0]},
                               progress=False), ValueError,
          r"speed = \[0\. 5\.\] is out of range", "api-sweep-speed-zero"),

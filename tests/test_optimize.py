@@ -256,7 +256,8 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
 def test_limit_front_meets_each_limit_without_recompiling(small_problem):
     """A Pareto point is an optimized design that meets the swept limit at its value; changing
     the limit changes numbers only, so the simulator is not traced again."""
-    from ambujax.analysis import pareto, simulation
+    from ambujax import simulation
+    from ambujax.analysis import pareto
 
     settings = O.ALSettings(learning_rate=0.05, inner=4)
     loose = pareto.limit_front(small_problem, "stroke", [0.075], max_iter=12, settings=settings)

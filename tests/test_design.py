@@ -1,0 +1,55 @@
+"""The design package: one table of constraints, one namespace of design variables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ambujax import controllers
+from ambujax import design as D
+from ambujax import params as P
+from ambujax.simulation import METRICS
+
+
+def test_every_constraint_limits_a_metric_of_its_own_unit():
+    """A limit is a parameter of `Params` in the unit of the metric it bounds, so a margin
+    ``1 − metric / limit`` is dimensionless."""
+    for c in D.CONSTRAINTS:
+        assert c.metric in METRICS, c
+        assert P.field_info(c.limit)["unit"] == METRICS[c.metric][0], c
+        assert c.margin.startswith("margin_"), c
+    assert D.CONSTRAINT_NAMES == tuple(c.name for c in D.CONSTRAINTS)
+    assert [c.signal is None for c in D.CONSTRAINTS] == [c.random_only for c in D.CONSTRAINTS]
+
+
+def test_names_resolve_to_one_thing():
+    assert D.resolve("air_spring.volume", "mrac") == ("param", "air_spring.volume")
+    assert D.resolve("mrac.lam", "mrac") == ("controller", "lam")
+    assert D.resolve("skyhook.gain", "skyhook") == ("controller", "gain")
+    with pytest.raises(ValueError, match=r"'skyhook\.gain' is a tunable of the controller "
+                                         r"'skyhook', but the controller here is 'lqr'"):
+        D.resolve("skyhook.gain", "lqr")
+    with pytest.raises(ValueError, match=r"unknown design variable 'air_spring\.colour'"):
+        D.resolve("air_spring.colour", "mrac")
+    # Every parameter path and every tunable of every registered controller resolves.
+    for name in P.leaf_names():
+        assert D.resolve(name, "passive") == ("param", name)
+    for cname in controllers.names():
+        for t in controllers.get(cname).tunables:
+            assert D.resolve(f"{cname}.{t.name}", cname) == ("controller", t.name)
+
+
+@pytest.mark.parametrize("name", ["passive", "skyhook", "pole", "lqr", "mrac"])
+def test_default_space_starts_at_the_declared_defaults(name):
+    """A default design space's initial values are the tunables' declared defaults and the
+    paper's hardware; its controller is the registry's own build."""
+    space = D.design_space(controller=name)
+    values = space.values(space.initial())
+    spec = controllers.get(name)
+    for t in spec.design_tunables():
+        np.testing.assert_allclose(values[f"{name}.{t.name}"], t.default, rtol=1e-12)
+    np.testing.assert_allclose(values["air_spring.volume"], P.Params().air_spring.volume,
+                               rtol=1e-12)
+    assert type(space.controller(space.initial())) is spec.cls
+    units = {v.name: v.unit for v in space.variables}
+    assert units["air_spring.volume"] == P.field_info("air_spring.volume")["unit"] == "m³"
