@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ._common import EXIT_BAD_INPUT as EXIT_BAD_INPUT
@@ -59,3 +60,6 @@ def main(argv=None) -> int:
         except ValueError as e:  # bad input the library rejected: say what to change
             print(f"ambujax {args.command}: error: {e}", file=sys.stderr)
             return EXIT_BAD_INPUT
+        except BrokenPipeError:  # the reader closed the pipe (`| head`): stop quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
