@@ -16,6 +16,7 @@ from . import model as model  # noqa: E402
 from . import modes as modes  # noqa: E402
 from . import params as params  # noqa: E402
 from . import io as io  # noqa: E402
+from . import report as report  # noqa: E402
 from . import road as road  # noqa: E402
 from .comfort import weighting_response as weighting_response  # noqa: E402
 from .controllers import Controller as Controller  # noqa: E402

@@ -27,7 +27,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ambujax as aj  # noqa: E402
-from ambujax import comfort, io, plots  # noqa: E402
+from ambujax import comfort, io
+from ambujax.report import plots  # noqa: E402
 from ambujax import model as M  # noqa: E402
 from ambujax import modes as modal  # noqa: E402
 from ambujax import simulation as S  # noqa: E402

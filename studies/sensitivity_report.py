@@ -25,6 +25,7 @@ from pathlib import Path
 from ambujax import io
 from ambujax.analysis import optimize as O
 from ambujax.analysis import sensitivity as SE
+from ambujax.report import sensitivity as SR
 
 
 def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: int = 3,
@@ -54,7 +55,7 @@ def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: in
                           progress=lambda msg: print(f"  {msg}", flush=True))
     sens.settings["design_file"] = source
     sens.timing["problem"] = t_problem
-    written = SE.write_report(sens, out, html_page=True, top=top)
+    written = SR.write_report(sens, out, html_page=True, top=top)
     wall = time.perf_counter() - t0
     # The section run_all collects: the report plus the study's own wall time and source.
     md = (out / "sensitivity.md").read_text()
@@ -67,7 +68,7 @@ def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: in
         "wall_time_s": wall,
         "timing_s": sens.timing,
         "objective": sens.metrics["objective"].value,
-        "top": {metric: sens.ranked(metric, 5) for _, metric in SE.FAMILIES},
+        "top": {metric: sens.ranked(metric, 5) for _, metric in SR.FAMILIES},
         "written": [str(p) for p in written.values()],
     }
 

@@ -35,7 +35,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ambujax import io, plots  # noqa: E402
+from ambujax import io
+from ambujax.report import plots  # noqa: E402
 from ambujax import params as P  # noqa: E402
 from ambujax.analysis import sweep as SW  # noqa: E402
 

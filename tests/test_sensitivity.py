@@ -18,6 +18,7 @@ import pytest
 from ambujax import cli
 from ambujax.analysis import optimize as O
 from ambujax.analysis import sensitivity as SE
+from ambujax.report import sensitivity as SR
 from ambujax.design import DesignSpace
 
 SCENARIOS = (O.Scenario("watt", 20.0, "table5"), O.Scenario("iso8608:C", 60.0))
@@ -37,7 +38,7 @@ def case():
 @pytest.fixture(scope="module")
 def report(case, tmp_path_factory):
     out = tmp_path_factory.mktemp("sens")
-    written = SE.write_report(case[2], out, html_page=True, top=8)
+    written = SR.write_report(case[2], out, html_page=True, top=8)
     return out, written
 
 

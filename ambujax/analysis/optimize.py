@@ -589,7 +589,7 @@ def write_results(problem: Problem, result: Result, out, names, before: dict | N
     """Write the optimized design (TOML, JSON), the convergence plot and the before/after
     tables (Markdown) into `out`. Returns the summary dict."""
     from .. import io
-    from .. import plots
+    from ..report import plots
 
     out = Path(out)
     before = final_check(problem, problem.space.initial()) if before is None else before

@@ -101,7 +101,7 @@ def plot_front(points: list[dict], limit: str, path=None, ax=None, title=None):
     if title:
         ax.set_title(title)
     if path is not None:
-        from .. import plots
+        from ..report import plots
 
         plots.save_figure(fig, path)
     return fig

@@ -235,7 +235,7 @@ def write_results(result, out) -> list:
     ``mrac_tracking_<road>.png`` and ``mrac_load_change.png`` (tracking and tracking error).
     Returns the paths written."""
     from .. import io
-    from .. import plots  # plots first: it selects the Agg backend
+    from ..report import plots  # plots first: it selects the Agg backend
     import matplotlib.pyplot as plt
 
     out = Path(out)
@@ -268,7 +268,7 @@ def write_results(result, out) -> list:
 
 
 def _tracking(tr, path, title, compare=None):
-    from .. import plots  # noqa: F401  (selects the Agg backend)
+    from ..report import plots  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
 
     st = tr.controller_state

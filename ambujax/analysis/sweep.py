@@ -1275,7 +1275,7 @@ def plot_heatmap(ds, var: str, x: str, y: str, *, margins=None, select: dict | N
                  f"{3.6 * float(ds.attrs.get('speed', 0)):g} km/h, {ds.attrs.get('load', '')} "
                  "load")
     if path is not None:
-        from ..plots import save_figure
+        from ..report.plots import save_figure
 
         save_figure(fig, path)
     return fig

@@ -28,7 +28,8 @@ def run(args) -> int:
     model = M.build_model(params, args.config)
     result = modes.modes(model)
     if args.out is not None:
-        from .. import io, plots
+        from .. import io
+        from ..report import plots
 
         out = Path(args.out)
         io.write_json(out / f"modes_{args.config}.json", result)

@@ -44,7 +44,8 @@ def run(args) -> int:
     from .. import design as D
     from .. import io
     from ..analysis.sensitivity import (parse_scenario, problem_for_design, read_design_file,
-                               sensitivity, summary_text, write_report)
+                                        sensitivity)
+    from ..report.sensitivity import summary_text, write_report
 
     if args.top < 1:
         raise ValueError(f"--top {args.top} must be at least 1.")

@@ -104,7 +104,8 @@ def run(args) -> int:
         "load": args.load,
     }
     if args.out is not None:
-        from .. import io, plots
+        from .. import io
+        from ..report import plots
 
         out = Path(args.out)
         written = [io.write_json(out / "metrics.json", result)]  # a failed ride's record too
