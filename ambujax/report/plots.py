@@ -55,7 +55,7 @@ def plot_trajectory(traj, path, title=""):
 def plot_transmissibility(params, path, *, config="isolated", speed=20 / 3.6,
                           f_hz=None, compare_nonisolated=True):
     """Road-to-pelvis transmissibility (and its Wk-weighted version) with the Wk curve."""
-    from . import comfort, modes
+    from .. import comfort, modes
 
     f = np.logspace(-1, np.log10(80.0), 400) if f_hz is None else np.asarray(f_hz)
     fig, ax = plt.subplots(figsize=(8, 4.5))
