@@ -63,6 +63,43 @@ def test_modes_json(capsys):
     assert any(m["dominant_dof"] == "z_c" for m in iso)
 
 
+def test_modes_out_writes_json_and_transmissibility_png(capsys, tmp_path):
+    code, _, _ = _run(capsys, "modes", "--out", str(tmp_path))
+    assert code == 0
+    assert len(json.loads((tmp_path / "modes_isolated.json").read_text())) >= 10
+    png = (tmp_path / "transmissibility_isolated.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_set_shortcut_and_design_file_agree_with_the_api(capsys, tmp_path):
+    """``--set skyhook.gain=5000``, ``--skyhook-gain 5000`` and a design file of the skyhook
+    give the ride of ``ambujax.Skyhook(5000)`` on the same vehicle; a tunable of another
+    controller is refused before any compute."""
+    import ambujax as aj
+
+    ride = ("simulate", "--road", "step", "--duration", "1.5", "--json")
+    by_set = json.loads(_run(capsys, *ride, "--controller", "skyhook",
+                             "--set", "skyhook.gain=5000", "--set",
+                             "air_spring.volume=0.01")[1])
+    by_option = json.loads(_run(capsys, *ride, "--controller", "skyhook", "--skyhook-gain",
+                                "5000", "--set", "air_spring.volume=0.01")[1])
+    (tmp_path / "design.toml").write_text(
+        'controller = "skyhook"\n[variables."air_spring.volume"]\nvalue = 0.01\n'
+        '[variables."air_spring.damping"]\nvalue = 10.0\n[variables."skyhook.gain"]\n'
+        'value = 5000.0\n')
+    by_file = json.loads(_run(capsys, *ride, "--design", str(tmp_path / "design.toml"))[1])
+    p = aj.design.design_space(controller="skyhook").params_of(
+        {"air_spring.volume": 0.01, "air_spring.damping": 10.0})
+    api = aj.ride_metrics(aj.simulate(p, aj.road.parse_road("step"), aj.Skyhook(5000.0),
+                                      speed=20 / 3.6, duration=1.5))
+    for res in (by_set, by_option, by_file):
+        assert res["controller"] == "skyhook"
+        assert res["a_w"] == pytest.approx(float(api["a_w"]), rel=1e-12)
+    code, _, err = _run(capsys, *ride, "--controller", "pole", "--set", "skyhook.gain=5000")
+    assert code == cli.EXIT_BAD_INPUT
+    assert "'skyhook.gain' is a tunable of the controller 'skyhook'" in err
+
+
 @pytest.mark.parametrize("argv,match", [
     (["simulate", "--bogus"], "unrecognized arguments: --bogus"),
     (["simulate", "--config", "half"], "invalid choice: 'half'"),
