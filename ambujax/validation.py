@@ -41,8 +41,8 @@ there to stop, up to 26 % and 29 %.
 
 What the rule does not cover is a controller's own sampled dynamics. The MRAC's adaptive laws
 are stepped once per sample, and their speed grows with the adaptation rates and the signal
-amplitude, so no fixed frequency describes them: with the default rates of
-`MRAC.from_params` (Γ = 1e7), a_w at dt = 1 ms differs from dt = 0.1 ms by 1.2 % (step), 2.7 %
+amplitude, so no fixed frequency describes them: with adaptation rates Γ = 1e7 (the
+`MRAC.from_params` default until issue 13; it is now 3e6), a_w at dt = 1 ms differs from dt = 0.1 ms by 1.2 % (step), 2.7 %
 (Watt hump) and 15 % (class C), and at 4 ms by 70–620 %. Check an adaptive design's results for
 convergence in dt.
 

@@ -7,7 +7,8 @@ step (or Watt-hump) road, evaluated
 * by a plain `jax.jit(jax.vmap(simulate))` over the same points, with the MRAC built three ways:
   as the sweep and `DesignSpace.controller` build it (designed on the *point's* vehicle, the
   design space's defaults, γ_r = γ_Θ = 3e6); `MRAC.from_params(point, gamma_x=γ)` (its own
-  defaults, γ_r = γ_Θ = 1e7); and designed once on the *default* vehicle, as
+  defaults; γ_r = γ_Θ = 1e7 until issue 13 made `mrac.DEFAULT_GAMMA` = 3e6 the one default, so
+  these two now agree); and designed once on the *default* vehicle, as
   ``DesignSpace.controller(z)`` gives it when only the ride's ``motor.peak_force`` is changed
   afterwards (its freeze threshold stays at 85 % of 1488 N);
 
