@@ -19,7 +19,9 @@ def test_every_constraint_limits_a_metric_of_its_own_unit():
         assert P.field_info(c.limit)["unit"] == METRICS[c.metric][0], c
         assert c.margin.startswith("margin_"), c
     assert D.CONSTRAINT_NAMES == tuple(c.name for c in D.CONSTRAINTS)
-    assert [c.signal is None for c in D.CONSTRAINTS] == [c.random_only for c in D.CONSTRAINTS]
+    # The optimizer's columns: the peaks (smoothed) first, then the random-road limits.
+    no_signal = [c.signal is None for c in D.CONSTRAINTS]
+    assert no_signal == [c.random_only for c in D.CONSTRAINTS] and no_signal == sorted(no_signal)
 
 
 def test_names_resolve_to_one_thing():

@@ -164,6 +164,8 @@ class Problem(eqx.Module):
         comfort = sum(metrics[k] / ref[k] for k in COMFORT) / len(COMFORT)
         w = self.batch.weight
         objective = jnp.sum(w * comfort) / jnp.sum(w)
+        # Peaks (a signal) come first in `CONSTRAINTS` and non-peak limits apply on random roads
+        # only (tests/test_design.py holds the table to that), so the columns keep their order.
         smooth, true, g = [], [], []
         for c in CONSTRAINTS:
             limit = P.get_path(params, c.limit)
