@@ -49,6 +49,8 @@ def test_every_registered_controller_under_jit_vmap_grad(name):
     assert np.all(np.isfinite(vals)) and np.all(np.isfinite(grads))
     fd = (float(vals[1]) - float(vals[2])) / (2 * h)
     ad = float(grads[0] @ d)
+    # A central difference with h = 1e-4 in z is accurate to O(h²) ~ 1e-8 relative in float64;
+    # 1e-4 leaves room for the sampled ride's kinks (the hump's edges) near the direction.
     assert abs(ad - fd) <= 1e-4 * abs(fd) + 1e-9, (name, ad, fd)
 
 

@@ -189,8 +189,11 @@ def _controller(args):
     for key, value in values.items():
         kind, target = D.resolve(key, name)
         if kind == "param":
-            params = P.set_path(params, key, np.broadcast_to(value, np.shape(P.get_path(
-                params, key))))
+            shape = np.shape(P.get_path(params, key))
+            if np.ndim(value) and np.shape(value) != shape:
+                raise ValueError(f"--set {key}: {np.size(value)} values given; {key} takes "
+                                 f"{'one number' if not shape else f'shape {shape}'}.")
+            params = P.set_path(params, key, np.broadcast_to(value, shape))
         else:
             settings[target] = value
     P.validate(params)

@@ -42,7 +42,7 @@ import numpy as np
 
 from .. import controllers as _controllers
 from .. import params as P
-from .._checks import check_range, numbers_array
+from .._checks import check_range, is_traced, numbers_array
 
 DEFAULT_CONTROLLER = "mrac"
 """The controller of a design space, a design file and a sweep when none is named."""
@@ -199,8 +199,7 @@ class DesignSpace(eqx.Module):
                 if jnp.shape(leaf) != v.shape:
                     raise ValueError(f"design variable {v.name!r} has shape {v.shape}, the "
                                      f"parameter has shape {jnp.shape(leaf)}.")
-        if settings and not any(isinstance(x, jax.core.Tracer)
-                                for x in jax.tree_util.tree_leaves(self.base)):
+        if settings and not is_traced(self.base):
             try:  # the controller's own constructor checks the settings' shapes
                 spec.make(self.base, settings)
             except (ValueError, TypeError) as e:
