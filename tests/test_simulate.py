@@ -244,6 +244,7 @@ def test_vmap_over_params_and_roads_equals_loop():
         np.testing.assert_allclose(batched[1][i], one[1], rtol=1e-9, atol=1e-14)
 
 
+@pytest.mark.slow  # 15 s; the float32 path runs by default in test_stiff_design_float32
 def test_float32_selectable_and_close_to_float64():
     p = P.Params()
     road = R.WattHump(start=HUMP_START)
