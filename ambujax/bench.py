@@ -1,32 +1,20 @@
-"""Benchmarks of ambujax against what a user would otherwise pick (``ambujax bench``).
+"""Benchmarks of ambujax itself (``ambujax bench``).
 
-Every figure is measured **in one process, side by side** with its baseline, and reported as a
-ratio: the machines these run on are shared and noisy, so absolute times vary between runs.
-Timings are the best of a few repeats *after* compilation; compile time is reported separately.
+Every figure is measured **in one process, side by side** with its reference where it has one,
+and reported as a ratio: the machines these run on are shared and noisy, so absolute times vary
+between runs. Timings are the best of a few repeats *after* compilation; compile time is
+reported separately.
 
 Measurements (each a function returning a dict of plain numbers, reused by the scripts in
 ``benchmarks/``):
 
-* `forward` — one closed-loop simulation of the isolated model at 1 kHz (Watt hump, 20 km/h):
-  ambujax (jit-compiled) for the passive, skyhook and MRAC loops, against
-
-  - **scipy RK45**, MRAC: the same sampled-data loop written in numpy — the plant's continuous
-    state space (`ambujax.model.state_space`, as numpy arrays) integrated by
-    `scipy.integrate.solve_ivp` (RK45, rtol 1e-6, default atol 1e-6) over each 1 ms sample
-    interval with the motor force held (zero-order hold) and the road heights interpolated
-    linearly, and the MRAC's sampled law (`NumpyMRAC`: reference model discretized with
-    `scipy.linalg.expm`, P from `scipy.linalg.solve_continuous_lyapunov`) evaluated at every
-    sample on the same sensor readings, with the same smooth motor saturation;
-  - **scipy RK45**, passive: one `solve_ivp` over the whole ride on the continuous plant;
-  - **python-control** `forced_response`, passive: the LTI plant with the pelvis acceleration as
-    output, the same road sampled at 1 kHz (python-control also interpolates the input linearly
-    between samples, as ambujax does);
-  - a **numpy loop** of ambujax's own discrete recurrence (passive).
-
-  Every baseline's pelvis acceleration (and, for MRAC, motor force) is compared with ambujax's:
-  the maximum difference relative to the largest |value| is reported, so the comparison is one of
-  equal answers.
-* `gradient` — the full design objective (`ambujax.analysis.optimize.make_problem`): one forward
+* `forward` — one closed-loop simulation of the isolated model at 1 kHz (Watt hump, 20 km/h) for
+  the passive, skyhook and MRAC loops: compile time, run time, traces. The same loops written in
+  numpy and scipy, and python-control's LTI response, are *not* part of the package: they are
+  ``benchmarks/baselines.py``, whose `compare_forward` times them beside `forward` (``python
+  benchmarks/bench_simulate.py``; ``python benchmarks/bench_quick.py`` for this module's table
+  with those ratios filled in).
+* `gradient` — the full design objective (`ambujax.design.make_problem`): one forward
   evaluation, its reverse-mode gradient w.r.t. every design scalar, and a *measured* central
   finite-difference gradient (2n forward evaluations; k of the n pairs timed and scaled by n/k
   when ``fd_pairs < n``), with the FD/AD agreement; peak memory of a 20 s gradient with and
@@ -42,9 +30,6 @@ Measurements (each a function returning a dict of plain numbers, reused by the s
 designs, a few optimizer iterations) and `table` prints one table: quantity, ambujax, baseline,
 ratio, target, met. Compiled programs are cached per process, so a second run in one process
 reports near-zero compile times.
-
-scipy and python-control are imported lazily; a missing package skips its baseline with a
-message (the figures are then ``None``).
 """
 
 from __future__ import annotations
@@ -72,11 +57,6 @@ TARGETS = {
 """The performance targets (issue 6): ≥ 300× scipy RK45 for one simulation, gradient ≤ 3× one
 forward, ≥ 2000 simulations/s at 1024 designs (float64, 10 s rides), compile ≤ 5 s, 20 s
 gradient memory ≤ 100 MB, default optimization (150 iterations) ≤ 2 min."""
-
-
-def _missing(name, err):
-    print(f"ambujax bench: {name} is not installed ({err}); skipping its baseline.",
-          file=sys.stderr)
 
 
 def _best(fn, repeats):
@@ -184,293 +164,20 @@ def ambujax_forward(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
     return {"compile_s": compile_s, "run_s": run_s, "traces": S.traces() - before}, traj
 
 
-# ----------------------------------------------------------------------------------------------
-# The baselines: the same closed loop in numpy / scipy, and python-control for the LTI case
+def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook", "mrac")):
+    """One closed-loop simulation of each of `controllers`: compile time, steady run time and
+    traces (``ambujax_<kind>_<figure>``). The same loops in numpy, scipy and python-control, and
+    the ratios against them, are in ``benchmarks/baselines.py`` (`compare_forward`).
 
-
-def saturate_np(force, peak, knee=0.8):
-    """numpy copy of `ambujax.simulation.saturate`."""
-    lin = knee * peak
-    span = (1.0 - knee) * peak
-    mag = np.abs(force)
-    soft = lin + span * np.tanh((mag - lin) / span)
-    return np.where(mag <= lin, force, np.sign(force) * soft)
-
-
-class NumpyPlant:
-    """The isolated plant as numpy arrays: ``ẋ = A x + B_u u + B_r r``, its 24 sensors, the
-    pelvis acceleration and the strokes; and the road heights sampled at ``t_k = k dt``."""
-
-    def __init__(self, params, road, speed, duration, dt):
-        import jax.numpy as jnp
-
-        from . import model as M
-        from . import sensors
-        from .road import wheel_inputs
-
-        model = M.build_model(params, "isolated")
-        ss = M.state_space(model)
-        self.a, self.b_u, self.b_r = (np.asarray(m) for m in (ss.a, ss.b_u, ss.b_r))
-        s = sensors.sensor_output(model)
-        self.s_c, self.s_du, self.s_dr = (np.asarray(m) for m in (s.c, s.d_u, s.d_r))
-        pel = M.acceleration_output(model, model.patient_rows[:1])
-        self.pelvis = tuple(np.asarray(m) for m in (pel.c, pel.d_u, pel.d_r))
-        self.n = int(round(duration / dt))
-        self.dt = dt
-        self.t = np.arange(self.n + 1) * dt
-        self.r = np.asarray(wheel_inputs(road, speed, params.geometry.wheelbase,
-                                         jnp.asarray(self.t)))
-
-    def pelvis_acc(self, xs, u, r):
-        c, du, dr = self.pelvis
-        return (xs @ c.T + u @ du.T + r @ dr.T)[:, 0]
-
-
-class NumpyMRAC:
-    """The MRAC's sampled law in numpy (what a user would write next to solve_ivp).
-
-    Constants from scipy: the reference model discretized by `scipy.linalg.expm` (zero-order
-    hold), P from `scipy.linalg.solve_continuous_lyapunov`; the initial (ideal) gains, the
-    projection bounds and the geometry are read from the ambujax controller's fields.
-    """
-
-    def __init__(self, ctl, dt):
-        from scipy.linalg import expm, solve_continuous_lyapunov
-
-        a_r, e, b_m = (np.asarray(m) for m in ctl.reference_matrices())
-        b_in = np.concatenate([e, b_m], axis=1)
-        n, m = b_in.shape
-        big = np.zeros((n + m, n + m))
-        big[:n, :n], big[:n, n:] = a_r, b_in
-        ex = expm(big * dt)
-        self.phi_r, self.g_in = ex[:n, :n], ex[:n, n:]
-        self.p = solve_continuous_lyapunov(a_r.T, -np.diag(np.asarray(ctl.q)))
-        kx0, kr0, th0 = (np.asarray(g) for g in ctl.ideal_gains(ctl.design))
-        self.kx0, self.kr0, self.th0 = kx0, kr0, th0
-        d = ctl.design
-        self.s_pinv = np.asarray(d.s_pinv)
-        self.alloc = np.asarray(d.alloc)
-        self.peak = float(d.peak_force)
-        self.n_r = ctl.n_r
-        self.gx = np.broadcast_to(np.asarray(ctl.gamma_x, float), (6,))[:, None]
-        self.gr = np.broadcast_to(np.asarray(ctl.gamma_r, float), (self.n_r,))[:, None]
-        self.gth = float(ctl.gamma_theta)
-        self.bx, self.br = np.asarray(ctl.bound_x), np.asarray(ctl.bound_r)
-        self.bth = np.asarray(ctl.bound_theta)
-        self.sigma, self.dead = float(ctl.sigma), float(ctl.dead_zone)
-        self.n_preview = ctl.n_preview
-        self.dt = dt
-        k = ctl.n_preview
-        if k:
-            a = float(ctl.preview_pole)
-            chain = a * (np.eye(k, k=-1) - np.eye(k))
-            b_chain = a * np.eye(k, 1)
-            al, bl = np.kron(np.eye(2), chain), np.kron(np.eye(2), b_chain)
-            big = np.zeros((2 * k + 2, 2 * k + 2))
-            big[:2 * k, :2 * k], big[:2 * k, 2 * k:] = al, bl
-            ex = expm(big * dt)
-            self.phi_l, self.g_l = ex[:2 * k, :2 * k], ex[:2 * k, 2 * k:]
-        self.reset()
-
-    def reset(self):
-        self.x_ref = np.zeros(6)
-        self.k_x, self.k_r, self.theta = self.kx0.copy(), self.kr0.copy(), self.th0.copy()
-        self.lag = np.zeros(2 * self.n_preview)
-
-    def step(self, y):
-        """Commanded motor forces (4,) from the 24 sensor readings `y` (`ambujax.sensors`)."""
-        sp = self.s_pinv
-        stroke, comp_v, body_v, body_a = y[0:4], y[8:12], y[12:16], y[20:24]
-        x = np.concatenate([sp @ stroke, sp @ comp_v])
-        v_b, a_b = sp @ body_v, sp @ body_a
-        r = np.concatenate([v_b, a_b, self.lag])
-        err = x - self.x_ref
-        tau = self.k_x.T @ x + self.k_r.T @ r - self.theta[0]
-        u = self.alloc @ tau
-        s = np.clip((np.abs(u) / self.peak - 0.85) / 0.15, 0.0, 1.0)
-        freeze = float(np.prod(1.0 - s * s * (3.0 - 2.0 * s)))
-        pe = self.p @ err
-        epb = pe[3:]
-        if self.dead > 0:
-            dz = self.dead ** 2
-            zone = min(max((float(err @ pe) - dz) / dz, 0.0), 1.0)
-        else:
-            zone = 1.0
-        rate = self.dt * freeze * zone
-        leak = self.sigma * math.sqrt(float(epb @ epb))
-        k_x = self.k_x - rate * self.gx * (np.outer(x, epb) + leak * (self.k_x - self.kx0))
-        k_r = self.k_r - rate * self.gr * (np.outer(r, epb) + leak * (self.k_r - self.kr0))
-        theta = self.theta + rate * self.gth * (epb[None, :] - leak * (self.theta - self.th0))
-        self.k_x = np.clip(k_x, self.kx0 - self.bx, self.kx0 + self.bx)
-        self.k_r = np.clip(k_r, self.kr0 - self.br, self.kr0 + self.br)
-        self.theta = np.clip(theta, self.th0 - self.bth, self.th0 + self.bth)
-        self.x_ref = self.phi_r @ self.x_ref + self.g_in @ np.concatenate([v_b, r])
-        if self.n_preview:
-            front = np.array([0.5 * (body_v[0] + body_v[1]), 0.5 * (body_v[0] - body_v[1])])
-            self.lag = self.phi_l @ self.lag + self.g_l @ front
-        return u
-
-
-def scipy_mrac_loop(plant: NumpyPlant, mrac: NumpyMRAC, rtol=1e-6, saturation=True):
-    """The sampled-data MRAC loop: solve_ivp (RK45) over every sample interval, force held.
-
-    Returns ``(xs, u_cmd, u)``: plant states at the samples and the commanded / applied forces."""
-    from scipy.integrate import solve_ivp
-
-    a, b_u, b_r = plant.a, plant.b_u, plant.b_r
-    n, dt, r = plant.n, plant.dt, plant.r
-    mrac.reset()
-    x = np.zeros(a.shape[0])
-    u = np.zeros(4)
-    xs, ucs, us = np.empty((n, x.size)), np.empty((n, 4)), np.empty((n, 4))
-
-    def rhs(t, xx, const, slope, t0):
-        return a @ xx + const + (t - t0) * slope
-
-    for k in range(n):
-        y = plant.s_c @ x + plant.s_du @ u + plant.s_dr @ r[k]
-        u_cmd = mrac.step(y)
-        u = saturate_np(u_cmd, mrac.peak) if saturation else u_cmd
-        xs[k], ucs[k], us[k] = x, u_cmd, u
-        t0 = plant.t[k]
-        const = b_u @ u + b_r @ r[k]
-        slope = b_r @ (r[k + 1] - r[k]) / dt
-        sol = solve_ivp(rhs, (t0, t0 + dt), x, method="RK45", rtol=rtol,
-                        args=(const, slope, t0))
-        x = sol.y[:, -1]
-    return xs, ucs, us
-
-
-def scipy_passive(plant: NumpyPlant, rtol=1e-6):
-    """One solve_ivp (RK45) over the whole ride on the passive plant; states at the samples."""
-    from scipy.integrate import solve_ivp
-
-    a, b_r, r, dt, n = plant.a, plant.b_r, plant.r, plant.dt, plant.n
-
-    def rhs(tt, x):
-        k = min(int(tt / dt), n - 1)
-        frac = tt / dt - k
-        return a @ x + b_r @ ((1 - frac) * r[k] + frac * r[k + 1])
-
-    sol = solve_ivp(rhs, (0.0, plant.t[n - 1]), np.zeros(a.shape[0]), method="RK45", rtol=rtol,
-                    t_eval=plant.t[:n])
-    return sol.y.T
-
-
-def control_passive(plant: NumpyPlant):
-    """python-control `forced_response` of the passive plant, output the pelvis acceleration."""
-    import control
-
-    c, _, dr = plant.pelvis
-    sys_ = control.ss(plant.a, plant.b_r, c, dr)
-    resp = control.forced_response(sys_, plant.t[:plant.n], plant.r[:plant.n].T)
-    return np.asarray(resp.outputs).reshape(-1)
-
-
-def numpy_recurrence(plant: NumpyPlant):
-    """ambujax's exact passive recurrence (plant states only) stepped in a numpy loop."""
-    from ._lti import c2d
-
-    phi, _, g_0, g_1 = (np.asarray(m) for m in c2d(plant.a, plant.b_u, plant.b_r, plant.dt))
-    r, n = plant.r, plant.n
-
-    def loop():
-        x = np.zeros(phi.shape[0])
-        xs = np.empty((n, x.size))
-        for k in range(n):
-            xs[k] = x
-            x = phi @ x + g_0 @ r[k] + g_1 @ r[k + 1]
-        return xs
-
-    return loop
-
-
-def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook", "mrac"),
-            baselines=("scipy", "control", "numpy"), baseline_repeats=1,
-            baseline_duration=None):
-    """One closed-loop simulation: ambujax against its baselines (see the module docstring).
-
-    `baseline_duration` (default: `duration`) shortens the scipy MRAC loop, whose time is then
-    scaled by ``duration / baseline_duration`` (it is linear in the number of samples) and its
-    agreement checked over the shorter ride against an ambujax run of that length."""
-    from . import params as P
-
+    **Returns:** ``(figures, trajectories)``: a flat dict of numbers, and each controller's
+    `Trajectory` (for the baselines' agreement check)."""
     out = {"duration_s": duration, "dt_s": dt, "samples": int(round(duration / dt))}
     trajs = {}
     for kind in controllers:
         res, trajs[kind] = ambujax_forward(kind, duration, dt, repeats)
         for k, v in res.items():
             out[f"ambujax_{kind}_{k}"] = v
-    params = P.Params()
-    plant = NumpyPlant(params, _bench_road(duration), 20 * KMH, duration, dt)
-    scipy_ok = control_ok = True
-    if "scipy" in baselines or "control" in baselines:
-        try:
-            import scipy  # noqa: F401
-        except ImportError as e:
-            _missing("scipy", e)
-            scipy_ok = False
-    if "control" in baselines:
-        try:
-            import control  # noqa: F401
-        except ImportError as e:
-            _missing("python-control", e)
-            control_ok = False
-
-    if "passive" in trajs:
-        ref = np.asarray(trajs["passive"].pelvis_acc)
-        zero_u = np.zeros((plant.n, 4))
-        p_s = out["ambujax_passive_run_s"]
-        if "numpy" in baselines:
-            loop = numpy_recurrence(plant)
-            out["numpy_loop_passive_run_s"] = _best(loop, baseline_repeats)
-            out["numpy_loop_passive_max_rel_diff_pelvis_acc"] = _rel_diff(
-                plant.pelvis_acc(loop(), zero_u, plant.r[:plant.n]), ref)
-            out["ratio_numpy_loop_over_ambujax_passive"] = out["numpy_loop_passive_run_s"] / p_s
-        if "scipy" in baselines and scipy_ok:
-            xs = []
-            out["scipy_rk45_passive_run_s"] = _best(lambda: xs.append(scipy_passive(plant)),
-                                                    baseline_repeats)
-            out["scipy_rk45_passive_max_rel_diff_pelvis_acc"] = _rel_diff(
-                plant.pelvis_acc(xs[-1], zero_u, plant.r[:plant.n]), ref)
-            out["ratio_scipy_rk45_over_ambujax_passive"] = out["scipy_rk45_passive_run_s"] / p_s
-        if "control" in baselines and scipy_ok and control_ok:
-            ys = []
-            out["control_forced_response_passive_run_s"] = _best(
-                lambda: ys.append(control_passive(plant)), max(baseline_repeats, 3))
-            out["control_forced_response_passive_max_rel_diff_pelvis_acc"] = _rel_diff(ys[-1], ref)
-            out["ratio_control_over_ambujax_passive"] = (
-                out["control_forced_response_passive_run_s"] / p_s)
-
-    if "mrac" in trajs and "scipy" in baselines and scipy_ok:
-        bd = duration if baseline_duration is None else min(float(baseline_duration), duration)
-        traj, bplant = trajs["mrac"], plant
-        if bd < duration:
-            # The first `bd` s of the same road (ambujax run over them too, for the check).
-            bplant = NumpyPlant(params, _bench_road(duration), 20 * KMH, bd, dt)
-            traj = _forward_on(params, duration, bd, dt)
-        mrac = NumpyMRAC(mrac_controller(params), dt)
-        res = []
-        t = _best(lambda: res.append(scipy_mrac_loop(bplant, mrac)), baseline_repeats)
-        xs, ucs, us = res[-1]
-        out["scipy_rk45_mrac_ride_s"] = bd
-        out["scipy_rk45_mrac_run_s"] = t * duration / bd
-        out["scipy_rk45_mrac_max_rel_diff_pelvis_acc"] = _rel_diff(
-            bplant.pelvis_acc(xs, us, bplant.r[:bplant.n]), traj.pelvis_acc)
-        out["scipy_rk45_mrac_max_rel_diff_force"] = _rel_diff(us, traj.force)
-        out["ratio_scipy_rk45_over_ambujax_mrac"] = (out["scipy_rk45_mrac_run_s"]
-                                                     / out["ambujax_mrac_run_s"])
-    return out
-
-
-def _forward_on(params, duration, bd, dt):
-    """ambujax MRAC trajectory over the first `bd` s of the `duration`-long benchmark road."""
-    import jax
-    import jax.numpy as jnp
-
-    run = _sim_program(float(bd), float(dt), "float64")
-    return jax.block_until_ready(run(params, _bench_road(duration), mrac_controller(params),
-                                     jnp.asarray(20 * KMH)))
+    return out, trajs
 
 
 # ----------------------------------------------------------------------------------------------
@@ -815,9 +522,11 @@ def _quick_scenarios(cfg):
     return None if cfg["scenarios"] is None else (D.Scenario(cfg["scenarios"], 20.0),)
 
 
-def quick(tiny=False, log=None) -> dict:
-    """The short benchmark behind ``ambujax bench`` (about 2 min on a 2-core machine; `tiny`: a
-    smoke version with meaningless figures, for tests)."""
+def quick(tiny=False, log=None, compare=None) -> dict:
+    """The short benchmark behind ``ambujax bench`` (`tiny`: a smoke version with meaningless
+    figures, for tests). `log` receives a progress line per stage. `compare` is a function like
+    ``benchmarks/baselines.py``'s `compare_forward`, which times the forward rides against the
+    numpy / scipy / python-control baselines; without it, those rows have no baseline."""
 
     cfg = TINY if tiny else QUICK
     dt = cfg["dt"]
@@ -830,9 +539,14 @@ def quick(tiny=False, log=None) -> dict:
     res = {"date": datetime.date.today().isoformat(), "machine": machine(),
            "versions": versions(), "tiny": bool(tiny), "settings": dict(cfg)}
     scen = _quick_scenarios(cfg)
-    say("forward: one MRAC and one passive simulation against scipy and python-control")
-    res["forward"] = forward(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"),
-                             ("scipy", "control"), baseline_duration=cfg["scipy_duration"])
+    if compare is None:
+        say("forward: one MRAC and one passive simulation")
+        res["forward"] = forward(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"))[0]
+    else:
+        say("forward: one MRAC and one passive simulation against their baselines")
+        res["forward"] = compare(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"),
+                                 ("scipy", "control"), baseline_duration=cfg["scipy_duration"])
+    res["baselines"] = compare is not None
     say(f"batch: simulations/s at {max(cfg['batch_sizes'])} designs")
     res["batch"] = batch(cfg["batch_sizes"], ("float64",), ("passive", "mrac"),
                          cfg["batch_duration"], dt, chunk=cfg["chunk"], repeats=cfg["repeats"],
@@ -979,8 +693,10 @@ def table(res) -> str:
         lines.append(f"| {r['quantity']} | {amb} | {base} | {ratio} | {r['target']} | {met} |")
     v = res["versions"]
     lines.append("")
-    lines.append(f"{res['date']}, {res['machine']}; baselines: scipy {v.get('scipy')}, "
-                 f"python-control {v.get('control')}, numpy {v.get('numpy')}; "
+    base = (f"baselines: scipy {v.get('scipy')}, python-control {v.get('control')}, numpy "
+            f"{v.get('numpy')}" if res.get("baselines") else
+            "the rides' baselines not run (python benchmarks/bench_quick.py runs them)")
+    lines.append(f"{res['date']}, {res['machine']}; {base}; "
                  f"benchmark wall time {res['wall_s']:.0f} s"
                  + (" (tiny: figures meaningless)" if res["tiny"] else ""))
     return "\n".join(lines)

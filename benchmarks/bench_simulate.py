@@ -1,6 +1,7 @@
 """Benchmark: one closed-loop simulation of 10 s at 1 kHz (10 000 controller samples).
 
-Measured in one process, side by side (the implementations live in `ambujax.bench`):
+Measured in one process, side by side (ambujax in `ambujax.bench`, the baselines in
+`baselines.py` beside this script):
 
 * **ambujax** — `ambujax.simulate` jit-compiled (exact ZOH/FOH discretization, the Wk/Wj filters
   as extra states, every output of the trajectory) for the passive, skyhook and MRAC loops:
@@ -8,7 +9,7 @@ Measured in one process, side by side (the implementations live in `ambujax.benc
   separately, and the number of traces (must be 1 per controller);
 * **scipy RK45, MRAC** — the same sampled-data loop in numpy: the plant's continuous state space
   integrated by `scipy.integrate.solve_ivp` (RK45, rtol 1e-6) over each 1 ms interval with the
-  motor force held, the MRAC's law evaluated in numpy at each sample (`ambujax.bench.NumpyMRAC`);
+  motor force held, the MRAC's law evaluated in numpy at each sample (`baselines.NumpyMRAC`);
 * **scipy RK45, passive** — one `solve_ivp` over the ride on the continuous passive plant;
 * **python-control** `forced_response`, passive — the LTI plant, the road sampled at 1 kHz;
 * **numpy loop** — ambujax's exact discrete recurrence (passive) stepped in a Python loop.
@@ -31,9 +32,11 @@ try:
     import ambujax  # noqa: F401
 except ImportError:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from ambujax import bench as B
-from ambujax import simulation as S
+from ambujax import bench as B  # noqa: E402
+from ambujax import simulation as S  # noqa: E402
+import baselines  # noqa: E402
 
 
 def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True, scipy_duration=None,
@@ -43,9 +46,9 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True, scipy_duration=None
         cfg = B.TINY
         duration, dt, repeats = cfg["sim_duration"], cfg["dt"], 1
         controllers = ("passive", "mrac")
-    baselines = ("scipy", "control", "numpy") if scipy_run else ("numpy",)
-    out = B.forward(duration, dt, repeats, controllers, baselines,
-                    baseline_duration=scipy_duration)
+    which = ("scipy", "control", "numpy") if scipy_run else ("numpy",)
+    out = baselines.compare_forward(duration, dt, repeats, controllers, which,
+                                    baseline_duration=scipy_duration)
     out["machine"] = B.machine()
     out["versions"] = B.versions()
     if tiny:

@@ -19,10 +19,9 @@ import jax.numpy as jnp
 
 import ambujax as aj
 from ambujax import simulation as S
-from ambujax.analysis import sweep as SW
-from ambujax.controllers import MRAC
+from ambujax.analysis.sweep import plan as SWP
 
-settings = SW._settings({}, "mrac")
+settings = SWP._settings({}, "mrac")
 base = aj.Params()
 
 

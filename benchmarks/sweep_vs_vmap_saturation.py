@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import ambujax as aj
 from ambujax import simulation as S
 from ambujax.analysis import sweep as SW
+from ambujax.analysis.sweep import plan as SWP
 from ambujax.controllers import MRAC
 
 PEAKS = (150.0, 300.0, 600.0, 1488.0)
@@ -65,7 +66,7 @@ def run(road_spec="step", duration=3.0, dt=1e-3, eager_points=(0, -1)):
     a_sweep = np.array([float(ds["a_w"].sel(s)) for s in sel])
     f_sweep = np.array([float(ds["max_force_cmd"].sel(s)) for s in sel])
 
-    settings = SW._settings({}, "mrac")
+    settings = SWP._settings({}, "mrac")
     road = aj.road.parse_road(case.road)
     base = aj.Params()
 

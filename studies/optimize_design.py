@@ -18,6 +18,8 @@ import sys
 from pathlib import Path
 
 from ambujax.analysis import optimize as O
+from ambujax import design as D
+from ambujax.report import optimize as report_optimize
 
 HERE = Path(__file__).resolve().parent
 
@@ -30,7 +32,7 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
         cfg.setdefault("optimize", {})["duration"] = duration
     problem, settings, opts = O.problem_from_config(cfg)
     n = opts["max_iter"] if max_iter is None else max_iter
-    names = [O.Scenario(**s).name for s in opts["scenarios"]]
+    names = [D.Scenario(**s).name for s in opts["scenarios"]]
     folder = Path(out) / "optimize"
 
     def progress(rec):
@@ -43,7 +45,7 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
                         overwrite=overwrite, checkpoint_every=opts["checkpoint_every"],
                         progress=progress,
                         config_meta={"config": cfg, "max_iter_requested": None})
-    summary = O.write_results(problem, result, folder, names)
+    summary = report_optimize.write_results(problem, result, folder, names)
     # The report's section (run_all collects it).
     text = (folder / "optimized_design.md").read_text()
     (Path(out) / "optimize_design.md").write_text(text)

@@ -19,21 +19,22 @@ import time
 from pathlib import Path
 
 from ambujax import io
-from ambujax.analysis import optimize as O
+from ambujax import design as D
 from ambujax.analysis import pareto
+from ambujax.report import pareto as report_pareto
 
 FORCES = (800.0, 1100.0, 1488.0, 2000.0)
 """Peak-force limits of the force front (N)."""
 STROKES = (0.050, 0.0625, 0.075, 0.090, 0.110)
 """Stroke limits of the stroke front (m)."""
-SCENARIOS = (O.Scenario("watt", 20.0, "nominal"), O.Scenario("watt", 20.0, "table5"))
+SCENARIOS = (D.Scenario("watt", 20.0, "nominal"), D.Scenario("watt", 20.0, "table5"))
 
 
 def run(out: Path, full: bool = False) -> dict:
     t0 = time.perf_counter()
     folder = Path(out) / "pareto"
     duration, iters = (8.0, 150) if full else (6.0, 60)
-    problem = O.make_problem(scenarios=SCENARIOS, duration=duration)
+    problem = D.make_problem(scenarios=SCENARIOS, duration=duration)
 
     def progress(p):
         print(f"  limit {p['limit']:.4g}: mean a_w reduction {p['mean_reduction_pct']:.1f} %, "
@@ -43,8 +44,9 @@ def run(out: Path, full: bool = False) -> dict:
     for limit, values in (("peak_force", FORCES), ("stroke", STROKES)):
         fronts[limit] = pareto.limit_front(problem, limit, values, max_iter=iters,
                                            progress=progress)
-        pareto.plot_front(fronts[limit], limit, folder / f"pareto_{limit.replace('peak_', '')}.png",
-                          title=f"Watt hump, 20 km/h: comfort against the {limit} limit")
+        report_pareto.plot_front(fronts[limit], limit,
+                                 folder / f"pareto_{limit.replace('peak_', '')}.png",
+                                 title=f"Watt hump, 20 km/h: comfort against the {limit} limit")
     wall = time.perf_counter() - t0
     io.write_json(folder / "pareto.json", {"fronts": fronts, "duration_s": duration,
                                            "iterations": iters, "wall_time_s": wall})
@@ -54,9 +56,10 @@ def run(out: Path, full: bool = False) -> dict:
           "changed and every other limit at its rating. a_w reductions are against the "
           "non-isolated ambulance; 'all limits met' is checked by re-simulation.", "",
           "## Peak motor force (stroke limit 75 mm)", "",
-          pareto.front_table(fronts["peak_force"], "peak_force"), "",
+          report_pareto.front_table(fronts["peak_force"], "peak_force"), "",
           "![force front](pareto/pareto_force.png)", "",
-          "## Stroke (peak force 1488 N)", "", pareto.front_table(fronts["stroke"], "stroke"), "",
+          "## Stroke (peak force 1488 N)", "",
+          report_pareto.front_table(fronts["stroke"], "stroke"), "",
           "![stroke front](pareto/pareto_stroke.png)", "",
           f"_Study wall time {wall:.1f} s._", ""]
     io.atomic_write_text(folder / "pareto.md", "\n".join(md))

@@ -31,7 +31,6 @@ from ambujax import comfort, io
 from ambujax.report import plots  # noqa: E402
 from ambujax import model as M  # noqa: E402
 from ambujax import modes as modal  # noqa: E402
-from ambujax import simulation as S  # noqa: E402
 
 SPEED_KMH = 20.0
 ROADS = {"step": aj.Step(height=0.05, start=1.0), "watt": aj.WattHump(start=1.0)}

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from ambujax import io
-from ambujax.analysis import optimize as O
+from ambujax import design as D
 from ambujax.analysis import sensitivity as SE
 from ambujax.report import sensitivity as SR
 
@@ -44,7 +44,7 @@ def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: in
         controller, design = SE.read_design_file(design)
     else:
         controller = None
-    scenarios = O.DEFAULT_SCENARIOS
+    scenarios = D.DEFAULT_SCENARIOS
     names = [s.name for s in scenarios]
     problem, z = SE.problem_for_design(design, scenarios, duration=duration, dt=dt,
                                        controller=controller)

@@ -41,9 +41,11 @@ import pytest
 
 import ambujax.simulation as S
 import ambujax.analysis.sweep as SW
+import ambujax.analysis.sweep.run as SWR
 from ambujax import cli
 from ambujax import comfort
 from ambujax import design as D
+from ambujax.design.files import _toml_value
 from ambujax.analysis import optimize as O
 from ambujax import params as P
 from ambujax import road as R
@@ -168,7 +170,7 @@ def _full_design(**values) -> str:
     lines = []
     for v in D.default_variables():
         x = values.get(v.name.replace(".", "__"), v.initial)
-        lines += [f'[variables."{v.name}"]', f"value = {O._toml_value(x)}", ""]
+        lines += [f'[variables."{v.name}"]', f"value = {_toml_value(x)}", ""]
     return "\n".join(lines)
 
 
@@ -479,10 +481,10 @@ CASES = [
          r"air_spring\.volume.*lower.*'small'", "api-design-variable-lower-string"),
     case(lambda tmp: D.Variable("mrac.lam", (1.0, 2.0), 20.0, (3.0, 3.0, 3.0)), ValueError,
          r"mrac\.lam.*lower.*shape \(2,\)", "api-design-variable-lower-shape"),
-    case(lambda tmp: O.make_problem(D.design_space(
+    case(lambda tmp: D.make_problem(D.design_space(
             (D.Variable("mrac.lam", 0.6, 20.0, (3.0, 3.0)),)), duration=1.0), ValueError,
          r"mrac\.lam.*shape \(2,\).*\(3,\)", "api-design-make_problem-mrac-lam-shape"),
-    case(lambda tmp: O.make_problem(scenarios=(O.Scenario("watt", "fast"),), duration=1.0),
+    case(lambda tmp: D.make_problem(scenarios=(D.Scenario("watt", "fast"),), duration=1.0),
          ValueError, r"speed_kmh = 'fast'", "api-design-make_problem-scenario-speed-string"),
     case(space(D.Variable("suspension.k_front", -1000.0, 50e3, 24e3)), ValueError,
          r"suspension\.k_front at its lower bound -1000\.0 .*suspension\.k_front = -1000\.0 is "
@@ -502,14 +504,14 @@ CASES = [
     case(lambda tmp: D.design_space((D.Variable("suspension.k_middle", 1.0, 2.0, 1.5),)),
          ValueError, r"unknown design variable 'suspension\.k_middle'",
          "api-design-space-unknown-variable"),
-    case(lambda tmp: O.make_problem(D.design_space(
+    case(lambda tmp: D.make_problem(D.design_space(
             (D.Variable("suspension.k_front", -1000.0, 50e3, 24e3),)), duration=1.0), ValueError,
          r"suspension\.k_front at its lower bound -1000\.0", "api-design-make_problem-bad-bounds"),
-    case(lambda tmp: O.make_problem(scenarios=(O.Scenario("watt", 0.0),), duration=1.0),
+    case(lambda tmp: D.make_problem(scenarios=(D.Scenario("watt", 0.0),), duration=1.0),
          ValueError, r"speed_kmh = 0\.0 is out of range", "api-design-make_problem-speed-zero"),
-    case(lambda tmp: O.make_problem(duration=1.0, dt=0.05), ValueError,
+    case(lambda tmp: D.make_problem(duration=1.0, dt=0.05), ValueError,
          r"dt = 0\.05 s is too coarse", "api-design-make_problem-dt-coarse"),
-    case(lambda tmp: O.make_problem(scenarios=(("watt", 20.0),), duration=1.0), TypeError,
+    case(lambda tmp: D.make_problem(scenarios=(("watt", 20.0),), duration=1.0), TypeError,
          r"scenarios\[0\] must be an ambujax\.design\.Scenario, got tuple",
          "api-design-make_problem-scenario-type"),
     case(lambda tmp: D.design_space().from_values({"air_spring.volume": 1.0}), ValueError,
@@ -951,7 +953,7 @@ def _nothing_heavy(monkeypatch):
     traces = (S.traces(), SW.chunk_traces())
     with monkeypatch.context() as m:
         m.setattr(S, "_simulate", _tripwire("the simulator (ambujax.simulation._simulate)"))
-        m.setattr(SW, "_chunk", _tripwire("the sweep's chunk function (ambujax.analysis.sweep._chunk)"))
+        m.setattr(SWR, "_chunk", _tripwire("the sweep's chunk function (ambujax.analysis.sweep.run._chunk)"))
         yield
     after = (S.traces(), SW.chunk_traces())
     assert after == traces, ("the simulator or the sweep's chunk function was traced: "

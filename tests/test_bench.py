@@ -150,9 +150,27 @@ def test_cli_bench_tiny(capsys, tmp_path):
         assert row["ambujax"] is not None
     assert json.loads((tmp_path / "bench.json").read_text())["tiny"] is True
     assert (tmp_path / "bench.md").read_text().startswith("| quantity |")
+    # `ambujax bench` times ambujax alone: the rides' baselines live in benchmarks/.
+    assert res["baselines"] is False
+    assert res["rows"][0]["baseline"] is None and res["rows"][0]["ratio"] is None
     # The text table too.
     assert cli.main(["bench", "--tiny"]) == 0
-    assert "| quantity | ambujax | baseline | ratio | target | met |" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "| quantity | ambujax | baseline | ratio | target | met |" in text
+    assert "baselines not run (python benchmarks/bench_quick.py runs them)" in text
+
+
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
+def test_bench_quick_tiny_fills_in_the_baselines():
+    """benchmarks/bench_quick.py: the same table, the rides against scipy and python-control."""
+    res = _script("bench_quick").bench(tiny=True)
+    assert res["baselines"] is True
+    mrac, passive_scipy, passive_control = res["rows"][:3]
+    for row in (mrac, passive_scipy, passive_control):
+        assert row["baseline"] is not None and row["ratio"] > 0
+        assert math.isclose(row["ratio"], row["baseline"] / row["ambujax"], rel_tol=1e-12)
+    assert res["forward"]["scipy_rk45_mrac_max_rel_diff_pelvis_acc"] < 1e-3
+    assert "baselines: scipy" in B.table(res)
 
 
 @pytest.mark.slow

@@ -164,8 +164,8 @@ def test_smooth_max_bounds_the_true_max():
 @pytest.fixture(scope="module")
 def small_problem():
     # Two scenarios (step, nominal and Table 5) over 2 s: small, but the full machinery.
-    scenarios = (O.Scenario("step", 20.0, "nominal"), O.Scenario("step", 20.0, "table5"))
-    return O.make_problem(scenarios=scenarios, duration=2.0)
+    scenarios = (D.Scenario("step", 20.0, "nominal"), D.Scenario("step", 20.0, "table5"))
+    return D.make_problem(scenarios=scenarios, duration=2.0)
 
 
 def test_gradients_of_objective_and_constraints_match_finite_differences(small_problem):
@@ -220,14 +220,14 @@ def test_optimized_design_meets_every_true_constraint(small_problem):
         assert float(jnp.max(jnp.abs(tr.stroke))) <= 0.075
         assert float(jnp.max(jnp.abs(tr.stroke_rate))) <= 3.5
     # And the initial (paper) design violated the stroke limit on this problem.
-    before = O.final_check(prob, prob.space.initial())
+    before = D.final_check(prob, prob.space.initial())
     assert not before["all_satisfied"]
 
 
 def test_preview_bank_and_inner_method_from_config(tmp_path):
     """`preview_lags` adds the bank's feedforward columns and pole to the design space, and the
     controller of a design gets the bank; a bad value or method fails before any compute."""
-    from ambujax.design import design_space as make_space, read_design
+    from ambujax.design import design_space as make_space, design_toml, read_design
 
     variables = default_variables(preview_lags=2)
     names = {v.name: v for v in variables}
@@ -236,7 +236,7 @@ def test_preview_bank_and_inner_method_from_config(tmp_path):
     ctrl = space.controller(space.initial())
     assert ctrl.n_preview == 2 and ctrl.k_ff.shape == (3, 10)
     # A design written by the optimizer reads back to the same unconstrained vector.
-    (tmp_path / "design.toml").write_text(O.design_toml(space.describe(space.initial())))
+    (tmp_path / "design.toml").write_text(design_toml(space.describe(space.initial())))
     controller, values = read_design(tmp_path / "design.toml")
     assert controller == "mrac"  # a file without a controller key is an MRAC design
     z = space.from_values(values)

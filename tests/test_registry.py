@@ -15,6 +15,7 @@ import ambujax as aj
 from ambujax import controllers
 from ambujax import design as D
 from ambujax.analysis import optimize as O
+from ambujax.report import optimize as report_optimize
 from ambujax import params as P
 from ambujax.analysis import sensitivity as SE
 from ambujax.analysis import sweep as SW
@@ -122,7 +123,7 @@ def test_user_controller_optimized_from_a_design_file(relsky, tmp_path):
     result = O.optimize(problem, max_iter=run["max_iter"], settings=settings)
     assert result.final["finite"]
     assert result.final["objective"] <= result.history[0]["objective"] + 1e-12
-    O.write_results(problem, result, tmp_path / "out", ["watt@20/nominal"])
+    report_optimize.write_results(problem, result, tmp_path / "out", ["watt@20/nominal"])
     controller, values = D.read_design(tmp_path / "out" / "design.toml")
     assert controller == "relsky" and set(values) == {v.name for v in problem.space.variables}
     # A tunable of another controller, or an unknown one, is refused naming the fix.

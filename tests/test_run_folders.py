@@ -26,6 +26,7 @@ import pytest
 
 from ambujax import cli
 from ambujax.analysis import optimize as O
+from ambujax.report import optimize as report_optimize
 from ambujax.io import recorder as R
 from ambujax.analysis import sweep as SW
 from test_optimize import _analytic
@@ -296,7 +297,7 @@ def tiny_cli(monkeypatch, tmp_path):
         return summary
 
     monkeypatch.setattr(O, "problem_from_config", problem_from_config)
-    monkeypatch.setattr(O, "write_results", write_results)
+    monkeypatch.setattr(report_optimize, "write_results", write_results)
     cfg = tmp_path / "d.toml"
     cfg.write_text("[optimize]\ninner = 5\nlearning_rate = 0.05\n")
     return cfg

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from ambujax import cli
-from ambujax.analysis import optimize as O
+from ambujax import design as D
 from ambujax.analysis import sensitivity as SE
 from ambujax.report import sensitivity as SR
 from ambujax.design import DesignSpace
 
-SCENARIOS = (O.Scenario("watt", 20.0, "table5"), O.Scenario("iso8608:C", 60.0))
+SCENARIOS = (D.Scenario("watt", 20.0, "table5"), D.Scenario("iso8608:C", 60.0))
 NAMES = [s.name for s in SCENARIOS]
 DURATION = 2.0
 CLI_SCENARIOS = ["--scenario", "watt@20/table5", "--scenario", "iso8608:C@60"]
@@ -50,14 +50,14 @@ def _evaluate(problem, z):
 
 def _metric(problem, space, z, sens, metric):
     """`metric` straight from `Problem.evaluate` (independent of ambujax.analysis.sensitivity's glue)."""
-    p = O.Problem(space=space, batch=problem.batch, reference=problem.reference,
+    p = D.Problem(space=space, batch=problem.batch, reference=problem.reference,
                   duration=problem.duration, dt=problem.dt, remat=problem.remat)
     obj, g, aux = _evaluate(p, z)
     if metric == "objective":
         return float(obj)
     if metric.startswith("a_w["):
         return float(aux["a_w"][NAMES.index(metric[4:-1])])
-    j = O.CONSTRAINT_NAMES.index(metric)
+    j = D.CONSTRAINT_NAMES.index(metric)
     return float(g[NAMES.index(sens.metrics[metric].scenario), j]) + 1.0
 
 
@@ -107,7 +107,7 @@ def test_values_are_the_optimizers(case):
     problem, z, sens = case
     obj, g, aux = _evaluate(problem, z)
     assert sens.metrics["objective"].value == pytest.approx(float(obj), rel=1e-12)
-    for j, c in enumerate(O.CONSTRAINT_NAMES):
+    for j, c in enumerate(D.CONSTRAINT_NAMES):
         assert sens.metrics[c].value == pytest.approx(float(np.max(g[:, j])) + 1.0, rel=1e-12)
     for s, n in enumerate(NAMES):
         assert sens.metrics[f"a_w[{n}]"].value == pytest.approx(float(aux["a_w"][s]), rel=1e-12)
@@ -309,7 +309,7 @@ def test_bad_design_file_is_a_clear_error(capsys, tmp_path, content, suffix, mes
     path = tmp_path / f"design{suffix}"
     if content.startswith("FULL"):  # every other variable at its initial value
         from ambujax.design import default_variables
-        from ambujax.analysis.optimize import _toml_value
+        from ambujax.design.files import _toml_value
 
         override = content[4:]
         named = override.split('"')[1]

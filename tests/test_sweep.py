@@ -27,7 +27,11 @@ from ambujax import cli
 from ambujax import params as P
 from ambujax import simulation as S
 from ambujax.analysis import sweep as SW
+from ambujax.analysis.sweep import dataset as SWD
+from ambujax.analysis.sweep import plan as SWP
+from ambujax.analysis.sweep import run as SWR
 from ambujax.design import design_space, read_design
+from ambujax.design.files import _toml_value
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE = SW.Case(road="watt", controller="skyhook", duration=2.0, dt=2e-3)
@@ -137,7 +141,7 @@ def test_every_variable_and_coordinate_has_units_and_long_name(ds_2d, ds_lhs):
     assert ds_2d["skyhook.gain"].attrs["units"] == "N s/m"
     # Every parameter that can be an axis has a unit and a label (from its field metadata).
     for name in P.leaf_names():
-        unit, long = SW._info(name)
+        unit, long = SWD._info(name)
         assert unit != "unknown" and long and long != name, name
 
 
@@ -283,30 +287,29 @@ def test_bad_axis_names_and_values_raise_before_compute():
 def test_paper_mrac_design_file_and_added_mass(tmp_path):
     space = design_space()
     case = SW.Case(controller="mrac", load="table5")
-    static = SW._Static(axes=(), controller="mrac", load="table5", duration=1.0, dt=1e-3)
-    ride, _, ctrl, _ = SW._point_ride(static, SW._base(case, None, {}), {})
+    static = SWP._Static(axes=(), controller="mrac", load="table5", duration=1.0, dt=1e-3)
+    ride, _, ctrl, _ = SWR._point_ride(static, SWP._base(case, None, {}), {})
     ref = space.controller(space.initial())
     for a, b in zip(jax.tree_util.tree_leaves(ctrl), jax.tree_util.tree_leaves(ref)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)  # sigmoid round trip of ref
     np.testing.assert_allclose(ride.compartment.payload_mass, P.table5().compartment.payload_mass)
     # A design file: its hardware and its MRAC settings.
     # A design file lists every variable (one that lacks some is refused: they would default).
-    from ambujax.analysis import optimize as O
 
     values = {"air_spring.volume": 0.01, "mrac.zeta": [0.8, 0.9, 1.1]}
     (tmp_path / "design.toml").write_text("".join(
-        f'[variables."{v.name}"]\nvalue = {O._toml_value(values.get(v.name, v.initial))}\n'
+        f'[variables."{v.name}"]\nvalue = {_toml_value(values.get(v.name, v.initial))}\n'
         for v in space.variables))
     (tmp_path / "partial.toml").write_text('[variables."air_spring.volume"]\nvalue = 0.01\n')
     with pytest.raises(ValueError, match=r"lacks the design variable\(s\) air_spring.damping"):
-        SW._design_values(tmp_path / "partial.toml", "mrac")
-    values = SW._design_values(tmp_path / "design.toml", "mrac")
-    settings = SW._settings(values, "mrac")
-    spec = SW._resolve_axis("mrac.lam[1]", case, P.Params(), settings)
-    mass = SW._resolve_axis("added_mass", case, P.Params(), settings)
-    static = SW._Static(axes=(spec, mass), controller="mrac", load="table5", duration=1.0,
+        SWP._design_values(tmp_path / "partial.toml", "mrac")
+    values = SWP._design_values(tmp_path / "design.toml", "mrac")
+    settings = SWP._settings(values, "mrac")
+    spec = SWP._resolve_axis("mrac.lam[1]", case, P.Params(), settings)
+    mass = SWP._resolve_axis("added_mass", case, P.Params(), settings)
+    static = SWP._Static(axes=(spec, mass), controller="mrac", load="table5", duration=1.0,
                         dt=1e-3)
-    ride, _, ctrl, _ = SW._point_ride(static, SW._base(case, None, values),
+    ride, _, ctrl, _ = SWR._point_ride(static, SWP._base(case, None, values),
                                       {"mrac.lam[1]": jnp.asarray(2.0),
                                        "added_mass": jnp.asarray(100.0)})
     ref = space.controller(space.from_values(read_design(tmp_path / "design.toml")[1]))
@@ -324,18 +327,18 @@ def test_paper_mrac_design_file_and_added_mass(tmp_path):
 
 def test_chunk_size_from_memory_budget_rounds_to_devices():
     case = SW.Case(controller="skyhook", duration=0.5, dt=1e-3)
-    spec = SW._resolve_axis("speed", case, P.Params(), SW._settings({}, "skyhook"))
-    static = SW._Static(axes=(spec,), controller="skyhook", load="nominal", duration=0.5,
+    spec = SWP._resolve_axis("speed", case, P.Params(), SWP._settings({}, "skyhook"))
+    static = SWP._Static(axes=(spec,), controller="skyhook", load="nominal", duration=0.5,
                         dt=1e-3)
-    base = SW._base(case, None, {})
+    base = SWP._base(case, None, {})
     pts = {"speed": np.linspace(3.0, 10.0, 100)}
-    per = SW._bytes_per_point(static, base, {"speed": jnp.asarray(3.0)})
+    per = SWR._bytes_per_point(static, base, {"speed": jnp.asarray(3.0)})
     assert per > 500 * 20 * 8  # at least the plant states of 500 samples
     dev = jax.devices()
-    assert SW._choose_chunk(static, base, pts, 100, None, int(3.5 * per), dev) == 3
-    assert SW._choose_chunk(static, base, pts, 100, None, int(3.5 * per), dev * 4) == 4
-    assert SW._choose_chunk(static, base, pts, 100, None, 10 ** 15, dev) == 100
-    assert SW._choose_chunk(static, base, pts, 100, 7, None, dev * 4) == 8
+    assert SWR._choose_chunk(static, base, pts, 100, None, int(3.5 * per), dev) == 3
+    assert SWR._choose_chunk(static, base, pts, 100, None, int(3.5 * per), dev * 4) == 4
+    assert SWR._choose_chunk(static, base, pts, 100, None, 10 ** 15, dev) == 100
+    assert SWR._choose_chunk(static, base, pts, 100, 7, None, dev * 4) == 8
     assert SW.default_memory_budget() > 2 ** 20
 
 

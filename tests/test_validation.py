@@ -127,16 +127,16 @@ def test_cli_reports_a_failed_ride_as_a_failure(capsys, tmp_path):
 
 
 def test_design_space_bounds_are_checked_against_the_physics():
-    from ambujax.analysis import optimize as O
+    from ambujax import design as D
     from ambujax.design import Variable, default_variables, design_space
 
     bad = (*default_variables(), Variable("suspension.k_front", -1e3, 1e5, 24e3, "linear", "N/m"))
     with pytest.raises(ValueError, match=r"suspension.k_front at its lower bound -1000.0 .* "
                                          r"suspension.k_front = -1000.0 is out of range"):
-        O.make_problem(design_space(bad), duration=0.5)
+        D.make_problem(design_space(bad), duration=0.5)
     stiff = (*default_variables(), Variable("tyres.k_rear", 1e5, 1e8, 446e3, "log", "N/m"))
     with pytest.raises(ValueError, match=r"tyres.k_rear at its upper bound .* too coarse"):
-        O.make_problem(design_space(stiff), duration=0.5)
+        D.make_problem(design_space(stiff), duration=0.5)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         design_space().check(loads=P.LOAD_CASES, dt=1e-3)  # the default space is physical

@@ -21,6 +21,7 @@ import equinox as eqx
 import numpy as np
 
 from . import optimize as O
+from .. import design as D
 from .. import params as P
 from ..design import constraint
 
@@ -37,12 +38,12 @@ LIMITS = {
 """Limits a front can be run over: name -> (Params path, unit, plot scale, axis label)."""
 
 
-def _with_limit(problem: O.Problem, limit: str, value: float) -> O.Problem:
+def _with_limit(problem: D.Problem, limit: str, value: float) -> D.Problem:
     base = P.set_path(problem.space.base, LIMITS[limit][0], float(value))
     return eqx.tree_at(lambda p: p.space.base, problem, base)
 
 
-def limit_front(problem: O.Problem, limit: str, values, *, max_iter: int = 60,
+def limit_front(problem: D.Problem, limit: str, values, *, max_iter: int = 60,
                 settings: O.ALSettings | None = None, progress=None) -> list[dict]:
     """Optimize `problem` once per value of `limit` (``"peak_force"`` in N or ``"stroke"`` in
     m); returns one dict per value: the limit, the objective, the mean a_w reduction over the
@@ -72,51 +73,3 @@ def limit_front(problem: O.Problem, limit: str, values, *, max_iter: int = 60,
         if progress is not None:
             progress(points[-1])
     return points
-
-
-def plot_front(points: list[dict], limit: str, path=None, ax=None, title=None):
-    """Comfort (mean and worst a_w reduction, %) against the limit; infeasible points hollow."""
-    import matplotlib.pyplot as plt
-
-    _, _, scale, label = LIMITS[limit]
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(6, 4))
-    else:
-        fig = ax.figure
-    x = np.array([p["limit"] for p in points]) * scale
-    feas = np.array([p["feasible"] for p in points])
-    for key, name, marker in (("mean_reduction_pct", "mean over scenarios", "o"),
-                              ("worst_reduction_pct", "worst scenario", "s")):
-        y = np.array([p[key] for p in points])
-        order = np.argsort(x)
-        ax.plot(x[order], y[order], "-", lw=1, color="0.6")
-        ax.scatter(x[feas], y[feas], marker=marker, label=name, zorder=3)
-        if np.any(~feas):
-            ax.scatter(x[~feas], y[~feas], marker=marker, facecolors="none", edgecolors="r",
-                       zorder=3, label=f"{name}: no feasible design")
-    ax.set_xlabel(label)
-    ax.set_ylabel("a_w reduction vs non-isolated (%)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    if path is not None:
-        from ..report import plots
-
-        plots.save_figure(fig, path)
-    return fig
-
-
-def front_table(points: list[dict], limit: str) -> str:
-    """The front as a Markdown table."""
-    _, unit, scale, label = LIMITS[limit]
-    shown = "mm" if limit == "stroke" else unit
-    rows = [f"| {label} | mean a_w reduction | worst a_w reduction | objective | peak command "
-            "(N) | max stroke (mm) | all limits met | iterations |",
-            "|---:|---:|---:|---:|---:|---:|---|---:|"]
-    for p in sorted(points, key=lambda p: p["limit"]):
-        rows.append(f"| {p['limit'] * scale:.4g} {shown} | {p['mean_reduction_pct']:.1f} % | "
-                    f"{p['worst_reduction_pct']:.1f} % | {p['objective']:.4f} | "
-                    f"{p['max_force_cmd']:.0f} | {p['max_stroke'] * 1e3:.1f} | "
-                    f"{'yes' if p['feasible'] else 'no'} | {p['iterations']} |")
-    return "\n".join(rows)

@@ -10,8 +10,10 @@ from pathlib import Path
 def add_parser(sub) -> None:
     """Add ``ambujax bench`` to the parser's subparsers."""
     p = sub.add_parser(
-        "bench", help="quick benchmark against scipy / python-control / finite differences "
-                      "(about 2 min); prints one table of figures, baselines and targets")
+        "bench", help="quick benchmark of ambujax: rides, batches, the design gradient "
+                      "against finite differences, the optimizer; prints one table of figures "
+                      "and targets (the scipy / python-control ride baselines: python "
+                      "benchmarks/bench_quick.py)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--out", type=Path, default=None,
                    help="folder to write bench.json and bench.md into (atomically)")

@@ -54,6 +54,8 @@ class _Progress:
 
 def run(args) -> int:
     from ..analysis import optimize as O
+    from .. import design as D
+    from ..report import optimize as report_optimize
 
     if args.max_iter is not None and args.max_iter < 0:
         raise ValueError(f"--max-iter {args.max_iter} must be >= 0 (the total number of "
@@ -65,13 +67,13 @@ def run(args) -> int:
                        resume=args.resume, overwrite=args.overwrite)
     problem, settings, run = O.problem_from_config(cfg)
     max_iter = args.max_iter if args.max_iter is not None else run["max_iter"]
-    names = [O.Scenario(**s).name for s in run["scenarios"]]
+    names = [D.Scenario(**s).name for s in run["scenarios"]]
     progress = _Progress(max_iter, sys.stderr)
     result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
                         resume=args.resume, overwrite=args.overwrite,
                         checkpoint_every=run["checkpoint_every"],
                         progress=progress, config_meta={"config": cfg})
-    summary = O.write_results(problem, result, args.out, names)
+    summary = report_optimize.write_results(problem, result, args.out, names)
     if args.json:
         print(json.dumps(jsonable(summary)))
     else:

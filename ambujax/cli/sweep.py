@@ -30,8 +30,9 @@ def run(args) -> int:
     from ..io import recorder
     from ..io import to_jsonable
     from ..simulation import STATUS_OK, status_message
-    from ..analysis.sweep import (_columns, _info, _layout, _out_layout, from_config, load_config,
-                         plot_heatmap, save, sweep)
+    from ..analysis.sweep import from_config, load_config, plot_heatmap, save, sweep
+    from ..analysis.sweep.dataset import _columns, _info
+    from ..analysis.sweep.run import _layout, _out_layout
 
     check_out_folder(args.out)
     cfg = load_config(args.config)

@@ -1,6 +1,7 @@
 """The design problem: design spaces over any registered controller (`space`), the scenarios a
-design is judged on (`scenarios`) and the one evaluation pipeline every tool uses
-(`evaluate`: values -> vehicle and controller -> rides -> metrics -> margins -> objective)."""
+design is judged on (`scenarios`), the one evaluation pipeline every tool uses
+(`evaluate`: values -> vehicle and controller -> rides -> metrics -> margins -> objective) and the
+files that hold one design (`files`)."""
 
 from .evaluate import COMFORT as COMFORT
 from .evaluate import CONSTRAINT_NAMES as CONSTRAINT_NAMES
@@ -13,6 +14,8 @@ from .evaluate import final_check as final_check
 from .evaluate import make_problem as make_problem
 from .evaluate import ride_outputs as ride_outputs
 from .evaluate import smooth_max as smooth_max
+from .files import design_toml as design_toml
+from .files import read_design as read_design
 from .scenarios import DEFAULT_SCENARIOS as DEFAULT_SCENARIOS
 from .scenarios import Scenario as Scenario
 from .scenarios import ScenarioBatch as ScenarioBatch
@@ -24,5 +27,4 @@ from .space import controller_variable as controller_variable
 from .space import default_variables as default_variables
 from .space import design_space as design_space
 from .space import hardware_variables as hardware_variables
-from .space import read_design as read_design
 from .space import resolve as resolve

@@ -31,9 +31,6 @@ controller; the MRAC's are model.md §6's):
 from __future__ import annotations
 
 import dataclasses
-import json
-import tomllib
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -343,58 +340,3 @@ def design_space(variables=None, base: P.Params | None = None,
     variables = (default_variables(base, controller) if variables is None
                  else tuple(variables))
     return DesignSpace(variables=variables, base=base, controller_name=controller)
-
-
-def read_design(path) -> tuple[str, dict]:
-    """The controller (registry name) and the physical design values (name -> numpy array) of a
-    design file written by ``ambujax optimize``: ``design.toml`` (a top-level ``controller`` and
-    one ``[variables."name"]`` table with a ``value`` per variable) or ``design.json`` (its
-    ``"controller"`` and ``"design"`` entries). A file without ``controller`` is an MRAC design
-    (the files written before controllers could be chosen). Use `DesignSpace.from_values` to turn
-    the values into the optimizer's vector."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"design file {path} does not exist.")
-    if path.suffix == ".toml":
-        doc = tomllib.loads(path.read_text())
-        data = doc.get("variables", {})
-    elif path.suffix == ".json":
-        doc = json.loads(path.read_text())
-        data = doc.get("design", doc)
-    else:
-        raise ValueError(f"design file {path}: use a .toml or .json file written by "
-                         "'ambujax optimize'.")
-    controller = doc.get("controller", DEFAULT_CONTROLLER)
-    try:
-        _controllers.get(controller)
-    except ValueError as e:
-        raise ValueError(f"design file {path}: {e}") from None
-    out = {}
-    for name, d in data.items():
-        if name == "controller":
-            continue
-        if not isinstance(d, dict) or "value" not in d:
-            raise ValueError(f"design file {path}: variable {name!r} has no 'value'.")
-        try:
-            out[name] = np.asarray(d["value"], float)
-        except (TypeError, ValueError):
-            raise ValueError(f"design file {path}: variable {name!r} has value {d['value']!r}; "
-                             "it must be a number or a list of numbers.") from None
-        if not np.all(np.isfinite(out[name])):
-            raise ValueError(f"design file {path}: variable {name!r} = {out[name].tolist()} is "
-                             "not finite.")
-    if not out:
-        raise ValueError(f"design file {path} holds no design variables.")
-    for name in out:
-        try:
-            resolve(name, controller)
-        except ValueError as e:
-            raise ValueError(f"design file {path}: {e}") from None
-    # A design file describes a whole design: a default variable it lacks would silently take
-    # the paper's value, so it is refused.
-    missing = sorted({v.name for v in default_variables(None, controller)} - set(out))
-    if missing:
-        raise ValueError(f"design file {path} lacks the design variable(s) {', '.join(missing)}; "
-                         "a design file written by 'ambujax optimize' lists every variable. Add "
-                         "them (with their values) rather than let them default silently.")
-    return controller, out

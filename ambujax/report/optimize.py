@@ -1,0 +1,124 @@
+"""The optimizer's results: the design files, the convergence figure and the Markdown tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..design import CONSTRAINT_NAMES, Problem, design_toml, final_check
+from ..simulation import status_word
+
+
+def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
+    """Markdown table: the paper's design against the optimized one, per scenario."""
+    lines = ["| scenario | design | a_w (m/s²) | a_w reduction | VDV (m/s^1.75) | max command (N) "
+             "| max stroke (mm) | max speed (m/s) | r.m.s. force (N) | limits |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for i, name in enumerate(names):
+        for label, res in (("paper", before), ("optimized", after)):
+            ps = res["per_scenario"]
+            ok = bool(np.all(res["constraints_true"][i] <= 0) and ps["status"][i] == 0)
+            verdict = ("ok" if ok else "violated" if ps["status"][i] == 0
+                       else f"FAILED RIDE ({status_word(ps['status'][i])})")
+            lines.append(
+                f"| {name} | {label} | {ps['a_w'][i]:.3f} | {ps['reduction_a_w_pct'][i]:.1f} % | "
+                f"{ps['vdv'][i]:.3f} | {ps['max_force_cmd'][i]:.0f} | "
+                f"{1e3 * ps['max_stroke'][i]:.1f} "
+                f"| {ps['max_speed'][i]:.2f} | {ps['rms_force'][i]:.0f} | "
+                f"{verdict} |")
+    return "\n".join(lines)
+
+
+def margins_table(problem: Problem, result: dict, names) -> str:
+    """Markdown table of every true constraint's margin (fraction of its limit) per scenario,
+    and the smooth maximum's gap to the true maximum."""
+    lines = ["| scenario | force margin | stroke margin | speed margin | r.m.s. force margin "
+             "| smooth-max gap (force, stroke, speed) |", "|---|---:|---:|---:|---:|---|"]
+    m = result["margins"]
+    gap = result["smooth_gap"]
+    for i, name in enumerate(names):
+        rms = "—" if not bool(problem.batch.random[i]) else f"{100 * m[i, 3]:.1f} %"
+        lines.append(f"| {name} | {100 * m[i, 0]:.1f} % | {100 * m[i, 1]:.1f} % | "
+                     f"{100 * m[i, 2]:.1f} % | {rms} | "
+                     f"{', '.join(f'{100 * x:.2f} %' for x in gap[i])} |")
+    return "\n".join(lines)
+
+
+def convergence_figure(history, path=None):
+    """The objective and the worst true constraint of every accepted iterate of an optimizer
+    run (`ambujax.analysis.optimize.Result.history`), against the iteration.
+
+    **Returns:** the matplotlib `Figure`; with `path` it is also written (PNG, atomically) and
+    closed.
+    """
+    import matplotlib.pyplot as plt
+
+    from .plots import save_figure
+
+    hist = [r for r in history if r.get("accepted")]
+    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    ax[0].plot([r["iteration"] for r in hist], [r["objective"] for r in hist])
+    ax[0].set_ylabel("objective (relative comfort)")
+    ax[1].plot([r["iteration"] for r in hist], [r["worst_constraint"] for r in hist])
+    ax[1].axhline(0.0, color="k", lw=0.8)
+    ax[1].set_ylabel("worst true constraint (fraction of limit)")
+    ax[1].set_xlabel("iteration")
+    for a in ax:
+        a.grid(alpha=0.3)
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
+def write_results(problem: Problem, result, out, names, before: dict | None = None):
+    """Write the optimized design (TOML, JSON), the convergence plot and the before/after
+    tables (Markdown) into `out`. Returns the summary dict."""
+    from .. import io
+
+    out = Path(out)
+    before = final_check(problem, problem.space.initial()) if before is None else before
+    described = problem.space.describe(result.state.z)
+    io.atomic_write_text(out / "design.toml", design_toml(
+        described, "ambujax optimized design (values inside their bounds; SI units)",
+        problem.space.controller_name))
+    summary = {
+        "controller": problem.space.controller_name,
+        "design": described,
+        "objective": result.final["objective"],
+        "objective_paper_design": before["objective"],
+        "all_constraints_satisfied": result.final["all_satisfied"],
+        "iterations": int(result.state.iteration),
+        "rejected_steps": int(result.state.rejected),
+        "wall_time_s": result.wall_time_s,
+        "compile_time_s": result.compile_time_s,
+        "scenarios": {
+            name: {k: float(result.final["per_scenario"][k][i]) for k in
+                   ("a_w", "vdv", "a_w_head", "max_force", "max_force_cmd", "max_stroke",
+                    "max_speed", "rms_force", "reduction_a_w_pct")}
+            | {"margins": {c: float(result.final["margins"][i, j])
+                           for j, c in enumerate(CONSTRAINT_NAMES)}}
+            for i, name in enumerate(names)},
+    }
+    io.write_json(out / "design.json", summary)
+    convergence_figure(result.history, out / "convergence.png")
+    md = ["# Optimized design", "",
+          f"{summary['iterations']} iterations ({summary['rejected_steps']} trial steps "
+          f"rejected), wall time {result.wall_time_s:.1f} s (compile {result.compile_time_s:.1f} "
+          f"s). Objective {before['objective']:.4f} (paper design) → "
+          f"{result.final['objective']:.4f}. All true constraints satisfied: "
+          f"{'yes' if result.final['all_satisfied'] else 'no'}.", "",
+          "## Before and after", "", scenario_table(problem, before, result.final, names), "",
+          "## Constraint margins of the optimized design (re-simulated)", "",
+          margins_table(problem, result.final, names), "",
+          "## Design variables", "", "| variable | paper | optimized | bounds | unit |",
+          "|---|---|---|---|---|"]
+    init = problem.space.describe(problem.space.initial())
+    for name, d in described.items():
+        md.append(f"| {name} | {np.round(np.asarray(init[name]['value']), 4).tolist()} | "
+                  f"{np.round(np.asarray(d['value']), 4).tolist()} | "
+                  f"[{np.round(np.min(d['lower']), 4)}, {np.round(np.max(d['upper']), 4)}] | "
+                  f"{d['unit']} |")
+    md.append("")
+    io.atomic_write_text(out / "optimized_design.md", "\n".join(md))
+    return summary
