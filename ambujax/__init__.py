@@ -1,12 +1,24 @@
 """ambujax: differentiable design of active vibration isolation for ambulance compartments.
 
-Importing ambujax turns on JAX's 64-bit mode, so simulations run in float64 by default
-(``simulate(..., dtype=jnp.float32)`` selects single precision).
+**Precision is the caller's choice.** Importing ambujax changes no JAX setting. Call
+`use_float64` first (before creating any arrays) to run in float64, as the command line, the
+studies, the benchmarks and the tests do; without it, JAX's default float32 applies.
+`simulate` runs in either (its `dtype` defaults to JAX's default float type); the design
+problem (`make_problem`: the optimizer, Pareto fronts, sensitivity) needs float64 — gradient
+checks, finite differences and bitwise resume are float64 properties — and refuses to start
+without it, naming the fix.
 """
 
 import jax as _jax
 
-_jax.config.update("jax_enable_x64", True)
+
+def use_float64() -> None:
+    """Switch JAX to 64-bit mode for this process (``jax_enable_x64``), so that ambujax's
+    simulations, gradients and design tools run in float64. Call it once, before creating any
+    arrays: arrays made earlier keep their float32 dtype. Equivalent to setting the environment
+    variable ``JAX_ENABLE_X64=1`` before starting Python."""
+    _jax.config.update("jax_enable_x64", True)
+
 
 from . import analysis as analysis  # noqa: E402
 from . import comfort as comfort  # noqa: E402

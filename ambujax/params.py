@@ -55,17 +55,24 @@ def _f(x):
     return jnp.asarray(x, dtype=float)
 
 
+_SET_BY_LOAD = "set per scenario by its load case (change the scenarios)"
+
 GAMMA_RANGE = Range(1.0, 1.67)
 """Allowed polytropic exponent of the air springs: isothermal (1) to adiabatic monatomic (1.67)."""
 
 
-def _field(default, rule: Range, unit: str, label: str):
-    """A dynamic float field with its metadata: allowed range, unit and a short label. This is
-    the one place a parameter's range and unit are defined: `validate`, the error messages, the
+def _field(default, rule: Range, unit: str, label: str, *, magnitude: float | None = None,
+           set_by: str | None = None):
+    """A dynamic float field with its metadata: allowed range, unit and a short label; for a
+    parameter that is zero by default, the `magnitude` of a typical nonzero value (its unit: the
+    sensitivity report's finite-difference step); for one that is not a property of the vehicle,
+    what sets it (`set_by`: sensitivity reports skip it and say why). This is the one place a
+    parameter's range, unit and these facts are defined: `validate`, the error messages, the
     design space, sweeps and sensitivity reports read them (`field_info`); the docstring under
     each field says what it means."""
     return eqx.field(converter=_f, default=default,
-                     metadata={"range": rule, "unit": unit, "label": label})
+                     metadata={"range": rule, "unit": unit, "label": label,
+                               "magnitude": magnitude, "set_by": set_by})
 
 
 class Suspension(eqx.Module):
@@ -79,7 +86,8 @@ class Suspension(eqx.Module):
     """Rear spring stiffness per corner (N/m)."""
     c_rear: jax.Array = _field(2500.0, NONNEGATIVE, "N s/m", "rear suspension damping per corner")
     """Rear damping per corner (N s/m)."""
-    k_antiroll_front: jax.Array = _field(0.0, NONNEGATIVE, "N/m", "front anti-roll stiffness")
+    k_antiroll_front: jax.Array = _field(0.0, NONNEGATIVE, "N/m", "front anti-roll stiffness",
+                                         magnitude=20e3)
     """Front anti-roll bar, as a spring on the difference of the left and right suspension
     deflections (N/m). The paper's unassigned 20 kN/m row; 0 by default."""
 
@@ -125,12 +133,15 @@ class Compartment(eqx.Module):
     """Nominal CG offset forward of the AVI rectangle centre (m)."""
     cg_dy: jax.Array = _field(0.0, FINITE, "m", "compartment CG left of the AVI centre")
     """Nominal CG offset to the left of the AVI rectangle centre (m)."""
-    payload_mass: jax.Array = _field((0.0,), NONNEGATIVE, "kg", "payload point mass")
+    payload_mass: jax.Array = _field((0.0,), NONNEGATIVE, "kg", "payload point mass",
+                              set_by=_SET_BY_LOAD)
     """Payload point masses (kg), shape (k,). The default is one empty slot so that the nominal
     and a loaded case share one PyTree structure (and can be vmapped together)."""
-    payload_dx: jax.Array = _field((0.0,), FINITE, "m", "payload forward of the AVI centre")
+    payload_dx: jax.Array = _field((0.0,), FINITE, "m", "payload forward of the AVI centre",
+                              set_by=_SET_BY_LOAD)
     """Payload positions forward of the AVI rectangle centre (m), shape (k,)."""
-    payload_dy: jax.Array = _field((0.0,), FINITE, "m", "payload left of the AVI centre")
+    payload_dy: jax.Array = _field((0.0,), FINITE, "m", "payload left of the AVI centre",
+                              set_by=_SET_BY_LOAD)
     """Payload positions to the left of the AVI rectangle centre (m), shape (k,)."""
 
 
@@ -207,14 +218,14 @@ class Params(eqx.Module):
     `Params()` gives the paper's values (see the module docstring for the readings taken).
     """
 
-    suspension: Suspension = Suspension()
-    tyres: Tyres = Tyres()
-    body: Body = Body()
-    compartment: Compartment = Compartment()
-    air_spring: AirSpring = AirSpring()
-    motor: Motor = Motor()
-    geometry: Geometry = Geometry()
-    patient: Patient = Patient()
+    suspension: Suspension = eqx.field(default_factory=Suspension)
+    tyres: Tyres = eqx.field(default_factory=Tyres)
+    body: Body = eqx.field(default_factory=Body)
+    compartment: Compartment = eqx.field(default_factory=Compartment)
+    air_spring: AirSpring = eqx.field(default_factory=AirSpring)
+    motor: Motor = eqx.field(default_factory=Motor)
+    geometry: Geometry = eqx.field(default_factory=Geometry)
+    patient: Patient = eqx.field(default_factory=Patient)
     gravity: jax.Array = _field(GRAVITY, POSITIVE, "m/s²", "gravitational acceleration")
     """Gravitational acceleration (m/s²), used for the air springs' static loads."""
 
@@ -434,7 +445,8 @@ def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
 
 def field_info(name: str) -> dict:
     """The metadata of the `Params` field at path `name` (e.g. ``"air_spring.volume"``):
-    ``{"range": Range, "unit": str, "label": str}``. `ValueError` if `name` is not a field."""
+    ``{"range": Range, "unit": str, "label": str, "magnitude": float | None, "set_by": str |
+    None}`` (see `_field`). `ValueError` if `name` is not a field."""
     parts = name.split(".") if isinstance(name, str) else []
     cls = Params
     for i, part in enumerate(parts):
@@ -444,8 +456,10 @@ def field_info(name: str) -> dict:
         if f is None:
             break
         if i == len(parts) - 1 and "range" in f.metadata:
-            return {k: f.metadata[k] for k in ("range", "unit", "label")}
-        cls = type(f.default) if f.default is not dataclasses.MISSING else None
+            return {k: f.metadata[k] for k in ("range", "unit", "label", "magnitude",
+                                               "set_by")}
+        cls = (f.default_factory if isinstance(f.default_factory, type)
+               else type(f.default) if f.default is not dataclasses.MISSING else None)
     raise ValueError(f"{name!r} is not a parameter of ambujax.Params; the parameters are "
                      f"{', '.join(leaf_names())}.")
 

@@ -56,6 +56,8 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from . import _checks as C
+
 __all__ = [
     "Road",
     "Step",
@@ -85,24 +87,16 @@ def _as_float(x) -> Array:
 
 def _concrete(x):
     """The value of `x` as a NumPy array, or `None` when it is a JAX tracer (no check possible)."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    return np.asarray(x)
+    return None if C.is_traced(x) else np.asarray(x)
 
 
-def _fmt(v: np.ndarray) -> str:
-    return repr(float(v)) if v.ndim == 0 else np.array2string(v, threshold=6)
+_fmt = C.fmt
 
 
-def _check(owner: str, name: str, value, ok, allowed: str, finite: bool = True) -> None:
-    """Raise `ValueError` if the concrete `value` is non-finite or fails `ok`; skip tracers."""
-    v = _concrete(value)
-    if v is None:
-        return
-    if finite and not np.all(np.isfinite(v)):
-        raise ValueError(f"{owner}.{name} must be a finite number, {allowed} (got {_fmt(v)}).")
-    if not np.all(ok(v)):
-        raise ValueError(f"{owner}.{name} must be {allowed} (got {_fmt(v)}).")
+def _check(owner: str, name: str, value, rule: C.Range, unit: str, fix: str = "") -> None:
+    """`ambujax._checks.check_range` of the field ``owner.name``: the one message format (field,
+    value, allowed range with its unit, fix); tracers are skipped."""
+    C.check_range(f"{owner}.{name}", value, rule, unit, fix)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -162,9 +156,9 @@ class Step(Road):
     ramp: Array = eqx.field(default=0.0, converter=_as_float)
 
     def __check_init__(self):
-        _check("Step", "height", self.height, lambda v: True, "any finite value in m")
-        _check("Step", "start", self.start, lambda v: True, "any finite value in m")
-        _check("Step", "ramp", self.ramp, lambda v: v >= 0, ">= 0 m (0 gives an ideal step)")
+        _check("Step", "height", self.height, C.FINITE, "m")
+        _check("Step", "start", self.start, C.FINITE, "m")
+        _check("Step", "ramp", self.ramp, C.NONNEGATIVE, "m", "(0 gives an ideal step.)")
 
     def profile(self, s: ArrayLike) -> Array:
         s = _as_float(s)
@@ -211,9 +205,9 @@ class WattHump(Road):
     start: Array = eqx.field(default=1.0, converter=_as_float)
 
     def __check_init__(self):
-        _check("WattHump", "length", self.length, lambda v: v > 0, "> 0 m")
-        _check("WattHump", "start", self.start, lambda v: True, "any finite value in m")
-        _check("WattHump", "height", self.height, lambda v: v >= 0, ">= 0 m")
+        _check("WattHump", "length", self.length, C.POSITIVE, "m")
+        _check("WattHump", "start", self.start, C.FINITE, "m")
+        _check("WattHump", "height", self.height, C.NONNEGATIVE, "m")
         length = _concrete(self.length)
         height = _concrete(self.height)
         if length is not None and height is not None and not np.all(height <= length / 2):
@@ -290,8 +284,8 @@ class SampledProfile(Road):
                 f"SampledProfile.z must have shape (N, 2) = ({self.x.shape[0]}, 2) (left, right "
                 f"track heights in m) or (N,) (got shape {self.z.shape})."
             )
-        _check("SampledProfile", "x", self.x, lambda v: True, "strictly increasing, in m")
-        _check("SampledProfile", "z", self.z, lambda v: True, "heights in m")
+        _check("SampledProfile", "x", self.x, C.FINITE, "m")
+        _check("SampledProfile", "z", self.z, C.FINITE, "m")
         xv = _concrete(self.x)
         if xv is not None:
             bad = np.nonzero(np.diff(xv) <= 0)[0]
@@ -615,14 +609,14 @@ class ISO8608(Road):
             self.kappa = _as_float(coherence)
 
     def __check_init__(self):
-        _check("ISO8608", "g_d_n0", self.g_d_n0, lambda v: v >= 0, ">= 0 m³")
-        _check("ISO8608", "length", self.length, lambda v: v > 0, "> 0 m")
-        _check("ISO8608", "n_max", self.n_max, lambda v: v > 0, "> 0 cycles/m")
-        _check("ISO8608", "waviness", self.waviness, lambda v: v > 0, "> 0 (ISO 8608: 2)")
+        _check("ISO8608", "g_d_n0", self.g_d_n0, C.NONNEGATIVE, "m³")
+        _check("ISO8608", "length", self.length, C.POSITIVE, "m")
+        _check("ISO8608", "n_max", self.n_max, C.POSITIVE, "cycles/m")
+        _check("ISO8608", "waviness", self.waviness, C.POSITIVE, "-", "(ISO 8608: 2.)")
         if self.n_min is not None:
-            _check("ISO8608", "n_min", self.n_min, lambda v: v > 0, "> 0 cycles/m")
+            _check("ISO8608", "n_min", self.n_min, C.POSITIVE, "cycles/m")
         if self.kappa is not None:
-            _check("ISO8608", "coherence", self.kappa, lambda v: v >= 0, "kappa >= 0 m")
+            _check("ISO8608", "coherence", self.kappa, C.NONNEGATIVE, "m")
         length = _concrete(self.length)
         n_max = _concrete(self.n_max)
         n_min = _concrete(self.n_min) if self.n_min is not None else None
@@ -758,8 +752,8 @@ def wheel_inputs(road: Road, speed: ArrayLike, wheelbase: ArrayLike, t: ArrayLik
     **Returns:** an array of shape `t.shape + (4,)`: heights (m) under the wheels in the order
     FL, FR, RL, RR.
     """
-    _check("wheel_inputs", "speed", speed, lambda v: v > 0, "> 0 m/s")
-    _check("wheel_inputs", "wheelbase", wheelbase, lambda v: v > 0, "> 0 m")
+    _check("wheel_inputs", "speed", speed, C.POSITIVE, "m/s")
+    _check("wheel_inputs", "wheelbase", wheelbase, C.POSITIVE, "m")
     speed = _as_float(speed)
     wheelbase = _as_float(wheelbase)
     if speed.ndim or wheelbase.ndim:

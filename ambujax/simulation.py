@@ -267,7 +267,7 @@ def simulate(
     - `duration`: simulated time (s), static (it fixes the number of samples).
     - `dt`: controller sample interval (s), static; 1 ms (1 kHz) by default.
     - `saturation`: apply the motors' smooth peak-force saturation (`saturate`).
-    - `dtype`: ``jnp.float64`` (default when x64 is enabled, as ambujax does on import) or
+    - `dtype`: ``jnp.float64`` (the default when JAX's 64-bit mode is on, `ambujax.use_float64`) or
       ``jnp.float32``; all parameters are cast to it.
     - `unroll`: scan unrolling factor (performance only).
     - `load_change`: a `LoadChange` — a payload added to the compartment during the ride.

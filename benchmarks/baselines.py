@@ -37,6 +37,9 @@ except ImportError:  # run from a checkout without installing
 
 from ambujax import bench as B  # noqa: E402
 from ambujax import params as P  # noqa: E402
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
 def _missing(name, err):

@@ -35,6 +35,9 @@ except ImportError:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from ambujax import bench as B
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
 def bench(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),

@@ -18,6 +18,9 @@ import jax.numpy as jnp  # noqa: E402
 import ambujax as aj  # noqa: E402
 from ambujax import params as P  # noqa: E402
 from ambujax import validation as V  # noqa: E402
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
 def main(argv=None):

@@ -22,6 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from ambujax import bench as B  # noqa: E402
 import baselines  # noqa: E402
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
 def bench(tiny=False, log=None):

@@ -36,6 +36,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 ROOT = Path(__file__).resolve().parent.parent
 

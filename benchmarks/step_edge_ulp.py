@@ -20,6 +20,9 @@ import jax.numpy as jnp
 import ambujax as aj
 from ambujax import simulation as S
 from ambujax.analysis.sweep import plan as SWP
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 settings = SWP._settings({}, "mrac")
 base = aj.Params()

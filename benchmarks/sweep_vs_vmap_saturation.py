@@ -47,6 +47,9 @@ from ambujax import simulation as S
 from ambujax.analysis import sweep as SW
 from ambujax.analysis.sweep import plan as SWP
 from ambujax.controllers import MRAC
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 PEAKS = (150.0, 300.0, 600.0, 1488.0)
 GAMMAS = (3e6, 3e7, 1e8)

@@ -22,6 +22,9 @@ import jax
 
 import ambujax as aj
 from ambujax import io, validation
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 DTS = (1e-4, 1e-3, 2e-3, 4e-3, 7e-3, 1e-2, 2e-2, 5e-2)
 ROADS = {"step": (aj.Step(), 20 / 3.6), "watt": (aj.WattHump(), 20 / 3.6),

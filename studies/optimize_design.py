@@ -20,6 +20,9 @@ from pathlib import Path
 from ambujax.analysis import optimize as O
 from ambujax import design as D
 from ambujax.report import optimize as report_optimize
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 HERE = Path(__file__).resolve().parent
 

@@ -17,6 +17,9 @@ import sys
 from pathlib import Path
 
 from ambujax.analysis import reproduce as R
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
 def run(out: Path, duration: float = 10.0) -> dict:

@@ -22,6 +22,9 @@ from ambujax import io
 from ambujax import design as D
 from ambujax.analysis import pareto
 from ambujax.report import pareto as report_pareto
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 FORCES = (800.0, 1100.0, 1488.0, 2000.0)
 """Peak-force limits of the force front (N)."""

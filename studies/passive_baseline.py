@@ -31,6 +31,9 @@ from ambujax import comfort, io
 from ambujax.report import plots  # noqa: E402
 from ambujax import model as M  # noqa: E402
 from ambujax import modes as modal  # noqa: E402
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 SPEED_KMH = 20.0
 ROADS = {"step": aj.Step(height=0.05, start=1.0), "watt": aj.WattHump(start=1.0)}

@@ -19,6 +19,9 @@ import passive_baseline  # noqa: E402
 import sensitivity_report  # noqa: E402
 
 from ambujax import io  # noqa: E402
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 STUDIES = (
     ("Passive baseline", passive_baseline, "passive_baseline.md"),

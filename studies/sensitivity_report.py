@@ -26,6 +26,9 @@ from ambujax import io
 from ambujax import design as D
 from ambujax.analysis import sensitivity as SE
 from ambujax.report import sensitivity as SR
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
 def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: int = 3,

@@ -39,6 +39,9 @@ from ambujax import io
 from ambujax.report import plots  # noqa: E402
 from ambujax import params as P  # noqa: E402
 from ambujax.analysis import sweep as SW  # noqa: E402
+from ambujax import use_float64  # noqa: E402
+
+use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 SPEED_KMH = 20.0
 HARD = ("margin_force", "margin_stroke", "margin_speed")

@@ -285,11 +285,13 @@ def test_wheel_inputs_order_fl_fr_rl_rr():
 
 def test_wheel_inputs_validation():
     t = np.linspace(0, 1, 5)
-    with pytest.raises(ValueError, match=r"wheel_inputs\.speed must be > 0 m/s"):
+    with pytest.raises(ValueError,
+                       match=r"wheel_inputs\.speed = 0\.0 is out of range; it must be > 0 m/s"):
         wheel_inputs(WattHump(), 0.0, 4.0, t)
-    with pytest.raises(ValueError, match=r"wheel_inputs\.wheelbase must be > 0 m"):
+    with pytest.raises(ValueError,
+                       match=r"wheel_inputs\.wheelbase = -1\.0 is out of range; it must be > 0 m"):
         wheel_inputs(WattHump(), 5.0, -1.0, t)
-    with pytest.raises(ValueError, match=r"wheel_inputs\.speed must be a finite number"):
+    with pytest.raises(ValueError, match=r"wheel_inputs\.speed = nan is not finite"):
         wheel_inputs(WattHump(), float("nan"), 4.0, t)
 
 
@@ -414,25 +416,33 @@ def test_parse_road():
 @pytest.mark.parametrize(
     "make,message",
     [
-        (lambda: WattHump(height=-0.1), r"WattHump\.height must be >= 0 m"),
-        (lambda: WattHump(length=0.0), r"WattHump\.length must be > 0 m"),
+        (lambda: WattHump(height=-0.1),
+         r"WattHump\.height = -0\.1 is out of range; it must be >= 0 m"),
+        (lambda: WattHump(length=0.0),
+         r"WattHump\.length = 0\.0 is out of range; it must be > 0 m"),
         (lambda: WattHump(length=1.0, height=0.6), r"WattHump\.height must be <= length/2 = 0\.5"),
-        (lambda: WattHump(start=float("inf")), r"WattHump\.start must be a finite number"),
-        (lambda: Step(ramp=-0.1), r"Step\.ramp must be >= 0 m"),
-        (lambda: Step(height=float("nan")), r"Step\.height must be a finite number"),
-        (lambda: ISO8608(g_d_n0=-1e-6), r"ISO8608\.g_d_n0 must be >= 0"),
-        (lambda: ISO8608(length=-5.0), r"ISO8608\.length must be > 0 m"),
+        (lambda: WattHump(start=float("inf")),
+         r"WattHump\.start = inf is not finite; it must be a finite number \(m\)"),
+        (lambda: Step(ramp=-0.1),
+         r"Step\.ramp = -0\.1 is out of range; it must be >= 0 m\. \(0 gives an ideal step\.\)"),
+        (lambda: Step(height=float("nan")), r"Step\.height = nan is not finite"),
+        (lambda: ISO8608(g_d_n0=-1e-6),
+         r"ISO8608\.g_d_n0 = -1e-06 is out of range; it must be >= 0 m³"),
+        (lambda: ISO8608(length=-5.0),
+         r"ISO8608\.length = -5\.0 is out of range; it must be > 0 m"),
         (lambda: ISO8608(n_min=2.0, n_max=1.0), r"ISO8608\.n_max must be > n_min = 2\.0"),
         (
             lambda: ISO8608(length=8192.0),
             r"ISO8608\.n_max = 10\.0 cycles/m must be below the .*Nyquist .* n_points >= 262144",
         ),
-        (lambda: ISO8608(waviness=0.0), r"ISO8608\.waviness must be > 0"),
+        (lambda: ISO8608(waviness=0.0),
+         r"ISO8608\.waviness = 0\.0 is out of range; it must be > 0\. \(ISO 8608: 2\.\)"),
         (
             lambda: ISO8608(coherence="partial"),
             r"ISO8608\.coherence must be 'independent', 'identical' or a number",
         ),
-        (lambda: ISO8608(coherence=-1.0), r"ISO8608\.coherence must be kappa >= 0"),
+        (lambda: ISO8608(coherence=-1.0),
+         r"ISO8608\.coherence = -1\.0 is out of range; it must be >= 0 m"),
         (lambda: ISO8608(seed=1.5), r"ISO8608\.seed must be an integer"),
         (lambda: ISO8608(n_points=1001), r"ISO8608\.n_points must be an even integer"),
         (lambda: ISO8608(road_class="X"), r"valid classes are A, B, C, D, E, F, G, H"),

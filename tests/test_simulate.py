@@ -203,7 +203,7 @@ def _metric(v0=0.00724994, c_a=10.0, m_pc=1105.0, length=2.9595, gain=3000.0):
 
 # Slow-marked: each costs a compile. By default the gradient of the hardware variables (V0,
 # C_a) and of every controller's tunables is checked against finite differences by
-# tests/test_registry.py; the geometry's gradient path by test_model.
+# tests/controllers/test_registry.py; the geometry's gradient path by test_model.
 _SLOW = pytest.mark.slow
 @pytest.mark.parametrize("name,x0", [pytest.param("v0", 0.00724994, marks=_SLOW),
                                      pytest.param("c_a", 10.0, marks=_SLOW),

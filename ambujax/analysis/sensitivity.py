@@ -92,16 +92,14 @@ from ..simulation import METRICS, STATUS_OK, status_message
 PER_SCENARIO = ("comfort", "a_w", "vdv") + D.CONSTRAINT_NAMES
 """The seven quantities differentiated per scenario: comfort relative to the non-isolated
 ambulance (-), a_w (m/s²), VDV (m/s^1.75) and the four smooth constraint values ``g + 1``."""
-SKIPPED = {
-    "compartment.payload_mass": "set per scenario by its load case (change the scenarios)",
-    "compartment.payload_dx": "set per scenario by its load case (change the scenarios)",
-    "compartment.payload_dy": "set per scenario by its load case (change the scenarios)",
-}
-"""Float leaves of `Params` without a sensitivity, and why."""
-ZERO_STEP_SCALE = {"suspension.k_antiroll_front": 20e3}
-"""Reference magnitude of parameters that are zero, for the finite-difference step (their unit;
-1 where not listed; a design variable uses the larger magnitude of its bounds). The anti-roll
-bar: the paper's unassigned 20 kN/m row."""
+SKIPPED = {n: P.field_info(n)["set_by"] for n in P.leaf_names() if P.field_info(n)["set_by"]}
+"""Float leaves of `Params` without a sensitivity, and why (their ``set_by`` metadata: the
+payload is set per scenario by its load case)."""
+ZERO_STEP_SCALE = {n: P.field_info(n)["magnitude"] for n in P.leaf_names()
+                   if P.field_info(n)["magnitude"] is not None}
+"""Reference magnitude of parameters that are zero by default, for the finite-difference step
+(their ``magnitude`` metadata, in their unit; 1 where none is declared; a design variable uses
+the larger magnitude of its bounds): the anti-roll bar's 20 kN/m."""
 METRIC_UNITS = {"objective": "-", "a_w": METRICS["a_w"][0], "vdv": METRICS["vdv"][0],
                 **{c: "-" for c in D.CONSTRAINT_NAMES}}
 _METRIC_TITLES = {"objective": "comfort (objective)", "peak_force": "peak motor force",

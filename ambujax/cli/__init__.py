@@ -4,7 +4,8 @@
 Speeds are given in km/h at the command line (m/s in the Python API). Every subcommand rejects
 unknown options with a message naming them. Exit codes: 0 done, `EXIT_BAD_INPUT` (2) for input
 the library refused (one line on stderr naming the option or field, the value and the fix, before
-anything is computed), `EXIT_FAILED_RIDE` (3) when a simulated ride failed.
+anything is computed), `EXIT_FAILED_RIDE` (3) when a simulated ride failed. The command line
+runs in float64 (`ambujax.use_float64`).
 
     ambujax simulate --config isolated --controller skyhook --road watt --speed-kmh 20
     ambujax modes --config nonisolated --json
@@ -39,8 +40,10 @@ def main(argv=None) -> int:
     """Run the command line with `argv` (default: ``sys.argv[1:]``); returns the exit code."""
     import warnings
 
+    from .. import use_float64
     from ..io.recorder import RunFolderWarning
 
+    use_float64()
     args = _parser().parse_args(argv)
     shown = warnings.showwarning
 

@@ -42,14 +42,11 @@ from .. import params as P
 from .._checks import POSITIVE, integer
 from .._linalg import lqr_gain
 from .base import Controller
+from .._checks import is_traced
 from .design_model import DesignModel, design_model
 from .registry import ControllerSpec, Tunable, register
 
 _AXES = "heave, pitch, roll"
-
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
 
 
 def _axis_vector(owner, name, value):
@@ -66,7 +63,7 @@ def _axis_vector(owner, name, value):
 
 
 def _check_finite(owner, name, v):
-    if _is_concrete(v) and not np.all(np.isfinite(np.asarray(v))):
+    if not is_traced(v) and not np.all(np.isfinite(np.asarray(v))):
         raise ValueError(f"{owner} {name} = {np.asarray(v).tolist()} is not finite.")
 
 
@@ -81,7 +78,7 @@ def _weight(owner, name, value, *, definite):
             "(3,), or a symmetric (3, 3) matrix."
         )
     _check_finite(owner, name, w)
-    if _is_concrete(w):
+    if not is_traced(w):
         wn = np.asarray(w)
         kind = "positive definite" if definite else "positive semidefinite"
         if wn.ndim == 1:
@@ -195,7 +192,7 @@ class PolePlacement(_StateFeedback):
         zeta = _axis_vector("PolePlacement", "zeta", zeta)
         for name, v, unit in (("omega", omega, " rad/s"), ("zeta", zeta, "")):
             _check_finite("PolePlacement", name, v)
-            if _is_concrete(v) and np.any(np.asarray(v) <= 0):
+            if not is_traced(v) and np.any(np.asarray(v) <= 0):
                 raise ValueError(
                     f"PolePlacement {name} = {np.asarray(v).tolist()}{unit} must be > 0 on every "
                     f"axis ({_AXES}) for a stable closed loop."
@@ -233,7 +230,7 @@ class PolePlacement(_StateFeedback):
                 f"PolePlacement poles have shape {poles.shape}; give two poles per axis "
                 f"({_AXES}), shape (3, 2)."
             )
-        if _is_concrete(poles):
+        if not is_traced(poles):
             pn = np.asarray(poles)
             _check_finite("PolePlacement", "poles", pn)
             scale = np.maximum(np.abs(pn).max(axis=1), np.finfo(float).tiny)
@@ -351,7 +348,7 @@ class LQR(_StateFeedback):
             v = jnp.asarray(v, dtype=float)
             if v.ndim != 0:
                 raise ValueError(f"LQR {name} has shape {v.shape}; give a scalar.")
-            if _is_concrete(v) and not (np.isfinite(float(v)) and float(v) > 0):
+            if not is_traced(v) and not (np.isfinite(float(v)) and float(v) > 0):
                 raise ValueError(f"LQR {name} = {float(v)} must be a positive finite number.")
             vals[name] = v
         sts = design.s.T @ design.s

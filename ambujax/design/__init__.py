@@ -1,7 +1,14 @@
 """The design problem: design spaces over any registered controller (`space`), the scenarios a
 design is judged on (`scenarios`), the one evaluation pipeline every tool uses
 (`evaluate`: values -> vehicle and controller -> rides -> metrics -> margins -> objective) and the
-files that hold one design (`files`)."""
+files that hold one design (`files`).
+
+Words: a **design** is one point of a design space — the values of its variables, physical
+parameters by their `ambujax.Params` path and the controller's tunables as ``NAME.FIELD``; it is
+what a design file holds and what `ambujax.analysis.sweep.Case.design` takes. A model-based
+controller's **design model** (`ambujax.controllers.DesignModel`, the field ``design`` of
+`ambujax.MRAC`, `ambujax.LQR` and `ambujax.PolePlacement`) is something else: the nominal linear
+model of the compartment it is designed on."""
 
 from .evaluate import COMFORT as COMFORT
 from .evaluate import CONSTRAINT_NAMES as CONSTRAINT_NAMES

@@ -165,7 +165,8 @@ class Problem(eqx.Module):
         w = self.batch.weight
         objective = jnp.sum(w * comfort) / jnp.sum(w)
         # Peaks (a signal) come first in `CONSTRAINTS` and non-peak limits apply on random roads
-        # only (tests/test_design.py holds the table to that), so the columns keep their order.
+        # only (tests/design/test_evaluate.py holds the table to it), so the columns keep their
+        # order.
         smooth, true, g = [], [], []
         for c in CONSTRAINTS:
             limit = P.get_path(params, c.limit)
@@ -190,7 +191,14 @@ class Problem(eqx.Module):
 
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
                  duration=8.0, dt=1e-3, remat=False) -> Problem:
-    """Build a `Problem`; the non-isolated reference metrics are simulated once here."""
+    """Build a `Problem`; the non-isolated reference metrics are simulated once here.
+
+    Needs JAX's 64-bit mode (`ambujax.use_float64`): `ValueError` otherwise, before any
+    compute."""
+    if not jax.config.jax_enable_x64:
+        raise ValueError("the design problem needs float64, and JAX's 64-bit mode is off: call "
+                         "ambujax.use_float64() at the start of the program, before creating "
+                         "any arrays (or set JAX_ENABLE_X64=1 before starting Python).")
     space = design_space() if space is None else space
     for i, sc in enumerate(scenarios):
         if not isinstance(sc, Scenario):

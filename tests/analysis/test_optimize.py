@@ -2,54 +2,17 @@
 
 import json
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import ambujax as aj
+from analytic_problem import analytic as _analytic
 from ambujax import design as D
 from ambujax.analysis import optimize as O
 from ambujax.design import Variable, design_space, default_variables
 
-
-class _Space(eqx.Module):
-    """A minimal design space for analytic problems: z is the design itself."""
-
-    x0: jax.Array
-
-    def initial(self):
-        return {"x": self.x0}
-
-    def describe(self, z):
-        return {"x": {"value": np.asarray(z["x"]).tolist(), "unit": "-", "lower": -1e9,
-                      "upper": 1e9, "scale": "linear"}}
-
-
-class Analytic(eqx.Module):
-    """minimize (x0 − 2)² + (x1 − 1)²  subject to  x0 + x1 ≤ 1 and x0 ≤ 0.8.
-
-    KKT: the first constraint is active, the second not; optimum x = (1, 0), multiplier 2.
-    With `nan_beyond`, designs with x0 > nan_beyond simulate to NaN and a failed status.
-    """
-
-    space: _Space
-    nan_beyond: float = eqx.field(static=True, default=np.inf)
-
-    def evaluate(self, z):
-        x = z["x"]
-        obj = (x[0] - 2.0) ** 2 + (x[1] - 1.0) ** 2
-        g = jnp.stack([x[0] + x[1] - 1.0, x[0] - 0.8 - 10.0])  # second one never active
-        bad = x[0] > self.nan_beyond
-        obj = jnp.where(bad, jnp.nan, obj)
-        aux = {"g_true": g[None, :], "smooth_gap": jnp.zeros((1, 3)),
-               "status": jnp.where(bad, 1, 0)[None]}
-        return obj, g, aux
-
-
-def _analytic(**kw):
-    return Analytic(space=_Space(jnp.array([0.0, 0.0])), **kw)
 
 
 @pytest.mark.parametrize("method, max_iter, inner", [("adam", 600, 20), ("lbfgs", 150, 10)])

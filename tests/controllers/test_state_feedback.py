@@ -367,7 +367,7 @@ def _grad_check(f, x0):
         assert g[i] != 0.0
 
 
-@pytest.mark.slow  # by default covered by tests/test_registry.py (the pole tunables' gradient)
+@pytest.mark.slow  # by default covered by test_registry.py (the pole tunables' gradient)
 def test_pole_placement_grad_matches_finite_differences():
     base = ambujax.Params()
     default = PolePlacement.from_params(base)
@@ -380,7 +380,7 @@ def test_pole_placement_grad_matches_finite_differences():
     _grad_check(f, [default.omega[0], default.zeta[0], default.omega[1]])
 
 
-@pytest.mark.slow  # by default covered by tests/test_registry.py (the LQR tunables' gradient)
+@pytest.mark.slow  # by default covered by test_registry.py (the LQR tunables' gradient)
 def test_lqr_grad_matches_finite_differences():
     base = ambujax.Params()
 

@@ -134,7 +134,7 @@ def test_vmap_over_gains_and_loads_equals_loop():
 
 # Slow-marked (each costs a compile): by default the gradient with respect to every MRAC design
 # variable at once (lam, zeta, k_ff, the adaptation rates) is checked against a central
-# difference by tests/test_registry.py.
+# difference by tests/controllers/test_registry.py.
 @pytest.mark.parametrize("name", [pytest.param("lam", marks=pytest.mark.slow),
                                   pytest.param("zeta", marks=pytest.mark.slow),
                                   pytest.param("gamma", marks=pytest.mark.slow)])

@@ -33,7 +33,7 @@ from ambujax.analysis.sweep import run as SWR
 from ambujax.design import design_space, read_design
 from ambujax.design.files import _toml_value
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CASE = SW.Case(road="watt", controller="skyhook", duration=2.0, dt=2e-3)
 DAMPINGS = (5.0, 50.0, 500.0, 2000.0, 4000.0)  # 5 points in chunks of 2: 3 chunks, one padded
 GRID_2D = {"motor.peak_force": [1488.0, 1e12], "skyhook.gain": [3000.0, 1e9]}
@@ -69,6 +69,7 @@ def _with(name, value, params=None):
 
 @pytest.fixture(scope="module")
 def run_1d():
+    jax.clear_caches()  # from a cleared cache: the sweep must trace its chunk function once
     before, sim_before = SW.chunk_traces(), S.traces()
     ds = SW.sweep(CASE, {"air_spring.damping": list(DAMPINGS)}, chunk_size=2, progress=False)
     return ds, SW.chunk_traces() - before, S.traces() - sim_before
@@ -167,7 +168,9 @@ _SHARDED = textwrap.dedent("""
     import sys
     import numpy as np
     import jax
+    import ambujax
     from ambujax.analysis import sweep as SW
+    ambujax.use_float64()
     assert len(jax.devices()) == 4, jax.devices()
     case = SW.Case(road="watt", controller="skyhook", duration=2.0, dt=2e-3)
     ds = SW.sweep(case, {"motor.peak_force": [1488.0, 2000.0], "skyhook.gain": [1000.0, 3000.0]},

@@ -29,9 +29,9 @@ from ambujax.analysis import optimize as O
 from ambujax.report import optimize as report_optimize
 from ambujax.io import recorder as R
 from ambujax.analysis import sweep as SW
-from test_optimize import _analytic
+from analytic_problem import analytic as _analytic
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SETTINGS = O.ALSettings(method="adam", learning_rate=0.05, inner=5)
 
 
@@ -245,7 +245,7 @@ def test_kill_9_during_a_run_then_resume(tmp_path, straight):
         sys.path.insert(0, {str(ROOT / "tests")!r})
         import conftest  # float64, as in this process
         from ambujax.analysis import optimize as O
-        from test_optimize import _analytic
+        from analytic_problem import analytic as _analytic
         O.optimize(_analytic(), max_iter=10**6, out={str(out)!r}, checkpoint_every=7,
                    settings=O.ALSettings(method="adam", learning_rate=0.05, inner=5),
                    progress=lambda rec: time.sleep(0.005))
@@ -283,7 +283,7 @@ def test_kill_9_during_a_run_then_resume(tmp_path, straight):
 @pytest.fixture
 def tiny_cli(monkeypatch, tmp_path):
     """`ambujax optimize` on the analytic problem (the folder logic is the CLI's own; building
-    and writing the real problem is tested in test_cli.py)."""
+    and writing the real problem is tested in cli/test_cli.py)."""
     def problem_from_config(cfg):
         return _analytic(), O.settings_from_config(cfg), {"max_iter": 12, "checkpoint_every": 4,
                                                           "scenarios": []}
