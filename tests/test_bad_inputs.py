@@ -408,7 +408,7 @@ CASES = [
     # -- Python API: roads --------------------------------------------------------------------
     case(lambda tmp: R.ISO8608("Z"), ValueError,
          r"unknown ISO 8608 road class 'Z'; valid classes are A, B, C", "api-road-iso8608-class"),
-    case(lambda tmp: R.ISO8608(g_d_n0=-1e-6), ValueError, r"ISO8608\.g_d_n0 must be >= 0",
+    case(lambda tmp: R.ISO8608(g_d_n0=-1e-6), ValueError, r"ISO8608\.g_d_n0 = -1e-06 is out of range; it must be >= 0 m³",
          "api-road-iso8608-g_d_n0-negative"),
     case(lambda tmp: R.ISO8608(seed=1.5), ValueError, r"ISO8608\.seed must be an integer",
          "api-road-iso8608-seed-float"),
@@ -422,7 +422,7 @@ CASES = [
     case(lambda tmp: R.WattHump(length=3.7, height=2.0), ValueError,
          r"WattHump\.height must be <= length/2 = 1\.85 m .*\(got 2\.0 m\)",
          "api-road-watt-height-above-half-length"),
-    case(lambda tmp: R.WattHump(length=0.0), ValueError, r"WattHump\.length must be > 0 m",
+    case(lambda tmp: R.WattHump(length=0.0), ValueError, r"WattHump\.length = 0\.0 is out of range; it must be > 0 m",
          "api-road-watt-length-zero"),
     case(lambda tmp: R.load_profile_csv(Path(tmp) / "missing.csv"), ValueError,
          r"road profile '.*missing\.csv' does not exist", "api-road-csv-missing"),

@@ -30,8 +30,7 @@ _SCRIPT = textwrap.dedent("""
     aj.use_float64()
     leaves = jax.tree_util.tree_leaves(aj.Params())
     out["params_dtypes"] = sorted({str(x.dtype) for x in leaves})
-    tr = aj.simulate(aj.Params(), aj.WattHump(), duration=0.2, dt=2e-3)
-    out["float64_dtype"] = str(tr.pelvis_acc.dtype)
+    out["road_dtypes"] = sorted({str(x.dtype) for x in jax.tree_util.tree_leaves(aj.WattHump())})
     print(json.dumps(out))
 """)
 
@@ -48,5 +47,4 @@ def test_import_changes_no_jax_setting_and_use_float64_switches():
     # The design problem refuses float32, before any compute, and names the fix.
     assert out["problem_error"] is not None and "ambujax.use_float64()" in out["problem_error"]
     # Every default parameter is made when Params() is called, not at import: all float64.
-    assert out["params_dtypes"] == ["float64"]
-    assert out["float64_dtype"] == "float64"
+    assert out["params_dtypes"] == ["float64"] and out["road_dtypes"] == ["float64"]
