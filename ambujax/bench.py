@@ -573,20 +573,29 @@ def rows(res) -> list:
     f, b, g, o = res["forward"], res["batch"], res["gradient"], res["optimization"]
     d = f["duration_s"]
     out = []
+    if not res.get("baselines", True):  # `ambujax bench`: ambujax's own times
+        out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz (the ratio to scipy "
+                        "RK45: python benchmarks/bench_quick.py)", f["ambujax_mrac_run_s"], None,
+                        None, f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x scipy", None,
+                        "s"))
+        out.append(_row(f"passive simulation, {d:g} s", f["ambujax_passive_run_s"], None, None,
+                        "-", None, "s"))
     sp = f.get("ratio_scipy_rk45_over_ambujax_mrac")
-    out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz: scipy RK45 time / "
-                    "ambujax time",
-                    f["ambujax_mrac_run_s"], f.get("scipy_rk45_mrac_run_s"), sp,
-                    f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x",
-                    None if sp is None else sp >= TARGETS["forward_speedup_vs_scipy_rk45"], "s"))
-    sp = f.get("ratio_scipy_rk45_over_ambujax_passive")
-    out.append(_row(f"passive simulation, {d:g} s: scipy RK45 time / ambujax time",
-                    f["ambujax_passive_run_s"], f.get("scipy_rk45_passive_run_s"), sp,
-                    "-", None, "s"))
-    sp = f.get("ratio_control_over_ambujax_passive")
-    out.append(_row(f"passive simulation, {d:g} s: python-control time / ambujax time",
-                    f["ambujax_passive_run_s"], f.get("control_forced_response_passive_run_s"),
-                    sp, "-", None, "s"))
+    if res.get("baselines", True):
+        out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz: scipy RK45 time / "
+                        "ambujax time",
+                        f["ambujax_mrac_run_s"], f.get("scipy_rk45_mrac_run_s"), sp,
+                        f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x",
+                        None if sp is None else sp >= TARGETS["forward_speedup_vs_scipy_rk45"],
+                        "s"))
+        sp = f.get("ratio_scipy_rk45_over_ambujax_passive")
+        out.append(_row(f"passive simulation, {d:g} s: scipy RK45 time / ambujax time",
+                        f["ambujax_passive_run_s"], f.get("scipy_rk45_passive_run_s"), sp,
+                        "-", None, "s"))
+        sp = f.get("ratio_control_over_ambujax_passive")
+        out.append(_row(f"passive simulation, {d:g} s: python-control time / ambujax time",
+                        f["ambujax_passive_run_s"],
+                        f.get("control_forced_response_passive_run_s"), sp, "-", None, "s"))
     c = f["ambujax_mrac_compile_s"]
     out.append(_row("compile time, MRAC simulation (first call)", c, None, None,
                     f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))
