@@ -34,6 +34,7 @@ from .comfort import weighting_response as weighting_response  # noqa: E402
 from .controllers import Controller as Controller  # noqa: E402
 from .controllers import Passive as Passive  # noqa: E402
 from .controllers import Skyhook as Skyhook  # noqa: E402
+from .controllers import OutputFeedback as OutputFeedback  # noqa: E402
 from .controllers import MRAC as MRAC  # noqa: E402
 from .controllers import LQR as LQR  # noqa: E402
 from .controllers import PolePlacement as PolePlacement  # noqa: E402

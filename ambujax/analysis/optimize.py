@@ -381,7 +381,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
 _CONFIG_KEYS = {"optimize", "scenario", "variables"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
-                  "max_penalty", "checkpoint_every", "remat", "preview_lags"}
+                  "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
@@ -446,7 +446,7 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     before the non-isolated reference rides are simulated."""
     from .. import controllers
     from ..design import DEFAULT_CONTROLLER, Variable, controller_variable, default_variables
-    from ..design import resolve
+    from ..design import objective_weights, resolve
 
     opt = dict(cfg.get("optimize", {}))
     base = P.Params()
@@ -512,7 +512,13 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
             C.number(f"{where} weight", sc.get("weight", 1.0), C.NONNEGATIVE)))
     scenarios = tuple(scenarios) or DEFAULT_SCENARIOS
     run["scenarios"] = [dataclasses.asdict(s) for s in scenarios]
-    problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
+    try:
+        objective = objective_weights(opt.get("objective", "comfort"))
+    except ValueError as e:
+        raise ValueError(f"[optimize] {e}") from None
+    run["objective"] = dict(objective)
+    problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
+                           objective=dict(objective))
     return problem, settings, run
 
 

@@ -2,7 +2,8 @@
 (`ambujax.controllers.registry`) through which the design tools find them by name.
 
 Each controller module registers its `ControllerSpec` when it is imported; the names are
-``passive``, ``skyhook``, ``pole``, ``lqr`` and ``mrac``. Adding a controller is one module and
+``passive``, ``skyhook``, ``sof`` (static output feedback), ``pole``, ``lqr`` and
+``mrac``. Adding a controller is one module and
 one import line here (or, from outside the package, one `register` call).
 """
 
@@ -15,6 +16,7 @@ from .registry import register as register
 from .registry import unregister as unregister
 from .passive import Passive as Passive
 from .skyhook import Skyhook as Skyhook
+from .output_feedback import OutputFeedback as OutputFeedback
 from .design_model import DesignModel as DesignModel
 from .design_model import design_model as design_model
 from .state_feedback import LQR as LQR

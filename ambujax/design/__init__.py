@@ -15,10 +15,12 @@ from .evaluate import CONSTRAINT_NAMES as CONSTRAINT_NAMES
 from .evaluate import CONSTRAINTS as CONSTRAINTS
 from .evaluate import SMOOTH_TAU as SMOOTH_TAU
 from .evaluate import Constraint as Constraint
+from .evaluate import OBJECTIVES as OBJECTIVES
 from .evaluate import Problem as Problem
 from .evaluate import constraint as constraint
 from .evaluate import final_check as final_check
 from .evaluate import make_problem as make_problem
+from .evaluate import objective_weights as objective_weights
 from .evaluate import ride_outputs as ride_outputs
 from .evaluate import smooth_max as smooth_max
 from .files import design_toml as design_toml

@@ -6,8 +6,11 @@ reports, sweeps (one ride per point, `ride_outputs`) and the paper reproduction.
 constraint, each margin and the objective are defined once, in this module.
 
 **Objective.** The scenario-weighted mean of the patient's comfort relative to the non-isolated
-ambulance on the same ride, ``(a_w/a_w⁰ + VDV/VDV⁰ + a_w,head/a_w,head⁰) / 3`` (`COMFORT`: Wk
-at the pelvis, Wj at the head).
+ambulance on the same ride. By default (``objective="comfort"``) the composite
+``(a_w/a_w⁰ + VDV/VDV⁰ + a_w,head/a_w,head⁰) / 3`` (`COMFORT`: Wk at the pelvis, Wj at the
+head); ``objective="a_w"`` is the pelvis a_w ratio alone; a dict of weights, e.g. ``{"a_w": 2,
+"vdv": 1}``, gives ``Σ w_k m_k/m_k⁰ / Σ w_k`` over the named metrics of `COMFORT`
+(`objective_weights`). A design file chooses it with ``[optimize] objective``.
 
 **Constraints** (`CONSTRAINTS`), each the largest value of a ride's signal as a fraction of its
 limit, ``c = value / limit``: peak *commanded* motor force ≤ ``motor.peak_force`` (the applied
@@ -50,6 +53,34 @@ SMOOTH_TAU = 0.002
 """Temperature of the smooth maximum of the normalized peaks (-)."""
 COMFORT = ("a_w", "vdv", "a_w_head")
 """The comfort metrics whose ratios to the non-isolated ride make the objective."""
+OBJECTIVES = {"comfort": {k: 1.0 for k in COMFORT}, "a_w": {"a_w": 1.0}}
+"""The named objectives: metric -> weight (the composite comfort, and a_w alone)."""
+
+
+def objective_weights(objective="comfort") -> tuple:
+    """The objective's ``((metric, weight), ...)``: a name of `OBJECTIVES` or a dict of weights
+    (≥ 0, at least one > 0) over the metrics of `COMFORT`. `ValueError` names the fix."""
+    if isinstance(objective, str):
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective = {objective!r} is unknown; choose one of "
+                             f"{', '.join(repr(k) for k in OBJECTIVES)}, or give weights of "
+                             f"{', '.join(COMFORT)} (e.g. {{\"a_w\": 2.0, \"vdv\": 1.0}}).")
+        objective = OBJECTIVES[objective]
+    if not isinstance(objective, dict) or not objective:
+        raise ValueError(f"objective = {objective!r} must be a name ({', '.join(OBJECTIVES)}) or "
+                         f"a non-empty table of weights of {', '.join(COMFORT)}.")
+    out = []
+    for k, w in objective.items():
+        if k not in COMFORT:
+            raise ValueError(f"objective weight {k!r} is not a comfort metric; the metrics are "
+                             f"{', '.join(COMFORT)}.")
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0 \
+                or w == float("inf"):
+            raise ValueError(f"objective weight {k} = {w!r} must be a finite number >= 0.")
+        out.append((k, float(w)))
+    if not sum(w for _, w in out) > 0:
+        raise ValueError(f"objective weights {dict(out)} sum to 0; give one a weight > 0.")
+    return tuple(out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,6 +161,8 @@ class Problem(eqx.Module):
     duration: float = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     remat: bool = eqx.field(static=True, default=False)
+    objective: tuple = eqx.field(static=True, default=tuple((k, 1.0) for k in COMFORT))
+    """``((metric, weight), ...)`` of the objective (`objective_weights`)."""
 
     def rides(self, params: P.Params, controller, config="isolated"):
         """The trajectories (leading axis: scenario) of the vehicle `params` (nominal load; each
@@ -161,7 +194,9 @@ class Problem(eqx.Module):
         trajs = self.rides(params, controller)
         metrics = jax.vmap(ride_metrics)(trajs)
         ref = self.reference
-        comfort = sum(metrics[k] / ref[k] for k in COMFORT) / len(COMFORT)
+        total = sum(wk for _, wk in self.objective)
+        comfort = sum(metrics[k] / ref[k] if wk == 1.0 else wk * (metrics[k] / ref[k])
+                      for k, wk in self.objective) / total
         w = self.batch.weight
         objective = jnp.sum(w * comfort) / jnp.sum(w)
         # Peaks (a signal) come first in `CONSTRAINTS` and non-peak limits apply on random roads
@@ -190,8 +225,10 @@ class Problem(eqx.Module):
 
 
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
-                 duration=8.0, dt=1e-3, remat=False) -> Problem:
+                 duration=8.0, dt=1e-3, remat=False, objective="comfort") -> Problem:
     """Build a `Problem`; the non-isolated reference metrics are simulated once here.
+    `objective`: ``"comfort"`` (the composite), ``"a_w"`` or a dict of weights (module
+    docstring).
 
     Needs JAX's 64-bit mode (`ambujax.use_float64`): `ValueError` otherwise, before any
     compute."""
@@ -199,6 +236,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
         raise ValueError("the design problem needs float64, and JAX's 64-bit mode is off: call "
                          "ambujax.use_float64() at the start of the program, before creating "
                          "any arrays (or set JAX_ENABLE_X64=1 before starting Python).")
+    weights = objective_weights(objective)
     space = design_space() if space is None else space
     for i, sc in enumerate(scenarios):
         if not isinstance(sc, Scenario):
@@ -212,7 +250,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
     if not float(jnp.sum(batch.weight)) > 0:
         raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
     tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
-                  remat=remat)
+                  remat=remat, objective=weights)
     ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
     m = jax.vmap(ride_metrics)(ref_trajs)
     reference = {k: m[k] for k in COMFORT}
@@ -222,7 +260,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
         raise ValueError("the non-isolated reference ride failed in "
                          f"{'; '.join(failed)}; the objective is relative to it.")
     return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
-                   dt=float(dt), remat=remat)
+                   dt=float(dt), remat=remat, objective=weights)
 
 
 _FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))

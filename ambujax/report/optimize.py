@@ -84,6 +84,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
         problem.space.controller_name))
     summary = {
         "controller": problem.space.controller_name,
+        "objective_weights": dict(problem.objective),
         "design": described,
         "objective": result.final["objective"],
         "objective_paper_design": before["objective"],

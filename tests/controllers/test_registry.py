@@ -26,11 +26,19 @@ SPEED = 20 / 3.6
 DURATION = 0.3
 
 
-@pytest.mark.parametrize("name", ["passive", "skyhook", "pole", "lqr", "mrac"])
+BUILT_IN = ("passive", "skyhook", "sof", "pole", "lqr", "mrac")
+
+
+def test_the_parametrization_below_is_every_registered_controller():
+    assert set(controllers.names()) - {"relsky"} == set(BUILT_IN)
+
+
+@pytest.mark.parametrize("name", controllers.names())
 def test_every_registered_controller_under_jit_vmap_grad(name):
-    """Each controller of the registry, built from its design space, rides under one
-    `jit(vmap(value_and_grad))`; the gradient along a random direction of the design vector
-    matches a central difference of the same compiled function (float64)."""
+    """Each controller of the registry (as registered when the tests are collected), built
+    from its design space, rides under one `jit(vmap(value_and_grad))`; the gradient along a
+    random direction of the design vector matches a central difference of the same compiled
+    function (float64)."""
     assert name in controllers.names()
     space = D.design_space(controller=name)
     z0 = space.initial()

@@ -55,3 +55,36 @@ def test_default_space_starts_at_the_declared_defaults(name):
     assert type(space.controller(space.initial())) is spec.cls
     units = {v.name: v.unit for v in space.variables}
     assert units["air_spring.volume"] == P.field_info("air_spring.volume")["unit"] == "m³"
+
+
+def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
+    """`objective` weights the comfort ratios to the non-isolated ride: the composite is their
+    mean (bit for bit the default), ``"a_w"`` the pelvis a_w ratio alone, a dict its weighted
+    mean; every choice is checked before any compute."""
+    import equinox as eqx
+
+    scenarios = (D.Scenario("watt", 20.0, "nominal"),)
+    space = D.design_space(controller="skyhook")
+    z = space.initial()
+    out = {}
+    for name, objective in (("default", "comfort"), ("a_w", "a_w"),
+                            ("weighted", {"a_w": 3.0, "vdv": 1.0})):
+        prob = D.make_problem(space, scenarios, duration=2.0, dt=2e-3, objective=objective)
+        j, _, aux = eqx.filter_jit(lambda p, z: p.evaluate(z))(prob, z)
+        out[name] = float(j)
+        ref = prob.reference
+        ratios = {k: float(aux[k][0] / ref[k][0]) for k in D.COMFORT}
+        expect = {"default": sum(ratios.values()) / 3, "a_w": ratios["a_w"],
+                  "weighted": (3 * ratios["a_w"] + ratios["vdv"]) / 4}[name]
+        assert out[name] == pytest.approx(expect, rel=1e-12), name
+    assert len(set(out.values())) == 3
+    assert D.objective_weights() == (("a_w", 1.0), ("vdv", 1.0), ("a_w_head", 1.0))
+    for bad, match in (("comfrt", r"objective = 'comfrt' is unknown; choose one of 'comfort', "
+                                  r"'a_w'"),
+                       ({"a_w": -1.0}, r"objective weight a_w = -1.0 must be a finite number "
+                                       r">= 0"),
+                       ({"peak_acc": 1.0}, r"objective weight 'peak_acc' is not a comfort "
+                                           r"metric"),
+                       ({"a_w": 0.0}, r"sum to 0")):
+        with pytest.raises(ValueError, match=match):
+            D.make_problem(space, scenarios, duration=2.0, objective=bad)
