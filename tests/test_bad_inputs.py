@@ -537,8 +537,8 @@ CASES = [
          r"Skyhook\.gain = -1\.0 is out of range; it must be >= 0 N s/m",
          "api-sweep-case-skyhook-gain-negative"),
     case(lambda tmp: SW.Case(controller="pid"), ValueError,
-         r"unknown controller 'pid'; the registered controllers are passive, skyhook, pole, lqr, "
-         "mrac", "api-sweep-case-controller-unknown"),
+         r"unknown controller 'pid'; the registered controllers are passive, skyhook, sof, pole, "
+         "lqr, mrac", "api-sweep-case-controller-unknown"),
     case(lambda tmp: SW.Axis("speed", values=(5.0, NAN)), ValueError,
          r"axis 'speed': values = \[ 5\. nan\] is not finite", "api-sweep-axis-value-nan"),
     case(lambda tmp: SW.Axis("speed", lower=10.0, upper=1.0, num=3), ValueError,
