@@ -12,8 +12,11 @@ Adam (optax; the default) or by L-BFGS with a zoom line search (strong Wolfe con
 the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A trial step whose
 objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
 is rejected: the previous iterate and optimizer state are restored and the step size halved.
-The answer is the best iterate (lowest objective) that met every true constraint in every scenario; at the end
-the true (unsmoothed) constraints are checked again by re-simulation.
+The answer is the best iterate (lowest objective) that met every true constraint in every
+scenario; at the end the true (unsmoothed) constraints are checked again by re-simulation. The
+run lasts `max_iter` iterations, or, with `ALSettings.patience`, until the best feasible
+objective has not improved by `ALSettings.rel_tol` (relative) for that many iterations
+(``Result.final["stop"]``: ``"converged"`` or ``"max_iter"``).
 
 **Recorder and resume.** Every iteration appends the design, objective, constraints and
 multipliers to a JSON-lines log; the full optimizer state is checkpointed atomically at the start
@@ -107,12 +110,24 @@ class ALSettings:
     """Violations (fractions of a limit) below this do not make the penalty grow."""
     max_penalty: float = 1e3
     """Largest penalty μ (≥ `penalty0`)."""
+    patience: int | None = None
+    """Convergence test: stop once `patience` iterations have passed since the best feasible
+    objective last improved by more than `rel_tol` (relative); None runs `max_iter`
+    iterations. A run without a feasible iterate never stops early."""
+    rel_tol: float = 1e-3
+    """Convergence test: the relative improvement of the best feasible objective that counts
+    as progress."""
 
     def __post_init__(self):
         C.choice("ALSettings.method", self.method, METHODS)
         C.integer("ALSettings.memory_size", self.memory_size, low=1)
         C.integer("ALSettings.inner", self.inner, low=1,
                   fix="It is the number of iterations between multiplier updates")
+        if self.patience is not None:
+            C.integer("ALSettings.patience", self.patience, low=1,
+                      fix="It is the number of iterations without progress that ends a run "
+                          "(None: run max_iter)")
+        C.number("ALSettings.rel_tol", self.rel_tol, C.Range(0.0, 1.0, False, True))
         for name, rule in (("learning_rate", C.POSITIVE), ("lr_decay", C.Range(0.0, 1.0, True)),
                            ("penalty0", C.POSITIVE), ("penalty_growth", C.Range(1.0)),
                            ("shrink", C.Range(0.0, 1.0, True)), ("tolerance", C.NONNEGATIVE),
@@ -202,6 +217,26 @@ def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
     best = jnp.where(update, jnp.minimum(violation, state.best_violation), state.best_violation)
     return state._replace(z=z, opt_state=opt_state, multipliers=lam, penalty=mu,
                           best_violation=best, iteration=it)
+
+
+class _Progress:
+    """The convergence test's memory: the iteration and objective of the best feasible
+    iterate's last improvement by more than `rel_tol`. Rebuilt from the records alone (a
+    resumed run replays the records before its checkpoint), so a resumed run stops where an
+    uninterrupted one does."""
+
+    def __init__(self, rel_tol: float):
+        self.rel_tol, self.ref_obj, self.ref_it = rel_tol, np.inf, None
+
+    def see(self, record: dict) -> None:
+        if record.get("accepted") and record.get("feasible") and \
+                record["objective"] < self.ref_obj * (1.0 - self.rel_tol):
+            self.ref_obj, self.ref_it = record["objective"], record["iteration"]
+
+    def stalled(self, iteration: int, patience: int | None) -> bool:
+        """Whether `patience` iterations have passed, up to `iteration`, without progress."""
+        return (patience is not None and self.ref_it is not None
+                and iteration - self.ref_it >= patience)
 
 
 def run_fingerprint(settings: ALSettings | None = None, config_meta: dict | None = None) -> str:
@@ -324,7 +359,14 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
 
     compile_time = None
     state, prev, has_prev, best_z, best_obj = carry
+    tracker = _Progress(settings.rel_tol)
+    for record in history:
+        tracker.see(record)
+    stop = "max_iter"
     while int(state.iteration) < max_iter:
+        if tracker.stalled(int(state.iteration), settings.patience):
+            stop = "converged"
+            break
         t0 = time.perf_counter()
         lval, obj, g, aux, grad, finite = _evaluate_step(problem, state)
         if compile_time is None:
@@ -356,6 +398,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             }
             state = _advance(problem, state, lval, grad, g, settings)
         history.append(record)
+        tracker.see(record)
         if log is not None:
             log.append(record)
         if progress is not None:
@@ -370,6 +413,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     answer = best_z if np.isfinite(float(best_obj)) else (prev.z if bool(has_prev) else state.z)
     final = final_check(problem, answer)
     final["feasible_iterate_found"] = bool(np.isfinite(float(best_obj)))
+    final["stop"] = stop
     return Result(state=state._replace(z=answer), history=history, final=final,
                   wall_time_s=time.perf_counter() - t_start,
                   compile_time_s=float(compile_time or 0.0))
@@ -381,7 +425,8 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
 _CONFIG_KEYS = {"optimize", "scenario", "variables"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
-                  "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective"}
+                  "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
+                  "patience", "rel_tol"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
@@ -428,7 +473,9 @@ def settings_from_config(cfg: dict) -> ALSettings:
               "max_penalty")
     kw = {k: C.number(f"[optimize] {k}", opt[k]) for k in floats if k in opt}
     kw.update({k: C.integer(f"[optimize] {k}", opt[k], low=1)
-               for k in ("memory_size", "inner") if k in opt})
+               for k in ("memory_size", "inner", "patience") if k in opt})
+    if "rel_tol" in opt:
+        kw["rel_tol"] = C.number("[optimize] rel_tol", opt["rel_tol"])
     if "method" in opt:
         kw["method"] = C.choice("[optimize] method", opt["method"], METHODS)
     try:

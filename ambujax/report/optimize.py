@@ -90,6 +90,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
         "objective_paper_design": before["objective"],
         "all_constraints_satisfied": result.final["all_satisfied"],
         "iterations": int(result.state.iteration),
+        "stop": result.final.get("stop", "max_iter"),
         "rejected_steps": int(result.state.rejected),
         "wall_time_s": result.wall_time_s,
         "compile_time_s": result.compile_time_s,
@@ -104,8 +105,9 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
     io.write_json(out / "design.json", summary)
     convergence_figure(result.history, out / "convergence.png")
     md = ["# Optimized design", "",
-          f"{summary['iterations']} iterations ({summary['rejected_steps']} trial steps "
-          f"rejected), wall time {result.wall_time_s:.1f} s (compile {result.compile_time_s:.1f} "
+          f"{summary['iterations']} iterations"
+          f"{' (stopped by the convergence test)' if summary['stop'] == 'converged' else ''} "
+          f"({summary['rejected_steps']} trial steps rejected), wall time {result.wall_time_s:.1f} s (compile {result.compile_time_s:.1f} "
           f"s). Objective {before['objective']:.4f} (paper design) → "
           f"{result.final['objective']:.4f}. All true constraints satisfied: "
           f"{'yes' if result.final['all_satisfied'] else 'no'}.", "",
