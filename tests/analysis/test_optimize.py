@@ -269,3 +269,13 @@ def test_limit_front_meets_each_limit_without_recompiling(small_problem):
         pareto.limit_front(small_problem, "speed", [1.0])
     with pytest.raises(ValueError, match="positive"):
         pareto.limit_front(small_problem, "stroke", [-0.05])
+
+
+def test_convergence_test_settings_from_a_design_file():
+    s = O.settings_from_config({"optimize": {"patience": 30, "rel_tol": 1e-4}})
+    assert (s.patience, s.rel_tol) == (30, 1e-4)
+    assert O.settings_from_config({"optimize": {}}).patience is None
+    with pytest.raises(ValueError, match=r"\[optimize\] patience = 0 is out of range"):
+        O.settings_from_config({"optimize": {"patience": 0}})
+    with pytest.raises(ValueError, match=r"\[optimize\] rel_tol = 2\.0 is out of range"):
+        O.settings_from_config({"optimize": {"rel_tol": 2.0}})
