@@ -195,8 +195,7 @@ class Problem(eqx.Module):
         metrics = jax.vmap(ride_metrics)(trajs)
         ref = self.reference
         total = sum(wk for _, wk in self.objective)
-        comfort = sum(metrics[k] / ref[k] if wk == 1.0 else wk * (metrics[k] / ref[k])
-                      for k, wk in self.objective) / total
+        comfort = sum(wk * (metrics[k] / ref[k]) for k, wk in self.objective) / total
         w = self.batch.weight
         objective = jnp.sum(w * comfort) / jnp.sum(w)
         # Peaks (a signal) come first in `CONSTRAINTS` and non-peak limits apply on random roads
