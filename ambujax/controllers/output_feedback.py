@@ -79,7 +79,7 @@ class OutputFeedback(Controller):
                 raise ValueError(
                     f"OutputFeedback.gain[{i}, {j}] = {float(self.gain[i, j])} is not finite "
                     f"({len(bad)} entr{'y' if len(bad) == 1 else 'ies'} in all); every gain "
-                    f"must be a finite number ({UNITS[min(j // 4, 3)]} in column {j}).")
+                    f"must be a finite number ({UNITS[j // 4]} in column {j}).")
 
     def init(self, dt):
         return ()
@@ -90,9 +90,9 @@ class OutputFeedback(Controller):
 
 
 def _gain_units(shape):
-    """Units of the gain's entries, C order: N/m on columns 0–3, N s/m on the others."""
-    rows, cols = shape if len(shape) == 2 else (1, shape[-1] if shape else 1)
-    return [UNITS[min(j // 4, 3)] for _ in range(rows) for j in range(cols)]
+    """Units of the (4, 16) gain's entries, C order: N/m on columns 0–3, N s/m on the others."""
+    rows, cols = shape
+    return [UNITS[j // 4] for _ in range(rows) for j in range(cols)]
 
 
 def _bounds():

@@ -49,12 +49,10 @@ def test_resume_gives_bitwise_the_same_result(tmp_path, method):
     assert [r["iteration"] for r in resumed.history] == list(range(40))  # the whole run's
 
 
-def test_convergence_test_stops_a_run_and_a_resumed_run_stops_where_it_would_have():
+def test_convergence_test_stops_a_run_and_a_resumed_run_stops_where_it_would_have(tmp_path):
     """With `patience`, a run ends once the best feasible objective has stopped improving (by
     `rel_tol`), near the known optimum and well before `max_iter`; the stop is decided from the
     records alone, so a run interrupted and resumed stops at the same iteration, bit for bit."""
-    import tempfile
-
     settings = O.ALSettings(learning_rate=0.05, lr_decay=0.995, inner=20, patience=40,
                             rel_tol=1e-6)
     res = O.optimize(_analytic(), max_iter=5000, settings=settings)
@@ -62,19 +60,16 @@ def test_convergence_test_stops_a_run_and_a_resumed_run_stops_where_it_would_hav
     assert res.final["stop"] == "converged" and 100 < n < 5000
     np.testing.assert_allclose(np.asarray(res.state.z["x"]), [1.0, 0.0], atol=5e-3)
     feasible = [r for r in res.history if r.get("accepted") and r["feasible"]]
-    best = min(feasible, key=lambda r: r["objective"])
     # Nothing in the last `patience` iterations improved the best by more than rel_tol.
     ref = min(r["objective"] for r in feasible if r["iteration"] <= n - 40)
     assert all(r["objective"] >= ref * (1 - 1e-6) for r in feasible if r["iteration"] > n - 40)
-    assert best["objective"] <= ref
     without = O.optimize(_analytic(), max_iter=n + 50, settings=O.ALSettings(
         learning_rate=0.05, lr_decay=0.995, inner=20))
     assert without.final["stop"] == "max_iter" and int(without.state.iteration) == n + 50
-    with tempfile.TemporaryDirectory() as tmp:
-        O.optimize(_analytic(), max_iter=n // 2, settings=settings, out=f"{tmp}/r",
-                   checkpoint_every=9)  # "interrupted" halfway
-        resumed = O.optimize(_analytic(), max_iter=5000, settings=settings, out=f"{tmp}/r",
-                             checkpoint_every=9, resume=True)
+    O.optimize(_analytic(), max_iter=n // 2, settings=settings, out=tmp_path / "r",
+               checkpoint_every=9)  # "interrupted" halfway
+    resumed = O.optimize(_analytic(), max_iter=5000, settings=settings, out=tmp_path / "r",
+                         checkpoint_every=9, resume=True)
     assert resumed.final["stop"] == "converged" and int(resumed.state.iteration) == n
     for a, b in zip(jax.tree_util.tree_leaves(res.state),
                     jax.tree_util.tree_leaves(resumed.state)):
