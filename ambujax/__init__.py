@@ -36,6 +36,7 @@ from .controllers import Passive as Passive  # noqa: E402
 from .controllers import Skyhook as Skyhook  # noqa: E402
 from .controllers import OutputFeedback as OutputFeedback  # noqa: E402
 from .controllers import MRAC as MRAC  # noqa: E402
+from .controllers import AugmentedMRAC as AugmentedMRAC  # noqa: E402
 from .controllers import LQR as LQR  # noqa: E402
 from .controllers import PolePlacement as PolePlacement  # noqa: E402
 from .controllers import ControllerSpec as ControllerSpec  # noqa: E402

@@ -13,7 +13,15 @@ the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A 
 objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
 is rejected: the previous iterate and optimizer state are restored and the step size halved.
 The answer is the best iterate (lowest objective) that met every true constraint in every
-scenario; at the end the true (unsmoothed) constraints are checked again by re-simulation. The
+scenario; at the end the true (unsmoothed) constraints are checked again by re-simulation.
+
+**Starts.** `optimize(..., starts=[z_1, z_2, ...])` screens several starting designs before the
+first iteration (`screen_starts`: one evaluation each, with the function the iterations use, so
+no extra compilation) and starts from the best: the feasible one (every true limit held in every
+scenario) with the lowest objective, or, if none is feasible, the one whose worst constraint is
+least violated. A design file names its starts with ``[optimize] start`` (earlier runs'
+``design.toml``, `start_vectors`); the screening is kept in ``starts.json`` and in
+``Result.final["starts"]``. The
 run lasts `max_iter` iterations, or, with `ALSettings.patience`, until the best feasible
 objective has not improved by `ALSettings.rel_tol` (relative) for that many iterations
 (``Result.final["stop"]``: ``"converged"`` or ``"max_iter"``).
@@ -45,6 +53,7 @@ from the last good checkpoint and ends with the same result as an uninterrupted 
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -56,6 +65,7 @@ import numpy as np
 import optax
 
 from .. import _checks as C
+from .. import io
 from .. import params as P
 from ..io import recorder
 from ..design import DEFAULT_SCENARIOS, Problem, Scenario, design_space, final_check, make_problem
@@ -255,8 +265,8 @@ def run_fingerprint(settings: ALSettings | None = None, config_meta: dict | None
 
 RUN_LAYOUT = recorder.RunLayout(
     kind="optimization", manifest="run.json",
-    entries=("run.json", "log.jsonl", "checkpoints", "design.toml", "design.json",
-             "convergence.png", "optimized_design.md"),
+    entries=("run.json", "log.jsonl", "checkpoints", "starts.json", "design.toml",
+             "design.json", "convergence.png", "optimized_design.md"),
     log="log.jsonl",
     resume_hint="rerun with --resume (Python: resume=True)")
 """What an optimization run writes into its folder (`ambujax.io.recorder.RunLayout`): these entries
@@ -275,6 +285,51 @@ def check_out_folder(out, settings: ALSettings | None = None, config_meta: dict 
                                      resume=resume, overwrite=overwrite)
 
 
+def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
+                  names=None) -> tuple[int, list]:
+    """Evaluate each starting design of `starts` (unconstrained vectors, as
+    `DesignSpace.initial`) and choose one (module docstring, "Starts").
+
+    **Arguments:** `problem`, the `starts`, the `settings` of the run (the evaluation is the
+    iterations' own, compiled once) and optional `names` of the starts for the table.
+
+    **Returns:** ``(index, rows)``: the chosen start and one row per start (name, objective,
+    worst constraint ``max g`` — negative inside every limit —, whether it is feasible, whether
+    it simulated to finite values in every scenario, and the evaluation's wall time in s, the
+    first including the compilation). Raises `FloatingPointError`
+    when no start simulates to finite values.
+    """
+    settings = ALSettings() if settings is None else settings
+    starts = list(starts)
+    if not starts:
+        raise ValueError("screen_starts needs at least one starting design.")
+    names = [f"start {k}" for k in range(len(starts))] if names is None else list(names)
+    state = _init_state(problem, settings)
+    rows = []
+    for name, z in zip(names, starts):
+        z = jax.tree_util.tree_map(lambda a, b: jnp.asarray(b, dtype=a.dtype), state.z, z)
+        t0 = time.perf_counter()
+        _, obj, _, aux, _, finite = jax.block_until_ready(
+            _evaluate_step(problem, state._replace(z=z)))
+        worst = float(jnp.max(aux["g_true"]))
+        rows.append({"name": name, "objective": float(obj), "worst_constraint": worst,
+                     "feasible": bool(finite) and worst <= 0.0, "finite": bool(finite),
+                     "seconds": time.perf_counter() - t0})
+    feasible = [k for k, r in enumerate(rows) if r["feasible"]]
+    finite = [k for k, r in enumerate(rows) if r["finite"]]
+    if feasible:
+        best = min(feasible, key=lambda k: rows[k]["objective"])
+    elif finite:
+        best = min(finite, key=lambda k: rows[k]["worst_constraint"])
+    else:
+        raise FloatingPointError(
+            f"none of the {len(rows)} starting designs ({', '.join(names)}) simulates to "
+            "finite, stable values in every scenario; change the starts or the scenarios.")
+    for k, r in enumerate(rows):
+        r["chosen"] = k == best
+    return best, rows
+
+
 class Result(NamedTuple):
     state: ALState
     history: list
@@ -285,7 +340,8 @@ class Result(NamedTuple):
 
 def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = None,
              out: Path | str | None = None, resume=False, overwrite=False, checkpoint_every=10,
-             progress: Callable | None = None, config_meta: dict | None = None) -> Result:
+             progress: Callable | None = None, config_meta: dict | None = None,
+             starts=None, start_names=None) -> Result:
     """Run the augmented-Lagrangian design optimization (see the module docstring).
 
     **Arguments:**
@@ -307,6 +363,10 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
       objective, worst_constraint, ...).
     - `config_meta`: JSON-serializable description of the run; a checkpoint written with a
       different one is refused on resume.
+    - `starts`, `start_names`: starting designs (unconstrained vectors) to screen before the
+      first iteration, and their names (`screen_starts`; module docstring, "Starts"); None
+      starts from the design space's initial design. Not used on resume (the checkpoint holds
+      the run's state).
 
     **Returns:** a `Result` with the final state, the per-iteration history (on resume, the
     records before the checkpoint come back from the log, so the history is the whole run's),
@@ -322,6 +382,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     # the checkpoint too.
     carry = (state, state, jnp.asarray(False), state.z, jnp.asarray(jnp.inf))
     log = ckpt = chash = None
+    screened = None
     history = []
     if out is None and resume:
         raise ValueError("resume=True needs out= (the folder of the run to continue).")
@@ -345,6 +406,8 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             from_ckpt = str(path.relative_to(out))
             if manifest is None:  # a folder from before run manifests: record whose it is
                 recorder.write_manifest(out, RUN_LAYOUT, chash)
+        if mode == "resume" and (out / "starts.json").is_file():
+            screened = json.loads((out / "starts.json").read_text())
         log = recorder.RunLog(log_path)
         # Records are numbered by the iteration they evaluated; a checkpoint at iteration N
         # holds the state about to evaluate N. Nothing is removed from the log: the records of
@@ -353,11 +416,17 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
         start = int(carry[0].iteration)
         if from_ckpt is not None:
             history = [r for r in recorder.RunLog.history(log_path) if r["iteration"] < start]
+        if from_ckpt is None and starts is not None:
+            carry, screened = _screened_carry(problem, settings, starts, start_names)
+            io.write_json(out / "starts.json", screened)
         log.append(log.segment_record(start, checkpoint=from_ckpt, config_hash=chash))
         if from_ckpt is None:  # a checkpoint of the start: a run killed early can resume too
             ckpt.maybe_save(start, carry, {"config_hash": chash}, force=True)
+    elif starts is not None:
+        carry, screened = _screened_carry(problem, settings, starts, start_names)
 
-    compile_time = None
+    # With starts screened, the first screening evaluation compiled the step.
+    compile_time = screened[0]["seconds"] if screened and not resume else None
     state, prev, has_prev, best_z, best_obj = carry
     tracker = _Progress(settings.rel_tol)
     for record in history:
@@ -414,9 +483,22 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     final = final_check(problem, answer)
     final["feasible_iterate_found"] = bool(np.isfinite(float(best_obj)))
     final["stop"] = stop
+    if screened is not None:
+        final["starts"] = screened
     return Result(state=state._replace(z=answer), history=history, final=final,
                   wall_time_s=time.perf_counter() - t_start,
                   compile_time_s=float(compile_time or 0.0))
+
+
+def _screened_carry(problem, settings, starts, names):
+    """The optimizer's first carry from the start `screen_starts` chooses, and the screening's
+    rows."""
+    best, rows = screen_starts(problem, starts, settings, names)
+    state = _init_state(problem, settings)
+    z = jax.tree_util.tree_map(lambda a, b: jnp.asarray(b, dtype=a.dtype), state.z,
+                               list(starts)[best])
+    state = state._replace(z=z, opt_state=_inner_optimizer(settings).init(z))
+    return (state, state, jnp.asarray(False), state.z, jnp.asarray(jnp.inf)), rows
 
 
 # ----------------------------------------------------------------------------------------------
@@ -426,7 +508,7 @@ _CONFIG_KEYS = {"optimize", "scenario", "variables"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
-                  "patience", "rel_tol"}
+                  "patience", "rel_tol", "start"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
@@ -438,7 +520,9 @@ def load_config(path) -> dict:
     ``"mrac"`` by default, see `ambujax.controllers.names` — max_iter, duration, dt, method, memory_size, learning_rate,
     lr_decay, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
     remat, preview_lags — lags per input of the MRAC's front-to-rear preview bank, 0 by
-    default), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]``
+    default —, objective, patience, rel_tol, start — a design file or a list of them, relative
+    to this file's folder, whose designs are screened with the initial design before the first
+    iteration, see `screen_starts`), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]``
     (lower, upper, initial, scale, unit) to change the bounds of a default variable, or to
     promote any tunable of the controller (``"NAME.FIELD"``: missing keys take the tunable's
     declared bounds and default) or any physical parameter (by its path: lower, upper and
@@ -462,6 +546,18 @@ def load_config(path) -> dict:
             raise ValueError(f"{path}: [variables] {name} must be a table of "
                              f"{', '.join(sorted(_VARIABLE_KEYS))}.")
         check(f"[variables.\"{name}\"]", spec, _VARIABLE_KEYS)
+    opt = cfg.get("optimize", {})
+    if "start" in opt:
+        starts = opt["start"] if isinstance(opt["start"], list) else [opt["start"]]
+        if not starts or not all(isinstance(x, str) for x in starts):
+            raise ValueError(f"{path}: [optimize] start = {opt['start']!r} must be a design file "
+                             "or a list of design files (design.toml or design.json written by "
+                             "'ambujax optimize'), relative to this file's folder.")
+        resolved = [str((path.parent / x).resolve()) for x in starts]
+        for given, full in zip(starts, resolved):
+            if not Path(full).is_file():
+                raise ValueError(f"{path}: [optimize] start {given!r}: no such file ({full}).")
+        cfg["optimize"] = {**opt, "start": resolved}
     return cfg
 
 
@@ -564,9 +660,29 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     except ValueError as e:
         raise ValueError(f"[optimize] {e}") from None
     run["objective"] = dict(objective)
+    run["starts"] = start_designs(space, opt.get("start", []))
     problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
                            objective=dict(objective))
     return problem, settings, run
+
+
+def start_designs(space, paths) -> list | None:
+    """The starts to screen (`screen_starts`) for the design files `paths`: the space's initial
+    design first, then each file's design (`ambujax.design.start_values`), as ``(name, z)``
+    pairs; None without files. A file's value outside the space's bounds raises `ValueError`
+    naming the file and the variable."""
+    from ..design import start_values
+
+    if not paths:
+        return None
+    out = [("initial design", space.initial())]
+    for path in paths:
+        try:
+            values, _ = start_values(path, space)
+            out.append((str(path), space.from_values(values)))
+        except ValueError as e:
+            raise ValueError(f"[optimize] start {path}: {e}") from None
+    return out
 
 
 def _check_numbers(name, value):

@@ -22,6 +22,10 @@ def add_parser(sub) -> None:
                        help="start a new run in --out even if it holds one: the earlier run's "
                             "files are moved into OUT/previous-<UTC time>/ (nothing is deleted)")
     opt.add_argument("--max-iter", type=int, default=None, help="total iterations")
+    opt.add_argument("--start", type=Path, action="append", default=None, metavar="DESIGN",
+                     help="a design file (design.toml or design.json of an earlier run) to "
+                          "screen as a start with the initial design and the design file's "
+                          "[optimize] start; repeatable")
     opt.add_argument("--json", action="store_true", help="print the result as JSON")
     opt.add_argument("--out", type=Path, default=Path("results/optimize"),
                      help="folder for the run (manifest, log, checkpoints, design and figures); "
@@ -62,6 +66,12 @@ def run(args) -> int:
                          "iterations).")
     check_out_folder(args.out)
     cfg = O.load_config(args.config) if args.config is not None else {}
+    if args.start:
+        for path in args.start:
+            if not path.is_file():
+                raise ValueError(f"--start {path}: no such file.")
+        opt = cfg.setdefault("optimize", {})
+        opt["start"] = list(opt.get("start", [])) + [str(p.resolve()) for p in args.start]
     # The folder rules first, so that a refusal does not wait for the problem to compile.
     O.check_out_folder(args.out, O.settings_from_config(cfg), {"config": cfg},
                        resume=args.resume, overwrite=args.overwrite)
@@ -72,7 +82,10 @@ def run(args) -> int:
     result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
                         resume=args.resume, overwrite=args.overwrite,
                         checkpoint_every=run["checkpoint_every"],
-                        progress=progress, config_meta={"config": cfg})
+                        progress=progress, config_meta={"config": cfg},
+                        starts=None if run["starts"] is None else [z for _, z in run["starts"]],
+                        start_names=None if run["starts"] is None else
+                        [n for n, _ in run["starts"]])
     summary = report_optimize.write_results(problem, result, args.out, names)
     if args.json:
         print(json.dumps(jsonable(summary)))

@@ -2,8 +2,8 @@
 (`ambujax.controllers.registry`) through which the design tools find them by name.
 
 Each controller module registers its `ControllerSpec` when it is imported; the names are
-``passive``, ``skyhook``, ``sof`` (static output feedback), ``pole``, ``lqr`` and
-``mrac``. Adding a controller is one module and
+``passive``, ``skyhook``, ``sof`` (static output feedback), ``pole``, ``lqr``, ``mrac``
+and ``sof_mrac`` (the output feedback with an MRAC augmentation). Adding a controller is one module and
 one import line here (or, from outside the package, one `register` call).
 """
 
@@ -23,3 +23,4 @@ from .state_feedback import LQR as LQR
 from .state_feedback import PolePlacement as PolePlacement
 from .mrac import MRAC as MRAC
 from .mrac import MRACState as MRACState
+from .augmented import AugmentedMRAC as AugmentedMRAC

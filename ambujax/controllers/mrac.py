@@ -61,6 +61,7 @@ function with a custom VJP).
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import functools
 import math
@@ -273,20 +274,19 @@ off); checked on concrete values when an MRAC is built, and by `ambujax.design` 
 its design variables."""
 
 
-class MRAC(Controller):
-    """Model-reference adaptive controller (see the module docstring).
+class AdaptiveLaw(Controller):
+    """The adaptive laws shared by the MRAC and the baseline + MRAC augmentation
+    (`ambujax.controllers.augmented`), on the compartment design model.
 
-    Build it with `MRAC.from_params(params, ...)` from the parameters the designer believes in
-    (the nominal load); the true plant may differ.
+    A subclass says what its reference model is (`reference_accel`: the acceleration row of
+    ``ẋ_r``) and what fixed baseline acts beside the adaptive part (`baseline_gains` as the design
+    model sees it, `baseline_force` as the motors receive it; none for the plain MRAC). From
+    those the matching gains, the Lyapunov matrix, the projection box and the one-sample update
+    are the same: ``τ_ad = K̂ᵀ φ`` with ``φ = [x; r; 1]``, ``u = baseline_force + allocate(τ_ad)``
+    and the laws of the module docstring.
     """
 
     design: DesignModel
-    lam: jax.Array = eqx.field(converter=_f)
-    """(3,) reference natural frequencies λ for heave, pitch, roll (rad/s)."""
-    zeta: jax.Array = eqx.field(converter=_f)
-    """(3,) reference damping ratios ζ_r (-)."""
-    k_ff: jax.Array = eqx.field(converter=_f)
-    """(3, 6 + 2 n_preview) reference feedforward from ``r = [v_b, a_b, ℓ]`` (1/s, -, 1/s)."""
     q: jax.Array = eqx.field(converter=_f)
     """(6,) diagonal of Q in ``A_rᵀP + PA_r = −Q``."""
     gamma_x: jax.Array = eqx.field(converter=_f)
@@ -303,6 +303,174 @@ class MRAC(Controller):
     """e-modification gain (0: off)."""
     dead_zone: jax.Array = eqx.field(converter=_f)
     """Dead zone on ``sqrt(eᵀPe)`` (0: off)."""
+
+    @property
+    @abc.abstractmethod
+    def n_r(self) -> int:
+        """Length of the measured signal ``r``."""
+
+    @abc.abstractmethod
+    def reference_accel(self):
+        """``(A_21, A_22, B_r)`` of the reference model's acceleration,
+        ``v̇_r = A_21 p_r + A_22 v_r + B_r r``: (3, 3), (3, 3), (3, n_r)."""
+
+    def baseline_gains(self):
+        """``(K_bx, K_br)``, (6, 3) and (n_r, 3): the fixed baseline as the design model sees
+        it, ``τ_bl = K_bxᵀ x + K_brᵀ r`` (zero: the plain MRAC has no baseline)."""
+        dtype = self.q.dtype
+        return jnp.zeros((6, 3), dtype), jnp.zeros((self.n_r, 3), dtype)
+
+    def baseline_force(self, meas):
+        """The baseline's (4,) motor forces for the measurement `meas`, or None (no baseline)."""
+        return None
+
+    def initial_gains(self):
+        """The estimates' starting values ``(K̂_x, K̂_r, Θ̂)``: the matching gains of the nominal
+        design model (so that with the nominal load the controller starts matched)."""
+        return self.ideal_gains(self.design)
+
+    def _lags(self, dt):
+        """Discretized preview bank ``(Φ_l, Γ_l)`` (none here: empty matrices)."""
+        dtype = self.q.dtype
+        return jnp.zeros((0, 0), dtype), jnp.zeros((0, 2), dtype)
+
+    def _next_lag(self, lag, meas, phi_l, g_l):
+        """The preview bank's next state (none here)."""
+        return lag
+
+    # -- the reference model and the ideal (matching) gains ------------------------------
+
+    def reference_matrices(self):
+        """``(A_r, E, B_m)`` of ``ẋ_r = A_r x_r + E v_b + B_m r`` (6, 6), (6, 3), (6, n_r)."""
+        a21, a22, b_r = self.reference_accel()
+        dtype = a21.dtype
+        z3 = jnp.zeros((3, 3), dtype)
+        i3 = jnp.eye(3, dtype=dtype)
+        a_r = jnp.block([[z3, i3], [a21, a22]])
+        e = jnp.concatenate([-i3, z3])
+        b_m = jnp.concatenate([jnp.zeros((3, self.n_r), dtype), b_r])
+        return a_r, e, b_m
+
+    def ideal_gains(self, design: DesignModel):
+        """Matching gains ``(K_x*, K_r*, Θ*)`` for the compartment `design` (its M, K, C):
+        the adaptive gains with which the plant, baseline included, behaves exactly as the
+        reference model."""
+        m, k, c = design.mass, design.stiffness, design.damping
+        a21, a22, b_r = self.reference_accel()
+        k_bx, k_br = self.baseline_gains()
+        kx_t = jnp.concatenate([k + m @ a21, c + m @ a22], axis=1) - k_bx.T
+        kr_t = (m @ b_r - jnp.concatenate([c, jnp.zeros((3, self.n_r - 3), c.dtype)], axis=1)
+                - k_br.T)
+        theta = jnp.zeros((1, 3), m.dtype)
+        return kx_t.T, kr_t.T, theta
+
+    def lyapunov_p(self):
+        """P of ``A_rᵀ P + P A_r = −Q``."""
+        a_r, _, _ = self.reference_matrices()
+        return _lyapunov_p(a_r, jnp.diag(self.q))
+
+    # -- the controller interface ---------------------------------------------------------
+
+    def init(self, dt):
+        a_r, e, b_m = self.reference_matrices()
+        phi, g_in, _, _ = c2d(a_r, jnp.concatenate([e, b_m], axis=1),
+                              jnp.zeros((6, 0), a_r.dtype), dt)
+        kx, kr, theta = self.initial_gains()
+        z6 = jnp.zeros(6, kx.dtype)
+        phi_l, g_l = self._lags(dt)
+        gains0 = jnp.concatenate([kx, kr, -theta])
+        half = jnp.concatenate([jnp.broadcast_to(self.bound_x, kx.shape),
+                                jnp.broadcast_to(self.bound_r, kr.shape),
+                                jnp.broadcast_to(self.bound_theta, theta.shape)])
+        gam = jnp.concatenate([jnp.broadcast_to(self.gamma_x, (6,)),
+                               jnp.broadcast_to(self.gamma_r, (self.n_r,)),
+                               jnp.broadcast_to(self.gamma_theta, (1,))])[:, None]
+        # One matrix for the reference model's update from [x_r, v_b, r] (6 + 3 + n_r).
+        ref = jnp.concatenate([phi, g_in], axis=1)
+        return MRACState(x_ref=z6, gains=gains0, error=z6, x=z6,
+                         freeze=jnp.ones((), kx.dtype), lag=jnp.zeros(phi_l.shape[0], kx.dtype),
+                         discrete=(ref, gains0, half, gam,
+                                   self.lyapunov_p(), phi_l, g_l))
+
+    def record(self, state: MRACState):
+        return MRACState(x_ref=state.x_ref, gains=state.gains, error=state.error, x=state.x,
+                         freeze=state.freeze, lag=state.lag, discrete=None)
+
+    def step(self, state: MRACState, meas, dt):
+        d = self.design
+        ref, gains0, half, gam, p_mat, phi_l, g_l = state.discrete
+        # The four measured corner signals to the design model's axes, in one product. The
+        # step's small products are multiply-and-sums (`design_model._matvec`: XLA:CPU fuses
+        # them, where each dot is an operation of its own; about a quarter of a 10 s ride's
+        # forward time on a 2-core CPU).
+        corners = jnp.stack([meas.stroke, meas.comp_velocity, meas.body_velocity,
+                             meas.body_acceleration])
+        p_rel, v, v_b, a_b = (m[0] for m in split(d.to_modal(corners), (1, 1, 1, 1)))
+        x = jnp.concatenate([p_rel, v])
+        r = jnp.concatenate([v_b, a_b, state.lag])
+        phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
+        err = x - state.x_ref
+
+        tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
+        u = d.allocate(tau)
+        u_bl = self.baseline_force(meas)
+        if u_bl is not None:
+            u = u + u_bl
+
+        # Adaptation (forward Euler at the controller rate), frozen near saturation.
+        freeze, epb, rate, leak = _rate(u, err, p_mat, d.peak_force, self.dead_zone ** 2,
+                                        self.sigma, dt)
+        # All three laws and the box projection about the initial estimates, in one update.
+        gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, half)
+
+        x_ref = _matvec(ref, jnp.concatenate([state.x_ref, v_b, r]))
+        lag = self._next_lag(state.lag, meas, phi_l, g_l)
+        new = MRACState(x_ref=x_ref, gains=gains, error=err, x=x, freeze=freeze, lag=lag,
+                        discrete=state.discrete)
+        return u, new
+
+
+def projection_bounds(design: DesignModel, a21, a22, b_r, uncertainty):
+    """Projection half-widths ``(bound_x, bound_r)``, (6, 3) and (n_r, 3), for a reference model
+    with acceleration row ``(A_21, A_22, B_r)`` (`AdaptiveLaw.reference_accel`).
+
+    Each entry of K̂_x and K̂_r may move from its initial value by at most the change of the
+    matching gains (`AdaptiveLaw.ideal_gains`: ``K + M A_21``, ``C + M A_22``, ``M B_r − [C, 0]``)
+    that a relative change `uncertainty` of the compartment's M, K and C can cause; entry
+    ``(i, j)`` of a symmetric matrix A is scaled by ``√(A_ii A_jj)`` so that the couplings a CG
+    shift creates can be learnt. ``B_r`` enters as ``√(B_r² + floor²)`` with a floor of 1 1/s on
+    the velocity columns and 0.2 on the body-acceleration ones (columns 3–5), so that the
+    feedforward can adapt where ``B_r = 0`` and the bound stays a smooth function of the design
+    variables.
+    """
+    def scale(a):
+        d = jnp.sqrt(jnp.abs(jnp.diag(a)))
+        return jnp.outer(d, d)
+
+    n_r = jnp.shape(b_r)[1]
+    m_s, k_s, c_s = scale(design.mass), scale(design.stiffness), scale(design.damping)
+    bound_x = uncertainty * jnp.concatenate(
+        [k_s + m_s @ jnp.abs(a21), c_s + m_s @ jnp.abs(a22)], axis=1).T
+    floor = jnp.concatenate([jnp.ones((3, 3)), jnp.full((3, 3), 0.2),
+                             jnp.ones((3, n_r - 6))], axis=1)
+    bound_r = uncertainty * (jnp.concatenate([c_s, jnp.zeros((3, n_r - 3))], axis=1)
+                             + m_s @ jnp.sqrt(b_r ** 2 + floor ** 2)).T
+    return bound_x, bound_r
+
+
+class MRAC(AdaptiveLaw):
+    """Model-reference adaptive controller (see the module docstring).
+
+    Build it with `MRAC.from_params(params, ...)` from the parameters the designer believes in
+    (the nominal load); the true plant may differ.
+    """
+
+    lam: jax.Array = eqx.field(converter=_f)
+    """(3,) reference natural frequencies λ for heave, pitch, roll (rad/s)."""
+    zeta: jax.Array = eqx.field(converter=_f)
+    """(3,) reference damping ratios ζ_r (-)."""
+    k_ff: jax.Array = eqx.field(converter=_f)
+    """(3, 6 + 2 n_preview) reference feedforward from ``r = [v_b, a_b, ℓ]`` (1/s, -, 1/s)."""
     preview_pole: jax.Array = eqx.field(converter=_f, default=DEFAULT_PREVIEW_POLE)
     """Pole ``a`` of the preview bank's lags (rad/s)."""
     n_preview: int = eqx.field(static=True, default=0)
@@ -328,10 +496,7 @@ class MRAC(Controller):
         - `q`: diagonal of the Lyapunov weight Q.
         - `gamma_*`: adaptation rates (0 switches adaptation off); default `DEFAULT_GAMMA`.
         - `uncertainty`: relative uncertainty u of the compartment's mass matrix, air springs and
-          dampers that the projection allows: each entry of K̂_x and K̂_r may move from its
-          nominal ideal value by at most the change that a ±u change of M, K and C can cause
-          (entry ``(i, j)`` of a symmetric matrix A is scaled by ``√(A_ii A_jj)``, so that the
-          couplings a CG shift creates can be learnt).
+          dampers that the projection allows (`projection_bounds`).
         - `bound_theta`: projection half-width of Θ̂ (N and N m: the load bias).
         - `sigma`, `dead_zone`: e-modification gain and dead zone (0: off).
         - `n_preview`, `preview_pole`: lags per input of the front-to-rear preview bank (0: none)
@@ -359,21 +524,8 @@ class MRAC(Controller):
         if jnp.shape(k_ff) != (3, n_r):
             raise ValueError(f"MRAC k_ff has shape {jnp.shape(k_ff)}; with n_preview = "
                              f"{n_preview} it must be (3, {n_r}).")
-        def scale(a):
-            d = jnp.sqrt(jnp.abs(jnp.diag(a)))
-            return jnp.outer(d, d)
-
-        m_s, k_s, c_s = scale(design.mass), scale(design.stiffness), scale(design.damping)
-        bound_x = uncertainty * jnp.concatenate(
-            [k_s + m_s * (lam ** 2)[None, :], c_s + m_s * (2 * zeta * lam)[None, :]], axis=1).T
-        # K̂_r: the ideal is M K_ff − [C, 0]. Its allowance grows smoothly with |K_ff| and has a
-        # floor (1 1/s on the body-velocity columns, 0.2 on the body-acceleration ones) so that
-        # the feedforward can adapt even where K_ff = 0; sqrt(K_ff² + floor²) keeps the bound a
-        # smooth function of K_ff (a design variable).
-        floor = jnp.concatenate([jnp.ones((3, 3)), jnp.full((3, 3), 0.2),
-                                 jnp.ones((3, 2 * n_preview))], axis=1)
-        bound_r = uncertainty * (jnp.concatenate([c_s, jnp.zeros((3, n_r - 3))], axis=1)
-                                 + m_s @ jnp.sqrt(k_ff ** 2 + floor ** 2)).T
+        bound_x, bound_r = projection_bounds(design, -jnp.diag(lam ** 2),
+                                             -jnp.diag(2 * zeta * lam), k_ff, uncertainty)
         return cls(design=design, lam=lam, zeta=zeta, k_ff=k_ff, q=jnp.broadcast_to(_f(q), (6,)),
                    gamma_x=gamma_x, gamma_r=gamma_r, gamma_theta=gamma_theta,
                    bound_x=bound_x, bound_r=bound_r, bound_theta=bound_theta, sigma=sigma,
@@ -388,116 +540,43 @@ class MRAC(Controller):
         for name, (rule, unit) in SETTING_RULES.items():
             check_range(f"MRAC.{name}", getattr(self, name), rule, unit)  # tracers: skipped
 
-    # -- the reference model and the ideal (matching) gains ------------------------------
+    def reference_accel(self):
+        """Per axis an ideal compartment on a soft spring with skyhook damping:
+        ``A_21 = −diag(λ²)``, ``A_22 = −diag(2 ζ_r λ)``, ``B_r = K_ff``."""
+        return -jnp.diag(self.lam ** 2), -jnp.diag(2 * self.zeta * self.lam), self.k_ff
 
-    def reference_matrices(self):
-        """``(A_r, E, B_m)`` of ``ẋ_r = A_r x_r + E v_b + B_m r`` (6, 6), (6, 3), (6, n_r)."""
-        dtype = self.lam.dtype
-        z3 = jnp.zeros((3, 3), dtype)
-        i3 = jnp.eye(3, dtype=dtype)
-        a_r = jnp.block([[z3, i3], [-jnp.diag(self.lam ** 2), -jnp.diag(2 * self.zeta * self.lam)]])
-        e = jnp.concatenate([-i3, z3])
-        b_m = jnp.concatenate([jnp.zeros((3, self.n_r), dtype), self.k_ff])
-        return a_r, e, b_m
-
-    def ideal_gains(self, design: DesignModel):
-        """Matching gains ``(K_x*, K_r*, Θ*)`` for the compartment `design` (its M, K, C):
-        the gains with which the plant behaves exactly as the reference model."""
-        m, k, c = design.mass, design.stiffness, design.damping
-        kx_t = jnp.concatenate([k - m @ jnp.diag(self.lam ** 2),
-                                c - m @ jnp.diag(2 * self.zeta * self.lam)], axis=1)
-        kr_t = m @ self.k_ff - jnp.concatenate([c, jnp.zeros((3, self.n_r - 3), c.dtype)],
-                                               axis=1)
-        theta = jnp.zeros((1, 3), m.dtype)
-        return kx_t.T, kr_t.T, theta
-
-    def lyapunov_p(self):
-        """P of ``A_rᵀ P + P A_r = −Q``."""
-        a_r, _, _ = self.reference_matrices()
-        return _lyapunov_p(a_r, jnp.diag(self.q))
-
-    # -- the controller interface ---------------------------------------------------------
-
-    def init(self, dt):
-        a_r, e, b_m = self.reference_matrices()
-        phi, g_in, _, _ = c2d(a_r, jnp.concatenate([e, b_m], axis=1),
-                              jnp.zeros((6, 0), a_r.dtype), dt)
-        kx, kr, theta = self.ideal_gains(self.design)
-        z6 = jnp.zeros(6, kx.dtype)
-        n = self.n_preview
+    def _lags(self, dt):
         # The preview bank: two identical chains (heave-like, roll-like input) of n lags.
+        n = self.n_preview
+        if not n:
+            return super()._lags(dt)
         a = self.preview_pole
-        if n:
-            chain = a * (jnp.eye(n, k=-1, dtype=a_r.dtype) - jnp.eye(n, dtype=a_r.dtype))
-            b_chain = a * jnp.eye(n, 1, dtype=a_r.dtype)
-            eye2 = jnp.eye(2, dtype=a_r.dtype)
-            phi_l, g_l, _, _ = c2d(jnp.kron(eye2, chain), jnp.kron(eye2, b_chain),
-                                   jnp.zeros((2 * n, 0), a_r.dtype), dt)
-        else:
-            phi_l, g_l = jnp.zeros((0, 0), kx.dtype), jnp.zeros((0, 2), kx.dtype)
-        gains0 = jnp.concatenate([kx, kr, -theta])
-        half = jnp.concatenate([jnp.broadcast_to(self.bound_x, kx.shape),
-                                jnp.broadcast_to(self.bound_r, kr.shape),
-                                jnp.broadcast_to(self.bound_theta, theta.shape)])
-        gam = jnp.concatenate([jnp.broadcast_to(self.gamma_x, (6,)),
-                               jnp.broadcast_to(self.gamma_r, (self.n_r,)),
-                               jnp.broadcast_to(self.gamma_theta, (1,))])[:, None]
-        # One matrix for the reference model's update from [x_r, v_b, r] (6 + 3 + n_r).
-        ref = jnp.concatenate([phi, g_in], axis=1)
-        return MRACState(x_ref=z6, gains=gains0, error=z6, x=z6,
-                         freeze=jnp.ones((), kx.dtype), lag=jnp.zeros(2 * n, kx.dtype),
-                         discrete=(ref, gains0, half, gam,
-                                   self.lyapunov_p(), phi_l, g_l))
+        dtype = a.dtype
+        chain = a * (jnp.eye(n, k=-1, dtype=dtype) - jnp.eye(n, dtype=dtype))
+        b_chain = a * jnp.eye(n, 1, dtype=dtype)
+        eye2 = jnp.eye(2, dtype=dtype)
+        phi_l, g_l, _, _ = c2d(jnp.kron(eye2, chain), jnp.kron(eye2, b_chain),
+                               jnp.zeros((2 * n, 0), dtype), dt)
+        return phi_l, g_l
 
-    def record(self, state: MRACState):
-        return MRACState(x_ref=state.x_ref, gains=state.gains, error=state.error, x=state.x,
-                         freeze=state.freeze, lag=state.lag, discrete=None)
-
-    def step(self, state: MRACState, meas, dt):
-        d = self.design
-        ref, gains0, half, gam, p_mat, phi_l, g_l = state.discrete
-        # The four measured corner signals to the design model's axes, in one product. The
-        # step's small products are multiply-and-sums (`design_model._matvec`: XLA:CPU fuses
-        # them, where each dot is an operation of its own; about a quarter of a 10 s ride's
-        # forward time on a 2-core CPU).
-        corners = jnp.stack([meas.stroke, meas.comp_velocity, meas.body_velocity,
-                             meas.body_acceleration])
-        p_rel, v, v_b, a_b = (m[0] for m in split(d.to_modal(corners), (1, 1, 1, 1)))
-        x = jnp.concatenate([p_rel, v])
-        r = jnp.concatenate([v_b, a_b, state.lag])
-        phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
-        err = x - state.x_ref
-
-        tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
-        u = d.allocate(tau)
-
-        # Adaptation (forward Euler at the controller rate), frozen near saturation.
-        freeze, epb, rate, leak = _rate(u, err, p_mat, d.peak_force, self.dead_zone ** 2,
-                                        self.sigma, dt)
-        # All three laws and the box projection about the initial estimates, in one update.
-        gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, half)
-
-        x_ref = _matvec(ref, jnp.concatenate([state.x_ref, v_b, r]))
-        if self.n_preview:
-            vb = meas.body_velocity
-            front = jnp.stack([0.5 * (vb[0] + vb[1]), 0.5 * (vb[0] - vb[1])])
-            lag = phi_l @ state.lag + g_l @ front
-        else:
-            lag = state.lag
-        new = MRACState(x_ref=x_ref, gains=gains, error=err, x=x, freeze=freeze, lag=lag,
-                        discrete=state.discrete)
-        return u, new
+    def _next_lag(self, lag, meas, phi_l, g_l):
+        if not self.n_preview:
+            return lag
+        vb = meas.body_velocity
+        front = jnp.stack([0.5 * (vb[0] + vb[1]), 0.5 * (vb[0] - vb[1])])
+        return phi_l @ lag + g_l @ front
 
 
-def lyapunov_function(ctrl: MRAC, states: MRACState, true_design: DesignModel):
-    """``V`` at every sample of a trajectory of MRAC states, given the true compartment.
+def lyapunov_function(ctrl: AdaptiveLaw, states: MRACState, true_design: DesignModel):
+    """``V`` at every sample of a trajectory of MRAC states (of an `MRAC` or an augmentation),
+    given the true compartment.
 
     ``V = eᵀPe + tr(K̃_xᵀΓ_x⁻¹K̃_xΛ) + tr(K̃_rᵀΓ_r⁻¹K̃_rΛ) + tr(Θ̃ᵀΓ_Θ⁻¹Θ̃Λ)``, ``Λ = M⁻¹``,
     pairing the error of sample k with the estimates used at sample k (those computed at k − 1,
     the initial ones at k = 0). `states` is `Trajectory.controller_state`. Needs nonzero rates.
     """
     p_mat = ctrl.lyapunov_p()
-    kx0, kr0, th0 = ctrl.ideal_gains(ctrl.design)
+    kx0, kr0, th0 = ctrl.initial_gains()
 
     def used(first, series):
         return jnp.concatenate([first[None], series[:-1]])

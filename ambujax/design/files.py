@@ -98,3 +98,26 @@ def read_design(path) -> tuple[str, dict]:
                          "a design file written by 'ambujax optimize' lists every variable. Add "
                          "them (with their values) rather than let them default silently.")
     return controller, out
+
+
+def start_values(path, space) -> tuple[dict, list]:
+    """The physical values a design file (`read_design`) gives the variables of `space`, to start
+    an optimization from: a physical parameter by its path, a controller tunable by its field
+    (so that an output-feedback design's ``sof.gain`` starts ``sof_mrac.gain``). Variables of
+    `space` the file does not give keep their initial values (`DesignSpace.from_values`).
+
+    **Returns:** ``(values, ignored)``: name -> value for `space`, and the file's variables that
+    `space` has no place for (another controller's tunables, another shape).
+    """
+    controller, values = read_design(path)
+    known = {v.name: v for v in space.variables}
+    out, ignored = {}, []
+    for name, x in values.items():
+        kind, target = resolve(name, controller)
+        new = name if kind == "param" else f"{space.controller_name}.{target}"
+        v = known.get(new)
+        if v is None or np.shape(x) != v.shape:
+            ignored.append(name)
+        else:
+            out[new] = x
+    return out, ignored

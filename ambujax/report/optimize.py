@@ -71,6 +71,22 @@ def convergence_figure(history, path=None):
     return fig
 
 
+def _starts_text(rows) -> list:
+    """The screened starts as Markdown lines (none without a screening)."""
+    if not rows:
+        return []
+    md = ["## Starts screened", "",
+          "The run started from the best of these designs: the feasible one with the lowest "
+          "objective, or, if none was feasible, the least infeasible one.", "",
+          "| start | objective | worst margin | every limit held | chosen |", "|---|---:|---:|---|---|"]
+    for r in rows:
+        margin = (f"{-100 * r['worst_constraint']:+.1f} %" if r["finite"]
+                  else "failed (not finite)")
+        md.append(f"| {r['name']} | {r['objective']:.4f} | {margin} | "
+                  f"{'yes' if r['feasible'] else 'no'} | {'yes' if r['chosen'] else ''} |")
+    return md + [""]
+
+
 def write_results(problem: Problem, result, out, names, before: dict | None = None):
     """Write the optimized design (TOML, JSON), the convergence plot and the before/after
     tables (Markdown) into `out`. Returns the summary dict."""
@@ -102,6 +118,8 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
                            for j, c in enumerate(CONSTRAINT_NAMES)}}
             for i, name in enumerate(names)},
     }
+    if "starts" in result.final:
+        summary["starts"] = result.final["starts"]
     io.write_json(out / "design.json", summary)
     convergence_figure(result.history, out / "convergence.png")
     md = ["# Optimized design", "",
@@ -111,6 +129,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
           f"s). Objective {before['objective']:.4f} (paper design) → "
           f"{result.final['objective']:.4f}. All true constraints satisfied: "
           f"{'yes' if result.final['all_satisfied'] else 'no'}.", "",
+          *_starts_text(result.final.get("starts")),
           "## Before and after", "", scenario_table(problem, before, result.final, names), "",
           "## Constraint margins of the optimized design (re-simulated)", "",
           margins_table(problem, result.final, names), "",

@@ -274,3 +274,70 @@ def test_convergence_test_settings_from_a_design_file():
         O.settings_from_config({"optimize": {"patience": 0}})
     with pytest.raises(ValueError, match=r"\[optimize\] rel_tol = 2\.0 is out of range"):
         O.settings_from_config({"optimize": {"rel_tol": 2.0}})
+
+
+def test_starts_are_screened_and_the_best_is_kept(tmp_path):
+    """The feasible start with the lowest objective is chosen over a better but infeasible one
+    and over a failed one; with none feasible, the least infeasible; with none finite, a clear
+    error. The run starts there, writes the screening, and resumes bit for bit."""
+    prob = _analytic(nan_beyond=0.85)
+    starts = [{"x": jnp.array(x)} for x in ([0.0, 0.0], [0.5, 0.4], [0.8, 0.8], [0.9, 0.0])]
+    best, rows = O.screen_starts(prob, starts)
+    assert best == 1
+    assert [r["feasible"] for r in rows] == [True, True, False, False]
+    assert rows[3]["finite"] is False and rows[2]["objective"] == pytest.approx(1.48)
+    assert [r["chosen"] for r in rows] == [False, True, False, False]
+    best, _ = O.screen_starts(_analytic(), [{"x": jnp.array([2.0, 1.0])},
+                                            {"x": jnp.array([1.5, 0.5])}])
+    assert best == 1  # max g = 1 against 2
+    with pytest.raises(FloatingPointError, match="none of the 2 starting designs"):
+        O.screen_starts(prob, [starts[3], starts[3]])
+
+    settings = O.ALSettings(learning_rate=0.05, inner=5)
+    res = O.optimize(prob, max_iter=20, settings=settings, out=tmp_path / "a", starts=starts,
+                     start_names=["a", "b", "c", "d"], checkpoint_every=5)
+    np.testing.assert_array_equal(res.history[0]["design"]["x"]["value"], [0.5, 0.4])
+    assert [r["name"] for r in res.final["starts"] if r["chosen"]] == ["b"]
+    assert json.loads((tmp_path / "a" / "starts.json").read_text())[1]["chosen"] is True
+    O.optimize(prob, max_iter=12, settings=settings, out=tmp_path / "b", starts=starts,
+               checkpoint_every=5)
+    resumed = O.optimize(prob, max_iter=20, settings=settings, out=tmp_path / "b",
+                         checkpoint_every=5, resume=True)
+    np.testing.assert_array_equal(np.asarray(resumed.state.z["x"]), np.asarray(res.state.z["x"]))
+    assert resumed.final["starts"][1]["chosen"] is True
+
+
+def test_a_design_file_starts_another_controllers_design_space(tmp_path):
+    """An output-feedback design starts the augmented controller's space: the baseline gain,
+    the air spring and the damper come from the file, the rest keeps its initial values; a
+    value outside the new bounds is refused naming the file and the variable."""
+    sof = design_space(controller="sof")
+    z = sof.initial()
+    z["sof.gain"] = z["sof.gain"] + 0.1
+    path = tmp_path / "design.toml"
+    path.write_text(D.design_toml(sof.describe(z), controller="sof"))
+    aug = design_space(controller="sof_mrac")
+    values, ignored = D.start_values(path, aug)
+    assert ignored == []
+    np.testing.assert_allclose(values["sof_mrac.gain"], sof.values(z)["sof.gain"])
+    assert set(values) == {"sof_mrac.gain"} | {v.name for v in sof.variables} - {"sof.gain"}
+    cfg = tmp_path / "opt.toml"
+    cfg.write_text('[optimize]\ncontroller = "sof_mrac"\nstart = "design.toml"\n')
+    loaded = O.load_config(cfg)
+    assert loaded["optimize"]["start"] == [str(path.resolve())]
+    starts = O.start_designs(aug, loaded["optimize"]["start"])
+    assert [n for n, _ in starts] == ["initial design", str(path.resolve())]
+    np.testing.assert_allclose(aug.values(starts[1][1])["sof_mrac.gain"],
+                               sof.values(z)["sof.gain"])
+    mrac = design_space(controller="mrac")
+    path_m = tmp_path / "mrac.toml"
+    path_m.write_text(D.design_toml(mrac.describe(mrac.initial()), controller="mrac"))
+    _, ignored = D.start_values(path_m, sof)
+    assert "mrac.lam" in ignored
+    narrow = design_space((Variable("air_spring.volume", 0.02, 0.03, 0.025, "log"),),
+                          controller="sof")
+    with pytest.raises(ValueError, match=r"start .*design\.toml.*air_spring\.volume"):
+        O.start_designs(narrow, [path])
+    cfg.write_text('[optimize]\nstart = "missing.toml"\n')
+    with pytest.raises(ValueError, match=r"start 'missing\.toml': no such file"):
+        O.load_config(cfg)

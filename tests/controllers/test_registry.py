@@ -26,7 +26,7 @@ SPEED = 20 / 3.6
 DURATION = 0.3
 
 
-BUILT_IN = ("passive", "skyhook", "sof", "pole", "lqr", "mrac")
+BUILT_IN = ("passive", "skyhook", "sof", "pole", "lqr", "mrac", "sof_mrac")
 
 
 def test_the_parametrization_below_is_every_registered_controller():
