@@ -30,6 +30,8 @@ class Analytic(eqx.Module):
 
     space: _Space
     nan_beyond: float = eqx.field(static=True, default=np.inf)
+    margin: float = 0.0
+    """Required margin, as `ambujax.design.Problem.margin` (the analytic tests use none)."""
 
     def evaluate(self, z):
         x = z["x"]

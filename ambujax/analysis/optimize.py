@@ -285,6 +285,12 @@ def check_out_folder(out, settings: ALSettings | None = None, config_meta: dict 
                                      resume=resume, overwrite=overwrite)
 
 
+def _design_g(aux):
+    """The true constraints less the problem's required margin (`Problem.margin`): ≤ 0 where a
+    design is feasible. (A problem without a margin gives only ``g_true``.)"""
+    return aux["g_design"] if "g_design" in aux else aux["g_true"]
+
+
 def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
                   names=None) -> tuple[int, list]:
     """Evaluate each starting design of `starts` (unconstrained vectors, as
@@ -311,7 +317,7 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
         t0 = time.perf_counter()
         _, obj, _, aux, _, finite = jax.block_until_ready(
             _evaluate_step(problem, state._replace(z=z)))
-        worst = float(jnp.max(aux["g_true"]))
+        worst = float(jnp.max(_design_g(aux)))
         rows.append({"name": name, "objective": float(obj), "worst_constraint": worst,
                      "feasible": bool(finite) and worst <= 0.0, "finite": bool(finite),
                      "seconds": time.perf_counter() - t0})
@@ -453,13 +459,13 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             record = {"iteration": it, "accepted": False, "step_scale": float(state.step_scale)}
         else:
             prev, has_prev = state, jnp.asarray(True)
-            feasible = bool(jnp.all(aux["g_true"] <= 0.0))
+            feasible = bool(jnp.all(_design_g(aux) <= 0.0))
             if feasible and float(obj) < float(best_obj):
                 best_z, best_obj = state.z, jnp.asarray(obj)
             record = {
                 "iteration": it, "accepted": True,
                 "objective": float(obj), "lagrangian": float(lval),
-                "worst_constraint": float(jnp.max(aux["g_true"])), "feasible": feasible,
+                "worst_constraint": float(jnp.max(_design_g(aux))), "feasible": feasible,
                 "constraints": np.asarray(g), "multipliers": np.asarray(state.multipliers),
                 "penalty": float(state.penalty), "step_scale": float(state.step_scale),
                 "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
@@ -508,7 +514,7 @@ _CONFIG_KEYS = {"optimize", "scenario", "variables"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
-                  "patience", "rel_tol", "start"}
+                  "patience", "rel_tol", "start", "margin"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
@@ -520,7 +526,8 @@ def load_config(path) -> dict:
     ``"mrac"`` by default, see `ambujax.controllers.names` — max_iter, duration, dt, method, memory_size, learning_rate,
     lr_decay, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
     remat, preview_lags — lags per input of the MRAC's front-to-rear preview bank, 0 by
-    default —, objective, patience, rel_tol, start — a design file or a list of them, relative
+    default —, objective, patience, rel_tol, margin — the fraction of every limit a design must
+    keep free, 0 by default —, start — a design file or a list of them, relative
     to this file's folder, whose designs are screened with the initial design before the first
     iteration, see `screen_starts`), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]``
     (lower, upper, initial, scale, unit) to change the bounds of a default variable, or to
@@ -661,8 +668,10 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
         raise ValueError(f"[optimize] {e}") from None
     run["objective"] = dict(objective)
     run["starts"] = start_designs(space, opt.get("start", []))
+    margin = C.number("[optimize] margin", opt.get("margin", 0.0), C.Range(0.0, 0.5), "-",
+                      "It is the fraction of each limit a design must keep free (0.01: 1 %).")
     problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
-                           objective=dict(objective))
+                           objective=dict(objective), margin=margin)
     return problem, settings, run
 
 

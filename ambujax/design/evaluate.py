@@ -20,8 +20,10 @@ force saturates smoothly, so the command is what must stay inside the limit), |s
 
 - The **margin** of a constraint is ``1 − c`` (a fraction of the limit; ≥ 0 where the limit
   holds). Sweeps report it for every ride; a failed ride's margin is NaN.
-- The optimizer's constraint is ``g = c − 1 ≤ 0`` in every scenario (``g = −margin``), with the
-  r.m.s. force applied on random roads only (``g = −1`` elsewhere). Peaks enter through a smooth
+- The optimizer's constraint is ``g = c − 1 + m ≤ 0`` in every scenario (``g = m − margin``),
+  with ``m`` the problem's required margin (`Problem.margin`, ``[optimize] margin``; 0 by
+  default) and the r.m.s. force applied on random roads only (``g = −1`` elsewhere). A design
+  is *feasible* when every true margin is at least ``m``. Peaks enter through a smooth
   maximum, the log-sum-exp ``τ log Σ exp(x_i/τ)`` of the normalized magnitudes with ``τ =
   SMOOTH_TAU``: it is never below the true maximum (so a smooth constraint that holds implies
   the true one) and exceeds it by at most ``τ log N``; the actual gap is reported.
@@ -42,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _checks as C
 from .. import params as P
 from .. import validation as _validation
 from ..controllers import Passive
@@ -163,6 +166,9 @@ class Problem(eqx.Module):
     remat: bool = eqx.field(static=True, default=False)
     objective: tuple = eqx.field(static=True, default=tuple((k, 1.0) for k in COMFORT))
     """``((metric, weight), ...)`` of the objective (`objective_weights`)."""
+    margin: jax.Array = eqx.field(default=0.0, converter=lambda x: jnp.asarray(x, float))
+    """Required margin on every limit, a fraction of the limit (0: the limit itself); dynamic,
+    so a new margin does not recompile the evaluation."""
 
     def rides(self, params: P.Params, controller, config="isolated"):
         """The trajectories (leading axis: scenario) of the vehicle `params` (nominal load; each
@@ -212,9 +218,10 @@ class Problem(eqx.Module):
                      else None)
         smooth, true = jnp.stack(smooth, axis=1), jnp.stack(true, axis=1)
         rest = jnp.stack([x for x in g if x is not None], axis=1)
-        g_smooth = jnp.concatenate([smooth - 1.0, rest], axis=1)
+        g_smooth = jnp.concatenate([smooth - 1.0, rest], axis=1) + self.margin
         g_true = jnp.concatenate([true - 1.0, rest], axis=1)
-        aux = {"comfort": comfort, "g_true": g_true, "smooth_gap": smooth - true,
+        aux = {"comfort": comfort, "g_true": g_true, "g_design": g_true + self.margin,
+               "smooth_gap": smooth - true,
                "status": trajs.status,
                **{k: metrics[k] for k in ("a_w", "vdv", "a_w_head", "max_force",
                                           "max_force_cmd", "max_stroke", "max_speed",
@@ -224,10 +231,12 @@ class Problem(eqx.Module):
 
 
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
-                 duration=8.0, dt=1e-3, remat=False, objective="comfort") -> Problem:
+                 duration=8.0, dt=1e-3, remat=False, objective="comfort",
+                 margin=0.0) -> Problem:
     """Build a `Problem`; the non-isolated reference metrics are simulated once here.
     `objective`: ``"comfort"`` (the composite), ``"a_w"`` or a dict of weights (module
-    docstring).
+    docstring); `margin`: the margin every limit must keep (a fraction of the limit, in
+    [0, 0.5]; module docstring).
 
     Needs JAX's 64-bit mode (`ambujax.use_float64`): `ValueError` otherwise, before any
     compute."""
@@ -236,6 +245,9 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
                          "ambujax.use_float64() at the start of the program, before creating "
                          "any arrays (or set JAX_ENABLE_X64=1 before starting Python).")
     weights = objective_weights(objective)
+    margin = float(C.number("margin", margin, C.Range(0.0, 0.5), "-",
+                            "It is the fraction of each limit a design must keep free "
+                            "(0.01: 1 %)."))
     space = design_space() if space is None else space
     for i, sc in enumerate(scenarios):
         if not isinstance(sc, Scenario):
@@ -249,7 +261,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
     if not float(jnp.sum(batch.weight)) > 0:
         raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
     tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
-                  remat=remat, objective=weights)
+                  remat=remat, objective=weights, margin=margin)
     ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
     m = jax.vmap(ride_metrics)(ref_trajs)
     reference = {k: m[k] for k in COMFORT}
@@ -259,7 +271,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
         raise ValueError("the non-isolated reference ride failed in "
                          f"{'; '.join(failed)}; the objective is relative to it.")
     return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
-                   dt=float(dt), remat=remat, objective=weights)
+                   dt=float(dt), remat=remat, objective=weights, margin=margin)
 
 
 _FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))
@@ -279,5 +291,7 @@ def final_check(problem: Problem, z) -> dict:
         "margins": -g_true,
         "smooth_gap": np.asarray(aux["smooth_gap"]),
         "all_satisfied": bool(np.all(g_true <= 0) and np.all(status == 0)),
+        "margin_required": float(problem.margin),
+        "margin_met": bool(np.all(g_true + problem.margin <= 0) and np.all(status == 0)),
         "per_scenario": {k: np.asarray(v) for k, v in aux.items()},
     }

@@ -105,6 +105,8 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
         "objective": result.final["objective"],
         "objective_paper_design": before["objective"],
         "all_constraints_satisfied": result.final["all_satisfied"],
+        "margin_required": result.final.get("margin_required", 0.0),
+        "margin_met": result.final.get("margin_met", result.final["all_satisfied"]),
         "iterations": int(result.state.iteration),
         "stop": result.final.get("stop", "max_iter"),
         "rejected_steps": int(result.state.rejected),
@@ -128,7 +130,10 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
           f"({summary['rejected_steps']} trial steps rejected), wall time {result.wall_time_s:.1f} s (compile {result.compile_time_s:.1f} "
           f"s). Objective {before['objective']:.4f} (paper design) → "
           f"{result.final['objective']:.4f}. All true constraints satisfied: "
-          f"{'yes' if result.final['all_satisfied'] else 'no'}.", "",
+          f"{'yes' if result.final['all_satisfied'] else 'no'}"
+          + (f"; with the required {100 * summary['margin_required']:g} % margin: "
+             f"{'yes' if summary['margin_met'] else 'no'}" if summary['margin_required'] else "")
+          + ".", "",
           *_starts_text(result.final.get("starts")),
           "## Before and after", "", scenario_table(problem, before, result.final, names), "",
           "## Constraint margins of the optimized design (re-simulated)", "",

@@ -61,15 +61,19 @@ def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
     """`objective` weights the comfort ratios to the non-isolated ride: the composite is their
     mean (bit for bit the default), ``"a_w"`` the pelvis a_w ratio alone, a dict its weighted
     mean; every choice is checked before any compute."""
+    import dataclasses
+
     import equinox as eqx
 
     scenarios = (D.Scenario("watt", 20.0, "nominal"),)
     space = D.design_space(controller="skyhook")
     z = space.initial()
     out = {}
+    base = D.make_problem(space, scenarios, duration=2.0, dt=2e-3)
     for name, objective in (("default", "comfort"), ("a_w", "a_w"),
                             ("weighted", {"a_w": 3.0, "vdv": 1.0})):
-        prob = D.make_problem(space, scenarios, duration=2.0, dt=2e-3, objective=objective)
+        # (The reference rides do not depend on the objective: built once.)
+        prob = dataclasses.replace(base, objective=D.objective_weights(objective))
         j, _, aux = eqx.filter_jit(lambda p, z: p.evaluate(z))(prob, z)
         out[name] = float(j)
         ref = prob.reference
@@ -88,3 +92,29 @@ def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
                        ({"a_w": 0.0}, r"sum to 0")):
         with pytest.raises(ValueError, match=match):
             D.make_problem(space, scenarios, duration=2.0, objective=bad)
+
+
+def test_a_required_margin_shifts_every_constraint_and_the_feasibility():
+    """``margin = m`` asks every limit to keep m of itself free: the optimizer's constraints
+    move by exactly m, the true values do not, and the design check reports both."""
+    import dataclasses
+
+    import equinox as eqx
+
+    scenarios = (D.Scenario("step", 20.0, "nominal"),)
+    space = D.design_space(controller="skyhook")
+    z = space.initial()
+    base = D.make_problem(space, scenarios, duration=1.0, dt=2e-3)
+    ev = eqx.filter_jit(lambda p, z: p.evaluate(z))
+    _, g0, aux0 = ev(base, z)
+    _, g1, aux1 = ev(dataclasses.replace(base, margin=0.01), z)
+    np.testing.assert_allclose(np.asarray(g1 - g0), 0.01, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(aux1["g_true"]), np.asarray(aux0["g_true"]))
+    np.testing.assert_allclose(np.asarray(aux1["g_design"] - aux1["g_true"]), 0.01, atol=1e-15)
+    worst = float(np.max(np.asarray(aux0["g_true"])))  # the default skyhook: inside the limits
+    tight = dataclasses.replace(base, margin=-worst + 1e-3)
+    check = D.final_check(tight, z)
+    assert check["all_satisfied"] and not check["margin_met"]
+    assert check["margin_required"] == pytest.approx(-worst + 1e-3)
+    with pytest.raises(ValueError, match=r"margin = 0\.7 is out of range"):
+        D.make_problem(space, scenarios, duration=1.0, margin=0.7)

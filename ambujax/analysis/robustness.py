@@ -1,0 +1,172 @@
+"""Robustness check of a design: the rides it was not optimized on.
+
+An optimized design is tuned to its scenario set, exactly measured, with two known loads. The
+check re-simulates it, the controller unchanged (designed on the nominal parameters), where
+those assumptions fail:
+
+- **sensor noise and bias** (`NOISE`) on every channel the controller reads, in every scenario
+  of the design problem;
+- **a lighter and a heavier compartment**: its mass and inertias ×0.8 and ×1.2 (`MASS_FACTORS`),
+  nominal payload, each road of the set at its speed;
+- **other speeds on the Watt hump**: `HUMP_SPEEDS_KMH`, nominal and Table 5 load.
+
+Each case reports the a_w cut against the non-isolated ambulance on the same ride and every
+limit's margin ``1 − value / limit`` (the one convention of `ambujax.design.evaluate`; the r.m.s.
+force counts on random roads only, as in the design problem). A failed ride has NaN margins and
+its status. All cases run as two vmapped batches (without and with noise).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import params as P
+from ..controllers import Passive
+from ..design import CONSTRAINTS, DEFAULT_SCENARIOS, Scenario, scenario_batch
+from ..design.evaluate import ride_outputs
+from ..simulation import SensorNoise, simulate, status_message
+
+NOISE = SensorNoise(std=(1e-4, 5e-3, 2e-3, 2e-3, 0.05, 0.05),
+                    bias=(5e-4, 0.0, 5e-3, 5e-3, 0.02, 0.02), seed=1)
+"""The check's sensor errors, per `ambujax.sensors.Measurement` field (stroke m, stroke rate m/s,
+compartment and body velocity m/s, compartment and body acceleration m/s²): white noise of
+0.1 mm, 5 mm/s, 2 mm/s, 2 mm/s, 0.05 m/s², 0.05 m/s² (one sample each) and biases of 0.5 mm,
+0, 5 mm/s, 5 mm/s, 0.02 m/s², 0.02 m/s². Our assumption for an analogue Hall encoder on the
+motor (the paper's), its differentiated rate and MEMS inertial units with integrated velocity;
+the paper gives no sensor figures."""
+MASS_FACTORS = (0.8, 1.2)
+"""Factors on the compartment's mass and inertias (-): ±20 %."""
+HUMP_SPEEDS_KMH = (10.0, 15.0, 20.0, 30.0, 40.0)
+"""Speeds of the Watt-hump cases (km/h)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One ride of the check: a scenario, a factor on the compartment's mass and inertias, and
+    whether the sensors carry `NOISE`."""
+
+    scenario: Scenario
+    mass_factor: float = 1.0
+    noise: bool = False
+
+    @property
+    def name(self) -> str:
+        extra = [f"mass x{self.mass_factor:g}"] if self.mass_factor != 1.0 else []
+        return " ".join([self.scenario.name] + extra + (["noise"] if self.noise else []))
+
+
+def cases(scenarios=DEFAULT_SCENARIOS) -> tuple:
+    """The check's cases for a design problem on `scenarios` (module docstring)."""
+    out = [Case(sc, noise=True) for sc in scenarios]
+    seen = []
+    for sc in scenarios:
+        key = (sc.road, sc.speed_kmh)
+        if key not in seen:
+            seen.append(key)
+            out += [Case(Scenario(sc.road, sc.speed_kmh), f) for f in MASS_FACTORS]
+    out += [Case(Scenario("watt", v, load)) for v in HUMP_SPEEDS_KMH
+            for load in ("nominal", "table5")]
+    return tuple(out)
+
+
+def _scaled(params: P.Params, factor):
+    c = params.compartment
+    return dataclasses.replace(params, compartment=dataclasses.replace(
+        c, mass=c.mass * factor, i_yy=c.i_yy * factor, i_xx=c.i_xx * factor))
+
+
+def _run(params, controller, group, noise, duration, dt):
+    batch = scenario_batch(tuple(c.scenario for c in group), params)
+    factor = jnp.asarray([c.mass_factor for c in group], float)
+
+    def one(road, speed, m, dx, dy, f):
+        p = P.with_payload(_scaled(params, f), m, dx, dy)
+        out = ride_outputs(simulate(p, road, controller, speed=speed, duration=duration, dt=dt,
+                                    noise=noise), p)
+        ref = ride_outputs(simulate(p, road, Passive(), config="nonisolated", speed=speed,
+                                    duration=duration, dt=dt), p)
+        out["reduction_a_w_pct"] = 100.0 * (1.0 - out["a_w"] / ref["a_w"])
+        return out
+
+    fn = jax.jit(jax.vmap(one))
+    return fn(batch.road, batch.speed, batch.payload_mass, batch.payload_dx, batch.payload_dy,
+              factor)
+
+
+def robustness_check(params: P.Params, controller, *, scenarios=DEFAULT_SCENARIOS,
+                     duration=8.0, dt=1e-3) -> list:
+    """Re-simulate the design — the vehicle `params` (nominal load) and its `controller` — in
+    every case of `cases(scenarios)`.
+
+    **Returns:** one dict per case: ``case``, ``a_w`` (m/s²), ``reduction_a_w_pct``, ``margins``
+    (constraint name -> margin, a fraction of the limit; None where the limit does not apply),
+    ``worst_margin``, ``limits_held`` and ``status`` (a failed ride: NaN margins and its
+    reason).
+    """
+    all_cases = cases(scenarios)
+    rows = [None] * len(all_cases)
+    for noisy in (False, True):
+        idx = [i for i, c in enumerate(all_cases) if c.noise == noisy]
+        if not idx:
+            continue
+        group = [all_cases[i] for i in idx]
+        out = _run(params, controller, group, NOISE if noisy else None, duration, dt)
+        out = {k: np.asarray(v) for k, v in out.items()}
+        for j, i in enumerate(idx):
+            case = all_cases[i]
+            margins = {}
+            for c in CONSTRAINTS:
+                applies = case.scenario.random or not c.random_only
+                margins[c.name] = float(out[c.margin][j]) if applies else None
+            applied = [m for m in margins.values() if m is not None]
+            status = int(out["status"][j])
+            worst = float(min(applied))
+            rows[i] = {"case": case.name, "road": case.scenario.road,
+                       "speed_kmh": case.scenario.speed_kmh, "load": case.scenario.load,
+                       "mass_factor": case.mass_factor, "noise": case.noise,
+                       "a_w": float(out["a_w"][j]),
+                       "reduction_a_w_pct": float(out["reduction_a_w_pct"][j]),
+                       "margins": margins, "worst_margin": worst,
+                       "limits_held": bool(status == 0 and worst >= 0.0),
+                       "status": "ok" if status == 0 else status_message(status)}
+    return rows
+
+
+def summary(rows) -> dict:
+    """The check in a few numbers: whether every limit held in every case, the worst margin
+    and its case, and each limit's worst margin with its case."""
+    per = {}
+    for c in CONSTRAINTS:
+        vals = [(r["margins"][c.name], r["case"]) for r in rows
+                if r["margins"][c.name] is not None and np.isfinite(r["margins"][c.name])]
+        if vals:
+            m, where = min(vals)
+            per[c.name] = {"worst_margin": m, "case": where}
+    failed = [r["case"] for r in rows if r["status"] != "ok"]
+    worst = min(rows, key=lambda r: r["worst_margin"] if np.isfinite(r["worst_margin"])
+                else -np.inf)
+    return {"all_limits_held": all(r["limits_held"] for r in rows),
+            "worst_margin": worst["worst_margin"], "worst_case": worst["case"],
+            "per_limit": per, "failed_rides": failed}
+
+
+def markdown(rows) -> str:
+    """The check as a Markdown table (margins in % of each limit, positive inside it)."""
+    names = [c.name for c in CONSTRAINTS]
+    head = ("| case | a_w (m/s²) | a_w cut | " + " | ".join(f"{n} margin" for n in names)
+            + " | limits held |")
+    lines = [head, "|---|---:|---:|" + "---:|" * len(names) + "---|"]
+    for r in rows:
+        cells = []
+        for n in names:
+            m = r["margins"][n]
+            cells.append("—" if m is None else ("NaN" if not np.isfinite(m) else
+                                                f"{100 * m:+.1f} %"))
+        held = "yes" if r["limits_held"] else ("no" if r["status"] == "ok" else r["status"])
+        lines.append(f"| {r['case']} | {r['a_w']:.3f} | {r['reduction_a_w_pct']:.1f} % | "
+                     + " | ".join(cells) + f" | {held} |")
+    return "\n".join(lines)
