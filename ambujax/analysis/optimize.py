@@ -108,6 +108,11 @@ class ALSettings:
     lr_decay: float = 0.997
     """Adam: per-iteration decay of the step size (Adam's steps have the size of the learning
     rate, so a decaying rate is what lets the iterates settle)."""
+    warmup: int = 0
+    """Adam: iterations over which the step size rises linearly from ``learning_rate / warmup``
+    to ``learning_rate`` (0: none). Adam's first steps move every coordinate by about the
+    learning rate whatever its gradient, which can throw a good starting design (a design file
+    from an earlier run) far off before the moment estimates settle."""
     inner: int = 10
     """Iterations between multiplier updates."""
     penalty0: float = 10.0
@@ -131,6 +136,9 @@ class ALSettings:
     def __post_init__(self):
         C.choice("ALSettings.method", self.method, METHODS)
         C.integer("ALSettings.memory_size", self.memory_size, low=1)
+        C.integer("ALSettings.warmup", self.warmup, low=0,
+                  fix="It is the number of iterations of the step size's linear warm-up "
+                      "(0: none)")
         C.integer("ALSettings.inner", self.inner, low=1,
                   fix="It is the number of iterations between multiplier updates")
         if self.patience is not None:
@@ -209,6 +217,8 @@ def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
     else:
         updates, opt_state = opt.update(grad, state.opt_state)
         lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
+        if settings.warmup:
+            lr = lr * jnp.minimum(1.0, (state.iteration + 1.0) / settings.warmup)
         z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
     it = state.iteration + 1
     update = (it % settings.inner) == 0
@@ -300,7 +310,8 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
     iterations' own, compiled once) and optional `names` of the starts for the table.
 
     **Returns:** ``(index, rows)``: the chosen start and one row per start (name, objective,
-    worst constraint ``max g`` — negative inside every limit —, whether it is feasible, whether
+    worst true constraint ``max g`` — negative inside every limit, the worst margin's
+    opposite —, whether it is feasible (every limit with the required margin), whether
     it simulated to finite values in every scenario, and the evaluation's wall time in s, the
     first including the compilation). Raises `FloatingPointError`
     when no start simulates to finite values.
@@ -317,9 +328,10 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
         t0 = time.perf_counter()
         _, obj, _, aux, _, finite = jax.block_until_ready(
             _evaluate_step(problem, state._replace(z=z)))
-        worst = float(jnp.max(_design_g(aux)))
+        worst = float(jnp.max(aux["g_true"]))
         rows.append({"name": name, "objective": float(obj), "worst_constraint": worst,
-                     "feasible": bool(finite) and worst <= 0.0, "finite": bool(finite),
+                     "feasible": bool(finite) and bool(jnp.all(_design_g(aux) <= 0.0)),
+                     "finite": bool(finite),
                      "seconds": time.perf_counter() - t0})
     feasible = [k for k, r in enumerate(rows) if r["feasible"]]
     finite = [k for k, r in enumerate(rows) if r["finite"]]
@@ -465,7 +477,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             record = {
                 "iteration": it, "accepted": True,
                 "objective": float(obj), "lagrangian": float(lval),
-                "worst_constraint": float(jnp.max(_design_g(aux))), "feasible": feasible,
+                "worst_constraint": float(jnp.max(aux["g_true"])), "feasible": feasible,
                 "constraints": np.asarray(g), "multipliers": np.asarray(state.multipliers),
                 "penalty": float(state.penalty), "step_scale": float(state.step_scale),
                 "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
@@ -512,7 +524,7 @@ def _screened_carry(problem, settings, starts, names):
 
 _CONFIG_KEYS = {"optimize", "scenario", "variables"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
-                  "lr_decay", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
+                  "lr_decay", "warmup", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
                   "patience", "rel_tol", "start", "margin"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
@@ -524,7 +536,7 @@ def load_config(path) -> dict:
 
     Sections: ``[optimize]`` (controller — the registry name of the controller to design,
     ``"mrac"`` by default, see `ambujax.controllers.names` — max_iter, duration, dt, method, memory_size, learning_rate,
-    lr_decay, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
+    lr_decay, warmup, inner, penalty0, penalty_growth, shrink, tolerance, max_penalty, checkpoint_every,
     remat, preview_lags — lags per input of the MRAC's front-to-rear preview bank, 0 by
     default —, objective, patience, rel_tol, margin — the fraction of every limit a design must
     keep free, 0 by default —, start — a design file or a list of them, relative
@@ -577,6 +589,8 @@ def settings_from_config(cfg: dict) -> ALSettings:
     kw = {k: C.number(f"[optimize] {k}", opt[k]) for k in floats if k in opt}
     kw.update({k: C.integer(f"[optimize] {k}", opt[k], low=1)
                for k in ("memory_size", "inner", "patience") if k in opt})
+    if "warmup" in opt:
+        kw["warmup"] = C.integer("[optimize] warmup", opt["warmup"], low=0)
     if "rel_tol" in opt:
         kw["rel_tol"] = C.number("[optimize] rel_tol", opt["rel_tol"])
     if "method" in opt:

@@ -44,9 +44,12 @@ def _with_limit(problem: D.Problem, limit: str, value: float) -> D.Problem:
 
 
 def limit_front(problem: D.Problem, limit: str, values, *, max_iter: int = 60,
-                settings: O.ALSettings | None = None, progress=None) -> list[dict]:
+                settings: O.ALSettings | None = None, progress=None,
+                start: dict | None = None) -> list[dict]:
     """Optimize `problem` once per value of `limit` (``"peak_force"`` in N or ``"stroke"`` in
-    m); returns one dict per value: the limit, the objective, the mean a_w reduction over the
+    m), each run started from the better of the space's initial design and `start` (an
+    unconstrained design vector, e.g. an optimized design; `ambujax.analysis.optimize`'s
+    start screening, under the point's limit); returns one dict per value: the limit, the objective, the mean a_w reduction over the
     scenarios (%), the worst a_w reduction, the achieved peak command force (N) and stroke (m)
     (maxima over the scenarios), whether every true constraint holds, and the wall time (s)."""
     if limit not in LIMITS:
@@ -58,7 +61,10 @@ def limit_front(problem: D.Problem, limit: str, values, *, max_iter: int = 60,
     for v in values:
         t0 = time.perf_counter()
         prob = _with_limit(problem, limit, v)
-        res = O.optimize(prob, max_iter=max_iter, settings=settings)
+        res = O.optimize(prob, max_iter=max_iter, settings=settings,
+                         starts=None if start is None else [prob.space.initial(), start],
+                         start_names=None if start is None else ["initial design",
+                                                                 "given start"])
         f = res.final
         per = f["per_scenario"]
         points.append({

@@ -13,7 +13,7 @@ those assumptions fail:
 Each case reports the a_w cut against the non-isolated ambulance on the same ride and every
 limit's margin ``1 − value / limit`` (the one convention of `ambujax.design.evaluate`; the r.m.s.
 force counts on random roads only, as in the design problem). A failed ride has NaN margins and
-its status. All cases run as two vmapped batches (without and with noise).
+its status. All cases run as one vmapped batch.
 """
 
 from __future__ import annotations
@@ -79,12 +79,17 @@ def _scaled(params: P.Params, factor):
         c, mass=c.mass * factor, i_yy=c.i_yy * factor, i_xx=c.i_xx * factor))
 
 
-def _run(params, controller, group, noise, duration, dt):
+def _run(params, controller, group, duration, dt):
+    """Every case of `group` in one vmapped batch. A noiseless case carries `NOISE` scaled by 0
+    (exactly the noiseless reading: ``y + 0``), so noisy and noiseless rides share one
+    program."""
     batch = scenario_batch(tuple(c.scenario for c in group), params)
     factor = jnp.asarray([c.mass_factor for c in group], float)
+    scale = jnp.asarray([1.0 if c.noise else 0.0 for c in group], float)
 
-    def one(road, speed, m, dx, dy, f):
+    def one(road, speed, m, dx, dy, f, s):
         p = P.with_payload(_scaled(params, f), m, dx, dy)
+        noise = SensorNoise(std=s * NOISE.std, bias=s * NOISE.bias, seed=NOISE.seed)
         out = ride_outputs(simulate(p, road, controller, speed=speed, duration=duration, dt=dt,
                                     noise=noise), p)
         ref = ride_outputs(simulate(p, road, Passive(), config="nonisolated", speed=speed,
@@ -93,46 +98,41 @@ def _run(params, controller, group, noise, duration, dt):
         return out
 
     fn = jax.jit(jax.vmap(one))
-    return fn(batch.road, batch.speed, batch.payload_mass, batch.payload_dx, batch.payload_dy,
-              factor)
+    out = fn(batch.road, batch.speed, batch.payload_mass, batch.payload_dx, batch.payload_dy,
+             factor, scale)
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 def robustness_check(params: P.Params, controller, *, scenarios=DEFAULT_SCENARIOS,
                      duration=8.0, dt=1e-3) -> list:
     """Re-simulate the design — the vehicle `params` (nominal load) and its `controller` — in
-    every case of `cases(scenarios)`.
+    every case of `cases(scenarios)` (one compiled, vmapped batch).
 
-    **Returns:** one dict per case: ``case``, ``a_w`` (m/s²), ``reduction_a_w_pct``, ``margins``
-    (constraint name -> margin, a fraction of the limit; None where the limit does not apply),
+    **Returns:** one dict per case: ``case``, ``road``, ``speed_kmh``, ``load``,
+    ``mass_factor``, ``noise``, ``a_w`` (m/s²), ``reduction_a_w_pct``, ``margins`` (constraint
+    name -> margin, a fraction of the limit; None where the limit does not apply),
     ``worst_margin``, ``limits_held`` and ``status`` (a failed ride: NaN margins and its
     reason).
     """
     all_cases = cases(scenarios)
-    rows = [None] * len(all_cases)
-    for noisy in (False, True):
-        idx = [i for i, c in enumerate(all_cases) if c.noise == noisy]
-        if not idx:
-            continue
-        group = [all_cases[i] for i in idx]
-        out = _run(params, controller, group, NOISE if noisy else None, duration, dt)
-        out = {k: np.asarray(v) for k, v in out.items()}
-        for j, i in enumerate(idx):
-            case = all_cases[i]
-            margins = {}
-            for c in CONSTRAINTS:
-                applies = case.scenario.random or not c.random_only
-                margins[c.name] = float(out[c.margin][j]) if applies else None
-            applied = [m for m in margins.values() if m is not None]
-            status = int(out["status"][j])
-            worst = float(min(applied))
-            rows[i] = {"case": case.name, "road": case.scenario.road,
-                       "speed_kmh": case.scenario.speed_kmh, "load": case.scenario.load,
-                       "mass_factor": case.mass_factor, "noise": case.noise,
-                       "a_w": float(out["a_w"][j]),
-                       "reduction_a_w_pct": float(out["reduction_a_w_pct"][j]),
-                       "margins": margins, "worst_margin": worst,
-                       "limits_held": bool(status == 0 and worst >= 0.0),
-                       "status": "ok" if status == 0 else status_message(status)}
+    out = _run(params, controller, all_cases, duration, dt)
+    rows = []
+    for j, case in enumerate(all_cases):
+        margins = {}
+        for c in CONSTRAINTS:
+            applies = case.scenario.random or not c.random_only
+            margins[c.name] = float(out[c.margin][j]) if applies else None
+        applied = [m for m in margins.values() if m is not None]
+        status = int(out["status"][j])
+        worst = float(np.min(applied))  # NaN where a ride failed
+        rows.append({"case": case.name, "road": case.scenario.road,
+                     "speed_kmh": case.scenario.speed_kmh, "load": case.scenario.load,
+                     "mass_factor": case.mass_factor, "noise": case.noise,
+                     "a_w": float(out["a_w"][j]),
+                     "reduction_a_w_pct": float(out["reduction_a_w_pct"][j]),
+                     "margins": margins, "worst_margin": worst,
+                     "limits_held": bool(status == 0 and worst >= 0.0),
+                     "status": "ok" if status == 0 else status_message(status)})
     return rows
 
 
@@ -170,3 +170,25 @@ def markdown(rows) -> str:
         lines.append(f"| {r['case']} | {r['a_w']:.3f} | {r['reduction_a_w_pct']:.1f} % | "
                      + " | ".join(cells) + f" | {held} |")
     return "\n".join(lines)
+
+
+def report_text(rows) -> str:
+    """The check in words and as a table (Markdown): whether every limit held, else the worst
+    case and by how much each broken limit is exceeded."""
+    s = summary(rows)
+    if s["all_limits_held"]:
+        head = (f"Every limit held in all {len(rows)} cases; the smallest margin is "
+                f"{100 * s['worst_margin']:+.1f} % ({s['worst_case']}).")
+    else:
+        broken = [f"{name} by {-100 * v['worst_margin']:.1f} % of its limit ({v['case']})"
+                  for name, v in s["per_limit"].items() if v["worst_margin"] < 0]
+        held = sum(r["limits_held"] for r in rows)
+        head = (f"Limits broken in {len(rows) - held} of {len(rows)} cases; worst excess: "
+                + "; ".join(broken) + ".")
+        if s["failed_rides"]:
+            head += f" Failed rides: {', '.join(s['failed_rides'])}."
+    words = ("Cases: every design scenario with sensor noise and bias (`NOISE`), the compartment's "
+             f"mass and inertias x{' and x'.join(f'{f:g}' for f in MASS_FACTORS)}, and the Watt "
+             f"hump at {', '.join(f'{v:g}' for v in HUMP_SPEEDS_KMH)} km/h with both loads; "
+             "the controller is unchanged. Margin = 1 - value / limit, positive inside the limit.")
+    return "\n\n".join([head, words, markdown(rows)])

@@ -593,16 +593,13 @@ def _run_points(problem, phys, values, pts):
 # Designs from files
 
 
-def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS, *,
-                       duration=6.0, dt=1e-3, remat=False, controller: str | None = None):
-    """The default design space of `controller` and a `Problem` on `scenarios`, and the design's
-    vector ``z``.
+def design_point(design: dict | None = None, controller: str | None = None):
+    """The default design space of `controller` (default ``"mrac"``) around `design`, and the
+    design's vector ``z``: ``(space, z)``, no compute.
 
     `design` maps names to physical values (as `ambujax.design.read_design` returns them): a
     default design variable takes its value (strictly inside its bounds); any other name that is
-    a path into `Params` sets that physical parameter (it then appears among the physical
-    parameters). `controller` is the design's controller (default ``"mrac"``). Returns
-    ``(problem, z)``.
+    a path into `Params` sets that physical parameter of the space's base parameters.
     """
     controller = D.DEFAULT_CONTROLLER if controller is None else controller
     design = dict(design or {})
@@ -618,7 +615,16 @@ def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS
         base = P.set_path(base, name, np.asarray(value, float))
     P.validate(base)
     space = design_space(None, base, controller)
-    z = space.from_values({k: v for k, v in design.items() if k in defaults})
+    return space, space.from_values({k: v for k, v in design.items() if k in defaults})
+
+
+def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS, *,
+                       duration=6.0, dt=1e-3, remat=False, controller: str | None = None):
+    """The default design space of `controller` around `design` (`design_point`: a physical
+    parameter set by the design appears among the physical parameters) and a `Problem` on
+    `scenarios`; returns ``(problem, z)``.
+    """
+    space, z = design_point(design, controller)
     problem = D.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
     return problem, z
 

@@ -21,7 +21,8 @@ import sys
 from ._common import EXIT_BAD_INPUT as EXIT_BAD_INPUT
 from ._common import EXIT_FAILED_RIDE as EXIT_FAILED_RIDE
 
-SUBCOMMANDS = ("simulate", "reproduce", "optimize", "modes", "sweep", "sensitivity", "bench")
+SUBCOMMANDS = ("simulate", "reproduce", "optimize", "modes", "sweep", "sensitivity", "robustness",
+               "bench")
 """The subcommands, each a module of this package, in the order ``--help`` lists them."""
 
 

@@ -26,6 +26,10 @@ def add_parser(sub) -> None:
                      help="a design file (design.toml or design.json of an earlier run) to "
                           "screen as a start with the initial design and the design file's "
                           "[optimize] start; repeatable")
+    opt.add_argument("--no-robustness", action="store_true",
+                     help="skip the robustness check of the optimized design (sensor noise and "
+                          "bias, compartment mass ±20 %%, Watt-hump speeds 10-40 km/h; see "
+                          "'ambujax robustness')")
     opt.add_argument("--json", action="store_true", help="print the result as JSON")
     opt.add_argument("--out", type=Path, default=Path("results/optimize"),
                      help="folder for the run (manifest, log, checkpoints, design and figures); "
@@ -54,6 +58,16 @@ class _Progress:
             print("\r" + line, end="" if i < self.total else "\n", file=self.stream, flush=True)
         elif i % 10 == 0 or i == self.total or not rec.get("accepted"):
             print(line, file=self.stream, flush=True)
+
+
+def _robustness(problem, z):
+    """The robustness check of design `z` of `problem` (its rides' duration and dt)."""
+    from ..analysis import robustness as R
+
+    print(f"  robustness check of the optimized design ({len(R.cases())} rides)...",
+          file=sys.stderr, flush=True)
+    return R.robustness_check(problem.space.params(z), problem.space.controller(z),
+                              duration=problem.duration, dt=problem.dt)
 
 
 def run(args) -> int:
@@ -86,7 +100,8 @@ def run(args) -> int:
                         starts=None if run["starts"] is None else [z for _, z in run["starts"]],
                         start_names=None if run["starts"] is None else
                         [n for n, _ in run["starts"]])
-    summary = report_optimize.write_results(problem, result, args.out, names)
+    rows = None if args.no_robustness else _robustness(problem, result.state.z)
+    summary = report_optimize.write_results(problem, result, args.out, names, robustness=rows)
     if args.json:
         print(json.dumps(jsonable(summary)))
     else:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis import robustness as R
 from ..design import CONSTRAINT_NAMES, Problem, design_toml, final_check
 from ..simulation import status_word
 
@@ -87,9 +88,12 @@ def _starts_text(rows) -> list:
     return md + [""]
 
 
-def write_results(problem: Problem, result, out, names, before: dict | None = None):
+def write_results(problem: Problem, result, out, names, before: dict | None = None,
+                  robustness: list | None = None):
     """Write the optimized design (TOML, JSON), the convergence plot and the before/after
-    tables (Markdown) into `out`. Returns the summary dict."""
+    tables (Markdown) into `out`; with `robustness` (the rows of
+    `ambujax.analysis.robustness.robustness_check` on the optimized design), its section and
+    its summary too. Returns the summary dict."""
     from .. import io
 
     out = Path(out)
@@ -122,6 +126,8 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
     }
     if "starts" in result.final:
         summary["starts"] = result.final["starts"]
+    if robustness is not None:
+        summary["robustness"] = {**R.summary(robustness), "cases": robustness}
     io.write_json(out / "design.json", summary)
     convergence_figure(result.history, out / "convergence.png")
     md = ["# Optimized design", "",
@@ -138,6 +144,8 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
           "## Before and after", "", scenario_table(problem, before, result.final, names), "",
           "## Constraint margins of the optimized design (re-simulated)", "",
           margins_table(problem, result.final, names), "",
+          *(["## Robustness check of the optimized design", "",
+              R.report_text(robustness), ""] if robustness is not None else []),
           "## Design variables", "", "| variable | paper | optimized | bounds | unit |",
           "|---|---|---|---|---|"]
     init = problem.space.describe(problem.space.initial())

@@ -266,6 +266,23 @@ def test_limit_front_meets_each_limit_without_recompiling(small_problem):
         pareto.limit_front(small_problem, "stroke", [-0.05])
 
 
+def test_warmup_ramps_the_first_steps():
+    """Adam's first steps move each coordinate by about the learning rate (its normalized
+    moment is ±1 while the gradient keeps its sign); a warm-up of W iterations scales step k by
+    (k + 1) / W. On the analytic problem from (0, 0), the constraints inactive, both
+    coordinates rise."""
+    def moved(warmup, n):  # the design after n steps: the best one, evaluated at iteration n
+        s = O.ALSettings(learning_rate=0.05, lr_decay=1.0, inner=100, warmup=warmup)
+        return np.asarray(O.optimize(_analytic(), max_iter=n + 1, settings=s).state.z["x"])
+
+    np.testing.assert_allclose(moved(0, 1), [0.05, 0.05], rtol=1e-6)
+    np.testing.assert_allclose(moved(10, 1), [0.005, 0.005], rtol=1e-6)
+    np.testing.assert_allclose(moved(10, 3), [0.03, 0.03], rtol=1e-3)  # 0.005 + 0.01 + 0.015
+    assert O.settings_from_config({"optimize": {"warmup": 20}}).warmup == 20
+    with pytest.raises(ValueError, match=r"\[optimize\] warmup = -1 is out of range"):
+        O.settings_from_config({"optimize": {"warmup": -1}})
+
+
 def test_convergence_test_settings_from_a_design_file():
     s = O.settings_from_config({"optimize": {"patience": 30, "rel_tol": 1e-4}})
     assert (s.patience, s.rel_tol) == (30, 1e-4)

@@ -177,6 +177,11 @@ def test_optimize_json_and_resume(capsys, tmp_path):
     for k in ("a_w", "vdv", "max_force", "max_stroke", "max_speed", "rms_force"):
         assert k in sc
     assert "iter" in err  # the progress bar went to stderr
+    rob = res["robustness"]  # the check of the optimized design, on by default
+    assert len(rob["cases"]) == 22 and rob["all_limits_held"] == all(
+        c["limits_held"] for c in rob["cases"])
+    assert "## Robustness check of the optimized design" in (out / "optimized_design.md"
+                                                             ).read_text()
     for name in ("design.toml", "design.json", "convergence.png", "optimized_design.md",
                  "log.jsonl"):
         assert (out / name).exists(), name
@@ -186,8 +191,9 @@ def test_optimize_json_and_resume(capsys, tmp_path):
     assert design["variables"]["air_spring.volume"]["unit"] == "m³"
     # Resume with a larger budget continues the same log.
     code, text, _ = _run(capsys, "optimize", "--config", str(cfg), "--out", str(out), "--json",
-                         "--max-iter", "5", "--resume")
+                         "--max-iter", "5", "--resume", "--no-robustness")
     assert code == 0 and json.loads(text)["iterations"] == 5
+    assert "robustness" not in json.loads(text)
     records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in records if "iteration" in r] == [0, 1, 2, 3, 4]
     assert [r["start_iteration"] for r in records if "run_segment" in r] == [0, 3]
@@ -195,3 +201,23 @@ def test_optimize_json_and_resume(capsys, tmp_path):
     bad.write_text("[optimise]\n")
     code, _, err = _run(capsys, "optimize", "--config", str(bad), "--out", str(out))
     assert code == 2 and "unknown key(s) optimise" in err
+
+
+def test_robustness_of_a_design_file(capsys, tmp_path):
+    """``ambujax robustness``: the design file's design (a skyhook) in every case, files
+    written; a missing design file refused before any compute."""
+    design = tmp_path / "sky.toml"
+    design.write_text('controller = "skyhook"\n[variables."skyhook.gain"]\nvalue = 2500.0\n'
+                      '[variables."air_spring.volume"]\nvalue = 0.008\n'
+                      '[variables."air_spring.damping"]\nvalue = 20.0\n')
+    out = tmp_path / "rob"
+    code, text, err = _run(capsys, "robustness", "--design", str(design), "--duration", "1",
+                           "--dt", "0.002", "--json", "--out", str(out))
+    assert code == 0, err
+    res = json.loads(text)
+    assert res["controller"] == "skyhook" and len(res["cases"]) == 22
+    assert res["summary"]["all_limits_held"] == all(c["limits_held"] for c in res["cases"])
+    assert json.loads((out / "robustness.json").read_text())["cases"] == res["cases"]
+    assert "| watt@40/table5 |" in (out / "robustness.md").read_text()
+    code, _, err = _run(capsys, "robustness", "--design", str(tmp_path / "none.toml"))
+    assert code == cli.EXIT_BAD_INPUT and "none.toml" in err

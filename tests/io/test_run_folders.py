@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from ambujax import cli
+from ambujax.cli import optimize as cli_optimize
 from ambujax.analysis import optimize as O
 from ambujax.report import optimize as report_optimize
 from ambujax.io import recorder as R
@@ -286,9 +287,9 @@ def tiny_cli(monkeypatch, tmp_path):
     and writing the real problem is tested in cli/test_cli.py)."""
     def problem_from_config(cfg):
         return _analytic(), O.settings_from_config(cfg), {"max_iter": 12, "checkpoint_every": 4,
-                                                          "scenarios": []}
+                                                          "scenarios": [], "starts": None}
 
-    def write_results(problem, result, out, names, before=None):
+    def write_results(problem, result, out, names, before=None, robustness=None):
         summary = {"iterations": int(result.state.iteration),
                    "history": [r["iteration"] for r in result.history]}
         from ambujax import io
@@ -298,6 +299,7 @@ def tiny_cli(monkeypatch, tmp_path):
 
     monkeypatch.setattr(O, "problem_from_config", problem_from_config)
     monkeypatch.setattr(report_optimize, "write_results", write_results)
+    monkeypatch.setattr(cli_optimize, "_robustness", lambda problem, z: None)
     cfg = tmp_path / "d.toml"
     cfg.write_text("[optimize]\ninner = 5\nlearning_rate = 0.05\n")
     return cfg
