@@ -11,7 +11,7 @@ limit kept at least `MARGIN` inside its rating:
 - ``mrac``: the model-reference adaptive controller (reference model, feedforward, Γ rates);
 - ``sof``: static output feedback, 64 gains from the 16 mount readings to the four motors;
 - ``sof_mrac``: that feedback as the baseline, the MRAC as an augmentation around it
-  (Lavretsky-Wise), started from the ``sof`` result.
+  (Lavretsky-Wise).
 
 Writes ``OUT/structures/``: one resumable optimizer run folder per structure (interrupt the
 study and run it again: each run continues from its last checkpoint, a finished one is read
@@ -53,11 +53,16 @@ STRUCTURES = {
     "skyhook": ({"learning_rate": 0.05, "max_iter": 200}, "skyhook"),
     "lqr": ({"learning_rate": 0.05, "max_iter": 200}, "LQR weights"),
     "mrac": ({"learning_rate": 0.1, "max_iter": 300}, "MRAC"),
-    "sof": ({"learning_rate": 0.01, "max_iter": 800}, "static output feedback"),
-    "sof_mrac": ({"learning_rate": 0.002, "warmup": 20, "max_iter": 400,
-                  "start_from": "sof"}, "output feedback + MRAC augmentation"),
+    "sof": ({"learning_rate": 0.002, "warmup": 20, "max_iter": 300,
+             "start": "designs/sof.toml"}, "static output feedback"),
+    "sof_mrac": ({"learning_rate": 0.0005, "warmup": 10, "max_iter": 300,
+                  "start": "designs/sof_mrac.toml"}, "output feedback + MRAC augmentation"),
 }
-"""The structures in the order they run (``sof_mrac`` starts from ``sof``'s design)."""
+"""The structures, in the order they run. The two with 64 gains start from their designs in
+``studies/designs/`` (written by ``studies/design_sof.toml`` and ``studies/design_sof_mrac.toml``,
+the same problem run from the paper's design: 800 and 1391 iterations, too long to repeat
+here) and are refined under this study's settings; the others start from the paper's design.
+Each structure's start is screened against the paper's design, the better one kept."""
 COMMON = {"objective": "a_w", "margin": MARGIN, "duration": 8.0, "dt": 1e-3, "method": "adam",
           "lr_decay": 0.997, "inner": 10, "penalty0": 10.0, "max_penalty": 100.0,
           "patience": 200, "rel_tol": 1e-3, "checkpoint_every": 10}
@@ -71,12 +76,11 @@ QUICK = {"duration": 2.0, "max_iter": 6, "front_iter": 3}
 
 def _config(name: str, out: Path, quick: bool) -> dict:
     own, _ = STRUCTURES[name]
-    opt = {**COMMON, "controller": name,
-           **{k: v for k, v in own.items() if k != "start_from"}}
+    opt = {**COMMON, "controller": name, **own}
     if quick:
         opt.update(duration=QUICK["duration"], max_iter=QUICK["max_iter"])
-    if "start_from" in own:
-        opt["start"] = [str((out / own["start_from"] / "design.toml").resolve())]
+    if "start" in own:
+        opt["start"] = [str(HERE / own["start"])]
     scen = O.load_config(HERE / "design_sof.toml")["scenario"]  # the default scenario set
     return {"optimize": opt, "scenario": scen}
 
@@ -98,9 +102,6 @@ def optimize_structure(name: str, out: Path, quick: bool = False):
     """Optimize one structure into ``out/name`` (resumed if that folder holds its run)."""
     cfg = _config(name, out, quick)
     folder = out / name
-    problem, settings, run = O.problem_from_config(cfg)
-    meta = {"config": cfg}
-    resume = (folder / "run.json").is_file()
     t0 = time.perf_counter()
 
     def progress(rec):
@@ -110,12 +111,9 @@ def optimize_structure(name: str, out: Path, quick: bool = False):
                      if rec["accepted"] else "trial step rejected")
             print(f"  {name} iteration {rec['iteration']}: {state}", flush=True)
 
-    starts = run["starts"]
-    result = O.optimize(problem, max_iter=run["max_iter"], settings=settings, out=folder,
-                        resume=resume, checkpoint_every=run["checkpoint_every"],
-                        progress=progress, config_meta=meta,
-                        starts=None if starts is None else [z for _, z in starts],
-                        start_names=None if starts is None else [n for n, _ in starts])
+    problem, result, run = O.optimize_config(cfg, out=folder,
+                                             resume=(folder / "run.json").is_file(),
+                                             progress=progress)
     names = [D.Scenario(**s).name for s in run["scenarios"]]
     summary = report_optimize.write_results(problem, result, folder, names)
     summary["study_seconds"] = time.perf_counter() - t0
@@ -131,7 +129,8 @@ def _row(name, names, per, margins=None):
             for i, sc in enumerate(names)}
 
 
-def _table(results: dict, names: list) -> list:
+def _table(results: dict, names: list, random: set) -> list:
+    """The per-scenario table; a limit that applies on random roads only shows — elsewhere."""
     md = ["| structure | scenario | a_w (m/s²) | a_w cut | VDV (m/s^1.75) | head a_w (m/s²) | "
           + " | ".join(f"{c} margin" for c in D.CONSTRAINT_NAMES) + " | a_w cut, Γ = 0 |",
           "|---|---|---:|---:|---:|---:|" + "---:|" * len(D.CONSTRAINT_NAMES) + "---:|"]
@@ -139,7 +138,9 @@ def _table(results: dict, names: list) -> list:
         for sc in names:
             s = r["scenarios"][sc]
             g0 = r.get("gamma_zero", {}).get(sc)
-            margins = " | ".join(f"{100 * s['margins'][c]:+.1f} %" for c in D.CONSTRAINT_NAMES)
+            margins = " | ".join(
+                "—" if D.constraint(c).random_only and sc not in random
+                else f"{100 * s['margins'][c]:+.1f} %" for c in D.CONSTRAINT_NAMES)
             md.append(f"| {name} | {sc} | {s['a_w']:.4f} | {s['reduction_a_w_pct']:.1f} % | "
                       f"{s['vdv']:.3f} | {s['a_w_head']:.4f} | {margins} | "
                       + (f"{g0['reduction_a_w_pct']:.1f} %" if g0 else "—") + " |")
@@ -214,7 +215,9 @@ def run(out: Path, quick: bool = False) -> dict:
         md.append(f"| {name} ({r['label']}) | {r['objective']:.4f} | "
                   f"{'yes' if r['margin_met'] else 'no'} | {r['iterations']} | {r['stop']} | "
                   f"{r['wall_time_s']:.0f} |")
-    md += ["", "## Per scenario", "", *_table(results, names), "",
+    random = {D.Scenario(**s).name for s in _config("passive", folder, quick)["scenario"]
+              if D.Scenario(**s).random}
+    md += ["", "## Per scenario", "", *_table(results, names, random), "",
            "## Comfort against stroke, best two structures", "",
            "Each point re-optimizes the structure from its design above with the stroke limit "
            "changed (every other limit at its rating).", "",

@@ -1,9 +1,10 @@
-"""Study: tune the AVI hardware and the MRAC together, inside the motor limits.
+"""Study: tune the AVI hardware and the controller together, inside the motor limits.
 
 Runs the design optimization of ``studies/design.toml`` (or a shorter version with
-``--max-iter``), then writes under ``OUT/optimize/``: ``design.toml`` and ``design.json`` (the
+``--max-iter``) from its starts to its convergence test, checks the design's robustness
+(`ambujax.analysis.robustness`), then writes under ``OUT/optimize/``: ``design.toml`` and ``design.json`` (the
 optimized design), ``convergence.png``, ``optimized_design.md`` (the paper's design against the
-optimized one in every scenario, every constraint's margin) and ``log.jsonl`` /
+optimized one in every scenario, every constraint's margin, the robustness check) and ``log.jsonl`` /
 ``checkpoints/`` (the run can be resumed with ``--resume``). ``OUT/optimize/`` follows the
 run-folder rules of `ambujax.analysis.optimize`: if it holds an earlier run, pass ``--resume`` to continue
 it or ``--overwrite`` to move it into ``OUT/optimize/previous-<UTC time>/`` and start again.
@@ -17,7 +18,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from ambujax import io
 from ambujax.analysis import optimize as O
+from ambujax.analysis import robustness as R
 from ambujax import design as D
 from ambujax.report import optimize as report_optimize
 from ambujax import use_float64  # noqa: E402
@@ -29,29 +32,31 @@ HERE = Path(__file__).resolve().parent
 
 def run(out: Path, max_iter: int | None = None, resume: bool = False,
         config: Path = HERE / "design.toml", duration: float | None = None,
-        overwrite: bool = False) -> dict:
+        overwrite: bool = False, robustness: bool = True) -> dict:
     cfg = O.load_config(config)
     if duration is not None:
         cfg.setdefault("optimize", {})["duration"] = duration
-    problem, settings, opts = O.problem_from_config(cfg)
-    n = opts["max_iter"] if max_iter is None else max_iter
-    names = [D.Scenario(**s).name for s in opts["scenarios"]]
     folder = Path(out) / "optimize"
 
     def progress(rec):
         if rec["iteration"] % 10 == 0 or not rec["accepted"]:
-            state = (f"objective {rec['objective']:.4f}, worst constraint "
-                     f"{rec['worst_constraint']:+.3f}" if rec["accepted"] else "rejected")
+            state = (f"objective {rec['objective']:.4f}, worst margin "
+                     f"{-100 * rec['worst_constraint']:+.1f} %" if rec["accepted"]
+                     else "trial step rejected")
             print(f"  iteration {rec['iteration']:4d}: {state}", flush=True)
 
-    result = O.optimize(problem, max_iter=n, settings=settings, out=folder, resume=resume,
-                        overwrite=overwrite, checkpoint_every=opts["checkpoint_every"],
-                        progress=progress,
-                        config_meta={"config": cfg, "max_iter_requested": None})
-    summary = report_optimize.write_results(problem, result, folder, names)
+    print("  screening the starts and compiling the gradient (first call)...", flush=True)
+    problem, result, opts = O.optimize_config(cfg, max_iter=max_iter, out=folder, resume=resume,
+                                              overwrite=overwrite, progress=progress)
+    names = [D.Scenario(**s).name for s in opts["scenarios"]]
+    rows = None
+    if robustness:
+        print("  robustness check of the optimized design...", flush=True)
+        rows = R.check_design(problem, result.state.z)
+    summary = report_optimize.write_results(problem, result, folder, names, robustness=rows)
     # The report's section (run_all collects it).
     text = (folder / "optimized_design.md").read_text()
-    (Path(out) / "optimize_design.md").write_text(text)
+    io.atomic_write_text(Path(out) / "optimize_design.md", text)
     return summary
 
 

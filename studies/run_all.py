@@ -26,13 +26,13 @@ use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX se
 STUDIES = (
     ("Passive baseline", passive_baseline, "passive_baseline.md"),
     ("Paper reproduction", paper_reproduction, "paper_reproduction.md"),
-    ("Design optimization (short run)", optimize_design, "optimize_design.md"),
+    ("Design optimization", optimize_design, "optimize_design.md"),
     ("Sensitivity of the optimized design", sensitivity_report, "sensitivity.md"),
 )
-SHORT_RUN = {"max_iter": 70, "overwrite": True}
-"""The main job runs a short version of the design optimization (``ambujax optimize --config
-studies/design.toml`` runs the full one). It starts afresh each time:
-an earlier run in ``OUT/optimize`` is moved into ``OUT/optimize/previous-<UTC time>/`` (never
+SHORT_RUN = {"overwrite": True}
+"""The main job runs the design optimization of ``studies/design.toml`` as ``ambujax optimize
+--config studies/design.toml`` does, to its convergence test. It starts afresh each time: an
+earlier run in ``OUT/optimize`` is moved into ``OUT/optimize/previous-<UTC time>/`` (never
 deleted), so ``make demo`` can be run again."""
 
 

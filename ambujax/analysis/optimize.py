@@ -13,14 +13,17 @@ the penalty ``μ`` grows when the worst violation has not shrunk by `shrink`. A 
 objective, constraints or gradient are not finite, or whose simulation failed in any scenario,
 is rejected: the previous iterate and optimizer state are restored and the step size halved.
 The answer is the best iterate (lowest objective) that met every true constraint in every
-scenario; at the end the true (unsmoothed) constraints are checked again by re-simulation.
+scenario, with the problem's required margin (`ambujax.design.Problem.margin`); at the end the
+true (unsmoothed) constraints are checked again by re-simulation. Adam's step size decays by
+`ALSettings.lr_decay` per iteration and can rise over a warm-up (`ALSettings.warmup`), which a
+good start needs: Adam's first steps move every coordinate by about the step size.
 
 **Starts.** `optimize(..., starts=[z_1, z_2, ...])` screens several starting designs before the
 first iteration (`screen_starts`: one evaluation each, with the function the iterations use, so
 no extra compilation) and starts from the best: the feasible one (every true limit held in every
-scenario) with the lowest objective, or, if none is feasible, the one whose worst constraint is
+scenario, with the required margin) with the lowest objective, or, if none is feasible, the one whose worst constraint is
 least violated. A design file names its starts with ``[optimize] start`` (earlier runs'
-``design.toml``, `start_vectors`); the screening is kept in ``starts.json`` and in
+``design.toml``, `start_designs`); the screening is kept in ``starts.json`` and in
 ``Result.final["starts"]``. The
 run lasts `max_iter` iterations, or, with `ALSettings.patience`, until the best feasible
 objective has not improved by `ALSettings.rel_tol` (relative) for that many iterations
@@ -580,6 +583,11 @@ def load_config(path) -> dict:
     return cfg
 
 
+def max_iter_of(cfg: dict) -> int:
+    """The iteration budget of a loaded config (``[optimize] max_iter``, 60 by default)."""
+    return C.integer("[optimize] max_iter", cfg.get("optimize", {}).get("max_iter", 60), low=0)
+
+
 def settings_from_config(cfg: dict) -> ALSettings:
     """The `ALSettings` of a loaded config's ``[optimize]`` table (no compute; an unknown method
     raises `ValueError`)."""
@@ -625,7 +633,7 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     remat = opt.get("remat", False)
     if not isinstance(remat, bool):
         raise ValueError(f"[optimize] remat = {remat!r} must be true or false.")
-    run = {"max_iter": C.integer("[optimize] max_iter", opt.get("max_iter", 60), low=0),
+    run = {"max_iter": max_iter_of(cfg),
            "checkpoint_every": C.integer("[optimize] checkpoint_every",
                                          opt.get("checkpoint_every", 10), low=1),
            "controller": controller}
@@ -687,6 +695,26 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
                            objective=dict(objective), margin=margin)
     return problem, settings, run
+
+
+def optimize_config(cfg: dict, *, max_iter: int | None = None, out=None, resume=False,
+                    overwrite=False, progress: Callable | None = None):
+    """Build the problem of a loaded design file (`load_config`, or ``{}`` for the built-in
+    defaults) and optimize it from its starts (`start_designs`), as ``ambujax optimize`` does.
+
+    **Returns:** ``(problem, result, run)``: the `Problem`, the `Result` and the run options of
+    `problem_from_config` (scenarios, max_iter, ...). `max_iter` overrides the file's; `out`,
+    `resume`, `overwrite` and `progress` are `optimize`'s.
+    """
+    problem, settings, run = problem_from_config(cfg)
+    starts = run["starts"]
+    result = optimize(problem, max_iter=run["max_iter"] if max_iter is None else max_iter,
+                      settings=settings, out=out, resume=resume, overwrite=overwrite,
+                      checkpoint_every=run["checkpoint_every"], progress=progress,
+                      config_meta={"config": cfg},
+                      starts=None if starts is None else [z for _, z in starts],
+                      start_names=None if starts is None else [n for n, _ in starts])
+    return problem, result, run
 
 
 def start_designs(space, paths) -> list | None:

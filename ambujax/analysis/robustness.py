@@ -13,7 +13,7 @@ those assumptions fail:
 Each case reports the a_w cut against the non-isolated ambulance on the same ride and every
 limit's margin ``1 − value / limit`` (the one convention of `ambujax.design.evaluate`; the r.m.s.
 force counts on random roads only, as in the design problem). A failed ride has NaN margins and
-its status. All cases run as one vmapped batch.
+its status. All cases run in one compiled program.
 """
 
 from __future__ import annotations
@@ -80,9 +80,13 @@ def _scaled(params: P.Params, factor):
 
 
 def _run(params, controller, group, duration, dt):
-    """Every case of `group` in one vmapped batch. A noiseless case carries `NOISE` scaled by 0
-    (exactly the noiseless reading: ``y + 0``), so noisy and noiseless rides share one
-    program."""
+    """Every case of `group` in one compiled program, one case after another (`jax.lax.map`).
+    A noiseless case carries `NOISE` scaled by 0 (exactly the noiseless reading: ``y + 0``), so
+    noisy and noiseless rides share the program. Not `jax.vmap`: the cases differ in their
+    parameters, so a vmapped batch would discretize every case's plant in batched CPU LAPACK
+    kernels, which in jaxlib 0.10 can deadlock (seen here: a check that stopped at 0 % CPU
+    and never finished; the same hang as in `ambujax.analysis.sweep`); the rides themselves
+    take milliseconds, so nothing is lost by running them in turn."""
     batch = scenario_batch(tuple(c.scenario for c in group), params)
     factor = jnp.asarray([c.mass_factor for c in group], float)
     scale = jnp.asarray([1.0 if c.noise else 0.0 for c in group], float)
@@ -97,16 +101,16 @@ def _run(params, controller, group, duration, dt):
         out["reduction_a_w_pct"] = 100.0 * (1.0 - out["a_w"] / ref["a_w"])
         return out
 
-    fn = jax.jit(jax.vmap(one))
-    out = fn(batch.road, batch.speed, batch.payload_mass, batch.payload_dx, batch.payload_dy,
-             factor, scale)
+    fn = jax.jit(lambda xs: jax.lax.map(lambda x: one(*x), xs))
+    out = fn((batch.road, batch.speed, batch.payload_mass, batch.payload_dx, batch.payload_dy,
+              factor, scale))
     return {k: np.asarray(v) for k, v in out.items()}
 
 
 def robustness_check(params: P.Params, controller, *, scenarios=DEFAULT_SCENARIOS,
                      duration=8.0, dt=1e-3) -> list:
     """Re-simulate the design — the vehicle `params` (nominal load) and its `controller` — in
-    every case of `cases(scenarios)` (one compiled, vmapped batch).
+    every case of `cases(scenarios)` (one compiled program).
 
     **Returns:** one dict per case: ``case``, ``road``, ``speed_kmh``, ``load``,
     ``mass_factor``, ``noise``, ``a_w`` (m/s²), ``reduction_a_w_pct``, ``margins`` (constraint
@@ -134,6 +138,13 @@ def robustness_check(params: P.Params, controller, *, scenarios=DEFAULT_SCENARIO
                      "limits_held": bool(status == 0 and worst >= 0.0),
                      "status": "ok" if status == 0 else status_message(status)})
     return rows
+
+
+def check_design(problem, z) -> list:
+    """`robustness_check` of design `z` of the design problem `problem` (its vehicle and
+    controller; the rides' duration and dt of the problem, the default scenario set)."""
+    return robustness_check(problem.space.params(z), problem.space.controller(z),
+                            duration=problem.duration, dt=problem.dt)
 
 
 def summary(rows) -> dict:

@@ -66,8 +66,7 @@ def _robustness(problem, z):
 
     print(f"  robustness check of the optimized design ({len(R.cases())} rides)...",
           file=sys.stderr, flush=True)
-    return R.robustness_check(problem.space.params(z), problem.space.controller(z),
-                              duration=problem.duration, dt=problem.dt)
+    return R.check_design(problem, z)
 
 
 def run(args) -> int:
@@ -89,17 +88,11 @@ def run(args) -> int:
     # The folder rules first, so that a refusal does not wait for the problem to compile.
     O.check_out_folder(args.out, O.settings_from_config(cfg), {"config": cfg},
                        resume=args.resume, overwrite=args.overwrite)
-    problem, settings, run = O.problem_from_config(cfg)
-    max_iter = args.max_iter if args.max_iter is not None else run["max_iter"]
+    max_iter = args.max_iter if args.max_iter is not None else O.max_iter_of(cfg)
+    problem, result, run = O.optimize_config(cfg, max_iter=max_iter, out=args.out,
+                                             resume=args.resume, overwrite=args.overwrite,
+                                             progress=_Progress(max_iter, sys.stderr))
     names = [D.Scenario(**s).name for s in run["scenarios"]]
-    progress = _Progress(max_iter, sys.stderr)
-    result = O.optimize(problem, max_iter=max_iter, settings=settings, out=args.out,
-                        resume=args.resume, overwrite=args.overwrite,
-                        checkpoint_every=run["checkpoint_every"],
-                        progress=progress, config_meta={"config": cfg},
-                        starts=None if run["starts"] is None else [z for _, z in run["starts"]],
-                        start_names=None if run["starts"] is None else
-                        [n for n, _ in run["starts"]])
     rows = None if args.no_robustness else _robustness(problem, result.state.z)
     summary = report_optimize.write_results(problem, result, args.out, names, robustness=rows)
     if args.json:

@@ -43,7 +43,7 @@ def run(args) -> int:
                           else (None, None))
     space, z = design_point(design, controller)
     params, ctrl = space.params(z), space.controller(z)
-    print(f"  simulating {len(R.cases())} cases (one compiled batch)...", file=sys.stderr,
+    print(f"  simulating {len(R.cases())} cases (one compiled program)...", file=sys.stderr,
           flush=True)
     rows = R.robustness_check(params, ctrl, duration=args.duration, dt=args.dt)
     result = {"design_file": None if args.design is None else str(args.design),

@@ -203,9 +203,15 @@ def test_optimize_json_and_resume(capsys, tmp_path):
     assert code == 2 and "unknown key(s) optimise" in err
 
 
+def test_robustness_refuses_a_missing_design_file(capsys, tmp_path):
+    code, _, err = _run(capsys, "robustness", "--design", str(tmp_path / "none.toml"))
+    assert code == cli.EXIT_BAD_INPUT and "none.toml: no such file" in err
+
+
+@pytest.mark.slow  # the check itself is tested by default in analysis/test_robustness.py
 def test_robustness_of_a_design_file(capsys, tmp_path):
     """``ambujax robustness``: the design file's design (a skyhook) in every case, files
-    written; a missing design file refused before any compute."""
+    written."""
     design = tmp_path / "sky.toml"
     design.write_text('controller = "skyhook"\n[variables."skyhook.gain"]\nvalue = 2500.0\n'
                       '[variables."air_spring.volume"]\nvalue = 0.008\n'
@@ -219,5 +225,3 @@ def test_robustness_of_a_design_file(capsys, tmp_path):
     assert res["summary"]["all_limits_held"] == all(c["limits_held"] for c in res["cases"])
     assert json.loads((out / "robustness.json").read_text())["cases"] == res["cases"]
     assert "| watt@40/table5 |" in (out / "robustness.md").read_text()
-    code, _, err = _run(capsys, "robustness", "--design", str(tmp_path / "none.toml"))
-    assert code == cli.EXIT_BAD_INPUT and "none.toml" in err

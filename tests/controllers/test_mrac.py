@@ -197,6 +197,7 @@ def test_preview_bank_is_the_exact_gamma_kernel_chain():
     np.testing.assert_array_equal(got[:, n:], 0.0)
 
 
+@pytest.mark.slow  # a corner of the preview bank; its exact kernel chain is tested by default
 def test_preview_bank_without_feedforward_changes_nothing():
     """With adaptation off and zero feedforward on the lags, the bank is inert: the ride is
     identical to the MRAC without one. A nonzero lag feedforward does change the ride."""

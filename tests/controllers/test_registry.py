@@ -162,6 +162,8 @@ def test_user_controller_swept_like_a_builtin(relsky):
         SW.sweep(SW.Case(controller="relsky", **case), {"skyhook.gain": gains}, progress=False)
 
 
+@pytest.mark.slow  # the sensitivity path is the default tests' (analysis/test_sensitivity.py); the user controller's
+# tunables go through the same design space in the sweep and optimizer tests here
 def test_user_controller_sensitivity(relsky):
     """The sensitivity report of a user controller's design: its tunable is a design value with
     its unit, and its elasticity of comfort agrees with a finite difference of the objective."""

@@ -318,6 +318,8 @@ def _loads():
     return jnp.array([0.0, 78.0, 150.0]), jnp.array([0.0, 1.2, -0.4]), jnp.array([0.0, -0.5, 0.3])
 
 
+@pytest.mark.slow  # by default, controllers/test_registry.py runs pole placement
+# under jit(vmap(value_and_grad)); this adds vmap against a loop over loads
 def test_pole_placement_vmap_over_gains_and_loads_equals_loop():
     base = ambujax.Params()
     heave = jnp.array([0.6, 1.0, 2.0]) * TWO_PI
@@ -337,6 +339,8 @@ def test_pole_placement_vmap_over_gains_and_loads_equals_loop():
     assert len({round(float(v), 6) for v in batched[0]}) == 3  # the elements differ
 
 
+@pytest.mark.slow  # by default, controllers/test_registry.py runs the LQR under
+# jit(vmap(value_and_grad)) over its design space; this adds vmap against a loop over loads
 def test_lqr_vmap_over_weights_and_loads_equals_loop():
     base = ambujax.Params()
     stroke_scale = jnp.array([0.005, 0.01, 0.03])

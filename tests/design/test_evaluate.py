@@ -70,19 +70,20 @@ def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
     z = space.initial()
     out = {}
     base = D.make_problem(space, scenarios, duration=2.0, dt=2e-3)
-    for name, objective in (("default", "comfort"), ("a_w", "a_w"),
-                            ("weighted", {"a_w": 3.0, "vdv": 1.0})):
+    # ("a_w" is the weights {a_w: 1}: checked below without a third compilation.)
+    for name, objective in (("default", "comfort"), ("weighted", {"a_w": 3.0, "vdv": 1.0})):
         # (The reference rides do not depend on the objective: built once.)
         prob = dataclasses.replace(base, objective=D.objective_weights(objective))
         j, _, aux = eqx.filter_jit(lambda p, z: p.evaluate(z))(prob, z)
         out[name] = float(j)
         ref = prob.reference
         ratios = {k: float(aux[k][0] / ref[k][0]) for k in D.COMFORT}
-        expect = {"default": sum(ratios.values()) / 3, "a_w": ratios["a_w"],
+        expect = {"default": sum(ratios.values()) / 3,
                   "weighted": (3 * ratios["a_w"] + ratios["vdv"]) / 4}[name]
         assert out[name] == pytest.approx(expect, rel=1e-12), name
-    assert len(set(out.values())) == 3
+    assert len(set(out.values())) == 2
     assert D.objective_weights() == (("a_w", 1.0), ("vdv", 1.0), ("a_w_head", 1.0))
+    assert D.objective_weights("a_w") == D.objective_weights({"a_w": 1.0}) == (("a_w", 1.0),)
     for bad, match in (("comfrt", r"objective = 'comfrt' is unknown; choose one of 'comfort', "
                                   r"'a_w'"),
                        ({"a_w": -1.0}, r"objective weight a_w = -1.0 must be a finite number "

@@ -301,7 +301,7 @@ def tiny_cli(monkeypatch, tmp_path):
     monkeypatch.setattr(report_optimize, "write_results", write_results)
     monkeypatch.setattr(cli_optimize, "_robustness", lambda problem, z: None)
     cfg = tmp_path / "d.toml"
-    cfg.write_text("[optimize]\ninner = 5\nlearning_rate = 0.05\n")
+    cfg.write_text("[optimize]\ninner = 5\nlearning_rate = 0.05\nmax_iter = 12\n")
     return cfg
 
 
