@@ -14,10 +14,10 @@ limit kept at least `MARGIN` inside its rating:
   (Lavretsky-Wise).
 
 Writes ``OUT/structures/``: one resumable optimizer run folder per structure (interrupt the
-study and run it again: each run continues from its last checkpoint, a finished one is read
-back), ``structures.md`` / ``structures.json`` (a_w, VDV, head a_w and the a_w cut per
-scenario, every limit's margin, and for the adaptive structures the same design with
-adaptation off, Γ = 0), and the comfort-against-stroke front of the best two structures
+study and run it again: each run continues from its last checkpoint, a finished one and a
+finished stroke front are read back), ``structures.md`` / ``structures.json`` (a_w, VDV, head
+a_w and the a_w cut per scenario, every limit's margin, and for the adaptive structures the
+same design with adaptation off, Γ = 0: its a_w cut and worst margin), and the comfort-against-stroke front of the best two structures
 (``stroke_front.png``), each point re-optimized from that structure's design with the stroke
 limit changed.
 
@@ -28,6 +28,7 @@ a few iterations, to try the study in about ten minutes; its numbers are not res
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -121,6 +122,8 @@ def optimize_structure(name: str, out: Path, quick: bool = False):
 
 
 def _row(name, names, per, margins=None):
+    if margins is None and "g_true" in per:  # the worst true margin of each scenario
+        margins = -np.asarray(per["g_true"])
     return {sc: {"a_w": float(per["a_w"][i]), "vdv": float(per["vdv"][i]),
                  "a_w_head": float(per["a_w_head"][i]),
                  "reduction_a_w_pct": float(per["reduction_a_w_pct"][i]),
@@ -132,8 +135,9 @@ def _row(name, names, per, margins=None):
 def _table(results: dict, names: list, random: set) -> list:
     """The per-scenario table; a limit that applies on random roads only shows — elsewhere."""
     md = ["| structure | scenario | a_w (m/s²) | a_w cut | VDV (m/s^1.75) | head a_w (m/s²) | "
-          + " | ".join(f"{c} margin" for c in D.CONSTRAINT_NAMES) + " | a_w cut, Γ = 0 |",
-          "|---|---|---:|---:|---:|---:|" + "---:|" * len(D.CONSTRAINT_NAMES) + "---:|"]
+          + " | ".join(f"{c} margin" for c in D.CONSTRAINT_NAMES)
+          + " | a_w cut, Γ = 0 | worst margin, Γ = 0 |",
+          "|---|---|---:|---:|---:|---:|" + "---:|" * len(D.CONSTRAINT_NAMES) + "---:|---:|"]
     for name, r in results.items():
         for sc in names:
             s = r["scenarios"][sc]
@@ -143,8 +147,15 @@ def _table(results: dict, names: list, random: set) -> list:
                 else f"{100 * s['margins'][c]:+.1f} %" for c in D.CONSTRAINT_NAMES)
             md.append(f"| {name} | {sc} | {s['a_w']:.4f} | {s['reduction_a_w_pct']:.1f} % | "
                       f"{s['vdv']:.3f} | {s['a_w_head']:.4f} | {margins} | "
-                      + (f"{g0['reduction_a_w_pct']:.1f} %" if g0 else "—") + " |")
+                      + (f"{g0['reduction_a_w_pct']:.1f} % | "
+                         f"{100 * _worst(g0['margins'], sc in random):+.1f} %" if g0
+                         else "— | —") + " |")
     return md
+
+
+def _worst(margins: dict, random: bool) -> float:
+    """The smallest margin among the limits that apply (the r.m.s. force on random roads)."""
+    return min(m for c, m in margins.items() if random or not D.constraint(c).random_only)
 
 
 def _front_figure(fronts: dict, path: Path):
@@ -153,10 +164,13 @@ def _front_figure(fronts: dict, path: Path):
     from ambujax.report.plots import save_figure
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for name, pts in fronts.items():
+    for k, (name, pts) in enumerate(fronts.items()):
         x = [1e3 * p["limit"] for p in pts]
-        ax.plot(x, [p["worst_reduction_pct"] for p in pts], "o-", label=f"{name}: worst scenario")
-        ax.plot(x, [p["mean_reduction_pct"] for p in pts], "s--", label=f"{name}: mean")
+        color = f"C{k}"
+        ax.plot(x, [p["worst_reduction_pct"] for p in pts], "o-", color=color,
+                label=f"{name}: worst scenario")
+        ax.plot(x, [p["mean_reduction_pct"] for p in pts], "s--", color=color, alpha=0.6,
+                label=f"{name}: mean")
         for p, xi in zip(pts, x):
             if not p["feasible"]:
                 ax.plot(xi, p["worst_reduction_pct"], "kx", ms=10)
@@ -189,12 +203,17 @@ def run(out: Path, quick: bool = False) -> dict:
     best_two = ranked[:2]
     fronts = {}
     for name in best_two:
+        saved = folder / name / "stroke_front.json"  # a finished front is read back
+        if saved.is_file():
+            fronts[name] = json.loads(saved.read_text())
+            continue
         print(f"== stroke front: {name}", flush=True)
         problem, z = problems[name]
         settings = O.settings_from_config(_config(name, folder, quick))
         n = QUICK["front_iter"] if quick else 100
         fronts[name] = pareto.limit_front(problem, "stroke", STROKES, max_iter=n,
                                           settings=settings, start=z)
+        io.write_json(saved, fronts[name])
     _front_figure(fronts, folder / "stroke_front.png")
     wall = time.perf_counter() - t0
     io.write_json(folder / "structures.json", {"structures": results, "ranked": ranked,

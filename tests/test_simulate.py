@@ -444,6 +444,8 @@ def test_bad_shapes_and_types():
         S.simulate(P.Params(), R.Step(), Wrong(), duration=0.1)
 
 
+@pytest.mark.slow  # by default, analysis/test_sweep.py's
+# test_unstable_point_is_flagged_and_others_unaffected checks the same in a vmapped batch
 def test_unstable_element_of_a_batch_is_flagged_and_others_unaffected():
     gains = jnp.array([3000.0, -20000.0, 1000.0])  # a negative skyhook gain pumps energy in
 

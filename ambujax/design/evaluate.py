@@ -230,6 +230,15 @@ class Problem(eqx.Module):
         return objective, g_smooth, aux
 
 
+@eqx.filter_jit
+def _reference_rides(problem: "Problem"):
+    """The statuses and metrics of the non-isolated rides of `problem`'s scenarios; one
+    compiled program per problem structure (a later problem of the same structure reuses
+    it)."""
+    trajs = problem.simulate_batch(problem.space.initial(), config="nonisolated")
+    return trajs.status, jax.vmap(ride_metrics)(trajs)
+
+
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
                  duration=8.0, dt=1e-3, remat=False, objective="comfort",
                  margin=0.0) -> Problem:
@@ -261,12 +270,11 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
     if not float(jnp.sum(batch.weight)) > 0:
         raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
     tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
-                  remat=remat, objective=weights, margin=margin)
-    ref_trajs = jax.jit(lambda: tmp.simulate_batch(space.initial(), config="nonisolated"))()
-    m = jax.vmap(ride_metrics)(ref_trajs)
+                  remat=remat)  # (the reference rides depend on neither objective nor margin)
+    ref_status, m = _reference_rides(tmp)
     reference = {k: m[k] for k in COMFORT}
     failed = [f"{sc.name}: {status_message(code)}"
-              for sc, code in zip(scenarios, np.asarray(ref_trajs.status)) if code != STATUS_OK]
+              for sc, code in zip(scenarios, np.asarray(ref_status)) if code != STATUS_OK]
     if failed:
         raise ValueError("the non-isolated reference ride failed in "
                          f"{'; '.join(failed)}; the objective is relative to it.")

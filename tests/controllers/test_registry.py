@@ -114,6 +114,8 @@ def relsky():
     assert "relsky" not in controllers.names()
 
 
+@pytest.mark.slow  # by default the user controller goes through the design space in the sweep test
+# here and a design file starts another controller's space in analysis/test_optimize.py
 def test_user_controller_optimized_from_a_design_file(relsky, tmp_path):
     """``[optimize] controller = "relsky"`` and its tunable as a variable: the unchanged design
     tools build the space, evaluate it, take optimizer steps and write a design file that reads

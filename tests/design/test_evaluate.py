@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import numpy as np
 import pytest
 
@@ -57,15 +58,17 @@ def test_default_space_starts_at_the_declared_defaults(name):
     assert units["air_spring.volume"] == P.field_info("air_spring.volume")["unit"] == "m³"
 
 
+_EVALUATE = eqx.filter_jit(lambda problem, z: problem.evaluate(z))
+"""`Problem.evaluate`, compiled once per problem structure for the tests of this module."""
+
+
 def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
     """`objective` weights the comfort ratios to the non-isolated ride: the composite is their
     mean (bit for bit the default), ``"a_w"`` the pelvis a_w ratio alone, a dict its weighted
     mean; every choice is checked before any compute."""
     import dataclasses
 
-    import equinox as eqx
-
-    scenarios = (D.Scenario("watt", 20.0, "nominal"),)
+    scenarios = (D.Scenario("step", 20.0, "nominal"),)
     space = D.design_space(controller="skyhook")
     z = space.initial()
     out = {}
@@ -74,7 +77,7 @@ def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
     for name, objective in (("default", "comfort"), ("weighted", {"a_w": 3.0, "vdv": 1.0})):
         # (The reference rides do not depend on the objective: built once.)
         prob = dataclasses.replace(base, objective=D.objective_weights(objective))
-        j, _, aux = eqx.filter_jit(lambda p, z: p.evaluate(z))(prob, z)
+        j, _, aux = _EVALUATE(prob, z)
         out[name] = float(j)
         ref = prob.reference
         ratios = {k: float(aux[k][0] / ref[k][0]) for k in D.COMFORT}
@@ -100,15 +103,13 @@ def test_a_required_margin_shifts_every_constraint_and_the_feasibility():
     move by exactly m, the true values do not, and the design check reports both."""
     import dataclasses
 
-    import equinox as eqx
-
+    # The objective test's problem: its compiled reference and evaluation are reused.
     scenarios = (D.Scenario("step", 20.0, "nominal"),)
     space = D.design_space(controller="skyhook")
     z = space.initial()
-    base = D.make_problem(space, scenarios, duration=1.0, dt=2e-3)
-    ev = eqx.filter_jit(lambda p, z: p.evaluate(z))
-    _, g0, aux0 = ev(base, z)
-    _, g1, aux1 = ev(dataclasses.replace(base, margin=0.01), z)
+    base = D.make_problem(space, scenarios, duration=2.0, dt=2e-3)
+    _, g0, aux0 = _EVALUATE(base, z)
+    _, g1, aux1 = _EVALUATE(dataclasses.replace(base, margin=0.01), z)
     np.testing.assert_allclose(np.asarray(g1 - g0), 0.01, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(np.asarray(aux1["g_true"]), np.asarray(aux0["g_true"]))
     np.testing.assert_allclose(np.asarray(aux1["g_design"] - aux1["g_true"]), 0.01, atol=1e-15)
@@ -118,4 +119,4 @@ def test_a_required_margin_shifts_every_constraint_and_the_feasibility():
     assert check["all_satisfied"] and not check["margin_met"]
     assert check["margin_required"] == pytest.approx(-worst + 1e-3)
     with pytest.raises(ValueError, match=r"margin = 0\.7 is out of range"):
-        D.make_problem(space, scenarios, duration=1.0, margin=0.7)
+        D.make_problem(space, scenarios, duration=2.0, margin=0.7)
