@@ -46,9 +46,11 @@ def margins_table(problem: Problem, result: dict, names) -> str:
     return "\n".join(lines)
 
 
-def convergence_figure(history, path=None):
-    """The objective and the worst true constraint of every accepted iterate of an optimizer
-    run (`ambujax.analysis.optimize.Result.history`), against the iteration.
+def convergence_figure(history, path=None, margin: float = 0.0):
+    """The objective and the worst margin (``1 − value / limit``, %) of every accepted iterate
+    of an optimizer run (`ambujax.analysis.optimize.Result.history`), against the iteration;
+    the required `margin` (a fraction of the limit) is drawn, and the best iterate that met it
+    (the run's answer) is marked.
 
     **Returns:** the matplotlib `Figure`; with `path` it is also written (PNG, atomically) and
     closed.
@@ -58,13 +60,24 @@ def convergence_figure(history, path=None):
     from .plots import save_figure
 
     hist = [r for r in history if r.get("accepted")]
+    its = [r["iteration"] for r in hist]
     fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    ax[0].plot([r["iteration"] for r in hist], [r["objective"] for r in hist])
-    ax[0].set_ylabel("objective (relative comfort)")
-    ax[1].plot([r["iteration"] for r in hist], [r["worst_constraint"] for r in hist])
-    ax[1].axhline(0.0, color="k", lw=0.8)
-    ax[1].set_ylabel("worst true constraint (fraction of limit)")
+    ax[0].plot(its, [r["objective"] for r in hist], label="iterate")
+    ok = [r for r in hist if r.get("feasible")]
+    if ok:
+        best = min(ok, key=lambda r: r["objective"])
+        ax[0].plot(best["iteration"], best["objective"], "o", color="C2",
+                   label=f"answer: best iterate with every margin ≥ {100 * margin:g} %")
+        ax[0].legend(fontsize=8)
+    ax[0].set_ylabel("objective (-)")
+    ax[0].set_title("Design optimization: objective and worst limit margin")
+    ax[1].plot(its, [-100 * r["worst_constraint"] for r in hist], label="worst margin")
+    ax[1].axhline(0.0, color="k", lw=0.8, label="limit")
+    if margin:
+        ax[1].axhline(100 * margin, color="C2", ls="--", lw=0.8, label="required margin")
+    ax[1].set_ylabel("worst margin 1 − value/limit (%)")
     ax[1].set_xlabel("iteration")
+    ax[1].legend(fontsize=8)
     for a in ax:
         a.grid(alpha=0.3)
     if path is not None:
@@ -129,7 +142,8 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
     if robustness is not None:
         summary["robustness"] = {**R.summary(robustness), "cases": robustness}
     io.write_json(out / "design.json", summary)
-    convergence_figure(result.history, out / "convergence.png")
+    convergence_figure(result.history, out / "convergence.png",
+                       margin=float(getattr(problem, "margin", 0.0)))
     md = ["# Optimized design", "",
           f"{summary['iterations']} iterations"
           f"{' (stopped by the convergence test)' if summary['stop'] == 'converged' else ''} "
@@ -140,6 +154,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
           + (f"; with the required {100 * summary['margin_required']:g} % margin: "
              f"{'yes' if summary['margin_met'] else 'no'}" if summary['margin_required'] else "")
           + ".", "",
+          "![Objective and worst margin per iteration](convergence.png)", "",
           *_starts_text(result.final.get("starts")),
           "## Before and after", "", scenario_table(problem, before, result.final, names), "",
           "## Constraint margins of the optimized design (re-simulated)", "",
