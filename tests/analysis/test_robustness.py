@@ -62,3 +62,12 @@ def test_each_case_is_the_ride_it_names(monkeypatch):
     assert s["worst_case"] == worst["case"]
     assert s["all_limits_held"] == all(r["worst_margin"] >= 0 for r in rows.values())
     assert "| watt@30/table5 |" in R.markdown(list(rows.values()))
+    broken = [r for r in rows.values() if not r["limits_held"]]
+    text = R.report_text(list(rows.values()))
+    if broken:
+        assert text.startswith(f"Limits broken in {len(broken)} of {len(rows)} cases")
+        for name, v in s["per_limit"].items():
+            assert (f"{name} by {-100 * v['worst_margin']:.1f} %" in text) == (
+                v["worst_margin"] < 0)
+    else:
+        assert text.startswith(f"Every limit held in all {len(rows)} cases")
