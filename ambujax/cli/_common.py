@@ -45,6 +45,13 @@ def add_common(p) -> None:
                    help="folder to write CSV and PNG results into")
 
 
+def add_design_option(p) -> None:
+    """The ``--design FILE`` option of the commands that evaluate one design."""
+    p.add_argument("--design", type=Path, default=None, metavar="FILE",
+                   help="design.toml or design.json written by 'ambujax optimize' (default: the "
+                        "paper's design)")
+
+
 def check_out_folder(out) -> None:
     """Refuse an --out that exists and is not a folder, before any compute."""
     if out is not None and Path(out).exists() and not Path(out).is_dir():

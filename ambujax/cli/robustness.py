@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import check_out_folder, jsonable, positive_float
+from ._common import add_design_option, check_out_folder, jsonable, positive_float
 
 
 def add_parser(sub) -> None:
@@ -16,9 +16,7 @@ def add_parser(sub) -> None:
         "robustness",
         help="re-simulate a design with sensor noise and bias, compartment mass ±20 %% and "
              "Watt-hump speeds 10-40 km/h; every limit's margin in every case")
-    p.add_argument("--design", type=Path, default=None, metavar="FILE",
-                   help="design.toml or design.json written by 'ambujax optimize' (default: the "
-                        "paper's design)")
+    add_design_option(p)
     p.add_argument("--out", type=Path, default=None,
                    help="folder to write robustness.md and robustness.json into")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -36,9 +34,6 @@ def run(args) -> int:
     from ..analysis.sensitivity import design_point, read_design_file
 
     check_out_folder(args.out)
-    if args.design is not None and not args.design.is_file():
-        raise ValueError(f"--design {args.design}: no such file (give a design.toml or "
-                         "design.json written by 'ambujax optimize').")
     controller, design = (read_design_file(args.design) if args.design is not None
                           else (None, None))
     space, z = design_point(design, controller)

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import check_out_folder, positive_float
+from ._common import add_design_option, check_out_folder, positive_float
 
 
 def add_parser(sub) -> None:
@@ -15,9 +15,7 @@ def add_parser(sub) -> None:
         "sensitivity",
         help="elasticities of comfort and the motor limits to every physical parameter and "
              "design variable")
-    p.add_argument("--design", type=Path, default=None, metavar="FILE",
-                   help="design.toml or design.json written by 'ambujax optimize' (default: the "
-                        "paper's design)")
+    add_design_option(p)
     p.add_argument("--out", type=Path, default=Path("results/sensitivity"),
                    help="folder for sensitivity.md, .json, the tornado PNGs (and .html)")
     p.add_argument("--html", action="store_true", help="also write a self-contained HTML report")

@@ -205,7 +205,7 @@ def test_optimize_json_and_resume(capsys, tmp_path):
 
 def test_robustness_refuses_a_missing_design_file(capsys, tmp_path):
     code, _, err = _run(capsys, "robustness", "--design", str(tmp_path / "none.toml"))
-    assert code == cli.EXIT_BAD_INPUT and "none.toml: no such file" in err
+    assert code == cli.EXIT_BAD_INPUT and f"design file {tmp_path / 'none.toml'} does not exist" in err
 
 
 @pytest.mark.slow  # the check itself is tested by default in analysis/test_robustness.py
