@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -717,10 +718,17 @@ def optimize_config(cfg: dict, *, max_iter: int | None = None, out=None, resume=
     return problem, result, run
 
 
+def _shown(path) -> str:
+    """A start file's name for tables: relative to the working folder where it lies inside it,
+    else the path as given."""
+    rel = os.path.relpath(path)
+    return str(path) if rel.startswith("..") else rel
+
+
 def start_designs(space, paths) -> list | None:
     """The starts to screen (`screen_starts`) for the design files `paths`: the space's initial
     design first, then each file's design (`ambujax.design.start_values`), as ``(name, z)``
-    pairs; None without files. A file's value outside the space's bounds raises `ValueError`
+    pairs (a file's name relative to the working folder where it lies inside it); None without files. A file's value outside the space's bounds raises `ValueError`
     naming the file and the variable."""
     from ..design import start_values
 
@@ -730,7 +738,7 @@ def start_designs(space, paths) -> list | None:
     for path in paths:
         try:
             values, _ = start_values(path, space)
-            out.append((str(path), space.from_values(values)))
+            out.append((_shown(path), space.from_values(values)))
         except ValueError as e:
             raise ValueError(f"[optimize] start {path}: {e}") from None
     return out

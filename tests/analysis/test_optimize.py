@@ -324,7 +324,7 @@ def test_starts_are_screened_and_the_best_is_kept(tmp_path):
     assert resumed.final["starts"][1]["chosen"] is True
 
 
-def test_a_design_file_starts_another_controllers_design_space(tmp_path):
+def test_a_design_file_starts_another_controllers_design_space(tmp_path, monkeypatch):
     """An output-feedback design starts the augmented controller's space: the baseline gain,
     the air spring and the damper come from the file, the rest keeps its initial values; a
     value outside the new bounds is refused naming the file and the variable."""
@@ -344,6 +344,8 @@ def test_a_design_file_starts_another_controllers_design_space(tmp_path):
     assert loaded["optimize"]["start"] == [str(path.resolve())]
     starts = O.start_designs(aug, loaded["optimize"]["start"])
     assert [n for n, _ in starts] == ["initial design", str(path.resolve())]
+    monkeypatch.chdir(tmp_path)  # inside the working folder, the tables show it relative
+    assert O.start_designs(aug, [str(path.resolve())])[1][0] == "design.toml"
     np.testing.assert_allclose(aug.values(starts[1][1])["sof_mrac.gain"],
                                sof.values(z)["sof.gain"])
     mrac = design_space(controller="mrac")
