@@ -72,7 +72,8 @@ from .. import _checks as C
 from .. import io
 from .. import params as P
 from ..io import recorder
-from ..design import DEFAULT_SCENARIOS, Problem, Scenario, design_space, final_check, make_problem
+from ..design import (DEFAULT_SCENARIOS, Problem, Scenario, check_margin, design_space,
+                      final_check, make_problem)
 from ..simulation import STATUS_OK
 
 # ----------------------------------------------------------------------------------------------
@@ -691,8 +692,7 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
         raise ValueError(f"[optimize] {e}") from None
     run["objective"] = dict(objective)
     run["starts"] = start_designs(space, opt.get("start", []))
-    margin = C.number("[optimize] margin", opt.get("margin", 0.0), C.Range(0.0, 0.5), "-",
-                      "It is the fraction of each limit a design must keep free (0.01: 1 %).")
+    margin = check_margin("[optimize] margin", opt.get("margin", 0.0))
     problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
                            objective=dict(objective), margin=margin)
     return problem, settings, run

@@ -230,6 +230,13 @@ class Problem(eqx.Module):
         return objective, g_smooth, aux
 
 
+def check_margin(name: str, value) -> float:
+    """A required margin (a fraction of every limit, in [0, 0.5]) as a float; `ValueError`
+    naming the field `name` otherwise."""
+    return C.number(name, value, C.Range(0.0, 0.5), "-",
+                    "It is the fraction of each limit a design must keep free (0.01: 1 %).")
+
+
 @eqx.filter_jit
 def _reference_rides(problem: "Problem"):
     """The statuses and metrics of the non-isolated rides of `problem`'s scenarios; one
@@ -254,9 +261,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
                          "ambujax.use_float64() at the start of the program, before creating "
                          "any arrays (or set JAX_ENABLE_X64=1 before starting Python).")
     weights = objective_weights(objective)
-    margin = float(C.number("margin", margin, C.Range(0.0, 0.5), "-",
-                            "It is the fraction of each limit a design must keep free "
-                            "(0.01: 1 %)."))
+    margin = check_margin("margin", margin)
     space = design_space() if space is None else space
     for i, sc in enumerate(scenarios):
         if not isinstance(sc, Scenario):

@@ -143,7 +143,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
         summary["robustness"] = {**R.summary(robustness), "cases": robustness}
     io.write_json(out / "design.json", summary)
     convergence_figure(result.history, out / "convergence.png",
-                       margin=float(getattr(problem, "margin", 0.0)))
+                       margin=float(problem.margin))
     md = ["# Optimized design", "",
           f"{summary['iterations']} iterations"
           f"{' (stopped by the convergence test)' if summary['stop'] == 'converged' else ''} "

@@ -120,3 +120,7 @@ def test_a_required_margin_shifts_every_constraint_and_the_feasibility():
     assert check["margin_required"] == pytest.approx(-worst + 1e-3)
     with pytest.raises(ValueError, match=r"margin = 0\.7 is out of range"):
         D.make_problem(space, scenarios, duration=2.0, margin=0.7)
+    from ambujax.analysis import optimize as O
+
+    with pytest.raises(ValueError, match=r"\[optimize\] margin = -0\.01 is out of range"):
+        O.problem_from_config({"optimize": {"margin": -0.01}})
