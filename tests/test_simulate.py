@@ -359,8 +359,12 @@ def _adjoint_case(name):
     return params, R.WattHump(start=HUMP_START), Skyhook(2500.0), SPEED, kw
 
 
-# The skyhook ride (the two-loop path of a load change) is slow-marked; the MRAC one runs.
-@pytest.mark.parametrize("name", ["mrac", pytest.param("skyhook", marks=pytest.mark.slow)])
+# Both slow-marked (the MRAC one compiles JAX's generic reverse mode of the whole loop, about
+# 35 s): by default the loop's rule is checked against finite differences, for the MRAC design
+# problem in analysis/test_optimize.py and for every registered controller in
+# controllers/test_registry.py.
+@pytest.mark.parametrize("name", [pytest.param("mrac", marks=pytest.mark.slow),
+                                  pytest.param("skyhook", marks=pytest.mark.slow)])
 def test_loop_adjoint_equals_generic_reverse_mode(name, monkeypatch):
     """The loop's own reverse-mode rule (`_plant_loop`: F and G gradients after the loop, no
     zero cotangents for unused outputs) gives JAX's generic gradient of the same scan, with

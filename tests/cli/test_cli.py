@@ -124,7 +124,10 @@ def test_bad_road_and_incompatible_controller(capsys):
     assert code == 2 and "--controller skyhook needs the AVI motors" in err
 
 
-@pytest.mark.parametrize("controller", ["pole", "lqr", "mrac"])
+# pole and lqr slow-marked: the command's path is the same, and both controllers ride by default
+# in controllers/test_registry.py and test_state_feedback.py.
+@pytest.mark.parametrize("controller", [pytest.param("pole", marks=pytest.mark.slow),
+                                        pytest.param("lqr", marks=pytest.mark.slow), "mrac"])
 def test_simulate_model_based_controllers(capsys, controller):
     code, out, _ = _run(capsys, "simulate", "--controller", controller, "--road", "step",
                         "--duration", "2", "--load", "table5", "--json")
