@@ -253,6 +253,7 @@ def simulate(
     noise: "SensorNoise | None" = None,
     remat: bool = False,
     allow_coarse_dt: bool = False,
+    feedforward=None,
 ) -> Trajectory:
     """Simulate the ambulance over `road` under `controller`.
 
@@ -276,6 +277,9 @@ def simulate(
       reverse-mode gradients then store only the per-step carry, not the step's intermediates.
     - `allow_coarse_dt`: run a `dt` that breaks the dt rule (`ambujax.validation`) with a
       `CoarseSampleWarning` instead of refusing it.
+    - `feedforward`: an (N, 4) array of forces (N), added to the controller's command at each
+      sample (before the saturation): an open-loop force schedule, e.g. the non-causal bound
+      of `ambujax.analysis.bound`. Dynamic and differentiable; None: no feedforward.
 
     Every argument is checked before anything is compiled (`ambujax.validation.check_ride`):
     a bad value raises `ValueError` (or `TypeError`) naming it. Parameters that are traced
@@ -290,7 +294,8 @@ def simulate(
     # Everything is checked on concrete values before anything is compiled (the validation layer).
     duration, dt = _validation.check_ride(params, road, controller, config=config, speed=speed,
                                           duration=duration, dt=dt, load_change=load_change,
-                                          noise=noise, allow_coarse_dt=allow_coarse_dt)
+                                          noise=noise, allow_coarse_dt=allow_coarse_dt,
+                                          feedforward=feedforward)
     n_steps = int(round(duration / dt))
     unroll = _integer("unroll", unroll, low=1)
     if dtype is not None and _float_dtype(dtype) is None:
@@ -303,7 +308,9 @@ def simulate(
     params, road, controller = _cast((params, road, controller), dtype)
     speed = jnp.asarray(speed, dtype)
     load_change, noise = _cast((load_change, noise), dtype)
-    return _simulate(params, road, controller, speed, load_change, noise, config=config,
+    feedforward = None if feedforward is None else jnp.asarray(feedforward, dtype)
+    return _simulate(params, road, controller, speed, load_change, noise, feedforward,
+                     config=config,
                      n_steps=n_steps, dt=dt, saturation=bool(saturation), dtype=dtype,
                      unroll=int(unroll), remat=bool(remat), adjoint=bool(_LOOP_ADJOINT),
                      check_dt=not allow_coarse_dt)
@@ -492,9 +499,10 @@ class _LoopStatic(eqx.Module):
 def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
     """The closed loop over one time-invariant stretch: ``z = F ξ + G u + w_k`` per sample.
 
-    `carry` = (plant state ξ, sensor readings y, controller state); `w_all` (N, nx + 24) are the
-    per-step additive terms (road, constant force, sensor noise). Returns the final carry and the
-    history (ξ_k, commanded force, applied force, controller record) stacked along axis 0.
+    `carry` = (plant state ξ, sensor readings y, controller state); `w_all` = (w, f): w
+    (N, nx + 24) the per-step additive terms (road, constant force, sensor noise), f (N, 4) the
+    feedforward forces added to the command, or None. Returns the final carry and the history
+    (ξ_k, commanded force, applied force, controller record) stacked along axis 0.
     """
     dt, nx, dtype = static.dt, static.nx, static.dtype
     xi0, y0, cstate0 = carry
@@ -512,7 +520,8 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
     def varying(cstate):
         return [c for c, f in zip(jax.tree_util.tree_leaves(cstate), fixed) if not f]
 
-    def body(carry, w_k):
+    def body(carry, inputs):
+        w_k, f_k = inputs
         xi, y, c_var = carry
         cstate = merge(c_var)
         meas = _sensors.from_readings(y)
@@ -523,6 +532,8 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
                 f"{jnp.shape(u_cmd)}; it must return one force per AVI motor, shape (4,) "
                 "(FL, FR, RL, RR).")
         u_cmd = jnp.asarray(u_cmd, dtype)
+        if f_k is not None:
+            u_cmd = u_cmd + f_k
         u = _saturate(u_cmd, peak) if static.saturation else u_cmd
         z = f_mat @ xi + g_mat @ u + w_k
         xi_new, y_new = _split(z, (nx, z.shape[0] - nx))
@@ -585,7 +596,7 @@ def _plant_loop_bwd(res, grad_obj, perturbed, args, static):
         return [o for o, k in zip(leaves, keep) if k]
 
     (d_rest,) = jax.linear_transpose(kept, diff)([g for g, k in zip(cts, keep) if k])
-    d_w = d_rest[-1]
+    d_w = d_rest[-1][0]
     return (d_w.T @ xi_hist, d_w.T @ u_hist, *d_rest)
 
 
@@ -742,7 +753,8 @@ def traces() -> int:
 
 @eqx.filter_jit
 @eqx.debug.assert_max_traces(max_traces=None)
-def _simulate(params, road, controller, speed, load_change, noise, *, config, n_steps, dt,
+def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
+              n_steps, dt,
               saturation, dtype, unroll, remat, adjoint, check_dt):
     seg1 = _segment(params, config, dt, dtype)
     nx = seg1.n_plant
@@ -763,7 +775,8 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
     static = _LoopStatic(dt=dt, nx=nx, dtype=jnp.dtype(dtype),
                          saturation=saturation, unroll=unroll, remat=remat)
 
-    def run(seg, carry, w_all):
+    def run(seg, carry, w_all, k0, k1):
+        w_all = (w_all, None if feedforward is None else feedforward[k0:k1])
         if adjoint:
             return _plant_loop((seg.f_mat, seg.g_mat, controller, peak, carry, w_all), static)
         return _loop(seg.f_mat, seg.g_mat, controller, peak, carry, w_all, static)
@@ -778,7 +791,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
     carry = (xi0, y0, controller.init(dt))
     k_s = n_steps if load_change is None else min(max(int(round(load_change.time / dt)), 1),
                                                    n_steps)
-    carry, hist1 = run(seg1, carry, drive(seg1, 0, k_s))
+    carry, hist1 = run(seg1, carry, drive(seg1, 0, k_s), 0, k_s)
     segments = [(seg1, hist1, 0, k_s)]
     if k_s < n_steps:
         seg2, t2, seg2_params = _after_load_change(params, load_change, config, dt, dtype)
@@ -787,7 +800,7 @@ def _simulate(params, road, controller, speed, load_change, noise, *, config, n_
         # The sensors at the switch already read the new plant (the mass is there).
         u_prev = hist1[2][-1]
         y = seg2.sensors(xi, u_prev, r[k_s]) + seg2.sensor_offset + meas_noise[k_s]
-        carry, hist2 = run(seg2, (xi, y, cstate), drive(seg2, k_s, n_steps))
+        carry, hist2 = run(seg2, (xi, y, cstate), drive(seg2, k_s, n_steps), k_s, n_steps)
         segments.append((seg2, hist2, k_s, n_steps))
         valid = valid & P.is_valid(seg2_params)
 

@@ -220,8 +220,24 @@ def check_noise(noise) -> None:
     finite_leaves("noise", noise)
 
 
+def check_feedforward(feedforward, n_steps: int) -> None:
+    """A feedforward force table: shape ``(n_steps, 4)`` (N), finite where concrete."""
+    shape = np.shape(feedforward)
+    if shape != (n_steps, 4):
+        raise ValueError(f"feedforward has shape {shape}; it must be ({n_steps}, 4): one "
+                         "commanded force (N) per sample of the ride (duration / dt samples) "
+                         "and AVI motor (FL, FR, RL, RR).")
+    if not is_traced(feedforward):
+        bad = np.argwhere(~np.isfinite(np.asarray(feedforward, float)))
+        if bad.size:
+            k, m = (int(x) for x in bad[0])
+            raise ValueError(f"feedforward[{k}, {m}] = {float(np.asarray(feedforward)[k, m])} "
+                             f"is not finite ({len(bad)} entries in all); every scheduled "
+                             "force must be a finite number of newtons.")
+
+
 def check_ride(params, road, controller, *, config, speed, duration, dt, load_change=None,
-               noise=None, allow_coarse_dt=False) -> tuple[float, float]:
+               noise=None, allow_coarse_dt=False, feedforward=None) -> tuple[float, float]:
     """Everything `ambujax.simulate` is given, checked before it compiles anything (see the
     module docstring). **Returns:** `(duration, dt)` as floats."""
     from .controllers import Controller, Passive
@@ -254,10 +270,15 @@ def check_ride(params, road, controller, *, config, speed, duration, dt, load_ch
         check_load_change(params, load_change, duration)
     if noise is not None:
         check_noise(noise)
+    if feedforward is not None:
+        if config == "nonisolated":
+            raise ValueError("config='nonisolated' has no AVI motors, so a feedforward force "
+                             "cannot act; use config='isolated'.")
+        check_feedforward(feedforward, int(round(duration / dt)))
     return duration, dt
 
 
 __all__ = ["CoarseSampleWarning", "FILTER_FREQUENCY", "MAX_SAMPLES", "MAX_SPEED",
            "SAMPLES_PER_PERIOD", "SPEED",
-           "check_dt", "check_load_change", "check_noise", "check_ride", "check_speed",
+           "check_dt", "check_feedforward", "check_load_change", "check_noise", "check_ride", "check_speed",
            "check_time", "dt_fits", "fastest_frequency", "max_dt"]

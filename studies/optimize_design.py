@@ -4,7 +4,8 @@ Runs the design optimization of ``studies/design.toml`` (or a shorter version wi
 ``--max-iter``) from its starts to its convergence test, checks the design's robustness
 (`ambujax.analysis.robustness`), then writes under ``OUT/optimize/``: ``design.toml`` and ``design.json`` (the
 optimized design), ``convergence.png``, ``optimized_design.md`` (the paper's design against the
-optimized one in every scenario, every constraint's margin, the robustness check) and ``log.jsonl`` /
+optimized one in every scenario, every constraint's margin, the robustness check, the
+non-causal bound of the problem from ``studies/designs/bound.json``) and ``log.jsonl`` /
 ``checkpoints/`` (the run can be resumed with ``--resume``). ``OUT/optimize/`` follows the
 run-folder rules of `ambujax.analysis.optimize`: if it holds an earlier run, pass ``--resume`` to continue
 it or ``--overwrite`` to move it into ``OUT/optimize/previous-<UTC time>/`` and start again.
@@ -15,6 +16,7 @@ Run: ``python studies/optimize_design.py [--out DIR] [--max-iter N] [--resume | 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -28,6 +30,9 @@ from ambujax import use_float64  # noqa: E402
 use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 HERE = Path(__file__).resolve().parent
+BOUND = HERE / "designs" / "bound.json"
+"""The non-causal bound of the default problem (``python studies/bound.py``, its
+``bound/bound.json``), set beside the optimized design in the report."""
 
 
 def run(out: Path, max_iter: int | None = None, resume: bool = False,
@@ -53,7 +58,11 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
     if robustness:
         print("  robustness check of the optimized design...", flush=True)
         rows = R.check_design(problem, result.state.z)
-    summary = report_optimize.write_results(problem, result, folder, names, robustness=rows)
+    bound = None
+    if BOUND.is_file():  # the committed non-causal bound of the default problem
+        bound = (json.loads(BOUND.read_text()), str(BOUND.relative_to(HERE.parent)))
+    summary = report_optimize.write_results(problem, result, folder, names, robustness=rows,
+                                            bound=bound)
     # The report's section (run_all collects it).
     text = (folder / "optimized_design.md").read_text()
     io.atomic_write_text(Path(out) / "optimize_design.md", text)

@@ -170,18 +170,30 @@ class Problem(eqx.Module):
     """Required margin on every limit, a fraction of the limit (0: the limit itself); dynamic,
     so a new margin does not recompile the evaluation."""
 
-    def rides(self, params: P.Params, controller, config="isolated"):
+    @property
+    def n_steps(self) -> int:
+        """Samples per ride."""
+        return int(round(self.duration / self.dt))
+
+    def rides(self, params: P.Params, controller, config="isolated", feedforward=None):
         """The trajectories (leading axis: scenario) of the vehicle `params` (nominal load; each
-        scenario's load is added) under `controller`."""
+        scenario's load is added) under `controller`; `feedforward`: an (S, N, 4) force
+        schedule per scenario added to the commands (N; `ambujax.simulate`), or None."""
         batch = self.batch
 
-        def one(road, speed, m, dx, dy):
+        def one(road, speed, m, dx, dy, ff):
             p = P.with_payload(params, m, dx, dy)
             return simulate(p, road, controller, config=config, speed=speed,
-                            duration=self.duration, dt=self.dt, remat=self.remat)
+                            duration=self.duration, dt=self.dt, remat=self.remat,
+                            feedforward=ff)
 
+        if feedforward is not None and jnp.shape(feedforward) != (
+                batch.speed.shape[0], self.n_steps, 4):
+            raise ValueError(f"feedforward has shape {jnp.shape(feedforward)}; it must be "
+                             f"({batch.speed.shape[0]}, {self.n_steps}, 4): one force (N) per "
+                             "scenario, sample and motor.")
         return jax.vmap(one)(batch.road, batch.speed, batch.payload_mass, batch.payload_dx,
-                             batch.payload_dy)
+                             batch.payload_dy, feedforward)
 
     def simulate_batch(self, z, config="isolated"):
         """The trajectories of design `z` in every scenario (``config="nonisolated"``: the
@@ -194,10 +206,11 @@ class Problem(eqx.Module):
         """Objective, constraints (S, 4) and diagnostics of design `z`."""
         return self.evaluate_design(self.space.params(z), self.space.controller(z))
 
-    def evaluate_design(self, params: P.Params, controller):
+    def evaluate_design(self, params: P.Params, controller, feedforward=None):
         """Objective, constraints ``g`` (S, 4) and per-scenario diagnostics of the vehicle
-        `params` under `controller` (see the module docstring)."""
-        trajs = self.rides(params, controller)
+        `params` under `controller` (see the module docstring), with an optional (S, N, 4)
+        feedforward force schedule (`rides`)."""
+        trajs = self.rides(params, controller, feedforward=feedforward)
         metrics = jax.vmap(ride_metrics)(trajs)
         ref = self.reference
         total = sum(wk for _, wk in self.objective)

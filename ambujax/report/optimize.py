@@ -101,12 +101,51 @@ def _starts_text(rows) -> list:
     return md + [""]
 
 
+def bound_text(problem: Problem, final: dict, names, bound: dict, source: str) -> list[str]:
+    """The section that sets the design beside the non-causal bound of its problem
+    (`ambujax.analysis.bound`; `bound` is the ``bound.json`` that ``studies/bound.py`` writes,
+    `source` its name): per scenario the a_w cut of both. A bound computed for another problem
+    (another scenario set, limit, margin, hardware bounds) or objective is not compared: the
+    section says what differs."""
+    from ..analysis import bound as B
+
+    out = ["## Against the non-causal bound", ""]
+    weights = dict(problem.objective)
+    entry = next((r for r in bound.get("results", {}).values()
+                  if r.get("objective_weights") == weights), None)
+    if entry is None:
+        return out + [f"{source} holds no bound for this objective ({weights}); run "
+                      "`python studies/bound.py` for it.", ""]
+    diff = B.differences(entry.get("signature", {}), problem)
+    if diff:
+        return out + [f"The bound in {source} was computed for another problem (it differs in "
+                      f"{', '.join(diff)}); run `python studies/bound.py` for this one.", ""]
+    b = entry["bound"]
+    out += [f"The best force schedule found with the whole ride known in advance (the road, "
+            f"the speed and the load; {source}), under the same limits and "
+            f"{100 * float(problem.margin):g} % margin, with the air spring's volume and "
+            "damping free: every controller's ride is one such schedule, so no controller of "
+            "this hardware does better on these rides. The gap is what a controller loses by "
+            "not knowing the road ahead: on a single road feature, the rear axle meets it one "
+            "wheelbase after the front.", "",
+            f"Objective: this design {final['objective']:.4f}, bound {b['objective']:.4f}.", "",
+            "| scenario | a_w cut, this design | a_w cut, bound | limit that binds the bound |",
+            "|---|---:|---:|---|"]
+    per = final["per_scenario"]["reduction_a_w_pct"]
+    for i, sc in enumerate(names):
+        s = b["scenarios"].get(sc)
+        out.append(f"| {sc} | {float(per[i]):.1f} % | "
+                   + (f"{s['reduction_a_w_pct']:.1f} % | {s['binding']} |" if s else "— | — |"))
+    return out + [""]
+
+
 def write_results(problem: Problem, result, out, names, before: dict | None = None,
-                  robustness: list | None = None):
+                  robustness: list | None = None, bound: tuple | None = None):
     """Write the optimized design (TOML, JSON), the convergence plot and the before/after
     tables (Markdown) into `out`; with `robustness` (the rows of
     `ambujax.analysis.robustness.robustness_check` on the optimized design), its section and
-    its summary too. Returns the summary dict."""
+    its summary too; with `bound` (``(bound.json's content, its name)``, `bound_text`), the
+    comparison with the non-causal bound. Returns the summary dict."""
     from .. import io
 
     out = Path(out)
@@ -161,6 +200,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
           margins_table(problem, result.final, names), "",
           *(["## Robustness check of the optimized design", "",
               R.report_text(robustness), ""] if robustness is not None else []),
+          *(bound_text(problem, result.final, names, *bound) if bound is not None else []),
           "## Design variables", "", "| variable | paper | optimized | bounds | unit |",
           "|---|---|---|---|---|"]
     init = problem.space.describe(problem.space.initial())

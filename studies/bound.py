@@ -1,0 +1,247 @@
+"""Study: how much comfort do the motors' limits allow at all? The non-causal bound.
+
+The default design problem (``studies/design.toml``: the default scenario set, 8 s rides, every
+true limit kept 1 % inside its rating) solved for a force schedule instead of a controller
+(`ambujax.analysis.bound`): per scenario, the four motor forces at every sample, chosen knowing
+the whole ride, with the air spring's volume and damping free. Every controller's ride is one
+such schedule, so no causal design of the same hardware can beat it on these scenarios and
+limits. It starts from the replay of the best causal design known (``studies/designs/
+sof_mrac.toml``, the start of the default problem), so it is at least that good by construction,
+and is optimized by the design optimizer itself for two objectives: the default problem's a_w
+ratio and the composite comfort (a_w, VDV and head a_w ratios).
+
+Writes ``OUT/bound/``: one resumable optimizer run folder per objective (``a_w/``,
+``comfort/``; interrupt and run again to continue), ``bound.json`` and ``bound.md`` (per
+scenario: the causal design and the bound, a_w, VDV, head a_w, a_w cut, every margin and the
+limit that binds), ``schedule_<objective>.npz`` (the bound's forces, N) and
+``bound_watt.png`` (the Watt hump ride, nominal load: pelvis acceleration, stroke and motor
+force of the causal design against the bound, limits drawn).
+
+Run: ``python studies/bound.py [--out DIR] [--quick]`` (about 10 min on the 2-core machine;
+``--quick``: 2 s rides and a few iterations, to try it; its numbers are not results).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from io import BytesIO
+from pathlib import Path
+
+import equinox as eqx
+import numpy as np
+
+from ambujax import design as D
+from ambujax import io
+from ambujax import use_float64
+from ambujax.analysis import bound as B
+from ambujax.analysis import optimize as O
+
+use_float64()
+
+HERE = Path(__file__).resolve().parent
+PROBLEM = HERE / "design.toml"
+"""The design problem bounded: its scenarios, limits, margin and hardware variables."""
+CAUSAL = HERE / "designs" / "sof_mrac.toml"
+"""The causal design compared with the bound, and the bound's start (replayed)."""
+OBJECTIVES = ("a_w", "comfort")
+KNOT = 5
+"""Samples between the schedule's knots (5 ms at 1 kHz: forces up to about 100 Hz)."""
+SETTINGS = {"learning_rate": 0.01, "lr_decay": 0.997, "warmup": 0, "inner": 10,
+            "penalty0": 10.0, "max_penalty": 100.0, "patience": 100, "rel_tol": 1e-3}
+"""Optimizer settings of the bound (the schedule's unit is the peak force, so a step of 0.01
+moves a force by about 1 % of it)."""
+MAX_ITER = 1000
+QUICK = {"duration": 2.0, "max_iter": 8}
+
+
+def _config(objective: str, quick: bool) -> dict:
+    cfg = O.load_config(PROBLEM)
+    opt = {**cfg["optimize"], "objective": objective}
+    opt.pop("start", None)  # the bound starts from the causal design's replay, below
+    if quick:
+        opt["duration"] = QUICK["duration"]
+    return {**cfg, "optimize": opt}
+
+
+def _causal(problem):
+    """``(params, controller)`` of the causal design `CAUSAL` in `problem`'s design space."""
+    values, _ = D.start_values(CAUSAL, problem.space)
+    z = problem.space.from_values(values)
+    return problem.space.params(z), problem.space.controller(z)
+
+
+def _rows(per, margins, names) -> dict:
+    out = {}
+    for i, sc in enumerate(names):
+        m = {c: float(margins[i, j]) for j, c in enumerate(D.CONSTRAINT_NAMES)}
+        applies = {c: v for c, v in m.items() if not (D.constraint(c).random_only and v >= 1.0)}
+        out[sc] = {"a_w": float(per["a_w"][i]), "vdv": float(per["vdv"][i]),
+                   "a_w_head": float(per["a_w_head"][i]),
+                   "reduction_a_w_pct": float(per["reduction_a_w_pct"][i]),
+                   "margins": m, "binding": min(applies, key=applies.get)}
+    return out
+
+
+_EVAL = eqx.filter_jit(lambda problem, p, c: problem.evaluate_design(p, c))
+
+
+def bound_one(objective: str, folder: Path, quick: bool = False) -> dict:
+    """The bound of the default problem for `objective` (run folder `folder`, resumed if it
+    holds the run), and the causal design evaluated on the same problem."""
+    cfg = _config(objective, quick)
+    problem, settings, run = O.problem_from_config(cfg)
+    names = [D.Scenario(**s).name for s in run["scenarios"]]
+    params, ctrl = _causal(problem)
+    bp = B.bound_problem(problem, knot=KNOT, start=(params, ctrl))
+    settings = dataclasses.replace(settings, **SETTINGS)
+    t0 = time.perf_counter()
+
+    def progress(rec):
+        if rec["iteration"] % 50 == 0 and rec["accepted"]:
+            print(f"  {objective} iteration {rec['iteration']}: objective "
+                  f"{rec['objective']:.4f}, worst margin {-100 * rec['worst_constraint']:+.1f} %",
+                  flush=True)
+
+    result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else MAX_ITER,
+                        settings=settings, out=folder, resume=(folder / "run.json").is_file(),
+                        checkpoint_every=20, progress=progress,
+                        config_meta={"config": cfg, "bound": {"knot": KNOT,
+                                                              "start": CAUSAL.name}})
+    obj_c, _, aux_c = _EVAL(problem, params, ctrl)
+    causal_margins = -np.where(np.asarray(aux_c["status"])[:, None] == 0,
+                               np.asarray(aux_c["g_true"]), np.nan)
+    z = result.state.z
+    forces = np.asarray(eqx.filter_jit(lambda b, zz: b.space.feedforward(zz))(bp, z))
+    buf = BytesIO()
+    np.savez(buf, force=forces, dt=np.asarray(problem.dt), scenarios=np.asarray(names))
+    io.atomic_write_bytes(folder.parent / f"schedule_{objective}.npz", buf.getvalue())
+    return {
+        "objective": objective, "objective_weights": dict(problem.objective),
+        "signature": B.signature(problem),
+        "bound": {"objective": result.final["objective"],
+                  "margin_met": result.final["margin_met"],
+                  "iterations": len(result.history), "stop": result.final["stop"],
+                  "wall_time_s": result.wall_time_s, "compile_time_s": result.compile_time_s,
+                  "vehicle": {k: v["value"] for k, v in bp.space.describe(z).items()},
+                  "scenarios": _rows(result.final["per_scenario"], result.final["margins"],
+                                     names)},
+        "causal": {"design": str(CAUSAL.relative_to(HERE.parent)), "objective": float(obj_c),
+                   "scenarios": _rows({k: np.asarray(v) for k, v in aux_c.items()},
+                                      causal_margins, names)},
+        "names": names, "problem": bp, "z": z, "params": params, "controller": ctrl,
+    }
+
+
+def _figure(r: dict, path: Path):
+    """The Watt hump ride at the nominal load: the causal design against the bound."""
+    import matplotlib.pyplot as plt
+
+    from ambujax.report.plots import save_figure
+
+    bp, names = r["problem"], r["names"]
+    i = next(k for k, n in enumerate(names) if n.startswith("watt") and n.endswith("nominal"))
+    causal = eqx.filter_jit(lambda pr, p, c: pr.rides(p, c))(bp.problem, r["params"],
+                                                            r["controller"])
+    ours = eqx.filter_jit(lambda b, zz: b.rides(zz))(bp, r["z"])
+    motor = bp.problem.space.base.motor
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for traj, label, style in ((causal, "causal design (sof_mrac)", "-"),
+                               (ours, f"non-causal bound ({r['objective']})", "-")):
+        t = np.asarray(traj.t[i])
+        ax[0].plot(t, np.asarray(traj.pelvis_wk[i]), style, lw=1, label=label)
+        stroke = np.asarray(traj.stroke[i])
+        force = np.asarray(traj.force_cmd[i])
+        k = int(np.argmax(np.max(np.abs(stroke), axis=0)))
+        ax[1].plot(t, 1e3 * stroke[:, k], style, lw=1, label=f"{label}, mount {k}")
+        j = int(np.argmax(np.max(np.abs(force), axis=0)))
+        ax[2].plot(t, 1e-3 * force[:, j], style, lw=1, label=f"{label}, motor {j}")
+    for a, lim, unit in ((ax[1], 1e3 * float(motor.stroke_limit), "mm"),
+                         (ax[2], 1e-3 * float(motor.peak_force), "kN")):
+        for sgn in (1, -1):
+            a.axhline(sgn * lim, color="k", ls="--", lw=0.8,
+                      label=f"limit ±{lim:g} {unit}" if sgn > 0 else None)
+    ax[0].set_ylabel("Wk-weighted pelvis\nacceleration (m/s²)")
+    ax[1].set_ylabel("largest AVI stroke (mm)")
+    ax[2].set_ylabel("largest commanded\nmotor force (kN)")
+    ax[2].set_xlabel("time (s)")
+    ax[0].set_title(f"Watt hump at 20 km/h, nominal load: causal design against the bound")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="upper right")
+    save_figure(fig, path)
+
+
+def _table(results: dict) -> list:
+    md = ["| objective | scenario | design | a_w (m/s²) | a_w cut | VDV (m/s^1.75) | "
+          "head a_w (m/s²) | " + " | ".join(f"{c} margin" for c in D.CONSTRAINT_NAMES)
+          + " | binds |", "|---|---|---|---:|---:|---:|---:|"
+          + "---:|" * len(D.CONSTRAINT_NAMES) + "---|"]
+    for obj, r in results.items():
+        for sc in r["names"]:
+            for who in ("causal", "bound"):
+                s = r[who]["scenarios"][sc]
+                margins = " | ".join("—" if D.constraint(c).random_only and s["margins"][c]
+                                     >= 1.0 else f"{100 * s['margins'][c]:+.1f} %"
+                                     for c in D.CONSTRAINT_NAMES)
+                md.append(f"| {obj} | {sc} | {who} | {s['a_w']:.4f} | "
+                          f"{s['reduction_a_w_pct']:.1f} % | {s['vdv']:.3f} | "
+                          f"{s['a_w_head']:.4f} | {margins} | {s['binding']} |")
+    return md
+
+
+def run(out: Path, quick: bool = False) -> dict:
+    t0 = time.perf_counter()
+    folder = Path(out) / "bound"
+    results = {}
+    for objective in OBJECTIVES:
+        print(f"== bound, objective {objective}", flush=True)
+        results[objective] = bound_one(objective, folder / objective, quick)
+    _figure(results["a_w"], folder / "bound_watt.png")
+    wall = time.perf_counter() - t0
+    keep = ("objective", "objective_weights", "signature", "bound", "causal", "names")
+    io.write_json(folder / "bound.json", {
+        "problem": str(PROBLEM.relative_to(HERE.parent)), "knot_samples": KNOT,
+        "quick": quick, "wall_time_s": wall,
+        "results": {k: {f: r[f] for f in keep} for k, r in results.items()}})
+    margin = results["a_w"]["problem"].margin
+    md = ["# The non-causal bound of the default design problem", "",
+          f"The problem of `{PROBLEM.relative_to(HERE.parent)}` (its scenarios, limits and "
+          f"{100 * float(margin):g} % margin on every limit) solved for a force schedule that "
+          "knows the whole ride, with the air spring's volume and damping free: no controller "
+          "of this hardware can do better on these rides. Beside it, the causal design "
+          f"`{results['a_w']['causal']['design']}` (the schedule's start, replayed). "
+          "Margin = 1 - value / limit; the r.m.s. force limit applies on random roads only.", ""]
+    if quick:
+        md += ["**Quick run (`--quick`): a few iterations on 2 s rides; these numbers are not "
+               "results.**", ""]
+    md += ["| objective | causal design | bound | every limit with its margin | iterations | "
+           "stop | wall time (s) |", "|---|---:|---:|---|---:|---|---:|"]
+    for obj, r in results.items():
+        b = r["bound"]
+        md.append(f"| {obj} | {r['causal']['objective']:.4f} | {b['objective']:.4f} | "
+                  f"{'yes' if b['margin_met'] else 'no'} | {b['iterations']} | {b['stop']} | "
+                  f"{b['wall_time_s']:.0f} |")
+    md += ["", "## Per scenario", "", *_table(results), "",
+           "![Watt hump: causal design against the bound](bound/bound_watt.png)", "",
+           f"_Study wall time {wall:.0f} s._", ""]
+    io.atomic_write_text(folder / "bound.md", "\n".join(md))
+    io.atomic_write_text(Path(out) / "bound.md", "\n".join(md))
+    return results
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--quick", action="store_true",
+                    help="2 s rides and a few iterations (tries the study; not results)")
+    args = ap.parse_args(argv)
+    run(args.out, args.quick)
+    print((args.out / "bound.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
