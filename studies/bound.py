@@ -49,10 +49,15 @@ CAUSAL = HERE / "designs" / "sof_mrac.toml"
 OBJECTIVES = ("a_w", "comfort")
 KNOT = 5
 """Samples between the schedule's knots (5 ms at 1 kHz: forces up to about 100 Hz)."""
-SETTINGS = {"learning_rate": 0.01, "lr_decay": 0.997, "warmup": 0, "inner": 10,
-            "penalty0": 10.0, "max_penalty": 100.0, "patience": 100, "rel_tol": 1e-3}
-"""Optimizer settings of the bound (the schedule's unit is the peak force, so a step of 0.01
-moves a force by about 1 % of it)."""
+SETTINGS = {"lr_decay": 0.997, "warmup": 0, "inner": 10, "penalty0": 10.0, "max_penalty": 100.0,
+            "patience": 100, "rel_tol": 1e-3}
+"""Optimizer settings of the bound, both objectives."""
+LEARNING_RATE = {"a_w": 0.01, "comfort": 0.003}
+"""Adam's step per objective (the schedule's unit is the peak force: a step of 0.01 moves a force
+by about 1 % of it). Measured on this problem (2026-12-18): a_w 0.0100 after 1000 iterations at
+0.01, 0.0106 at 0.003; the composite 0.0255 after 600 at 0.003, and at 0.01 its best (0.0393)
+came within 70 iterations, after which the multipliers pushed the iterate 2-3 % inside the
+limits and the convergence test stopped it."""
 MAX_ITER = 1000
 QUICK = {"duration": 2.0, "max_iter": 8}
 
@@ -96,7 +101,8 @@ def bound_one(objective: str, folder: Path, quick: bool = False) -> dict:
     names = [D.Scenario(**s).name for s in run["scenarios"]]
     params, ctrl = _causal(problem)
     bp = B.bound_problem(problem, knot=KNOT, start=(params, ctrl))
-    settings = dataclasses.replace(settings, **SETTINGS)
+    settings = dataclasses.replace(settings, **SETTINGS,
+                                   learning_rate=LEARNING_RATE[objective])
     t0 = time.perf_counter()
 
     def progress(rec):
@@ -139,6 +145,7 @@ def _figure(r: dict, path: Path):
     """The Watt hump ride at the nominal load: the causal design against the bound."""
     import matplotlib.pyplot as plt
 
+    from ambujax.model import CORNERS
     from ambujax.report.plots import save_figure
 
     bp, names = r["problem"], r["names"]
@@ -155,17 +162,17 @@ def _figure(r: dict, path: Path):
         stroke = np.asarray(traj.stroke[i])
         force = np.asarray(traj.force_cmd[i])
         k = int(np.argmax(np.max(np.abs(stroke), axis=0)))
-        ax[1].plot(t, 1e3 * stroke[:, k], style, lw=1, label=f"{label}, mount {k}")
+        ax[1].plot(t, 1e3 * stroke[:, k], style, lw=1, label=f"{label}, {CORNERS[k].upper()}")
         j = int(np.argmax(np.max(np.abs(force), axis=0)))
-        ax[2].plot(t, 1e-3 * force[:, j], style, lw=1, label=f"{label}, motor {j}")
+        ax[2].plot(t, 1e-3 * force[:, j], style, lw=1, label=f"{label}, {CORNERS[j].upper()}")
     for a, lim, unit in ((ax[1], 1e3 * float(motor.stroke_limit), "mm"),
                          (ax[2], 1e-3 * float(motor.peak_force), "kN")):
         for sgn in (1, -1):
             a.axhline(sgn * lim, color="k", ls="--", lw=0.8,
                       label=f"limit ±{lim:g} {unit}" if sgn > 0 else None)
     ax[0].set_ylabel("Wk-weighted pelvis\nacceleration (m/s²)")
-    ax[1].set_ylabel("largest AVI stroke (mm)")
-    ax[2].set_ylabel("largest commanded\nmotor force (kN)")
+    ax[1].set_ylabel("AVI stroke at the mount\nof the largest (mm)")
+    ax[2].set_ylabel("commanded force of the\nmost loaded motor (kN)")
     ax[2].set_xlabel("time (s)")
     ax[0].set_title(f"Watt hump at 20 km/h, nominal load: causal design against the bound")
     for a in ax:

@@ -46,6 +46,9 @@ from ambujax.report import optimize as report_optimize
 use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 HERE = Path(__file__).resolve().parent
+BOUND = HERE / "designs" / "bound.json"
+"""The non-causal bound of the same problem (``python studies/bound.py``), set beside the best
+structure."""
 MARGIN = 0.01
 """Margin every true limit keeps (a fraction of the limit), as the design-quality targets ask."""
 STRUCTURES = {
@@ -246,8 +249,16 @@ def run(out: Path, quick: bool = False) -> dict:
         for p in pts:
             md.append(f"| {name} | {1e3 * p['limit']:.1f} | {p['worst_reduction_pct']:.1f} % | "
                       f"{p['mean_reduction_pct']:.1f} % | {'yes' if p['feasible'] else 'no'} |")
-    md += ["", "![stroke front](structures/stroke_front.png)", "",
-           f"_Study wall time {wall:.0f} s._", ""]
+    md += ["", "![stroke front](structures/stroke_front.png)", ""]
+    if BOUND.is_file():  # the best structure beside the non-causal bound of the same problem
+        best = results[ranked[0]]
+        final = {"objective": best["objective"], "per_scenario": {"reduction_a_w_pct": [
+            best["scenarios"][sc]["reduction_a_w_pct"] for sc in names]}}
+        md += report_optimize.bound_text(problems[ranked[0]][0], final, names,
+                                         json.loads(BOUND.read_text()),
+                                         str(BOUND.relative_to(HERE.parent)),
+                                         who=f"the best structure ({ranked[0]})")
+    md += [f"_Study wall time {wall:.0f} s._", ""]
     io.atomic_write_text(folder / "structures.md", "\n".join(md))
     io.atomic_write_text(Path(out) / "design_structures.md", "\n".join(md))
     return results

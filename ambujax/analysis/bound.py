@@ -26,7 +26,9 @@ schedule found, an *achievable* non-causal ride. Started from the replay of a ca
 (`start=`), it can only be at least as good as that design (the optimizer keeps the best
 feasible iterate, and the start is one). For a fixed vehicle the problem is nearly convex (the
 plant is linear; only the motors' smooth saturation above 80 % of the peak force is not), so
-the optimizer's answer approaches the true optimum as it converges.
+the optimizer's answer approaches the true optimum as it converges. Like every design on the
+same scenarios, the schedule is judged over the ride's duration only: it may start with a force
+at the first sample and leave the compartment off centre at the end.
 """
 
 from __future__ import annotations

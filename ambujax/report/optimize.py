@@ -101,12 +101,13 @@ def _starts_text(rows) -> list:
     return md + [""]
 
 
-def bound_text(problem: Problem, final: dict, names, bound: dict, source: str) -> list[str]:
+def bound_text(problem: Problem, final: dict, names, bound: dict, source: str,
+               who: str = "this design") -> list[str]:
     """The section that sets the design beside the non-causal bound of its problem
     (`ambujax.analysis.bound`; `bound` is the ``bound.json`` that ``studies/bound.py`` writes,
     `source` its name): per scenario the a_w cut of both. A bound computed for another problem
     (another scenario set, limit, margin, hardware bounds) or objective is not compared: the
-    section says what differs."""
+    section says what differs. `who` names the design in the table."""
     from ..analysis import bound as B
 
     out = ["## Against the non-causal bound", ""]
@@ -124,12 +125,13 @@ def bound_text(problem: Problem, final: dict, names, bound: dict, source: str) -
     out += [f"The best force schedule found with the whole ride known in advance (the road, "
             f"the speed and the load; {source}), under the same limits and "
             f"{100 * float(problem.margin):g} % margin, with the air spring's volume and "
-            "damping free: every controller's ride is one such schedule, so no controller of "
-            "this hardware does better on these rides. The gap is what a controller loses by "
-            "not knowing the road ahead: on a single road feature, the rear axle meets it one "
-            "wheelbase after the front.", "",
-            f"Objective: this design {final['objective']:.4f}, bound {b['objective']:.4f}.", "",
-            "| scenario | a_w cut, this design | a_w cut, bound | limit that binds the bound |",
+            "damping free. Every controller's ride is one such schedule, so no controller of "
+            "this hardware does better on these rides than the best schedule; the one found "
+            "(by the same optimizer, to its convergence test) is a lower estimate of that best. "
+            "The gap is what a controller loses by not knowing the road ahead: the rear axle "
+            "meets each road feature one wheelbase after the front.", "",
+            f"Objective: {who} {final['objective']:.4f}, bound {b['objective']:.4f}.", "",
+            f"| scenario | a_w cut, {who} | a_w cut, bound | limit that binds the bound |",
             "|---|---:|---:|---|"]
     per = final["per_scenario"]["reduction_a_w_pct"]
     for i, sc in enumerate(names):

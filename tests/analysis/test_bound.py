@@ -13,7 +13,6 @@ import ambujax as aj
 from ambujax import design as D
 from ambujax.analysis import bound as B
 from ambujax.analysis import optimize as O
-from ambujax.controllers.output_feedback import default_gain
 
 KW = dict(duration=1.5, dt=2e-3)
 
@@ -30,21 +29,18 @@ def _design(problem):
     return problem.space.params(z), problem.space.controller(z)
 
 
-_EVAL = eqx.filter_jit(lambda pr, z: pr.evaluate(z))
-
-
 def test_the_replayed_design_is_the_design(problem):
     """Started from a design, the bound's first point (knot = 1) is that design's ride in every
     scenario: the same objective, margins and metrics."""
     params, ctrl = _design(problem)
     bp = B.bound_problem(problem, knot=1, start=(params, ctrl))
-    obj_b, _, aux_b = _EVAL(bp, bp.space.initial())
-    obj_d, _, aux_d = eqx.filter_jit(lambda pr, p, c: pr.evaluate_design(p, c))(
-        problem, params, ctrl)
-    assert float(obj_b) == pytest.approx(float(obj_d), rel=1e-12)
-    for k in ("g_true", "a_w", "max_stroke", "max_force_cmd"):
-        np.testing.assert_allclose(np.asarray(aux_b[k]), np.asarray(aux_d[k]), rtol=1e-10,
-                                   atol=1e-12)
+    replay = D.final_check(bp, bp.space.initial())
+    design = D.final_check(problem, problem.space.initial())
+    assert replay["objective"] == pytest.approx(design["objective"], rel=1e-12)
+    np.testing.assert_allclose(replay["margins"], design["margins"], rtol=1e-10, atol=1e-12)
+    for k in ("a_w", "max_stroke", "max_force_cmd", "rms_force"):
+        np.testing.assert_allclose(replay["per_scenario"][k], design["per_scenario"][k],
+                                   rtol=1e-10, atol=1e-12)
     # The hardware variables start at the design's values.
     got = bp.space.vehicle.values(bp.space.initial()["vehicle"])
     assert float(got["air_spring.volume"]) == pytest.approx(float(params.air_spring.volume))
@@ -72,10 +68,10 @@ def test_the_bound_beats_the_design_inside_every_limit(problem):
     skyhook-like output feedback: the answer holds every limit with the margin and its objective
     is lower than the design's."""
     params, ctrl = _design(problem)
-    bp = B.bound_problem(problem, knot=5, start=(params, ctrl))
-    obj0 = float(_EVAL(bp, bp.space.initial())[0])
+    bp = B.bound_problem(problem, knot=1, start=(params, ctrl))
     settings = dataclasses.replace(O.ALSettings(), learning_rate=0.01, inner=5)
     res = O.optimize(bp, max_iter=12, settings=settings)
+    obj0 = res.history[0]["objective"]  # the replayed design
     assert res.final["margin_met"]
     assert res.final["objective"] < 0.9 * obj0
     assert "schedule.max_force" in res.history[-1]["design"]
@@ -92,3 +88,26 @@ def test_a_feedforward_of_the_wrong_shape_is_refused(problem):
     params, ctrl = _design(problem)
     with pytest.raises(ValueError, match=r"feedforward has shape \(2, 10, 4\)"):
         problem.evaluate_design(params, ctrl, jnp.zeros((2, 10, 4)))
+
+
+def test_the_report_compares_only_a_bound_of_the_same_problem(problem):
+    """The optimized design's report sets the design beside a recorded bound when the bound is
+    of the same problem and objective, and says what differs otherwise."""
+    from ambujax.report.optimize import bound_text
+
+    names = ["watt@20/nominal", "step@20/table5"]
+    rows = {n: {"reduction_a_w_pct": 95.25 + i, "binding": "stroke"}
+            for i, n in enumerate(names)}
+    entry = {"objective_weights": {"a_w": 1.0}, "signature": B.signature(problem),
+             "bound": {"objective": 0.0123, "scenarios": rows}}
+    final = {"objective": 0.2, "per_scenario": {"reduction_a_w_pct": np.array([80.0, 85.0])}}
+    text = "\n".join(bound_text(problem, final, names, {"results": {"a_w": entry}}, "b.json"))
+    assert "| watt@20/nominal | 80.0 % | 95.2 % | stroke |" in text
+    assert "| step@20/table5 | 85.0 % | 96.2 % | stroke |" in text
+    assert "bound 0.0123" in text
+    other = eqx.tree_at(lambda p: p.margin, problem, jnp.asarray(0.02))
+    text = "\n".join(bound_text(other, final, names, {"results": {"a_w": entry}}, "b.json"))
+    assert "computed for another problem (it differs in margin)" in text
+    comfort = {**entry, "objective_weights": {"a_w": 1.0, "vdv": 1.0, "a_w_head": 1.0}}
+    text = "\n".join(bound_text(problem, final, names, {"results": {"c": comfort}}, "b.json"))
+    assert "holds no bound for this objective" in text
