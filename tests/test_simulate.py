@@ -419,8 +419,8 @@ def test_loop_adjoint_second_order_equals_generic(monkeypatch):
 
 def test_replayed_commands_are_the_closed_loop_ride():
     """A controller's commanded forces played back open loop (`feedforward`, motors otherwise
-    off) give the same ride, sample for sample; the gradient of a_w with respect to the
-    schedule equals a central difference (float64)."""
+    off) give the same ride, sample for sample. (The gradient with respect to the schedule is
+    checked against central differences by analysis/test_bound.py.)"""
     params, road = P.Params(), R.WattHump(start=HUMP_START)
     kw = dict(speed=SPEED, duration=1.5, dt=2e-3)
     closed = S.simulate(params, road, Skyhook(3000.0), **kw)
@@ -429,16 +429,6 @@ def test_replayed_commands_are_the_closed_loop_ride():
         np.testing.assert_allclose(getattr(replay, field), getattr(closed, field), rtol=0,
                                    atol=1e-12)
     assert float(jnp.max(jnp.abs(closed.force_cmd))) > 100.0  # the motors did act
-
-    def a_w(ff):
-        return S.ride_metrics(S.simulate(params, road, Passive(), feedforward=ff, **kw))["a_w"]
-
-    ff = closed.force_cmd
-    d = jnp.zeros_like(ff).at[100:200, 2].set(1.0).at[150:260, 1].set(-0.5)
-    g = jax.jit(jax.grad(a_w))(ff)
-    e = 1e-2
-    fd = (a_w(ff + e * d) - a_w(ff - e * d)) / (2 * e)
-    assert float(jnp.sum(g * d)) == pytest.approx(float(fd), rel=1e-6)
 
 
 @pytest.mark.parametrize("kwargs,match", [

@@ -5,6 +5,7 @@ limit."""
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ import ambujax as aj
 from ambujax import design as D
 from ambujax.analysis import bound as B
 from ambujax.analysis import optimize as O
+from ambujax.design import evaluate
 
 KW = dict(duration=1.5, dt=2e-3)
 
@@ -70,6 +72,25 @@ def test_the_bound_beats_the_design_inside_every_limit(problem):
     params, ctrl = _design(problem)
     bp = B.bound_problem(problem, knot=1, start=(params, ctrl))
     settings = dataclasses.replace(O.ALSettings(), learning_rate=0.01, inner=5)
+    # The optimizer's gradient with respect to the schedule (and the hardware) along a random
+    # direction against a central difference of the same Lagrangian (float64); both compiled
+    # programs are the ones the optimizer runs below.
+    state = O._init_state(bp, settings)
+    lval, _, _, _, grad, finite = O._evaluate_step(bp, state)
+    assert bool(finite)
+    rng = np.random.default_rng(1)
+    d = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=np.shape(x))), state.z)
+
+    def lagrangian(h):
+        z = jax.tree_util.tree_map(lambda a, b: a + h * b, state.z, d)
+        obj, g, _ = evaluate._FORWARD(bp, z)  # the final check's compiled forward
+        return float(obj + O._lagrangian(g, state.multipliers, state.penalty))
+
+    h = 1e-4
+    fd = (lagrangian(h) - lagrangian(-h)) / (2 * h)
+    ad = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree_util.tree_leaves(grad),
+                                                   jax.tree_util.tree_leaves(d)))
+    assert ad == pytest.approx(fd, rel=1e-5)
     res = O.optimize(bp, max_iter=12, settings=settings)
     obj0 = res.history[0]["objective"]  # the replayed design
     assert res.final["margin_met"]

@@ -133,8 +133,11 @@ def test_vmap_over_gains_and_loads_equals_loop():
 
 
 # Slow-marked (each costs a compile): by default the gradient with respect to every MRAC design
-# variable at once (lam, zeta, k_ff, the adaptation rates) is checked against a central
-# difference by tests/controllers/test_registry.py.
+# variable (lam, zeta, k_ff, the adaptation rates, with V0 and C_a) is checked against central
+# differences by analysis/test_optimize.py::
+# test_gradients_of_objective_and_constraints_match_finite_differences (the MRAC design
+# problem), and the same adaptive laws under the augmented MRAC by
+# controllers/test_registry.py.
 @pytest.mark.parametrize("name", [pytest.param("lam", marks=pytest.mark.slow),
                                   pytest.param("zeta", marks=pytest.mark.slow),
                                   pytest.param("gamma", marks=pytest.mark.slow)])

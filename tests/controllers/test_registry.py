@@ -33,7 +33,13 @@ def test_the_parametrization_below_is_every_registered_controller():
     assert set(controllers.names()) - {"relsky"} == set(BUILT_IN)
 
 
-@pytest.mark.parametrize("name", controllers.names())
+# The MRAC's case is slow-marked (about 25 s of compilation): by default its rides are checked
+# under jit and vmap by controllers/test_mrac.py::test_vmap_over_gains_and_loads_equals_loop
+# and its gradients against finite differences by
+# analysis/test_optimize.py::test_gradients_of_objective_and_constraints_match_finite_differences;
+# the augmented MRAC ("sof_mrac"), which shares its adaptive laws, runs here by default.
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "mrac" else n
+                                  for n in controllers.names()])
 def test_every_registered_controller_under_jit_vmap_grad(name):
     """Each controller of the registry (as registered when the tests are collected), built
     from its design space, rides under one `jit(vmap(value_and_grad))`; the gradient along a

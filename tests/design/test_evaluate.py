@@ -64,27 +64,27 @@ _EVALUATE = eqx.filter_jit(lambda problem, z: problem.evaluate(z))
 
 def test_the_objective_is_a_documented_weighting_of_comfort_ratios():
     """`objective` weights the comfort ratios to the non-isolated ride: the composite is their
-    mean (bit for bit the default), ``"a_w"`` the pelvis a_w ratio alone, a dict its weighted
+    mean (the default), ``"a_w"`` the pelvis a_w ratio alone, a dict its weighted
     mean; every choice is checked before any compute."""
     import dataclasses
 
     scenarios = (D.Scenario("step", 20.0, "nominal"),)
     space = D.design_space(controller="skyhook")
     z = space.initial()
-    out = {}
     base = D.make_problem(space, scenarios, duration=2.0, dt=2e-3)
-    # ("a_w" is the weights {a_w: 1}: checked below without a third compilation.)
-    for name, objective in (("default", "comfort"), ("weighted", {"a_w": 3.0, "vdv": 1.0})):
-        # (The reference rides do not depend on the objective: built once.)
-        prob = dataclasses.replace(base, objective=D.objective_weights(objective))
-        j, _, aux = _EVALUATE(prob, z)
-        out[name] = float(j)
-        ref = prob.reference
-        ratios = {k: float(aux[k][0] / ref[k][0]) for k in D.COMFORT}
-        expect = {"default": sum(ratios.values()) / 3,
-                  "weighted": (3 * ratios["a_w"] + ratios["vdv"]) / 4}[name]
-        assert out[name] == pytest.approx(expect, rel=1e-12), name
-    assert len(set(out.values())) == 2
+    # One compilation (the weights are static): a weighting of all three ratios with distinct
+    # weights. The named objectives are such weightings ("comfort" all three at 1, "a_w" the
+    # pelvis alone), checked below as weights without compiling each.
+    prob = dataclasses.replace(base, objective=D.objective_weights(
+        {"a_w": 3.0, "vdv": 1.0, "a_w_head": 0.5}))
+    j, _, aux = _EVALUATE(prob, z)
+    ref = prob.reference
+    ratios = {k: float(aux[k][0] / ref[k][0]) for k in D.COMFORT}
+    assert len(set(ratios.values())) == 3
+    expect = (3 * ratios["a_w"] + ratios["vdv"] + 0.5 * ratios["a_w_head"]) / 4.5
+    assert float(j) == pytest.approx(expect, rel=1e-12)
+    assert D.make_problem(space, scenarios, duration=2.0, dt=2e-3).objective == \
+        D.objective_weights("comfort")  # the default
     assert D.objective_weights() == (("a_w", 1.0), ("vdv", 1.0), ("a_w_head", 1.0))
     assert D.objective_weights("a_w") == D.objective_weights({"a_w": 1.0}) == (("a_w", 1.0),)
     for bad, match in (("comfrt", r"objective = 'comfrt' is unknown; choose one of 'comfort', "
