@@ -11,13 +11,14 @@ and is optimized by the design optimizer itself for two objectives: the default 
 ratio and the composite comfort (a_w, VDV and head a_w ratios).
 
 Writes ``OUT/bound/``: one resumable optimizer run folder per objective (``a_w/``,
-``comfort/``; interrupt and run again to continue), ``bound.json`` and ``bound.md`` (per
+``comfort/``; interrupt and run again to continue; ``--overwrite`` moves them aside and starts
+again), ``bound.json`` and ``bound.md`` (per
 scenario: the causal design and the bound, a_w, VDV, head a_w, a_w cut, every margin and the
 limit that binds), ``schedule_<objective>.npz`` (the bound's forces, N) and
 ``bound_watt.png`` (the Watt hump ride, nominal load: pelvis acceleration, stroke and motor
 force of the causal design against the bound, limits drawn).
 
-Run: ``python studies/bound.py [--out DIR] [--quick]`` (about 10 min on the 2-core machine;
+Run: ``python studies/bound.py [--out DIR] [--quick]`` (about 11 min on the 2-core machine;
 ``--quick``: 2 s rides and a few iterations, to try it; its numbers are not results).
 """
 
@@ -93,9 +94,10 @@ def _rows(per, margins, names) -> dict:
 _EVAL = eqx.filter_jit(lambda problem, p, c: problem.evaluate_design(p, c))
 
 
-def bound_one(objective: str, folder: Path, quick: bool = False) -> dict:
+def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool = False) -> dict:
     """The bound of the default problem for `objective` (run folder `folder`, resumed if it
-    holds the run), and the causal design evaluated on the same problem."""
+    holds the run; `overwrite` moves a run there aside and starts again), and the causal design
+    evaluated on the same problem."""
     cfg = _config(objective, quick)
     problem, settings, run = O.problem_from_config(cfg)
     names = [D.Scenario(**s).name for s in run["scenarios"]]
@@ -112,7 +114,8 @@ def bound_one(objective: str, folder: Path, quick: bool = False) -> dict:
                   flush=True)
 
     result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else MAX_ITER,
-                        settings=settings, out=folder, resume=(folder / "run.json").is_file(),
+                        settings=settings, out=folder, overwrite=overwrite,
+                        resume=(folder / "run.json").is_file() and not overwrite,
                         checkpoint_every=20, progress=progress,
                         config_meta={"config": cfg, "bound": {"knot": KNOT,
                                                               "start": CAUSAL.name}})
@@ -199,13 +202,13 @@ def _table(results: dict) -> list:
     return md
 
 
-def run(out: Path, quick: bool = False) -> dict:
+def run(out: Path, quick: bool = False, overwrite: bool = False) -> dict:
     t0 = time.perf_counter()
     folder = Path(out) / "bound"
     results = {}
     for objective in OBJECTIVES:
         print(f"== bound, objective {objective}", flush=True)
-        results[objective] = bound_one(objective, folder / objective, quick)
+        results[objective] = bound_one(objective, folder / objective, quick, overwrite)
     _figure(results["a_w"], folder / "bound_watt.png")
     wall = time.perf_counter() - t0
     keep = ("objective", "objective_weights", "signature", "bound", "causal", "names")
@@ -244,8 +247,14 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--quick", action="store_true",
                     help="2 s rides and a few iterations (tries the study; not results)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="start again: move the runs in OUT/bound aside (previous-<UTC time>/)")
     args = ap.parse_args(argv)
-    run(args.out, args.quick)
+    try:
+        run(args.out, args.quick, args.overwrite)
+    except ValueError as e:
+        print(f"bound.py: {e}", file=sys.stderr)
+        return 2
     print((args.out / "bound.md").read_text())
     return 0
 
