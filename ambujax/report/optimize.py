@@ -127,7 +127,9 @@ def bound_text(problem: Problem, final: dict, names, bound: dict, source: str,
             f"{100 * float(problem.margin):g} % margin, with the air spring's volume and "
             "damping free. Every controller's ride is one such schedule, so no controller of "
             "this hardware does better on these rides than the best schedule; the one found "
-            "(by the same optimizer, to its convergence test) is a lower estimate of that best. "
+            f"(by the same optimizer, {b.get('iterations', '?')} iterations, stopped by "
+            f"{'its convergence test' if b.get('stop') == 'converged' else 'its iteration limit'}"
+            ") is a lower estimate of that best. "
             "The gap is what a controller loses by not knowing the road ahead: the rear axle "
             "meets each road feature one wheelbase after the front.", "",
             f"Objective: {who} {final['objective']:.4f}, bound {b['objective']:.4f}.", "",
