@@ -171,6 +171,11 @@ def test_skyhook_matches_sampled_data_reference():
     assert err <= 1e-3, err
 
 
+# Slow-marked (about 15 s of compilations): by default the sampled skyhook is checked exactly
+# against a sampled-data reference (test_skyhook_matches_sampled_data_reference), and sampled
+# feedback converging at first order to the continuous element it reproduces by
+# controllers/test_output_feedback.py (the stroke and stroke-rate blocks).
+@pytest.mark.slow
 def test_sampled_skyhook_converges_to_continuous_skyhook():
     p = P.Params()
     gain = 3000.0

@@ -11,6 +11,7 @@ import ambujax as aj
 from analytic_problem import analytic as _analytic
 from ambujax import design as D
 from ambujax.analysis import optimize as O
+from ambujax.design import evaluate
 from ambujax.design import Variable, design_space, default_variables
 
 
@@ -161,39 +162,45 @@ def small_problem():
 
 
 def test_gradients_of_objective_and_constraints_match_finite_differences(small_problem):
-    """Reverse-mode Jacobian of the objective and every constraint, along a random direction
-    in each design variable, against central differences in float64."""
+    """The optimizer's reverse-mode gradient of the augmented Lagrangian, with a random positive
+    multiplier on every constraint (so that every constraint's gradient enters it, each with its
+    own weight), along a random direction in each design variable, against central differences
+    of the same Lagrangian in float64. Both are the programs the optimizer runs (its step and the
+    final check's forward; the next test reuses them)."""
     prob = small_problem
-    z0 = prob.space.initial()
-
-    def outputs(z):
-        obj, g, _ = prob.evaluate(z)
-        return jnp.concatenate([obj[None], g[:, :3].ravel()])  # r.m.s. rows are constant here
-
-    f = jax.jit(outputs)
-    jac = jax.jit(jax.jacrev(outputs))(z0)
+    settings = O.ALSettings(learning_rate=0.05, inner=4)
+    state = O._init_state(prob, settings)
     rng = np.random.default_rng(0)
+    lam = jnp.asarray(rng.uniform(15.0, 20.0, size=state.multipliers.shape))
+    state = state._replace(multipliers=lam)
+    _, _, g0, _, grad, finite = O._evaluate_step(prob, state)
+    assert bool(finite)
+    # Every constraint is active in the Lagrangian (λ + μ g > 0): each one's gradient counts.
+    assert bool(jnp.all(lam + state.penalty * g0 > 0))
+    z0 = state.z
+
+    def lagrangian(z):
+        obj, g, _ = evaluate._FORWARD(prob, z)
+        return float(obj + O._lagrangian(g, lam, state.penalty))
+
     for name in z0:
         d = jnp.asarray(rng.normal(size=np.shape(z0[name])))
-        ad = np.tensordot(np.asarray(jac[name]), np.asarray(d), axes=np.ndim(d))
+        ad = float(jnp.vdot(grad[name], d))
 
         def central(h):
             zp, zm = dict(z0), dict(z0)
             zp[name] = z0[name] + h * d
             zm[name] = z0[name] - h * d
-            return (np.asarray(f(zp)) - np.asarray(f(zm))) / (2 * h)
+            return (lagrangian(zp) - lagrangian(zm)) / (2 * h)
 
         # Richardson-extrapolated central differences at h = 4e-4 (error O(h⁴)): the outputs
         # carry round-off noise of about 1e-13 (iterative solves, the smooth maximum), which at
-        # a plain h = 1e-5 already moves the smallest derivatives here (~5e-7) by several per
-        # cent, while a plain larger h leaves an O(h²) error on the most curved ones (k_ff).
+        # a plain h = 1e-5 already moves the smallest derivatives by several per cent, while a
+        # plain larger h leaves an O(h²) error on the most curved ones (k_ff).
         h = 4e-4
         fd = (4 * central(h / 2) - central(h)) / 3
-        scale = np.max(np.abs(fd))
-        assert scale > 0, name
-        # Relative to the largest directional derivative of the outputs (some outputs barely
-        # depend on some variables, and a relative error of a near-zero entry is meaningless).
-        np.testing.assert_allclose(ad, fd, rtol=0, atol=1e-4 * scale, err_msg=name)
+        assert abs(fd) > 0, name
+        assert ad == pytest.approx(fd, rel=1e-4), name
 
 
 def test_optimized_design_meets_every_true_constraint(small_problem):
