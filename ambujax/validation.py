@@ -222,6 +222,12 @@ def check_noise(noise) -> None:
 
 def check_feedforward(feedforward, n_steps: int) -> None:
     """A feedforward force table: shape ``(n_steps, 4)`` (N), finite where concrete."""
+    if not is_traced(feedforward):
+        try:
+            feedforward = np.asarray(feedforward, float)
+        except (TypeError, ValueError):
+            raise ValueError(f"feedforward = {feedforward!r:.60} must be a ({n_steps}, 4) "
+                             "array of forces (N), one per sample and AVI motor.") from None
     shape = np.shape(feedforward)
     if shape != (n_steps, 4):
         raise ValueError(f"feedforward has shape {shape}; it must be ({n_steps}, 4): one "

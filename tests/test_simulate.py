@@ -441,6 +441,7 @@ def test_replayed_commands_are_the_closed_loop_ride():
                                           r"\(500, 4\)"),
     (dict(feedforward=np.full((500, 4), np.nan)),
      r"feedforward\[0, 0\] = nan is not finite \(2000 entries"),
+    (dict(feedforward="forces"), r"feedforward = 'forces' must be a \(500, 4\) array"),
     (dict(feedforward=np.zeros((500, 4)), config="nonisolated"),
      r"a feedforward force cannot act"),
 ])
