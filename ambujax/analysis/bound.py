@@ -87,8 +87,8 @@ class ScheduleSpace(eqx.Module):
 
     def describe(self, z) -> dict:
         """The hardware variables (as `DesignSpace.describe`) and the schedule's largest
-        commanded force; the schedule itself is kept by `write_bound`, not in every log
-        record."""
+        commanded force; the schedule itself is not put into every log record (the
+        checkpoints hold it, and ``studies/bound.py`` writes it as NPZ)."""
         out = self.vehicle.describe(z["vehicle"])
         out["schedule.max_force"] = {
             "value": float(jnp.max(jnp.abs(self.feedforward(z)))), "unit": "N",
