@@ -63,6 +63,7 @@ from .simulation import Trajectory as Trajectory  # noqa: E402
 from .simulation import ride_metrics as ride_metrics  # noqa: E402
 from .simulation import simulate as simulate  # noqa: E402
 from .simulation import LoadChange as LoadChange  # noqa: E402
+from .simulation import LoadSchedule as LoadSchedule  # noqa: E402
 from .simulation import SensorNoise as SensorNoise  # noqa: E402
 
 __version__ = "0.1.0"

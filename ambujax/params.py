@@ -156,6 +156,11 @@ class AirSpring(eqx.Module):
     """Polytropic exponent γ (-)."""
     damping: jax.Array = _field(10.0, NONNEGATIVE, "N s/m", "AVI damping C_a per unit")
     """AVI damping C_a per unit (N s/m)."""
+    stiffness_factor: jax.Array = _field(1.0, POSITIVE, "-", "air-spring stiffness factor")
+    """Factor on the levelled stiffness ``γ F_s A_c / V0`` (-): 1 as designed. Pressure and
+    temperature drift and the bellows' effective area move the true rate away from the design
+    value; the controllers, designed on the nominal parameters, do not know it (the uncertainty
+    set of `ambujax.design.uncertainty` draws it from ±30 %)."""
 
 
 class Motor(eqx.Module):
@@ -413,9 +418,10 @@ def air_spring_loads(params: Params):
 
 
 def air_spring_stiffness(params: Params):
-    """Air-spring stiffness of each AVI unit, FL, FR, RL, RR (N/m): ``γ F_s A_c / V0``."""
+    """Air-spring stiffness of each AVI unit, FL, FR, RL, RR (N/m): ``f γ F_s A_c / V0`` (``f``
+    the `AirSpring.stiffness_factor`, 1 as designed)."""
     a = params.air_spring
-    return a.gamma * air_spring_loads(params) * a.area / a.volume
+    return a.stiffness_factor * a.gamma * air_spring_loads(params) * a.area / a.volume
 
 
 # ----------------------------------------------------------------------------------------------

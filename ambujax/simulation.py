@@ -249,7 +249,7 @@ def simulate(
     saturation: bool = True,
     dtype=None,
     unroll: int = 8,
-    load_change: "LoadChange | None" = None,
+    load_change: "LoadChange | LoadSchedule | None" = None,
     noise: "SensorNoise | None" = None,
     remat: bool = False,
     allow_coarse_dt: bool = False,
@@ -271,7 +271,8 @@ def simulate(
     - `dtype`: ``jnp.float64`` (the default when JAX's 64-bit mode is on, `ambujax.use_float64`) or
       ``jnp.float32``; all parameters are cast to it.
     - `unroll`: scan unrolling factor (performance only).
-    - `load_change`: a `LoadChange` — a payload added to the compartment during the ride.
+    - `load_change`: a `LoadChange` (a payload joins the compartment during the ride) or a
+      `LoadSchedule` (payloads join, leave and move at several times).
     - `noise`: a `SensorNoise` — white noise and bias on the sensors the controller reads.
     - `remat`: rematerialize each step in the backward pass (`jax.checkpoint` on the scan body):
       reverse-mode gradients then store only the per-step carry, not the step's intermediates.
@@ -600,44 +601,39 @@ def _plant_loop_bwd(res, grad_obj, perturbed, args, static):
     return (d_w.T @ xi_hist, d_w.T @ u_hist, *d_rest)
 
 
-def _after_load_change(params, change: LoadChange, config, dt, dtype):
-    """The segment after `change`, the map of the plant state across it, and the new params.
+def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype):
+    """Stretch `j` of the load schedule `sched`: its segment and its parameters.
 
-    The air-spring pressures (hence K_a) stay as they were: level control is slow. The added
-    weight acts as a constant force at the payload point. Compartment coordinates move to the
-    new CG, so the state is mapped (continuously in physical terms) at the switch.
+    The air-spring pressures (hence `k_air`, the rates levelled with stretch 0's load) stay as
+    they were: level control is slow. Each payload's change of weight since the start acts as a
+    constant force at its point. The segment's coordinates are about the stretch's own CG.
     """
-    c = params.compartment
-    before = P.compartment_rigid_body(params)
-    params_after = P.with_payload(
-        params, jnp.concatenate([c.payload_mass, change.mass[None]]),
-        jnp.concatenate([c.payload_dx, change.dx[None]]),
-        jnp.concatenate([c.payload_dy, change.dy[None]]))
-    after = P.compartment_rigid_body(params_after)
-    k_air = P.air_spring_stiffness(params)
-    model_tmp = _model.build_model(params_after, config, air_spring_stiffness=k_air)
+    p_j = sched.params_at(params, j)
+    if j == 0:
+        return _segment(p_j, config, dt, dtype), p_j
+    model_tmp = _model.build_model(p_j, config, air_spring_stiffness=k_air)
     xc, yc = P.avi_centre(params)
-    if config == "isolated":
-        row = _model.point_rows(model_tmp, params_after, xc + change.dx, yc + change.dy,
-                                on="compartment")[0]
-    else:
-        row = _model.point_rows(model_tmp, params_after, xc + change.dx, yc + change.dy)[0]
-    force = -change.mass * params.gravity * row
-    seg = _segment(params_after, config, dt, dtype, k_air=k_air, force=force)
-    # Map the carrier of the compartment (compartment, or the rigid body when non-isolated):
-    # heave at the new CG = heave at the old CG − Δx θ + Δy φ.
-    n = seg.model.n_dof
+    rows = _model.point_rows(model_tmp, p_j, xc + sched.dx, yc + sched.dy, on="compartment")
+    force = -params.gravity * ((sched.mass[j] - sched.mass[0]) @ rows)
+    return _segment(p_j, config, dt, dtype, k_air=k_air, force=force), p_j
+
+
+def _state_map(params_before, params_after, config, n, dtype):
+    """The map of the plant state across a load change: the compartment's coordinates (the
+    rigid body's, when non-isolated) move to the new CG, continuously in physical terms —
+    heave at the new CG = heave at the old CG − Δx θ + Δy φ."""
+    before = P.compartment_rigid_body(params_before)
+    after = P.compartment_rigid_body(params_after)
     i0 = 7 if config == "isolated" else 4
     if config == "isolated":
         dx, dy = after.x - before.x, after.y - before.y
     else:
-        body = P.body_rigid_body(params)
+        body = P.body_rigid_body(params_before)
         old = P.combine(body, before)
         new = P.combine(body, after)
         dx, dy = new.x - old.x, new.y - old.y
     t = jnp.eye(n, dtype=dtype).at[i0, i0 + 1].set(-dx).at[i0, i0 + 2].set(dy)
-    t2 = jax.scipy.linalg.block_diag(t, t)
-    return seg, t2, params_after
+    return jax.scipy.linalg.block_diag(t, t)
 
 
 def _float_dtype(dtype):
@@ -694,6 +690,69 @@ class LoadChange(eqx.Module):
         loaded = P.table5(params)
         c = loaded.compartment
         return cls(time=time, mass=c.payload_mass[-1], dx=c.payload_dx[-1], dy=c.payload_dy[-1])
+
+    def schedule(self) -> "LoadSchedule":
+        """The same change as a `LoadSchedule`: one payload slot, empty, then `mass`."""
+        zero = jnp.zeros_like(self.mass)
+        return LoadSchedule(times=(self.time,), mass=jnp.stack([zero, self.mass])[:, None],
+                            dx=self.dx[None], dy=self.dy[None])
+
+
+class LoadSchedule(eqx.Module):
+    """Payloads that join, leave or move about the compartment during the ride.
+
+    The ride is cut at the switch `times` (s, static, increasing) into ``k + 1`` stretches;
+    `mass` (kg, shape (k + 1, n)) is the mass standing at each of `n` payload points in each
+    stretch, at `dx` forward and `dy` left of the AVI rectangle centre (m, shape (n,)). What
+    stands there in stretch 0 is there from the start, levelled like the vehicle's own payload;
+    a later change of weight is carried by the air springs at the levelled pressures and by the
+    motors. A person who moves is a mass that leaves one point and joins another at the same
+    switch. The controller is not told.
+
+    Masses and positions are dynamic (they can be sampled, vmapped and differentiated); the
+    switch times are static (each stretch is one time-invariant segment of the simulation).
+    """
+
+    times: tuple = eqx.field(static=True)
+    mass: jax.Array = eqx.field(converter=lambda x: _leaf("LoadSchedule.mass", x))
+    dx: jax.Array = eqx.field(converter=lambda x: _leaf("LoadSchedule.dx", x))
+    dy: jax.Array = eqx.field(converter=lambda x: _leaf("LoadSchedule.dy", x))
+
+    def __check_init__(self):
+        times = self.times
+        if not isinstance(times, tuple) or not times or not all(
+                isinstance(t, (int, float)) and not isinstance(t, bool) and np.isfinite(t)
+                for t in times):
+            raise ValueError(f"LoadSchedule.times = {times!r} must be a non-empty tuple of "
+                             "finite numbers of seconds (static: they split the ride).")
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ValueError(f"LoadSchedule.times = {times!r} must be strictly increasing.")
+        k = len(times)
+        if jnp.ndim(self.mass) != 2 or jnp.shape(self.mass)[0] != k + 1:
+            raise ValueError(f"LoadSchedule.mass has shape {jnp.shape(self.mass)}; it must be "
+                             f"(k + 1, n) = ({k + 1}, n): the mass at each of n points in each "
+                             f"of the {k + 1} stretches between the {k} switch times.")
+        n = jnp.shape(self.mass)[1]
+        for name in ("dx", "dy"):
+            if jnp.shape(getattr(self, name)) != (n,):
+                raise ValueError(f"LoadSchedule.{name} has shape "
+                                 f"{jnp.shape(getattr(self, name))}; it must be ({n},): one "
+                                 "position per payload point.")
+        check_range("LoadSchedule.mass", self.mass, NONNEGATIVE, "kg",
+                    "It is the mass standing at each point (0: nobody there).")
+        check_range("LoadSchedule.dx", self.dx, FINITE, "m")
+        check_range("LoadSchedule.dy", self.dy, FINITE, "m")
+
+    def params_at(self, params: P.Params, j: int) -> P.Params:
+        """`params` with the payload of stretch `j` added to its own."""
+        c = params.compartment
+        return P.with_payload(params, jnp.concatenate([c.payload_mass, self.mass[j]]),
+                              jnp.concatenate([c.payload_dx, self.dx]),
+                              jnp.concatenate([c.payload_dy, self.dy]))
+
+    def switch_samples(self, dt: float, n_steps: int) -> list[int]:
+        """The samples at which the stretches after the first begin."""
+        return [min(max(int(round(t / dt)), 1), n_steps) for t in self.times]
 
 
 class SensorNoise(eqx.Module):
@@ -756,7 +815,13 @@ def traces() -> int:
 def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
               n_steps, dt,
               saturation, dtype, unroll, remat, adjoint, check_dt):
-    seg1 = _segment(params, config, dt, dtype)
+    sched = None if load_change is None else (
+        load_change.schedule() if isinstance(load_change, LoadChange) else load_change)
+    if sched is None:
+        seg1, p0 = _segment(params, config, dt, dtype), params
+    else:
+        seg1, p0 = _stretch(params, sched, 0, None, config, dt, dtype)
+        k_air = P.air_spring_stiffness(p0)  # levelled with what stands there at the start
     nx = seg1.n_plant
     t = jnp.arange(n_steps + 1, dtype=dtype) * dt
     r = wheel_inputs(road, speed, params.geometry.wheelbase, t).astype(dtype)
@@ -783,26 +848,28 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
 
     # The rules of the validation layer, evaluated on the (traced) values: a ride that breaks
     # one is failed, not computed into numbers that read as comfort.
-    valid = P.is_valid(params) & ~jnp.any(_validation.SPEED.bad(speed, jnp))
+    valid = P.is_valid(p0) & ~jnp.any(_validation.SPEED.bad(speed, jnp))
     fine_dt = (jnp.asarray(True) if not check_dt else
                _validation.dt_fits(dt, _validation.fastest_frequency(params, config)))
     xi0 = jnp.zeros(nx, dtype)
     y0 = seg1.sensors(xi0, jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]
     carry = (xi0, y0, controller.init(dt))
-    k_s = n_steps if load_change is None else min(max(int(round(load_change.time / dt)), 1),
-                                                   n_steps)
-    carry, hist1 = run(seg1, carry, drive(seg1, 0, k_s), 0, k_s)
-    segments = [(seg1, hist1, 0, k_s)]
-    if k_s < n_steps:
-        seg2, t2, seg2_params = _after_load_change(params, load_change, config, dt, dtype)
-        xi, _, cstate = carry
-        xi = t2 @ xi
-        # The sensors at the switch already read the new plant (the mass is there).
-        u_prev = hist1[2][-1]
-        y = seg2.sensors(xi, u_prev, r[k_s]) + seg2.sensor_offset + meas_noise[k_s]
-        carry, hist2 = run(seg2, (xi, y, cstate), drive(seg2, k_s, n_steps), k_s, n_steps)
-        segments.append((seg2, hist2, k_s, n_steps))
-        valid = valid & P.is_valid(seg2_params)
+    bounds = [0] + ([] if sched is None else sched.switch_samples(dt, n_steps)) + [n_steps]
+    segments = []
+    seg, p_seg = seg1, p0
+    for j, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:])):
+        if j > 0:
+            seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype)
+            xi, _, cstate = carry
+            xi = _state_map(p_seg, p_next, config, seg.model.n_dof, dtype) @ xi
+            # The sensors at the switch already read the new plant (the mass is there).
+            u_prev = segments[-1][1][2][-1]
+            y = seg.sensors(xi, u_prev, r[k0]) + seg.sensor_offset + meas_noise[k0]
+            carry = (xi, y, cstate)
+            p_seg = p_next
+            valid = valid & P.is_valid(p_seg)
+        carry, hist = run(seg, carry, drive(seg, k0, k1), k0, k1)
+        segments.append((seg, hist, k0, k1))
 
     def cat(fn):
         return jnp.concatenate([fn(seg, h, a, b) for seg, h, a, b in segments])

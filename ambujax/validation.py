@@ -182,33 +182,47 @@ def check_speed(speed) -> None:
     check_range("speed", speed, SPEED, "m/s", "Speeds are m/s in the Python API (km/h / 3.6).")
 
 
-def check_load_change(params: P.Params, change, duration: float) -> None:
-    """A payload joining during the ride: a positive mass on the AVI rectangle, inside the ride,
-    and the vehicle after it valid."""
-    from .simulation import LoadChange
+def check_load_change(params: P.Params, change, duration: float, dt: float) -> None:
+    """Payloads joining, leaving or moving during the ride (a `LoadChange` or a
+    `LoadSchedule`): masses on the AVI rectangle, switch times inside the ride and at least one
+    sample apart, and the vehicle valid in every stretch."""
+    from .simulation import LoadChange, LoadSchedule
 
-    if not isinstance(change, LoadChange):
-        raise TypeError(f"load_change must be an ambujax LoadChange, got {type(change).__name__}.")
-    if not 0.0 < change.time < duration:
-        raise ValueError(f"load_change.time = {change.time!r} s must lie inside the ride "
-                         f"(0, {duration:g}) s.")
+    if isinstance(change, LoadChange):
+        what, sched = "load_change", change.schedule()
+    elif isinstance(change, LoadSchedule):
+        what, sched = "load_change (a LoadSchedule)", change
+    else:
+        raise TypeError("load_change must be an ambujax LoadChange or LoadSchedule, got "
+                        f"{type(change).__name__}.")
+    for t in sched.times:
+        if not 0.0 < t < duration:
+            where = ("load_change.time = " if isinstance(change, LoadChange)
+                     else f"{what}: switch time ")
+            raise ValueError(f"{where}{t!r} s must lie inside the ride (0, {duration:g}) s.")
+    samples = [int(round(t / dt)) for t in sched.times]
+    if any(b <= a for a, b in zip(samples, samples[1:])) or samples[0] < 1:
+        raise ValueError(f"{what}: switch times {sched.times} s fall on the samples {samples} "
+                         f"of dt = {dt:g} s; put them at least one sample apart and after the "
+                         "first.")
     g = params.geometry
-    for name, v, half in (("load_change.dx", change.dx, 0.5 * g.avi_length),
-                          ("load_change.dy", change.dy, 0.5 * g.avi_width)):
+    single = isinstance(change, LoadChange)
+    prefix = "load_change" if single else "load_change.schedule"
+    for name, v, half in ((f"{prefix}.dx", change.dx if single else sched.dx, 0.5 * g.avi_length),
+                          (f"{prefix}.dy", change.dy if single else sched.dy, 0.5 * g.avi_width)):
         if is_traced(v) or is_traced(half):
             continue
         check_range(name, v, Range(-float(half), float(half)), "m",
                     "The payload must stand on the compartment floor (the AVI rectangle, "
                     "measured from its centre).")
-    if not is_traced((change, params)):
-        c = params.compartment
-        after = P.with_payload(params, jnp.concatenate([c.payload_mass, change.mass[None]]),
-                               jnp.concatenate([c.payload_dx, change.dx[None]]),
-                               jnp.concatenate([c.payload_dy, change.dy[None]]))
-        try:
-            P.validate(after)
-        except ValueError as e:
-            raise ValueError(f"after the load change: {e}") from None
+    if not is_traced((sched, params)):
+        for j in range(len(sched.times) + 1):
+            try:
+                P.validate(sched.params_at(params, j))
+            except ValueError as e:
+                when = ("after the load change" if single else "at the start" if j == 0
+                        else f"{what} after the change at {sched.times[j - 1]} s")
+                raise ValueError(f"{when}: {e}") from None
 
 
 def check_noise(noise) -> None:
@@ -273,7 +287,7 @@ def check_ride(params, road, controller, *, config, speed, duration, dt, load_ch
         P.validate(params)
         check_dt(params, config, dt, allow_coarse_dt)
     if load_change is not None:
-        check_load_change(params, load_change, duration)
+        check_load_change(params, load_change, duration, dt)
     if noise is not None:
         check_noise(noise)
     if feedforward is not None:

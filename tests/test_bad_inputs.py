@@ -291,7 +291,7 @@ CASES = [
     case(sim(params={"suspension": None}), TypeError, r"params must be ambujax\.Params, got dict",
          "api-simulate-params-type"),
     case(sim(load_change=(1.0, 78.0)), TypeError,
-         r"load_change must be an ambujax LoadChange, got tuple", "api-simulate-load_change-type"),
+         r"load_change must be an ambujax LoadChange or LoadSchedule, got tuple", "api-simulate-load_change-type"),
     case(sim(noise=0.01), TypeError, r"noise must be an ambujax SensorNoise, got float",
          "api-simulate-noise-type"),
     case(sim(controller=eqx.tree_at(lambda c: c.gain, Skyhook(3000.0), jnp.asarray(NAN))),
