@@ -100,7 +100,7 @@ def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool
     evaluated on the same problem."""
     cfg = _config(objective, quick)
     problem, settings, run = O.problem_from_config(cfg)
-    names = [D.Scenario(**s).name for s in run["scenarios"]]
+    names = run["names"]
     params, ctrl = _causal(problem)
     bp = B.bound_problem(problem, knot=KNOT, start=(params, ctrl))
     settings = dataclasses.replace(settings, **SETTINGS,

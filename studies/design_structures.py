@@ -118,7 +118,7 @@ def optimize_structure(name: str, out: Path, quick: bool = False):
     problem, result, run = O.optimize_config(cfg, out=folder,
                                              resume=(folder / "run.json").is_file(),
                                              progress=progress)
-    names = [D.Scenario(**s).name for s in run["scenarios"]]
+    names = run["names"]
     summary = report_optimize.write_results(problem, result, folder, names)
     summary["study_seconds"] = time.perf_counter() - t0
     return problem, result, summary, names

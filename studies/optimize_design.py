@@ -53,7 +53,7 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
     print("  screening the starts and compiling the gradient (first call)...", flush=True)
     problem, result, opts = O.optimize_config(cfg, max_iter=max_iter, out=folder, resume=resume,
                                               overwrite=overwrite, progress=progress)
-    names = [D.Scenario(**s).name for s in opts["scenarios"]]
+    names = opts["names"]
     rows = None
     if robustness:
         print("  robustness check of the optimized design...", flush=True)

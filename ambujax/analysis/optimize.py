@@ -527,7 +527,7 @@ def _screened_carry(problem, settings, starts, names):
 # ----------------------------------------------------------------------------------------------
 # Configuration files and results
 
-_CONFIG_KEYS = {"optimize", "scenario", "variables"}
+_CONFIG_KEYS = {"optimize", "scenario", "variables", "uncertainty"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "warmup", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
@@ -693,9 +693,33 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     run["objective"] = dict(objective)
     run["starts"] = start_designs(space, opt.get("start", []))
     margin = check_margin("[optimize] margin", opt.get("margin", 0.0))
+    uncertainty = uncertainty_of(cfg)
+    run["uncertainty"] = None if uncertainty is None else dataclasses.asdict(uncertainty)
     problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
-                           objective=dict(objective), margin=margin)
+                           objective=dict(objective), margin=margin, uncertainty=uncertainty)
+    run["names"] = list(problem.names)
     return problem, settings, run
+
+
+def uncertainty_of(cfg: dict):
+    """The `ambujax.design.UncertaintySet` of a loaded config's ``[uncertainty]`` table (see
+    ``studies/uncertainty.toml``), or None without one. Unknown keys and bad values raise
+    `ValueError` naming them."""
+    from ..design.uncertainty import UncertaintySet
+
+    table = cfg.get("uncertainty")
+    if table is None:
+        return None
+    known = {f.name for f in dataclasses.fields(UncertaintySet)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ValueError(f"[uncertainty]: unknown key(s) {', '.join(unknown)}; the keys are "
+                         f"{', '.join(sorted(known))}.")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
+    try:
+        return UncertaintySet(**kw)
+    except ValueError as e:
+        raise ValueError(f"[uncertainty] {e}") from None
 
 
 def optimize_config(cfg: dict, *, max_iter: int | None = None, out=None, resume=False,

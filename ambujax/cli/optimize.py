@@ -92,7 +92,7 @@ def run(args) -> int:
     problem, result, run = O.optimize_config(cfg, max_iter=max_iter, out=args.out,
                                              resume=args.resume, overwrite=args.overwrite,
                                              progress=_Progress(max_iter, sys.stderr))
-    names = [D.Scenario(**s).name for s in run["scenarios"]]
+    names = run["names"]
     rows = None if args.no_robustness else _robustness(problem, result.state.z)
     summary = report_optimize.write_results(problem, result, args.out, names, robustness=rows)
     if args.json:

@@ -48,7 +48,8 @@ from .. import _checks as C
 from .. import params as P
 from .. import validation as _validation
 from ..controllers import Passive
-from ..simulation import (STATUS_NONFINITE, STATUS_OK, ride_metrics, simulate, status_message)
+from ..simulation import (STATUS_NONFINITE, STATUS_OK, SensorNoise, ride_metrics, simulate,
+                          status_message)
 from .scenarios import DEFAULT_SCENARIOS, Scenario, ScenarioBatch, scenario_batch
 from .space import DesignSpace, design_space
 
@@ -169,6 +170,16 @@ class Problem(eqx.Module):
     margin: jax.Array = eqx.field(default=0.0, converter=lambda x: jnp.asarray(x, float))
     """Required margin on every limit, a fraction of the limit (0: the limit itself); dynamic,
     so a new margin does not recompile the evaluation."""
+    names: tuple = eqx.field(static=True, default=())
+    """The rides' names, in batch order: the nominal scenarios', then the sampled cases' of an
+    uncertainty set (`ambujax.design.uncertainty`)."""
+    statistic: str = eqx.field(static=True, default="mean")
+    """How the objective summarizes the per-ride comfort ratios: ``"mean"`` (weighted),
+    ``"worst"`` or ``"quantile"`` (`UncertaintySet.statistic`)."""
+    quantile: float = eqx.field(static=True, default=0.9)
+    """The quantile of ``statistic = "quantile"``."""
+    uncertainty: object = eqx.field(static=True, default=None)
+    """The `UncertaintySet` the sampled cases were drawn from, or None."""
 
     @property
     def n_steps(self) -> int:
@@ -181,19 +192,28 @@ class Problem(eqx.Module):
         schedule per scenario added to the commands (N; `ambujax.simulate`), or None."""
         batch = self.batch
 
-        def one(road, speed, m, dx, dy, ff):
+        def one(road, speed, m, dx, dy, ff, k, bias, schedule):
             p = P.with_payload(params, m, dx, dy)
+            if k is not None:
+                p = P.set_path(p, "air_spring.stiffness_factor", k)
+            noise = None if bias is None else SensorNoise(bias=bias)
             return simulate(p, road, controller, config=config, speed=speed,
                             duration=self.duration, dt=self.dt, remat=self.remat,
-                            feedforward=ff)
+                            feedforward=ff, load_change=schedule, noise=noise)
 
         if feedforward is not None and jnp.shape(feedforward) != (
                 batch.speed.shape[0], self.n_steps, 4):
             raise ValueError(f"feedforward has shape {jnp.shape(feedforward)}; it must be "
                              f"({batch.speed.shape[0]}, {self.n_steps}, 4): one force (N) per "
                              "scenario, sample and motor.")
-        return jax.vmap(one)(batch.road, batch.speed, batch.payload_mass, batch.payload_dx,
-                             batch.payload_dy, feedforward)
+        args = (batch.road, batch.speed, batch.payload_mass, batch.payload_dx,
+                batch.payload_dy, feedforward, batch.stiffness, batch.bias, batch.schedule)
+        if batch.schedule is not None:
+            # Rides with load changes run one after another: vmapped, their several stretches'
+            # batched CPU LAPACK kernels (jaxlib 0.10) deadlock from 8 rides on (measured; 4
+            # do not), and on the CPU a vmapped batch gains nothing per ride anyway.
+            return jax.lax.map(lambda a: one(*a), args)
+        return jax.vmap(one)(*args)
 
     def simulate_batch(self, z, config="isolated"):
         """The trajectories of design `z` in every scenario (``config="nonisolated"``: the
@@ -201,6 +221,16 @@ class Problem(eqx.Module):
         params = self.space.params(z)
         ctrl = self.space.controller(z) if config == "isolated" else Passive()
         return self.rides(params, ctrl, config)
+
+    def summarize(self, comfort):
+        """The objective from the per-ride comfort ratios (S,): their weighted mean, their
+        largest value or their `quantile` (`statistic`)."""
+        if self.statistic == "worst":
+            return jnp.max(comfort)
+        if self.statistic == "quantile":
+            return jnp.quantile(comfort, self.quantile)
+        w = self.batch.weight
+        return jnp.sum(w * comfort) / jnp.sum(w)
 
     def evaluate(self, z):
         """Objective, constraints (S, 4) and diagnostics of design `z`."""
@@ -215,8 +245,7 @@ class Problem(eqx.Module):
         ref = self.reference
         total = sum(wk for _, wk in self.objective)
         comfort = sum(wk * (metrics[k] / ref[k]) for k, wk in self.objective) / total
-        w = self.batch.weight
-        objective = jnp.sum(w * comfort) / jnp.sum(w)
+        objective = self.summarize(comfort)
         # Peaks (a signal) come first in `CONSTRAINTS` and non-peak limits apply on random roads
         # only (tests/design/test_evaluate.py holds the table to it), so the columns keep their
         # order.
@@ -261,11 +290,13 @@ def _reference_rides(problem: "Problem"):
 
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,
                  duration=8.0, dt=1e-3, remat=False, objective="comfort",
-                 margin=0.0) -> Problem:
+                 margin=0.0, uncertainty=None) -> Problem:
     """Build a `Problem`; the non-isolated reference metrics are simulated once here.
     `objective`: ``"comfort"`` (the composite), ``"a_w"`` or a dict of weights (module
     docstring); `margin`: the margin every limit must keep (a fraction of the limit, in
-    [0, 0.5]; module docstring).
+    [0, 0.5]; module docstring); `uncertainty`: an `ambujax.design.UncertaintySet` whose
+    sampled cases ride beside the scenarios (each with its own non-isolated reference), the
+    objective their `statistic`, the limits constraints in every one of them.
 
     Needs JAX's 64-bit mode (`ambujax.use_float64`): `ValueError` otherwise, before any
     compute."""
@@ -284,20 +315,31 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
     duration, dt = _validation.check_time(duration, dt)
     # Every design the optimizer can reach is a physical vehicle, sampled finely enough.
     space.check(loads=sorted({sc.load for sc in scenarios}), dt=dt)
-    batch = scenario_batch(scenarios, space.base)
+    names = tuple(sc.name for sc in scenarios)
+    statistic, quantile = "mean", 0.9
+    if uncertainty is not None:
+        from .uncertainty import UncertaintySet, uncertain_batch
+        if not isinstance(uncertainty, UncertaintySet):
+            raise TypeError("uncertainty must be an ambujax.design.UncertaintySet, got "
+                            f"{type(uncertainty).__name__}.")
+        batch, names = uncertain_batch(uncertainty, scenarios, space.base, duration, dt)
+        statistic, quantile = uncertainty.statistic, uncertainty.quantile
+    else:
+        batch = scenario_batch(scenarios, space.base)
     if not float(jnp.sum(batch.weight)) > 0:
         raise ValueError("the scenario weights sum to 0; give at least one scenario a weight > 0.")
     tmp = Problem(space=space, batch=batch, reference={}, duration=float(duration), dt=float(dt),
                   remat=remat)  # (the reference rides depend on neither objective nor margin)
     ref_status, m = _reference_rides(tmp)
     reference = {k: m[k] for k in COMFORT}
-    failed = [f"{sc.name}: {status_message(code)}"
-              for sc, code in zip(scenarios, np.asarray(ref_status)) if code != STATUS_OK]
+    failed = [f"{name}: {status_message(code)}"
+              for name, code in zip(names, np.asarray(ref_status)) if code != STATUS_OK]
     if failed:
         raise ValueError("the non-isolated reference ride failed in "
                          f"{'; '.join(failed)}; the objective is relative to it.")
     return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
-                   dt=float(dt), remat=remat, objective=weights, margin=margin)
+                   dt=float(dt), remat=remat, objective=weights, margin=margin, names=names,
+                   statistic=statistic, quantile=quantile, uncertainty=uncertainty)
 
 
 _FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))

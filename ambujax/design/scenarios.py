@@ -21,6 +21,7 @@ import numpy as np
 from .. import _checks as C
 from .. import params as P
 from ..road import ISO8608, Composite, Step, WattHump, parse_road
+from ..simulation import LoadSchedule
 
 
 def _road_numbers(spec: str):
@@ -80,6 +81,13 @@ class ScenarioBatch(eqx.Module):
     payload_dy: jax.Array
     weight: jax.Array
     random: jax.Array
+    stiffness: jax.Array | None = None
+    """Factor on the levelled air-spring rate per ride (-), or None: as designed."""
+    bias: jax.Array | None = None
+    """(S, 6) constant sensor bias per ride and `ambujax.sensors.Measurement` field, or None."""
+    schedule: LoadSchedule | None = None
+    """The payloads that join, leave and move during each ride (leaves with a leading ride
+    axis), or None: the load stays as it started."""
 
 
 def scenario_batch(scenarios=DEFAULT_SCENARIOS, params: P.Params | None = None) -> ScenarioBatch:

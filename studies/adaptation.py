@@ -1,0 +1,304 @@
+"""Study: does adaptation pay? The adaptive design against the best fixed one, over the
+uncertainty set.
+
+The design problem of ``studies/uncertainty.toml`` — the default problem's scenarios, limits and
+1 % margin, and 24 sampled rides of what an ambulance carries (payload 0–400 kg anywhere on the
+floor, people joining, leaving and moving during the ride, air-spring rate ±30 %, sensor bias;
+`ambujax.design.uncertainty`), the objective the worst ride's a_w ratio — is optimized twice
+by the design optimizer:
+
+- **adaptive**: the static output feedback with its MRAC augmentation (``sof_mrac``), all its
+  tunables and the air spring free;
+- **fixed**: the same structure with adaptation off (Γ = 0). With Γ = 0 the augmented controller
+  *is* its baseline, bit for bit (tests/controllers/test_augmented.py), so this is the static
+  output feedback (``sof``) with the air spring free, started from the best fixed design known
+  (``studies/designs/sof.toml``) and from the adaptive start's baseline gain.
+
+Both are then re-simulated on a **fresh sample** of the set (another seed, `FRESH_SEED`), with
+every limit's true margin; the adaptive design is also run with its adaptation switched off, to
+show what the adaptation itself does.
+
+Writes ``OUT/adaptation/``: the two resumable optimizer run folders (``adaptive/``, ``fixed/``;
+interrupt and run again to continue, ``--overwrite`` moves them aside), ``adaptation.json``,
+``adaptation.md`` (per fresh ride: a_w of each design, its worst margin and binding limit) and
+``adaptation_load_change.png`` (the fresh ride with the largest person joining on a smooth
+road: the adaptive estimates after each load change against the weight that changed, the
+tracking error with and without adaptation, the strokes of the three designs with the limit).
+
+Run: ``python studies/adaptation.py [--json] [--out DIR] [--quick]``; ``--json`` prints one
+JSON object (``adaptive_worst_a_w``, ``fixed_worst_a_w`` in m/s², ``limits_ok`` for both, ...).
+``--quick``: 4 sampled cases, 3 s rides and a few iterations, to try it; its numbers are not
+results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ambujax import design as D
+from ambujax import io
+from ambujax import use_float64
+from ambujax.analysis import optimize as O
+from ambujax.cli._common import jsonable
+from ambujax.design import uncertainty as U
+
+use_float64()
+
+HERE = Path(__file__).resolve().parent
+PROBLEM = HERE / "uncertainty.toml"
+"""The design problem: the default one over the uncertainty set."""
+FIXED_STARTS = (HERE / "designs" / "sof.toml", HERE / "designs" / "sof_mrac.toml")
+"""Starts of the fixed design: the best static output feedback known, and the adaptive start's
+baseline gain (mapped by field)."""
+FRESH_SEED = 1
+"""Seed of the fresh sample both designs are judged on (the problem's own is 0)."""
+SETTINGS = {"learning_rate": 0.01, "warmup": 5, "lr_decay": 0.995, "patience": 40,
+            "rel_tol": 1e-3}
+"""Optimizer settings of both runs (a larger step than the default problem's: its start, tuned
+for two loads, breaks the stroke and thermal limits under the set's loads by 100-200 %)."""
+MAX_ITER = 200
+QUICK = {"cases": 4, "duration": 3.0, "changes": [1.0, 2.0], "max_iter": 3}
+_GAMMAS = ("gamma_x", "gamma_r", "gamma_theta")
+
+
+def _config(controller: str, quick: bool, seed: int | None = None) -> dict:
+    cfg = O.load_config(PROBLEM)
+    opt = {**cfg["optimize"], "controller": controller}
+    unc = dict(cfg["uncertainty"])
+    if controller == "sof":
+        opt["start"] = [str(p) for p in FIXED_STARTS]
+    if quick:
+        opt["duration"] = QUICK["duration"]
+        unc.update(cases=QUICK["cases"], changes=QUICK["changes"])
+    if seed is not None:
+        unc["seed"] = seed
+    return {**cfg, "optimize": opt, "uncertainty": unc}
+
+
+def _optimize(controller: str, folder: Path, quick: bool, overwrite: bool):
+    cfg = _config(controller, quick)
+    problem, settings, run = O.problem_from_config(cfg)
+    settings = dataclasses.replace(settings, **SETTINGS)
+    starts = run["starts"]
+
+    def progress(rec):
+        if rec["iteration"] % 20 == 0 and rec["accepted"]:
+            print(f"  {controller} iteration {rec['iteration']}: objective "
+                  f"{rec['objective']:.4f}, worst margin {-100 * rec['worst_constraint']:+.1f} %",
+                  flush=True)
+
+    result = O.optimize(problem, max_iter=QUICK["max_iter"] if quick else MAX_ITER,
+                        settings=settings, out=folder, overwrite=overwrite,
+                        resume=(folder / "run.json").is_file() and not overwrite,
+                        checkpoint_every=10, progress=progress,
+                        config_meta={"config": cfg, "study": "adaptation"},
+                        starts=[z for _, z in starts], start_names=[n for n, _ in starts])
+    return problem, result
+
+
+_EVAL = eqx.filter_jit(lambda problem, p, c: problem.evaluate_design(p, c))
+_RIDES = eqx.filter_jit(lambda problem, p, c: problem.rides(p, c))
+
+
+def _no_adaptation(ctrl):
+    zero = jnp.zeros(())
+    return eqx.tree_at(lambda c: tuple(getattr(c, g) for g in _GAMMAS), ctrl,
+                       tuple(zero for _ in _GAMMAS))
+
+
+def _judge(problem, params, ctrl) -> dict:
+    """Every fresh ride of `problem` under the design: a_w, its cut, the true margins."""
+    _, _, aux = _EVAL(problem, params, ctrl)
+    status = np.asarray(aux["status"])
+    margins = -np.where(status[:, None] == 0, np.asarray(aux["g_true"]), np.nan)
+    a_w = np.where(status == 0, np.asarray(aux["a_w"]), np.nan)
+    worst = np.nanmin(margins, axis=1) if np.all(np.isfinite(margins)) else np.full(
+        len(status), np.nan)
+    binding = [D.CONSTRAINT_NAMES[int(np.nanargmin(m))] if np.all(np.isfinite(m)) else "failed"
+               for m in margins]
+    need = float(problem.margin)
+    return {"a_w": a_w, "reduction_a_w_pct": np.asarray(aux["reduction_a_w_pct"]),
+            "margins": margins, "worst_margin": worst, "binding": binding,
+            "worst_a_w": float(np.max(a_w)) if np.all(np.isfinite(a_w)) else float("nan"),
+            "limits_ok": bool(np.all(status == 0) and np.all(margins >= need - 1e-12)),
+            "limits_held": bool(np.all(status == 0) and np.all(margins >= 0))}
+
+
+def _figure_case(problem, fresh_cases) -> int:
+    """The fresh ride with the largest person joining on a step or a hump (smooth after the
+    event, so the load change shows): its batch index."""
+    s0 = len(problem.names) - problem.uncertainty.cases
+    best, best_m = None, -1.0
+    for i, name in enumerate(problem.names[s0:]):
+        if not name.split(": ")[1].startswith(("step", "watt")):
+            continue
+        joined = float(np.max(fresh_cases.schedule_mass[i][-1][1:])) if \
+            fresh_cases.schedule_mass is not None else 0.0
+        if "join" in fresh_cases.events[i] and joined > best_m:
+            best, best_m = i, joined
+    return s0 + (best if best is not None else 0)
+
+
+def _plot(problem, designs, index, path, cases):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s0 = len(problem.names) - problem.uncertainty.cases
+    trajs = {name: _RIDES(problem, p, c) for name, (p, c) in designs.items()}
+    dt = problem.dt
+    t = np.arange(problem.n_steps) * dt
+    times = problem.uncertainty.changes
+    fig, ax = plt.subplots(3, 1, figsize=(9, 9.5), sharex=True)
+    st = trajs["adaptive"].controller_state
+    theta = np.asarray(st.theta)[index, :, 0, :]  # (N, 3): heave N, pitch N m, roll N m
+    c = index - s0
+    mass = cases.schedule_mass[c]
+    joined = np.array([float(np.sum(mass[j] - mass[0])) for j in range(len(mass))]) * 9.81
+    step = np.zeros_like(t)
+    for j, tj in enumerate(times):
+        step[t >= tj] = joined[j + 1]
+    ax[0].plot(t, theta[:, 0], label="adaptive estimate, heave (N)")
+    ax[0].plot(t, step, "k--", label="weight that joined since the start (N)")
+    ax[0].set_ylabel("force (N)")
+    ax[0].set_title(f"{problem.names[index]}: the adaptive design's load estimate")
+    err = {k: np.asarray(v.controller_state.error)[index, :, 0] for k, v in trajs.items()
+           if k in ("adaptive", "adaptive, Γ = 0")}
+    for k, e in err.items():
+        ax[1].plot(t, 1e3 * e, label=f"{k}")
+    ax[1].set_ylabel("heave tracking error (mm)")
+    ax[1].set_title("tracking error against the reference model (heave)")
+    for k, v in trajs.items():
+        ax[2].plot(t, 1e3 * np.max(np.abs(np.asarray(v.stroke)[index]), axis=1), label=k)
+    lim = 1e3 * float(problem.space.base.motor.stroke_limit)
+    ax[2].axhline(lim, color="r", ls=":", label="stroke limit")
+    ax[2].axhline(lim * (1 - float(problem.margin)), color="r", ls="--", lw=0.8,
+                  label="limit less the required margin")
+    ax[2].set_ylabel("largest |stroke| of the four (mm)")
+    ax[2].set_xlabel("time (s)")
+    ax[2].set_title("strokes")
+    for a in ax:
+        for tj in times:
+            a.axvline(tj, color="0.6", lw=0.8)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    from io import BytesIO
+
+    buf = BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    io.atomic_write_bytes(path, buf.getvalue())
+
+
+def _markdown(summary, names) -> str:
+    a, f, a0 = (summary["fresh"][k] for k in ("adaptive", "fixed", "adaptive_gamma0"))
+    lines = [
+        "# Does adaptation pay? Adaptive against fixed over the uncertainty set", "",
+        f"Problem: `{summary['problem']}` ({summary['cases']} sampled rides beside the "
+        f"nominal scenarios, objective the worst ride's a_w ratio, every limit "
+        f"{100 * summary['margin']:.0f} % inside its rating). Judged on a fresh sample "
+        f"(seed {summary['fresh_seed']}).", "",
+        "| | adaptive (sof_mrac) | fixed (Γ = 0, sof) | adaptive design, Γ = 0 |",
+        "|---|---:|---:|---:|",
+        f"| worst a_w (m/s²) | {a['worst_a_w']:.4f} | {f['worst_a_w']:.4f} | "
+        f"{a0['worst_a_w']:.4f} |",
+        f"| worst margin (%) | {100 * np.nanmin(a['worst_margin']):.1f} | "
+        f"{100 * np.nanmin(f['worst_margin']):.1f} | {100 * np.nanmin(a0['worst_margin']):.1f} |",
+        f"| every limit with its margin | {'yes' if a['limits_ok'] else 'no'} | "
+        f"{'yes' if f['limits_ok'] else 'no'} | {'yes' if a0['limits_ok'] else 'no'} |",
+        f"| optimized objective (worst ratio, design set) | {summary['adaptive']['objective']:.4f}"
+        f" | {summary['fixed']['objective']:.4f} | |", "",
+        f"Adaptive worst a_w {summary['adaptive_worst_a_w']:.4f} m/s² against fixed "
+        f"{summary['fixed_worst_a_w']:.4f} m/s²: {summary['improvement_pct']:+.1f} % "
+        "(negative: the adaptive design is better).", "",
+        "## Every fresh ride", "",
+        "| ride | a_w adaptive | a_w fixed | a_w adaptive Γ = 0 | worst margin adaptive | "
+        "worst margin fixed | binding (adaptive / fixed) |",
+        "|---|---:|---:|---:|---:|---:|---|"]
+    for i, n in enumerate(names):
+        lines.append(f"| {n} | {a['a_w'][i]:.4f} | {f['a_w'][i]:.4f} | {a0['a_w'][i]:.4f} | "
+                     f"{100 * a['worst_margin'][i]:.1f} % | {100 * f['worst_margin'][i]:.1f} % | "
+                     f"{a['binding'][i]} / {f['binding'][i]} |")
+    lines += ["", "![load change](adaptation_load_change.png)", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("results"), help="output folder")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--quick", action="store_true", help="a short try; not results")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="move earlier runs aside and start again")
+    args = ap.parse_args(argv)
+    folder = args.out / "adaptation"
+    t0 = time.perf_counter()
+    runs = {}
+    for name, controller in (("adaptive", "sof_mrac"), ("fixed", "sof")):
+        print(f"optimizing the {name} design ({controller}) over the uncertainty set...",
+              file=sys.stderr, flush=True)
+        runs[name] = _optimize(controller, folder / name, args.quick, args.overwrite)
+    print("judging both on a fresh sample...", file=sys.stderr, flush=True)
+    fresh, fresh_run = {}, {}
+    designs = {}
+    for name, controller in (("adaptive", "sof_mrac"), ("fixed", "sof")):
+        problem, _, run = O.problem_from_config(_config(controller, args.quick, FRESH_SEED))
+        z = runs[name][1].state.z
+        fresh_run[name] = problem
+        designs[name] = (problem.space.params(z), problem.space.controller(z))
+    pa = fresh_run["adaptive"]
+    fresh["adaptive"] = _judge(pa, *designs["adaptive"])
+    fresh["fixed"] = _judge(fresh_run["fixed"], *designs["fixed"])
+    p_a, c_a = designs["adaptive"]
+    fresh["adaptive_gamma0"] = _judge(pa, p_a, _no_adaptation(c_a))
+    n_roads = len({(sc["road"], sc["speed_kmh"]) for sc in run["scenarios"]})
+    cases = U.sample(pa.uncertainty, n_roads, pa.space.base)  # the fresh draw, again
+    index = _figure_case(pa, cases)
+    _plot(pa, {"adaptive": (p_a, c_a), "adaptive, Γ = 0": (p_a, _no_adaptation(c_a)),
+               "fixed": designs["fixed"]}, index, folder / "adaptation_load_change.png", cases)
+    summary = {
+        "problem": str(PROBLEM.relative_to(HERE.parent)), "quick": args.quick,
+        "cases": pa.uncertainty.cases, "margin": float(pa.margin), "fresh_seed": FRESH_SEED,
+        "uncertainty": dataclasses.asdict(pa.uncertainty),
+        "adaptive_worst_a_w": fresh["adaptive"]["worst_a_w"],
+        "fixed_worst_a_w": fresh["fixed"]["worst_a_w"],
+        "limits_ok": {"adaptive": fresh["adaptive"]["limits_ok"],
+                      "fixed": fresh["fixed"]["limits_ok"]},
+        "improvement_pct": 100.0 * (fresh["adaptive"]["worst_a_w"]
+                                    / fresh["fixed"]["worst_a_w"] - 1.0),
+        "adaptive_gamma0_worst_a_w": fresh["adaptive_gamma0"]["worst_a_w"],
+        "figure_ride": pa.names[index],
+        **{name: {"objective": r.final["objective"], "margin_met": r.final["margin_met"],
+                  "iterations": len(r.history), "stop": r.final.get("stop"),
+                  "wall_time_s": r.wall_time_s,
+                  "design": {k: v["value"] for k, v in p.space.describe(r.state.z).items()}}
+           for name, (p, r) in runs.items()},
+        "fresh": {k: {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv)
+                      for kk, vv in v.items()} for k, v in fresh.items()},
+        "names": list(pa.names), "wall_time_s": time.perf_counter() - t0}
+    summary = jsonable(summary)
+    io.atomic_write_text(folder / "adaptation.json", json.dumps(summary, indent=1, default=float))
+    io.atomic_write_text(folder / "adaptation.md", _markdown(
+        {**summary, "fresh": fresh}, pa.names))
+    if args.json:
+        print(json.dumps({k: summary[k] for k in (
+            "adaptive_worst_a_w", "fixed_worst_a_w", "limits_ok", "improvement_pct",
+            "adaptive_gamma0_worst_a_w", "cases", "fresh_seed", "quick")}))
+    else:
+        print((folder / "adaptation.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
