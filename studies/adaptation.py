@@ -168,8 +168,10 @@ def _plot(problem, designs, index, path, cases):
     step = np.zeros_like(t)
     for j, tj in enumerate(times):
         step[t >= tj] = joined[j + 1]
-    ax[0].plot(t, theta[:, 0], label="adaptive estimate, heave (N)")
-    ax[0].plot(t, step, "k--", label="weight that joined since the start (N)")
+    # The augmentation's bias force is −Θ̂ᵀΦ with Φ = 1: its heave entry should approach the
+    # weight that joined (positive) or left (negative) since the start.
+    ax[0].plot(t, -theta[:, 0], label="adaptive bias force −Θ̂, heave (N)")
+    ax[0].plot(t, step, "k--", label="weight change since the start (N; joined +, left −)")
     ax[0].set_ylabel("force (N)")
     ax[0].set_title(f"{problem.names[index]}: the adaptive design's load estimate")
     err = {k: np.asarray(v.controller_state.error)[index, :, 0] for k, v in trajs.items()

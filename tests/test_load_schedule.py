@@ -1,6 +1,7 @@
 """Payloads that join, leave and move during a ride (`LoadSchedule`), and the air-spring
 stiffness factor, against a static reference that shares no code with the simulator."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -92,3 +93,27 @@ def test_a_schedule_off_the_floor_or_outside_the_ride_is_refused():
     with pytest.raises(ValueError, match=r"switch time 3\.0 s must lie inside the ride"):
         S.simulate(P.Params(), R.Step(), load_change=S.LoadSchedule(times=(3.0,), dx=[0.0], **ok),
                    duration=1.0)
+
+
+def test_the_ride_is_differentiable_in_the_scheduled_masses_and_points():
+    """Reverse mode through three stretches: the gradient of a_w and of the last stroke with
+    respect to the joining mass and its position, against central differences (float64)."""
+    params = P.set_path(P.Params(), "air_spring.damping", jnp.asarray(2000.0))
+
+    def f(m, x):
+        sched = S.LoadSchedule(times=(0.3, 0.6), mass=jnp.stack([
+            jnp.zeros(2), jnp.stack([m, 0.0]), jnp.stack([m, 50.0])]),
+            dx=jnp.stack([x, -0.5]), dy=jnp.asarray([0.2, 0.3]))
+        traj = S.simulate(params, R.WattHump(start=1.0), Passive(), duration=1.0,
+                          load_change=sched, unroll=1)
+        return S.ride_metrics(traj)["a_w"] + 10.0 * traj.stroke[-1, 0]
+
+    m0, x0 = jnp.asarray(90.0), jnp.asarray(0.4)
+    g = jax.grad(f, argnums=(0, 1))(m0, x0)
+    for i, (v, h) in enumerate(((m0, 1e-3), (x0, 1e-5))):
+        args = [m0, x0]
+        args[i] = v + h
+        up = f(*args)
+        args[i] = v - h
+        fd = (up - f(*args)) / (2 * h)
+        assert float(g[i]) == pytest.approx(float(fd), rel=1e-5), i

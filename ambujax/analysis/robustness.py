@@ -28,16 +28,12 @@ from .. import params as P
 from ..controllers import Passive
 from ..design import CONSTRAINTS, DEFAULT_SCENARIOS, Scenario, scenario_batch
 from ..design.evaluate import ride_outputs
+from ..design.uncertainty import SENSOR_ERRORS
 from ..simulation import SensorNoise, simulate, status_message
 
-NOISE = SensorNoise(std=(1e-4, 5e-3, 2e-3, 2e-3, 0.05, 0.05),
-                    bias=(5e-4, 0.0, 5e-3, 5e-3, 0.02, 0.02), seed=1)
-"""The check's sensor errors, per `ambujax.sensors.Measurement` field (stroke m, stroke rate m/s,
-compartment and body velocity m/s, compartment and body acceleration m/s²): white noise of
-0.1 mm, 5 mm/s, 2 mm/s, 2 mm/s, 0.05 m/s², 0.05 m/s² (one sample each) and biases of 0.5 mm,
-0, 5 mm/s, 5 mm/s, 0.02 m/s², 0.02 m/s². Our assumption for an analogue Hall encoder on the
-motor (the paper's), its differentiated rate and MEMS inertial units with integrated velocity;
-the paper gives no sensor figures."""
+NOISE = SENSOR_ERRORS
+"""The check's sensor errors: our assumed noise and biases (`ambujax.design.uncertainty.
+SENSOR_ERRORS`, where they are defined and explained)."""
 MASS_FACTORS = (0.8, 1.2)
 """Factors on the compartment's mass and inertias (-): ±20 %."""
 HUMP_SPEEDS_KMH = (10.0, 15.0, 20.0, 30.0, 40.0)

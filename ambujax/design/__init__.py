@@ -1,7 +1,8 @@
 """The design problem: design spaces over any registered controller (`space`), the scenarios a
 design is judged on (`scenarios`), the one evaluation pipeline every tool uses
 (`evaluate`: values -> vehicle and controller -> rides -> metrics -> margins -> objective) and the
-files that hold one design (`files`).
+files that hold one design (`files`), and the uncertainty set a design can be asked to hold over
+(`uncertainty`).
 
 Words: a **design** is one point of a design space — the values of its variables, physical
 parameters by their `ambujax.Params` path and the controller's tunables as ``NAME.FIELD``; it is
@@ -39,3 +40,5 @@ from .space import default_variables as default_variables
 from .space import design_space as design_space
 from .space import hardware_variables as hardware_variables
 from .space import resolve as resolve
+from .uncertainty import SENSOR_ERRORS as SENSOR_ERRORS
+from .uncertainty import UncertaintySet as UncertaintySet
