@@ -18,8 +18,9 @@ Both are then re-simulated on a **fresh sample** of the set (another seed, `FRES
 every limit's true margin; the adaptive design is also run with its adaptation switched off, to
 show what the adaptation itself does.
 
-Writes ``OUT/adaptation/``: the two resumable optimizer run folders (``adaptive/``, ``fixed/``;
-interrupt and run again to continue, ``--overwrite`` moves them aside), ``adaptation.json``,
+Writes ``OUT/adaptation/``: the two resumable optimizer run folders (``adaptive/``, ``fixed/``,
+each with its ``design.toml``; interrupt and run again to continue, ``--overwrite`` moves them
+aside), ``adaptation.json``,
 ``adaptation.md`` (per fresh ride: a_w of each design, its worst margin and binding limit) and
 ``adaptation_load_change.png`` (the fresh ride with the largest person joining on a smooth
 road: the adaptive estimates after each load change against the weight that changed, the
@@ -102,6 +103,10 @@ def _optimize(controller: str, folder: Path, quick: bool, overwrite: bool):
                         checkpoint_every=10, progress=progress,
                         config_meta={"config": cfg, "study": "adaptation"},
                         starts=[z for _, z in starts], start_names=[n for n, _ in starts])
+    io.atomic_write_text(folder / "design.toml", D.design_toml(
+        problem.space.describe(result.state.z), controller=controller,
+        header=f"The {'adaptive' if controller == 'sof_mrac' else 'fixed'} design of "
+               "studies/adaptation.py: optimized over studies/uncertainty.toml."))
     return problem, result
 
 
