@@ -24,7 +24,9 @@ def _static_strokes(k, xm, ym, fx, fy, fz):
     return a @ np.linalg.solve(m, rhs)
 
 
-@pytest.mark.parametrize("factor", [1.0, 1.3])
+# The rate factor's case is slow-marked (suite time): the nominal case covers the schedule; the
+# factor is also exercised by the uncertainty set's by-hand test (tests/design/test_uncertainty.py).
+@pytest.mark.parametrize("factor", [1.0, pytest.param(1.3, marks=pytest.mark.slow)])
 def test_joining_leaving_and_moving_settle_to_the_static_deflection(factor):
     """100 kg stands at A from the start (levelled); 200 kg joins at B; then the 100 kg leaves
     A for C. At the end of each stretch the strokes equal those of a rigid floor on the
@@ -95,6 +97,8 @@ def test_a_schedule_off_the_floor_or_outside_the_ride_is_refused():
                    duration=1.0)
 
 
+@pytest.mark.slow  # suite time (37 s of compiling); the design problem's gradient checks cover
+# the loop's reverse-mode rule, this one the schedule's own leaves
 def test_the_ride_is_differentiable_in_the_scheduled_masses_and_points():
     """Reverse mode through three stretches: the gradient of a_w and of the last stroke with
     respect to the joining mass and its position, against central differences (float64)."""

@@ -286,8 +286,8 @@ def tiny_cli(monkeypatch, tmp_path):
     """`ambujax optimize` on the analytic problem (the folder logic is the CLI's own; building
     and writing the real problem is tested in cli/test_cli.py)."""
     def problem_from_config(cfg):
-        return _analytic(), O.settings_from_config(cfg), {"max_iter": 12, "checkpoint_every": 4,
-                                                          "scenarios": [], "starts": None}
+        return _analytic(), O.settings_from_config(cfg), {
+            "max_iter": 12, "checkpoint_every": 4, "scenarios": [], "names": [], "starts": None}
 
     def write_results(problem, result, out, names, before=None, robustness=None):
         summary = {"iterations": int(result.state.iteration),
