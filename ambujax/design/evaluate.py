@@ -173,13 +173,9 @@ class Problem(eqx.Module):
     names: tuple = eqx.field(static=True, default=())
     """The rides' names, in batch order: the nominal scenarios', then the sampled cases' of an
     uncertainty set (`ambujax.design.uncertainty`)."""
-    statistic: str = eqx.field(static=True, default="mean")
-    """How the objective summarizes the per-ride comfort ratios: ``"mean"`` (weighted),
-    ``"worst"`` or ``"quantile"`` (`UncertaintySet.statistic`)."""
-    quantile: float = eqx.field(static=True, default=0.9)
-    """The quantile of ``statistic = "quantile"``."""
     uncertainty: object = eqx.field(static=True, default=None)
-    """The `UncertaintySet` the sampled cases were drawn from, or None."""
+    """The `UncertaintySet` the sampled cases were drawn from, or None (its `statistic`
+    summarizes the rides into the objective; without one, their weighted mean)."""
 
     @property
     def n_steps(self) -> int:
@@ -224,11 +220,12 @@ class Problem(eqx.Module):
 
     def summarize(self, comfort):
         """The objective from the per-ride comfort ratios (S,): their weighted mean, their
-        largest value or their `quantile` (`statistic`)."""
-        if self.statistic == "worst":
+        largest value or their quantile (the uncertainty set's `statistic`)."""
+        u = self.uncertainty
+        if u is not None and u.statistic == "worst":
             return jnp.max(comfort)
-        if self.statistic == "quantile":
-            return jnp.quantile(comfort, self.quantile)
+        if u is not None and u.statistic == "quantile":
+            return jnp.quantile(comfort, u.quantile)
         w = self.batch.weight
         return jnp.sum(w * comfort) / jnp.sum(w)
 
@@ -316,14 +313,12 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
     # Every design the optimizer can reach is a physical vehicle, sampled finely enough.
     space.check(loads=sorted({sc.load for sc in scenarios}), dt=dt)
     names = tuple(sc.name for sc in scenarios)
-    statistic, quantile = "mean", 0.9
     if uncertainty is not None:
         from .uncertainty import UncertaintySet, uncertain_batch
         if not isinstance(uncertainty, UncertaintySet):
             raise TypeError("uncertainty must be an ambujax.design.UncertaintySet, got "
                             f"{type(uncertainty).__name__}.")
         batch, names = uncertain_batch(uncertainty, scenarios, space.base, duration, dt)
-        statistic, quantile = uncertainty.statistic, uncertainty.quantile
     else:
         batch = scenario_batch(scenarios, space.base)
     if not float(jnp.sum(batch.weight)) > 0:
@@ -339,7 +334,7 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
                          f"{'; '.join(failed)}; the objective is relative to it.")
     return Problem(space=space, batch=batch, reference=reference, duration=float(duration),
                    dt=float(dt), remat=remat, objective=weights, margin=margin, names=names,
-                   statistic=statistic, quantile=quantile, uncertainty=uncertainty)
+                   uncertainty=uncertainty)
 
 
 _FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))

@@ -5,7 +5,7 @@ apart) is a fixed linear controller in effect: nothing it meets differs enough t
 adaptation. A real compartment carries anything from an empty stretcher to a heavy patient with
 two attendants, people move and join during the ride, and the air springs' rate drifts with
 pressure and temperature. `UncertaintySet` describes that range; `sample` draws seeded cases
-from it, each one ride of the design problem, simulated in the same vmapped batch as the
+from it, each one ride of the design problem, simulated in the same compiled batch as the
 nominal scenarios (`ambujax.design.make_problem`, ``uncertainty=``):
 
 - **road**: the nominal scenarios' roads and speeds in turn (case ``i`` takes road ``i mod R``),
@@ -116,19 +116,15 @@ class Cases:
     """Drawn cases as arrays (leading axis: case), ready to stack beside the nominal scenarios.
 
     - `road_index`: the nominal road (index into the distinct (road, speed) pairs) of each case.
-    - `payload_mass`, `payload_dx`, `payload_dy`: the payload at the start (kg, m, m).
-    - `schedule_mass` (cases, k + 1, n), `schedule_dx`, `schedule_dy` (cases, n): the load
-      changes as `ambujax.LoadSchedule` data, `times` their switch times (s).
+    - `start_mass`, `start_dx`, `start_dy`: the payload at the start (kg, m, m).
+    - `schedule_mass` (cases, k + 1, k + 1), `schedule_dx`, `schedule_dy` (cases, k + 1): the
+      load changes as `ambujax.LoadSchedule` data (None without load changes); point 0 is the
+      starting payload's.
     - `events`: (cases, k) the event drawn at each switch (`EVENTS`).
     - `stiffness`: (cases,) factor on the air-spring rate; `bias`: (cases, 6) sensor biases.
-    - `start_mass`, `start_dx`, `start_dy`: the payload at the start, wherever it is held.
     """
 
     road_index: np.ndarray
-    payload_mass: np.ndarray
-    payload_dx: np.ndarray
-    payload_dy: np.ndarray
-    times: tuple
     schedule_mass: np.ndarray
     schedule_dx: np.ndarray
     schedule_dy: np.ndarray
@@ -138,6 +134,14 @@ class Cases:
     start_mass: np.ndarray
     start_dx: np.ndarray
     start_dy: np.ndarray
+
+    def vehicle_payload(self) -> tuple:
+        """``(mass, dx, dy)`` of the payload held by the vehicle itself: the starting payload
+        without load changes; nothing (it is point 0 of the schedule) with them."""
+        if self.schedule_mass is None:
+            return self.start_mass, self.start_dx, self.start_dy
+        zero = np.zeros_like(self.start_mass)
+        return zero, zero, zero
 
 
 def _floor_point(rng, params, n=None):
@@ -186,14 +190,11 @@ def sample(u: UncertaintySet, n_roads: int, params: P.Params | None = None) -> C
     stiffness = rng.uniform(*u.stiffness, n)
     bias = (rng.uniform(-1.0, 1.0, (n, 6)) * u.bias
             * np.asarray(SENSOR_ERRORS.bias, float)[None, :])
-    if k:
-        vehicle = np.zeros(n)
-    else:
-        vehicle, mass, sx, sy = pm, None, None, None
-    return Cases(road_index=road_index, payload_mass=vehicle, payload_dx=px if not k else vehicle,
-                 payload_dy=py if not k else vehicle, times=u.changes, schedule_mass=mass,
-                 schedule_dx=sx, schedule_dy=sy, events=tuple(events), stiffness=stiffness,
-                 bias=bias, start_mass=pm, start_dx=px, start_dy=py)
+    if not k:
+        mass, sx, sy = None, None, None
+    return Cases(road_index=road_index, schedule_mass=mass, schedule_dx=sx, schedule_dy=sy,
+                 events=tuple(events), stiffness=stiffness, bias=bias, start_mass=pm,
+                 start_dx=px, start_dy=py)
 
 
 def case_names(u: UncertaintySet, cases: Cases, roads) -> tuple:
@@ -233,15 +234,21 @@ def uncertain_batch(u: UncertaintySet, scenarios, params: P.Params, duration: fl
         return jnp.asarray(np.concatenate([np.asarray(nominal, float),
                                            np.asarray(sampled, float)]))
 
+    vm, vx, vy = cases.vehicle_payload()
     fields = dict(
         road=batch.road, speed=batch.speed,
-        payload_mass=cat(batch.payload_mass[:s0], cases.payload_mass),
-        payload_dx=cat(batch.payload_dx[:s0], cases.payload_dx),
-        payload_dy=cat(batch.payload_dy[:s0], cases.payload_dy),
+        payload_mass=cat(batch.payload_mass[:s0], vm),
+        payload_dx=cat(batch.payload_dx[:s0], vx),
+        payload_dy=cat(batch.payload_dy[:s0], vy),
         weight=batch.weight, random=batch.random,
         stiffness=cat(np.ones(s0), cases.stiffness),
         bias=cat(np.zeros((s0, 6)), cases.bias))
     schedule = None
+    for i in range(u.cases if not u.changes else 0):  # concrete checks, before any compute
+        try:
+            P.validate(P.with_payload(params, vm[i], vx[i], vy[i]))
+        except ValueError as e:
+            raise ValueError(f"uncertainty case {i + 1}: {e}") from None
     if u.changes:
         k = len(u.changes)
         rides = [LoadSchedule(times=u.changes, mass=np.zeros((k + 1, k + 1)),
