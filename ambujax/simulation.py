@@ -327,14 +327,14 @@ class _Segment(eqx.Module):
     """
 
     model: _model.Model
-    f_mat: jax.Array  # (nx + 24, nx): next plant state and next sensor readings from the state
-    g_mat: jax.Array  # (nx + 24, 4): ... from the held motor forces
+    f_mat: jax.Array  # (nx + ny, nx): next plant state and next sensor readings from the state
+    g_mat: jax.Array  # (nx + ny, 4): ... from the held motor forces
     g_0: jax.Array  # (nx, 4) FOH road weights at the start of the step
     g_1: jax.Array  # (nx, 4) ... at the end of the step
-    const: jax.Array  # (nx + 24,) per-step contribution of a constant force (0 if none)
-    s_x: jax.Array  # (24, nx) sensors from the state
+    const: jax.Array  # (nx + ny,) per-step contribution of a constant force (0 if none)
+    s_x: jax.Array  # (ny, nx) sensors from the state (ny = 24, or 37 with the chassis sensors)
     sensors: _model.Output
-    sensor_offset: jax.Array  # (24,) constant sensor offset from the constant force
+    sensor_offset: jax.Array  # (ny,) constant sensor offset from the constant force
     outputs: dict  # name -> (Output, constant offset) on the plant state
     filt_x: jax.Array  # (nf, nx) filter states' next value from the plant state
     filt_u: jax.Array  # (nf, 4) ... from the held motor forces
@@ -359,7 +359,7 @@ def _acc_offset(model, rows, force):
     return rows @ jnp.linalg.solve(model.mass, force)
 
 
-def _segment(params, config, dt, dtype, k_air=None, force=None) -> _Segment:
+def _segment(params, config, dt, dtype, k_air=None, force=None, chassis=False) -> _Segment:
     model = _model.build_model(params, config, air_spring_stiffness=k_air)
     n = model.n_dof
     force = jnp.zeros(n, dtype) if force is None else force
@@ -378,10 +378,12 @@ def _segment(params, config, dt, dtype, k_air=None, force=None) -> _Segment:
     phi, g_uc, g_0, g_1 = c2d(a, jnp.concatenate([b_u, b_c], axis=1), b_r,
                               jnp.asarray(dt, dtype))
     g_u, g_c = g_uc[:, :4], g_uc[:, 4]
-    sensor_out = _sensors.sensor_output(model)
+    sensor_out = _sensors.sensor_output(model, chassis)
     sensor_offset = jnp.concatenate([
         jnp.zeros(16, dtype), _acc_offset(model, model.comp_mount_rows, force),
-        _acc_offset(model, model.body_mount_rows, force)])
+        _acc_offset(model, model.body_mount_rows, force)] + ([
+            jnp.zeros(8, dtype), _acc_offset(model, model.wheel_rows, force),
+            jnp.zeros(1, dtype)] if chassis else []))
     s_x = sensor_out.c
     phi_p, g_up, g_cp = phi[:nx, :nx], g_u[:nx], g_c[:nx]
     f_mat = jnp.concatenate([phi_p, s_x @ phi_p])
@@ -601,7 +603,7 @@ def _plant_loop_bwd(res, grad_obj, perturbed, args, static):
     return (d_w.T @ xi_hist, d_w.T @ u_hist, *d_rest)
 
 
-def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype):
+def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype, chassis=False):
     """Stretch `j` of the load schedule `sched`: its segment and its parameters.
 
     The air-spring pressures (hence `k_air`, the rates levelled with stretch 0's load) stay as
@@ -610,12 +612,12 @@ def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype):
     """
     p_j = sched.params_at(params, j)
     if j == 0:
-        return _segment(p_j, config, dt, dtype), p_j
+        return _segment(p_j, config, dt, dtype, chassis=chassis), p_j
     model_tmp = _model.build_model(p_j, config, air_spring_stiffness=k_air)
     xc, yc = P.avi_centre(params)
     rows = _model.point_rows(model_tmp, p_j, xc + sched.dx, yc + sched.dy, on="compartment")
     force = -params.gravity * ((sched.mass[j] - sched.mass[0]) @ rows)
-    return _segment(p_j, config, dt, dtype, k_air=k_air, force=force), p_j
+    return _segment(p_j, config, dt, dtype, k_air=k_air, force=force, chassis=chassis), p_j
 
 
 def _state_map(params_before, params_after, config, n, dtype):
@@ -758,14 +760,20 @@ class LoadSchedule(eqx.Module):
 class SensorNoise(eqx.Module):
     """Seeded white noise and constant bias on every sensor channel.
 
-    `std` and `bias` have one entry per `Measurement` field (stroke m, stroke rate m/s,
-    compartment velocity m/s, body velocity m/s, compartment and body acceleration m/s²), the
-    same for the four corners.
+    `std` and `bias` have one entry per mount-sensor field of `Measurement` (stroke m, stroke
+    rate m/s, compartment velocity m/s, body velocity m/s, compartment and body acceleration
+    m/s²), the same for the four corners; `chassis_std` and `chassis_bias` one per chassis field
+    (suspension deflection m, its rate m/s, hub acceleration m/s², speed m/s), used only in rides
+    whose controller reads the chassis sensors.
     """
 
     std: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float), default=(0.0,) * 6)
     bias: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float), default=(0.0,) * 6)
     seed: int = eqx.field(static=True, default=0)
+    chassis_std: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float),
+                                       default=(0.0,) * 4)
+    chassis_bias: jax.Array = eqx.field(converter=lambda x: jnp.asarray(x, float),
+                                        default=(0.0,) * 4)
 
     def __check_init__(self):
         for name in ("std", "bias"):
@@ -774,15 +782,31 @@ class SensorNoise(eqx.Module):
                     f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give one "
                     "value per Measurement field, shape (6,): stroke, stroke_rate, "
                     "comp_velocity, body_velocity, comp_acceleration, body_acceleration.")
+        for name in ("chassis_std", "chassis_bias"):
+            if jnp.shape(getattr(self, name)) != (4,):
+                raise ValueError(
+                    f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give one "
+                    "value per chassis field, shape (4,): suspension, suspension_rate, "
+                    "hub_acceleration, speed.")
         check_range("SensorNoise.std", self.std, NONNEGATIVE)
         check_range("SensorNoise.bias", self.bias, FINITE)
+        check_range("SensorNoise.chassis_std", self.chassis_std, NONNEGATIVE)
+        check_range("SensorNoise.chassis_bias", self.chassis_bias, FINITE)
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ValueError(f"SensorNoise.seed = {self.seed!r} must be a whole number.")
 
-    def sample(self, n, dtype):
+    def sample(self, n, dtype, chassis=False):
+        """(n, ny) errors of n samples of the readings (ny = 24, 37 with `chassis`)."""
         key = jax.random.PRNGKey(self.seed)
-        white = jax.random.normal(key, (n, 24), dtype)
-        return jnp.repeat(self.bias, 4)[None, :] + jnp.repeat(self.std, 4)[None, :] * white
+        white = jax.random.normal(key, (n, _sensors.N_MOUNT), dtype)
+        out = jnp.repeat(self.bias, 4)[None, :] + jnp.repeat(self.std, 4)[None, :] * white
+        if not chassis:
+            return out
+        sizes = np.asarray(_sensors.CHASSIS_SIZES)
+        white = jax.random.normal(jax.random.fold_in(key, 1), (n, _sensors.N_CHASSIS), dtype)
+        extra = (jnp.repeat(self.chassis_bias, sizes)[None, :]
+                 + jnp.repeat(self.chassis_std, sizes)[None, :] * white)
+        return jnp.concatenate([out, extra], axis=1)
 
 
 def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
@@ -817,16 +841,20 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
               saturation, dtype, unroll, remat, adjoint, check_dt):
     sched = None if load_change is None else (
         load_change.schedule() if isinstance(load_change, LoadChange) else load_change)
+    chassis = _sensors.wants_chassis(controller)
     if sched is None:
-        seg1, p0 = _segment(params, config, dt, dtype), params
+        seg1, p0 = _segment(params, config, dt, dtype, chassis=chassis), params
     else:
-        seg1, p0 = _stretch(params, sched, 0, None, config, dt, dtype)
+        seg1, p0 = _stretch(params, sched, 0, None, config, dt, dtype, chassis)
         k_air = P.air_spring_stiffness(p0)  # levelled with what stands there at the start
     nx = seg1.n_plant
     t = jnp.arange(n_steps + 1, dtype=dtype) * dt
     r = wheel_inputs(road, speed, params.geometry.wheelbase, t).astype(dtype)
-    meas_noise = (jnp.zeros((n_steps + 1, 24), dtype) if noise is None
-                  else noise.sample(n_steps + 1, dtype))
+    n_y = seg1.s_x.shape[0]
+    meas_noise = (jnp.zeros((n_steps + 1, n_y), dtype) if noise is None
+                  else noise.sample(n_steps + 1, dtype, chassis))
+    if chassis:  # the CAN bus's speed: the last reading, constant over the ride
+        meas_noise = meas_noise.at[:, -1].add(speed)
     peak = params.motor.peak_force
 
     def drive(seg, k0, k1):
@@ -859,7 +887,7 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
     seg, p_seg = seg1, p0
     for j, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:])):
         if j > 0:
-            seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype)
+            seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype, chassis)
             xi, _, cstate = carry
             xi = _state_map(p_seg, p_next, config, seg.model.n_dof, dtype) @ xi
             # The sensors at the switch already read the new plant (the mass is there).

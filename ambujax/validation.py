@@ -281,6 +281,8 @@ def check_ride(params, road, controller, *, config, speed, duration, dt, load_ch
         raise ValueError(f"speed has shape {np.shape(speed)}; one ride has one speed (m/s), a "
                          "scalar. For several speeds, jax.vmap the simulation over them.")
     finite_leaves(f"controller {type(controller).__name__}", controller)
+    if hasattr(controller, "check_ride") and not is_traced(speed):
+        controller.check_ride(params, speed)  # the controller's own concrete checks
     finite_leaves(f"road {type(road).__name__}", road)
     P._check_structure(params)
     if not is_traced(params):

@@ -2,6 +2,8 @@
 (``space.initial``, ``space.describe``, ``evaluate``), for the optimizer's and the run folders'
 tests: fast, and its answer is known exactly."""
 
+import types
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -12,6 +14,11 @@ class _Space(eqx.Module):
     """A minimal design space for analytic problems: z is the design itself."""
 
     x0: jax.Array
+
+    @property
+    def variables(self):
+        """Its one variable's description (as `ambujax.design.Variable`: a name)."""
+        return (types.SimpleNamespace(name="x"),)
 
     def initial(self):
         return {"x": self.x0}

@@ -137,6 +137,10 @@ class ALSettings:
     rel_tol: float = 1e-3
     """Convergence test: the relative improvement of the best feasible objective that counts
     as progress."""
+    step_scale: tuple = ()
+    """Adam: ``((variable name, factor), ...)``: those variables' steps are `factor` times the
+    learning rate (the others': 1). For variables that start far from where they matter, beside
+    others that start at a good design — a preview gain from zero beside a tuned feedback."""
 
     def __post_init__(self):
         C.choice("ALSettings.method", self.method, METHODS)
@@ -151,6 +155,14 @@ class ALSettings:
                       fix="It is the number of iterations without progress that ends a run "
                           "(None: run max_iter)")
         C.number("ALSettings.rel_tol", self.rel_tol, C.Range(0.0, 1.0, False, True))
+        if not isinstance(self.step_scale, tuple) or not all(
+                isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], str)
+                for x in self.step_scale):
+            raise ValueError(f"ALSettings.step_scale = {self.step_scale!r} must be a tuple of "
+                             "(variable name, factor) pairs.")
+        for name, factor in self.step_scale:
+            C.number(f"ALSettings.step_scale[{name!r}]", factor, C.POSITIVE,
+                     fix="It multiplies the learning rate of that variable")
         for name, rule in (("learning_rate", C.POSITIVE), ("lr_decay", C.Range(0.0, 1.0, True)),
                            ("penalty0", C.POSITIVE), ("penalty_growth", C.Range(1.0)),
                            ("shrink", C.Range(0.0, 1.0, True)), ("tolerance", C.NONNEGATIVE),
@@ -161,6 +173,21 @@ class ALSettings:
 
 METHODS = ("adam", "lbfgs")
 """Inner minimizers of the augmented Lagrangian."""
+
+
+def check_step_scale(space, settings: ALSettings) -> None:
+    """`ValueError` unless every variable `settings.step_scale` names is one of the design
+    space's variables and the method is Adam (the only one that uses it)."""
+    if not settings.step_scale:
+        return
+    names = [v.name for v in space.variables]
+    for name, _ in settings.step_scale:
+        if name not in names:
+            raise ValueError(f"step_scale names {name!r}, which is not a design variable; the "
+                             f"design variables are {', '.join(names)}.")
+    if settings.method != "adam":
+        raise ValueError(f"step_scale scales Adam's steps; method = {settings.method!r} picks "
+                         "its steps by a line search. Use method = 'adam' or drop step_scale.")
 
 
 def _lagrangian(g, lam, mu):
@@ -224,7 +251,8 @@ def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
         lr = settings.learning_rate * state.step_scale * settings.lr_decay ** state.iteration
         if settings.warmup:
             lr = lr * jnp.minimum(1.0, (state.iteration + 1.0) / settings.warmup)
-        z = jax.tree_util.tree_map(lambda zi, ui: zi - lr * ui, state.z, updates)
+        scale = dict(settings.step_scale)
+        z = {k: state.z[k] - lr * scale.get(k, 1.0) * updates[k] for k in state.z}
     it = state.iteration + 1
     update = (it % settings.inner) == 0
     if settings.method == "lbfgs":
@@ -397,6 +425,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     for the folder rules above.
     """
     settings = ALSettings() if settings is None else settings
+    check_step_scale(problem.space, settings)
     t_start = time.perf_counter()
     state = _init_state(problem, settings)
     # `prev` is the last accepted iterate (to go back to when a trial step fails); it is part of
@@ -531,7 +560,7 @@ _CONFIG_KEYS = {"optimize", "scenario", "variables", "uncertainty"}
 _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_size", "learning_rate",
                   "lr_decay", "warmup", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
-                  "patience", "rel_tol", "start", "margin"}
+                  "patience", "rel_tol", "start", "margin", "step_scale"}
 _SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
@@ -605,6 +634,14 @@ def settings_from_config(cfg: dict) -> ALSettings:
         kw["rel_tol"] = C.number("[optimize] rel_tol", opt["rel_tol"])
     if "method" in opt:
         kw["method"] = C.choice("[optimize] method", opt["method"], METHODS)
+    if "step_scale" in opt:
+        table = opt["step_scale"]
+        if not isinstance(table, dict):
+            raise ValueError(f"[optimize] step_scale = {table!r} must be a table of design "
+                             'variable names and factors, e.g. {"sof_preview.preview_gain" = 20}.')
+        kw["step_scale"] = tuple(
+            (str(k), C.number(f"[optimize] step_scale {k!r}", v, C.POSITIVE))
+            for k, v in sorted(table.items()))
     try:
         return ALSettings(**kw)
     except ValueError as e:
@@ -674,6 +711,10 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
     space = design_space(tuple(variables.values()), base, controller)
+    try:
+        check_step_scale(space, settings)
+    except ValueError as e:
+        raise ValueError(f"[optimize] {e}") from None
     scenarios = []
     for i, sc in enumerate(cfg.get("scenario", [])):
         where = f"[[scenario]] #{i + 1}"

@@ -3,7 +3,8 @@
 
 Each controller module registers its `ControllerSpec` when it is imported; the names are
 ``passive``, ``skyhook``, ``sof`` (static output feedback), ``pole``, ``lqr``, ``mrac``
-and ``sof_mrac`` (the output feedback with an MRAC augmentation). Adding a controller is one module and
+``sof_mrac`` (the output feedback with an MRAC augmentation), and ``sof_preview`` and
+``sof_mrac_preview`` (those two with a wheelbase-preview feedforward). Adding a controller is one module and
 one import line here (or, from outside the package, one `register` call).
 """
 
@@ -24,3 +25,6 @@ from .state_feedback import PolePlacement as PolePlacement
 from .mrac import MRAC as MRAC
 from .mrac import MRACState as MRACState
 from .augmented import AugmentedMRAC as AugmentedMRAC
+from .preview import Preview as Preview
+from .preview import RoadEstimator as RoadEstimator
+from .preview import WithPreview as WithPreview

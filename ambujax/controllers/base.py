@@ -11,6 +11,9 @@ so they can be swept and differentiated. It is used through two pure functions:
   commanded motor forces (N), FL, FR, RL, RR, positive pushing the compartment up.
 
 ``record(self, state)`` (optional) says what of the state the trajectory keeps at each sample.
+``chassis_sensors`` (a class attribute, default False) asks the simulator for the chassis
+sensors too (`ambujax.sensors`); ``check_ride(self, params, speed)`` (optional) is called on
+concrete values before a ride, for checks of the controller's own.
 
 The simulator applies the motors' smooth saturation to the commanded force and holds it over the
 sample interval (zero-order hold). Internal states are recorded in the trajectory.

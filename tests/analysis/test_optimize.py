@@ -290,6 +290,27 @@ def test_warmup_ramps_the_first_steps():
         O.settings_from_config({"optimize": {"warmup": -1}})
 
 
+def test_step_scale_multiplies_a_variables_adam_steps():
+    """`step_scale` makes a variable's Adam steps that many times the learning rate (the first
+    step moves each coordinate by the learning rate, see the warm-up test); names that are not
+    design variables, L-BFGS and bad factors are refused, naming them."""
+    s = O.ALSettings(learning_rate=0.05, lr_decay=1.0, inner=100, step_scale=(("x", 3.0),))
+    x = np.asarray(O.optimize(_analytic(), max_iter=2, settings=s).state.z["x"])
+    np.testing.assert_allclose(x, [0.15, 0.15], rtol=1e-6)
+    s = O.settings_from_config({"optimize": {"step_scale": {"b": 2.0, "a": 5}}})
+    assert s.step_scale == (("a", 5.0), ("b", 2.0))
+    with pytest.raises(ValueError, match="step_scale names 'y', which is not a design variable"):
+        O.optimize(_analytic(), max_iter=1,
+                   settings=O.ALSettings(step_scale=(("y", 2.0),)))
+    with pytest.raises(ValueError, match="method = 'lbfgs'"):
+        O.optimize(_analytic(), max_iter=1,
+                   settings=O.ALSettings(method="lbfgs", step_scale=(("x", 2.0),)))
+    with pytest.raises(ValueError, match=r"step_scale 'x' = 0\.0 is out of range"):
+        O.settings_from_config({"optimize": {"step_scale": {"x": 0.0}}})
+    with pytest.raises(ValueError, match="must be a table"):
+        O.settings_from_config({"optimize": {"step_scale": 3.0}})
+
+
 def test_convergence_test_settings_from_a_design_file():
     s = O.settings_from_config({"optimize": {"patience": 30, "rel_tol": 1e-4}})
     assert (s.patience, s.rel_tol) == (30, 1e-4)

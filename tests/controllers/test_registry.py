@@ -26,7 +26,8 @@ SPEED = 20 / 3.6
 DURATION = 0.3
 
 
-BUILT_IN = ("passive", "skyhook", "sof", "pole", "lqr", "mrac", "sof_mrac")
+BUILT_IN = ("passive", "skyhook", "sof", "pole", "lqr", "mrac", "sof_mrac", "sof_preview",
+            "sof_mrac_preview")
 
 
 def test_the_parametrization_below_is_every_registered_controller():
@@ -37,8 +38,10 @@ def test_the_parametrization_below_is_every_registered_controller():
 # under jit and vmap by controllers/test_mrac.py::test_vmap_over_gains_and_loads_equals_loop
 # and its gradients against finite differences by
 # analysis/test_optimize.py::test_gradients_of_objective_and_constraints_match_finite_differences;
-# the augmented MRAC ("sof_mrac"), which shares its adaptive laws, runs here by default.
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "mrac" else n
+# the augmented MRAC ("sof_mrac"), which shares its adaptive laws, runs here by default. So is
+# "sof_mrac_preview": its two parts run here as "sof_mrac" and "sof_preview".
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
+                                  if n in ("mrac", "sof_mrac_preview") else n
                                   for n in controllers.names()])
 def test_every_registered_controller_under_jit_vmap_grad(name):
     """Each controller of the registry (as registered when the tests are collected), built

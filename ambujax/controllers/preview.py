@@ -1,0 +1,316 @@
+"""Wheelbase preview: what the front axle meets, the rear meets one wheelbase later.
+
+Both axles run on the same two tracks, so the road under the rear wheels at time t is the road
+the front wheels met at ``t − L/v`` (L the wheelbase, v the speed): at 20 km/h, 0.79 s earlier.
+The compartment sits closer to the rear axle, so much of what the patient feels is announced by
+the front axle. A preview part uses nothing beyond the vehicle's own front axle:
+
+**Road estimate under the front wheels** (`RoadEstimator`), from the chassis sensors
+(`ambujax.sensors`: suspension deflection ``d`` = body minus wheel and its rate, wheel-hub
+acceleration ``a_h``) and the body IMU at the mounts. The wheel's own equation of motion gives
+the tyre's deflection,
+
+    k_t (r − z_w) = m_w a_h − k_s d − c_s ḋ − k_ar (d_L − d_R) (± on the right wheel),
+
+and the wheel's absolute position ``z_w`` is the integral of its velocity ``v_w = v_b − ḋ``, where
+the body's velocity ``v_b`` at the wheel is the rigid-body fit of the four mount velocities.
+The integral is leaky (time constant `leak`, trapezoidal), so sensor bias cannot make it drift:
+``r̂ = ẑ_w + (tyre deflection)`` is the road under the front wheels, high-passed at 1/`leak`.
+With ideal sensors and a long leak it is the road itself (tested against the road the simulator
+drives).
+
+**Delay line.** ``r̂`` (left and right) enters a ring buffer of the controller's state, sized at
+`init` for `max_delay` seconds (the lowest speed the part supports: its wheelbase over
+`max_delay`). Each tap reads the buffer at a delay of ``D_j = α_j L/v + β_j`` seconds, with the
+speed ``v`` from the CAN bus (a measured signal, not a setting): *rear taps* (α = 1, β = −lead)
+read the road the rear wheels will meet `lead` seconds from now (negative: met already), *front
+taps* (α = 0, β = delay) the front road `delay` seconds ago. A delay that is not a whole number of
+samples is interpolated linearly between its two neighbours, so a delay of whole samples is
+exact at the sample level, and the taps are differentiable with respect to the speed and the
+wheelbase. A tap cannot see the future of the front axle: rear leads beyond ``L/v`` read the
+front estimate now.
+
+**Feedforward.** ``F = G p`` with the taps' readings ``p`` (left and right, 2 per tap) and the
+tunable gain ``G`` (4 motors × 2 n_taps, N/m), zero by default: a preview part with zero gain
+changes nothing.
+
+`WithPreview` adds the part to any controller (its force is added to the base's). Registered
+as ``"sof_preview"`` and ``"sof_mrac_preview"``: the base's tunables plus ``preview_gain``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import params as P
+from .._checks import FINITE, POSITIVE, check_range, is_traced
+from .base import Controller
+from .registry import ControllerSpec, Tunable, get, register
+
+REAR_LEADS = tuple(round(0.75 - 0.05 * i, 2) for i in range(26))
+"""Default rear taps: the road the rear wheels meet this many seconds from now (s): every
+50 ms from 0.75 s ahead (nearly the wheelbase at 20 km/h, 0.79 s) to 0.5 s after, so that the
+feedforward can both prepare the compartment and follow the body's response."""
+FRONT_DELAYS = tuple(round(0.05 * i, 2) for i in range(7))
+"""Default front taps: the road the front wheels met this many seconds ago (s): every 50 ms
+from now to 0.3 s ago."""
+LEAK = 1.0
+"""Default time constant of the road estimate's leaky integral of the wheel velocity (s)."""
+MIN_SPEED = 10.0 / 3.6
+"""The lowest speed (m/s) the default delay line covers (its buffer: wheelbase / this)."""
+GAIN_BOUND = 5e4
+"""Optimizer bound on every preview gain, ±(N/m): 5 kN per 0.1 m of road."""
+
+
+def _rigid_rows(x, y):
+    return jnp.stack([jnp.ones_like(x), -x, y], axis=1)
+
+
+class RoadEstimator(eqx.Module):
+    """The road under the front wheels from the front axle's chassis sensors and the body IMU
+    (module docstring). Build it with `RoadEstimator.from_params` on the nominal parameters."""
+
+    wheel_mass: jax.Array
+    """Unsprung mass per front wheel (kg)."""
+    k_susp: jax.Array
+    """Front suspension stiffness (N/m)."""
+    c_susp: jax.Array
+    """Front suspension damping (N s/m)."""
+    k_antiroll: jax.Array
+    """Front anti-roll stiffness (N/m)."""
+    k_tyre: jax.Array
+    """Front tyre stiffness (N/m)."""
+    body_map: jax.Array
+    """(2, 4): body velocity at the front wheels (FL, FR) from the body velocities at the four
+    mounts (the rigid-body least-squares fit)."""
+    leak: jax.Array
+    """Time constant of the leaky integral of the wheel velocity (s)."""
+
+    @classmethod
+    def from_params(cls, params: P.Params | None = None, leak=LEAK) -> "RoadEstimator":
+        params = P.Params() if params is None else params
+        check_range("RoadEstimator leak", leak, POSITIVE, "s",
+                    "It is the time constant of the wheel-position integral (about 1 s).")
+        wx, wy = P.wheel_positions(params)
+        mx, my = P.avi_mounts(params)
+        fit = jnp.linalg.pinv(_rigid_rows(mx, my))  # (3, 4): z, θ, φ from the mounts
+        body_map = _rigid_rows(wx[:2], wy[:2]) @ fit
+        s, t = params.suspension, params.tyres
+        return cls(wheel_mass=params.body.wheel_mass, k_susp=s.k_front, c_susp=s.c_front,
+                   k_antiroll=s.k_antiroll_front, k_tyre=t.k_front, body_map=body_map,
+                   leak=jnp.asarray(leak, float))
+
+    def tyre_deflection(self, meas):
+        """(2,) road minus wheel under FL, FR (m), from the wheel's equation of motion."""
+        d, dd, a = (getattr(meas, f)[:2] for f in ("suspension", "suspension_rate",
+                                                    "hub_acceleration"))
+        bar = self.k_antiroll * (d[0] - d[1]) * jnp.array([1.0, -1.0], d.dtype)
+        return (self.wheel_mass * a - self.k_susp * d - self.c_susp * dd - bar) / self.k_tyre
+
+    def wheel_velocity(self, meas):
+        """(2,) absolute vertical velocity of the front wheels (m/s)."""
+        return self.body_map @ meas.body_velocity - meas.suspension_rate[:2]
+
+    def step(self, state, meas, dt):
+        """One sample: ``(r̂ (2,), new_state)``; the state is ``(ẑ_w, v_w)`` of the last sample."""
+        z, v_prev = state
+        v = self.wheel_velocity(meas)
+        a = jnp.exp(-dt / self.leak)
+        z = a * z + 0.5 * dt * (v + a * v_prev)
+        return z + self.tyre_deflection(meas), (z, v)
+
+
+def _taps(rear_leads, front_delays):
+    rear = np.asarray(rear_leads, float).reshape(-1)
+    front = np.asarray(front_delays, float).reshape(-1)
+    alpha = np.concatenate([np.ones_like(rear), np.zeros_like(front)])
+    beta = np.concatenate([-rear, front])
+    return alpha, beta
+
+
+class PreviewState(eqx.Module):
+    """The preview part's state: the road estimate's integrator, the ring buffer of estimates
+    (n_buf, 2) and the index of the newest sample."""
+
+    z_wheel: jax.Array
+    v_wheel: jax.Array
+    buffer: jax.Array
+    index: jax.Array
+    road: jax.Array
+    """(2,) the newest road estimate (m), FL, FR."""
+    taps: jax.Array
+    """(n_taps, 2) what the taps read (m)."""
+
+
+class Preview(eqx.Module):
+    """The wheelbase-preview feedforward (module docstring): road estimate, delay line, gain.
+
+    Build it with `Preview.from_params`.
+    """
+
+    estimator: RoadEstimator
+    gain: jax.Array
+    """(4, 2 n_taps) feedforward gain (N/m): rows the motors FL, FR, RL, RR; columns the taps in
+    order (rear taps, then front taps), left then right track in each."""
+    wheelbase: jax.Array
+    """The wheelbase the delays use (m): the nominal one."""
+    alpha: jax.Array
+    """(n_taps,) wheelbase-time factor of each tap's delay (1 rear, 0 front)."""
+    beta: jax.Array
+    """(n_taps,) constant part of each tap's delay (s)."""
+    max_delay: float = eqx.field(static=True)
+    """The longest delay the ring buffer holds (s); fixes the buffer's size."""
+
+    @classmethod
+    def from_params(cls, params: P.Params | None = None, *, gain=None, rear_leads=REAR_LEADS,
+                    front_delays=FRONT_DELAYS, leak=LEAK, min_speed=MIN_SPEED) -> "Preview":
+        """The preview part designed on the nominal `params`.
+
+        - `gain`: (4, 2 n_taps) N/m, zero by default (n_taps = len(rear_leads) +
+          len(front_delays)).
+        - `rear_leads` (s), `front_delays` (s): the taps (module docstring).
+        - `leak`: the road estimate's integrator time constant (s).
+        - `min_speed`: the lowest speed (m/s) the delay line covers; with the nominal wheelbase
+          it sizes the buffer (a static setting).
+        """
+        params = P.Params() if params is None else params
+        alpha, beta = _taps(rear_leads, front_delays)
+        if not np.all(np.isfinite(beta)) or np.any(beta[alpha == 0] < 0):
+            raise ValueError(f"Preview front_delays = {list(front_delays)} must be finite and "
+                             ">= 0 s (a front tap cannot read the road before the front axle "
+                             "meets it).")
+        check_range("Preview min_speed", min_speed, POSITIVE, "m/s",
+                    "It is the lowest speed the delay line covers.")
+        wheelbase = params.geometry.wheelbase
+        if is_traced(wheelbase):  # (a swept or tuned wheelbase) the nominal vehicle's sizes it
+            with jax.ensure_compile_time_eval():
+                wb = float(P.Params().geometry.wheelbase)
+        else:
+            wb = float(wheelbase)
+        max_delay = max(wb / float(min_speed) + max(0.0, float(np.max(beta))), 0.0)
+        n = alpha.size
+        gain = jnp.zeros((4, 2 * n)) if gain is None else jnp.asarray(gain, float)
+        if jnp.shape(gain) != (4, 2 * n):
+            raise ValueError(f"Preview gain has shape {jnp.shape(gain)}; with {n} taps "
+                             f"({len(np.ravel(rear_leads))} rear, {len(np.ravel(front_delays))} "
+                             f"front) it must be (4, {2 * n}).")
+        return cls(estimator=RoadEstimator.from_params(params, leak), gain=gain,
+                   wheelbase=jnp.asarray(wheelbase, float), alpha=jnp.asarray(alpha),
+                   beta=jnp.asarray(beta), max_delay=max_delay)
+
+    def buffer_size(self, dt) -> int:
+        """Samples the ring buffer holds at sample interval `dt` (s)."""
+        return int(np.ceil(self.max_delay / dt)) + 2
+
+    def delays(self, speed):
+        """(n_taps,) each tap's delay (s) at `speed` (m/s), before clipping to the buffer."""
+        return self.alpha * self.wheelbase / speed + self.beta
+
+    def check_speed(self, speed):
+        """On a concrete `speed` (m/s): `ValueError` if the buffer cannot hold the rear taps'
+        delay (naming the lowest speed it covers)."""
+        if is_traced((speed, self.alpha, self.beta, self.wheelbase)):
+            return
+        longest = float(np.max(np.asarray(self.delays(float(speed)))))
+        if longest > self.max_delay + 1e-12:
+            low = float(self.wheelbase) / (self.max_delay - float(np.max(np.where(
+                np.asarray(self.alpha) > 0, np.asarray(self.beta), -np.inf))))
+            raise ValueError(
+                f"speed = {float(speed):.4g} m/s is below the lowest speed the preview's delay "
+                f"line covers ({low:.4g} m/s: the wheelbase needs a {longest:.3f} s delay, the "
+                f"buffer holds {self.max_delay:.3f} s); build the preview with a lower "
+                "min_speed.")
+
+    def init(self, dt):
+        dtype = self.gain.dtype
+        z2 = jnp.zeros(2, dtype)
+        n_taps = self.alpha.shape[0]
+        return PreviewState(z_wheel=z2, v_wheel=z2,
+                            buffer=jnp.zeros((self.buffer_size(dt), 2), dtype),
+                            index=jnp.zeros((), int), road=z2,
+                            taps=jnp.zeros((n_taps, 2), dtype))
+
+    def step(self, state: PreviewState, meas, dt):
+        if meas.speed is None:
+            raise ValueError("the preview reads the chassis sensors, but the measurement has "
+                             "none: run it through a controller with chassis_sensors = True "
+                             "(WithPreview).")
+        road, (z, v) = self.estimator.step((state.z_wheel, state.v_wheel), meas, dt)
+        n = state.buffer.shape[0]
+        k = (state.index + 1) % n
+        buffer = jax.lax.dynamic_update_slice(state.buffer, road[None, :], (k, jnp.zeros((), k.dtype)))
+        speed = jnp.maximum(meas.speed, 1e-3)
+        d = jnp.clip(self.delays(speed) / dt, 0.0, n - 2.0)
+        i0 = jax.lax.stop_gradient(jnp.floor(d))
+        f = (d - i0)[:, None]
+        i0 = i0.astype(k.dtype)
+        taps = (1.0 - f) * buffer[(k - i0) % n] + f * buffer[(k - i0 - 1) % n]
+        force = self.gain @ taps.reshape(-1)
+        return force, PreviewState(z_wheel=z, v_wheel=v, buffer=buffer, index=k, road=road,
+                                   taps=taps)
+
+    def record(self, state: PreviewState):
+        """The road estimate and the taps at each sample (not the buffer)."""
+        return dict(road=state.road, taps=state.taps)
+
+
+class WithPreview(Controller):
+    """A controller with a wheelbase-preview feedforward added to its force."""
+
+    chassis_sensors: ClassVar[bool] = True
+
+    base: Controller
+    preview: Preview
+
+    def init(self, dt):
+        return (self.base.init(dt), self.preview.init(dt))
+
+    def step(self, state, meas, dt):
+        f_b, s_b = self.base.step(state[0], meas, dt)
+        f_p, s_p = self.preview.step(state[1], meas, dt)
+        return f_b + f_p, (s_b, s_p)
+
+    def record(self, state):
+        return (self.base.record(state[0]), self.preview.record(state[1]))
+
+    def check_ride(self, params, speed):
+        """Concrete checks before a ride (called by the simulator's validation)."""
+        self.preview.check_speed(speed)
+
+
+def _preview_tunables(n_taps):
+    units = "N/m"
+    return Tunable("preview_gain", np.zeros((4, 2 * n_taps)), -GAIN_BOUND, GAIN_BOUND,
+                   "linear", units, "wheelbase-preview gain (motors x taps, left/right)",
+                   FINITE)
+
+
+def register_preview(base_name: str, *, name: str | None = None, rear_leads=REAR_LEADS,
+                     front_delays=FRONT_DELAYS, leak=LEAK, min_speed=MIN_SPEED):
+    """Register ``"<base>_preview"``: the registered controller `base_name` with a preview
+    part (taps `rear_leads`, `front_delays`; `leak`; `min_speed`). Its tunables are the base's
+    plus ``preview_gain`` (4, 2 n_taps)."""
+    base = get(base_name)
+    n_taps = len(rear_leads) + len(front_delays)
+    names = {t.name for t in base.tunables}
+
+    def build(params, *, preview_gain, **settings):
+        inner = base.build(params, **{k: v for k, v in settings.items() if k in names})
+        return WithPreview(inner, Preview.from_params(
+            params, gain=preview_gain, rear_leads=rear_leads, front_delays=front_delays,
+            leak=leak, min_speed=min_speed))
+
+    return register(ControllerSpec(
+        name=name or f"{base_name}_preview", cls=WithPreview, build=build,
+        tunables=base.tunables + (_preview_tunables(n_taps),),
+        summary=f"{base.summary}, with a wheelbase-preview feedforward from the front axle's "
+                "road estimate"))
+
+
+SOF_PREVIEW = register_preview("sof")
+SOF_MRAC_PREVIEW = register_preview("sof_mrac")
