@@ -252,7 +252,8 @@ def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
         if settings.warmup:
             lr = lr * jnp.minimum(1.0, (state.iteration + 1.0) / settings.warmup)
         scale = dict(settings.step_scale)
-        z = {k: state.z[k] - lr * scale.get(k, 1.0) * updates[k] for k in state.z}
+        z = {k: jax.tree_util.tree_map(lambda zi, ui, f=scale.get(k, 1.0): zi - lr * f * ui,
+                                       state.z[k], updates[k]) for k in state.z}
     it = state.iteration + 1
     update = (it % settings.inner) == 0
     if settings.method == "lbfgs":

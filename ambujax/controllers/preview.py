@@ -60,7 +60,12 @@ FRONT_DELAYS = tuple(round(0.05 * i, 2) for i in range(7))
 """Default front taps: the road the front wheels met this many seconds ago (s): every 50 ms
 from now to 0.3 s ago."""
 LEAK = 1.0
-"""Default time constant of the road estimate's leaky integral of the wheel velocity (s)."""
+"""Default time constant of the road estimate's leaky integral of the wheel velocity (s). The
+estimate is the road high-passed at 1/`LEAK`: after a bump of area A (m s) it undershoots by
+about A / `LEAK` (the Watt hump at 20 km/h: 0.044 m s, so 44 mm at 1 s, 15 mm at 3 s); a
+constant velocity bias b becomes a constant offset b · `LEAK` (5 mm/s: 5 mm at 1 s). On
+``studies/preview.toml`` 1 s did better than 3 s (objective 0.059 against 0.075 after 430
+iterations, 2026-12-19): the optimized feedforward uses the high-passed road."""
 MIN_SPEED = 10.0 / 3.6
 """The lowest speed (m/s) the default delay line covers (its buffer: wheelbase / this)."""
 GAIN_BOUND = 5e4
@@ -285,29 +290,33 @@ class WithPreview(Controller):
 
 def _preview_tunables(n_taps):
     units = "N/m"
-    return Tunable("preview_gain", np.zeros((4, 2 * n_taps)), -GAIN_BOUND, GAIN_BOUND,
-                   "linear", units, "wheelbase-preview gain (motors x taps, left/right)",
-                   FINITE)
+    return (Tunable("preview_gain", np.zeros((4, 2 * n_taps)), -GAIN_BOUND, GAIN_BOUND,
+                    "linear", units, "wheelbase-preview gain (motors x taps, left/right)",
+                    FINITE),
+            Tunable("preview_leak", LEAK, 0.3, 30.0, "log", "s",
+                    "road estimate's integrator time constant", POSITIVE,
+                    in_space=False))
 
 
 def register_preview(base_name: str, *, name: str | None = None, rear_leads=REAR_LEADS,
-                     front_delays=FRONT_DELAYS, leak=LEAK, min_speed=MIN_SPEED):
+                     front_delays=FRONT_DELAYS, min_speed=MIN_SPEED):
     """Register ``"<base>_preview"``: the registered controller `base_name` with a preview
-    part (taps `rear_leads`, `front_delays`; `leak`; `min_speed`). Its tunables are the base's
-    plus ``preview_gain`` (4, 2 n_taps)."""
+    part (taps `rear_leads`, `front_delays`; `min_speed`). Its tunables are the base's plus
+    ``preview_gain`` (4, 2 n_taps; a design variable) and ``preview_leak`` (s; `LEAK` unless a
+    design promotes it)."""
     base = get(base_name)
     n_taps = len(rear_leads) + len(front_delays)
     names = {t.name for t in base.tunables}
 
-    def build(params, *, preview_gain, **settings):
+    def build(params, *, preview_gain, preview_leak, **settings):
         inner = base.build(params, **{k: v for k, v in settings.items() if k in names})
         return WithPreview(inner, Preview.from_params(
             params, gain=preview_gain, rear_leads=rear_leads, front_delays=front_delays,
-            leak=leak, min_speed=min_speed))
+            leak=preview_leak, min_speed=min_speed))
 
     return register(ControllerSpec(
         name=name or f"{base_name}_preview", cls=WithPreview, build=build,
-        tunables=base.tunables + (_preview_tunables(n_taps),),
+        tunables=base.tunables + _preview_tunables(n_taps),
         summary=f"{base.summary}, with a wheelbase-preview feedforward from the front axle's "
                 "road estimate"))
 

@@ -33,9 +33,10 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
     the road the simulator drives under the front wheels (the wheel's equation of motion and the
     integral of its velocity, no road knowledge); the lead-0 tap, at a speed where the wheelbase
     is 800 whole samples, is that estimate 800 samples earlier, bit for bit, and so the rear
-    wheels' road."""
+    wheels' road. With its zero gain the ride is the base controller's, bit for bit."""
     p = ambujax.Params()
-    ctrl = WithPreview(_sof(), Preview.from_params(p, leak=1e4))
+    base = _sof()
+    ctrl = WithPreview(base, Preview.from_params(p, leak=1e4))
     traj = _ride(ctrl)
     road_hat = np.asarray(traj.controller_state[1]["road"])
     taps = np.asarray(traj.controller_state[1]["taps"])
@@ -46,14 +47,17 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
     np.testing.assert_array_equal(taps[800:, REAR0], road_hat[:-800])
     np.testing.assert_allclose(taps[:, REAR0], road[:, 2:], atol=2e-5)
     assert road[:, 2:].max() > 0.09  # and the rear wheels' too
+    alone = _ride(base)
+    np.testing.assert_array_equal(np.asarray(alone.x), np.asarray(traj.x))
+    np.testing.assert_array_equal(np.asarray(alone.force), np.asarray(traj.force))
 
 
 def test_leak_high_passes_the_estimate():
-    """With the default 1 s leak a constant road under the front wheels (after a step) is
-    forgotten with that time constant: the estimate decays as the high-passed step."""
+    """With a 1 s leak a constant road under the front wheels (after a step) is forgotten with
+    that time constant: the estimate decays as the high-passed step."""
     p = ambujax.Params()
     ctrl = WithPreview(_sof(), Preview.from_params(p, leak=1.0))
-    traj = _ride(ctrl, road=ambujax.road.Step(), duration=4.0)
+    traj = _ride(ctrl, road=ambujax.road.Step(), duration=3.5)
     road = np.asarray(traj.road[:, 0])
     est = np.asarray(traj.controller_state[1]["road"][:, 0])
     k0 = int(np.argmax(road > 0.5 * road.max()))  # the step under the front wheel
@@ -61,15 +65,6 @@ def test_leak_high_passes_the_estimate():
     for secs in (1.0, 2.0):
         k = k0 + int(secs / DT)
         assert est[k] == pytest.approx(h * np.exp(-secs), rel=0.05)
-
-
-def test_zero_preview_gain_is_the_base_controller_bit_for_bit():
-    p = ambujax.Params()
-    base = _sof()
-    a = _ride(base, duration=1.5)
-    b = _ride(WithPreview(base, Preview.from_params(p)), duration=1.5)
-    np.testing.assert_array_equal(np.asarray(a.x), np.asarray(b.x))
-    np.testing.assert_array_equal(np.asarray(a.force), np.asarray(b.force))
 
 
 def test_preview_gain_and_speed_gradients_match_central_differences():
@@ -104,7 +99,7 @@ def test_registered_preview_controllers_build_vmap_and_start_as_their_base():
         spec = ambujax.controllers.get(name)
         have = [t.name for t in spec.tunables]
         assert have == [t.name for t in ambujax.controllers.get(base).tunables] + [
-            "preview_gain"]
+            "preview_gain", "preview_leak"]
         ctrl = spec.make(ambujax.Params())
         assert isinstance(ctrl, WithPreview) and type(ctrl).chassis_sensors
         assert np.all(np.asarray(ctrl.preview.gain) == 0.0)
@@ -148,11 +143,11 @@ class _Reads(ambujax.Controller):
 
 
 def test_a_chassis_controller_reads_the_speed_and_the_deflection_with_their_noise():
-    traj = _ride(_Reads(), speed=7.0, duration=1.5)
+    traj = _ride(_Reads(), speed=7.0, duration=0.5)
     rec = np.asarray(traj.controller_state)
     np.testing.assert_array_equal(rec[:, 0], 7.0)
     np.testing.assert_allclose(rec[:, 1], np.asarray(traj.suspension[:, 0]), atol=1e-12)
-    noisy = _ride(_Reads(), speed=7.0, duration=1.5,
+    noisy = _ride(_Reads(), speed=7.0, duration=0.5,
                   noise=ambujax.SensorNoise(chassis_bias=(0.0, 0.0, 0.0, 0.1)))
     np.testing.assert_allclose(np.asarray(noisy.controller_state)[:, 0], 7.1)
 

@@ -38,10 +38,13 @@ def test_the_parametrization_below_is_every_registered_controller():
 # under jit and vmap by controllers/test_mrac.py::test_vmap_over_gains_and_loads_equals_loop
 # and its gradients against finite differences by
 # analysis/test_optimize.py::test_gradients_of_objective_and_constraints_match_finite_differences;
-# the augmented MRAC ("sof_mrac"), which shares its adaptive laws, runs here by default. So is
-# "sof_mrac_preview": its two parts run here as "sof_mrac" and "sof_preview".
+# the augmented MRAC ("sof_mrac"), which shares its adaptive laws, runs here by default. The
+# preview controllers are slow-marked too (suite time): their rides run under jit(vmap) in
+# controllers/test_preview.py::test_registered_preview_controllers_build_vmap_and_start_as_their_base
+# and their gradients against central differences in
+# test_preview.py::test_preview_gain_and_speed_gradients_match_central_differences.
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
-                                  if n in ("mrac", "sof_mrac_preview") else n
+                                  if n in ("mrac", "sof_preview", "sof_mrac_preview") else n
                                   for n in controllers.names()])
 def test_every_registered_controller_under_jit_vmap_grad(name):
     """Each controller of the registry (as registered when the tests are collected), built
