@@ -227,7 +227,7 @@ class Preview(eqx.Module):
                 np.asarray(self.alpha) > 0, np.asarray(self.beta), -np.inf))))
             raise ValueError(
                 f"speed = {float(speed):.4g} m/s is below the lowest speed the preview's delay "
-                f"line covers ({low:.4g} m/s: the wheelbase needs a {longest:.3f} s delay, the "
+                f"line covers ({low:.4g} m/s: at this speed its taps need a {longest:.3f} s delay, the "
                 f"buffer holds {self.max_delay:.3f} s); build the preview with a lower "
                 "min_speed.")
 
