@@ -227,9 +227,9 @@ class Preview(eqx.Module):
                 np.asarray(self.alpha) > 0, np.asarray(self.beta), -np.inf))))
             raise ValueError(
                 f"speed = {float(speed):.4g} m/s is below the lowest speed the preview's delay "
-                f"line covers ({low:.4g} m/s: at this speed its taps need a {longest:.3f} s delay, the "
-                f"buffer holds {self.max_delay:.3f} s); build the preview with a lower "
-                "min_speed.")
+                f"line covers ({low:.4g} m/s: at this speed its taps need a {longest:.3f} s "
+                f"delay, the buffer holds {self.max_delay:.3f} s); build the preview with a "
+                "lower min_speed.")
 
     def init(self, dt):
         dtype = self.gain.dtype
@@ -248,7 +248,8 @@ class Preview(eqx.Module):
         road, (z, v) = self.estimator.step((state.z_wheel, state.v_wheel), meas, dt)
         n = state.buffer.shape[0]
         k = (state.index + 1) % n
-        buffer = jax.lax.dynamic_update_slice(state.buffer, road[None, :], (k, jnp.zeros((), k.dtype)))
+        buffer = jax.lax.dynamic_update_slice(state.buffer, road[None, :],
+                                              (k, jnp.zeros((), k.dtype)))
         speed = jnp.maximum(meas.speed, 1e-3)
         d = jnp.clip(self.delays(speed) / dt, 0.0, n - 2.0)
         i0 = jax.lax.stop_gradient(jnp.floor(d))

@@ -40,9 +40,9 @@ def test_the_parametrization_below_is_every_registered_controller():
 # analysis/test_optimize.py::test_gradients_of_objective_and_constraints_match_finite_differences;
 # the augmented MRAC ("sof_mrac"), which shares its adaptive laws, runs here by default. The
 # preview controllers are slow-marked too (suite time): their rides run under jit(vmap) in
-# controllers/test_preview.py::test_registered_preview_controllers_build_vmap_and_start_as_their_base
-# and their gradients against central differences in
-# test_preview.py::test_preview_gain_and_speed_gradients_match_central_differences.
+# controllers/test_preview.py (test_registered_preview_controllers_build_vmap_and_start_as_
+# their_base) and their gradients against central differences there
+# (test_preview_gain_and_speed_gradients_match_central_differences).
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
                                   if n in ("mrac", "sof_preview", "sof_mrac_preview") else n
                                   for n in controllers.names()])
