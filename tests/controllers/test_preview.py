@@ -165,3 +165,21 @@ def test_bad_preview_settings_and_speeds_are_named():
         _ride(ctrl, speed=4.0, duration=0.5)
     with pytest.raises(ValueError, match="chassis_bias"):
         ambujax.SensorNoise(chassis_bias=(0.0,) * 3)
+
+
+def test_the_study_file_is_the_default_problem_with_preview():
+    """studies/preview.toml is studies/design.toml with the preview controller (same
+    scenarios, objective, margin and start) and the preview gain's larger Adam steps."""
+    from pathlib import Path
+
+    from ambujax.analysis import optimize as O
+
+    studies = Path(__file__).resolve().parents[2] / "studies"
+    cfg, base = (O.load_config(studies / f) for f in ("preview.toml", "design.toml"))
+    assert cfg["optimize"]["controller"] == "sof_mrac_preview"
+    assert base["optimize"]["controller"] == "sof_mrac"
+    for key in ("objective", "margin", "start", "duration", "dt"):
+        assert cfg["optimize"][key] == base["optimize"][key], key
+    assert cfg["scenario"] == base["scenario"]
+    s = O.settings_from_config(cfg)
+    assert s.step_scale == (("sof_mrac_preview.preview_gain", 8.0),)
