@@ -1,7 +1,6 @@
 """The wheelbase preview: road estimate under the front wheels, the delay line, the registered
 preview controllers, their gradients and their input checks."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
