@@ -57,6 +57,7 @@ class Measurement(eqx.Module):
 _FIELDS = ("stroke", "stroke_rate", "comp_velocity", "body_velocity", "comp_acceleration",
            "body_acceleration")
 """The mount sensors, in the order of their readings (four each)."""
+MOUNT_FIELDS = _FIELDS
 CHASSIS_FIELDS = ("suspension", "suspension_rate", "hub_acceleration", "speed")
 """The chassis sensors, in the order of their readings (four each, the speed one)."""
 CHASSIS_SIZES = (4, 4, 4, 1)

@@ -776,18 +776,13 @@ class SensorNoise(eqx.Module):
                                         default=(0.0,) * 4)
 
     def __check_init__(self):
-        for name in ("std", "bias"):
-            if jnp.shape(getattr(self, name)) != (6,):
-                raise ValueError(
-                    f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give one "
-                    "value per Measurement field, shape (6,): stroke, stroke_rate, "
-                    "comp_velocity, body_velocity, comp_acceleration, body_acceleration.")
-        for name in ("chassis_std", "chassis_bias"):
-            if jnp.shape(getattr(self, name)) != (4,):
-                raise ValueError(
-                    f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give one "
-                    "value per chassis field, shape (4,): suspension, suspension_rate, "
-                    "hub_acceleration, speed.")
+        for names, fields in ((("std", "bias"), _sensors.MOUNT_FIELDS),
+                              (("chassis_std", "chassis_bias"), _sensors.CHASSIS_FIELDS)):
+            for name in names:
+                if jnp.shape(getattr(self, name)) != (len(fields),):
+                    raise ValueError(
+                        f"SensorNoise.{name} has shape {jnp.shape(getattr(self, name))}; give "
+                        f"one value per field, shape ({len(fields)},): {', '.join(fields)}.")
         check_range("SensorNoise.std", self.std, NONNEGATIVE)
         check_range("SensorNoise.bias", self.bias, FINITE)
         check_range("SensorNoise.chassis_std", self.chassis_std, NONNEGATIVE)

@@ -34,7 +34,6 @@ from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.cli._common import jsonable
 from ambujax.controllers import WithPreview
-from ambujax.controllers import preview as PV
 
 use_float64()
 
@@ -86,13 +85,12 @@ def _plot(problem, params, designs, path):
     tr = trajs["with preview"]
     rec = tr.controller_state[1]
     road = np.asarray(tr.road)[i]
-    rear0 = PV.REAR_LEADS.index(0.0)
     ax[3].plot(t, 1e3 * road[:, 0], "k", lw=2, alpha=0.4, label="road under the front left wheel")
     ax[3].plot(t, 1e3 * np.asarray(rec["road"])[i, :, 0], "b--", lw=1,
                label="its estimate from the front axle's sensors")
     ax[3].plot(t, 1e3 * road[:, 2], "0.3", lw=2, alpha=0.4, label="road under the rear left wheel")
-    ax[3].plot(t, 1e3 * np.asarray(rec["taps"])[i, :, rear0, 0], "m--", lw=1,
-               label="the delay line's rear tap (lead 0)")
+    ax[3].plot(t, 1e3 * np.asarray(rec["rear"])[i, :, 0], "m--", lw=1,
+               label="the estimate read one wheelbase back")
     ax[0].set_ylabel("pelvis acceleration (m/s²)")
     ax[0].set_title("Watt hump at 20 km/h, nominal load: the design with and without its "
                     "preview feedforward")

@@ -148,8 +148,9 @@ class PreviewState(eqx.Module):
     index: jax.Array
     road: jax.Array
     """(2,) the newest road estimate (m), FL, FR."""
-    taps: jax.Array
-    """(n_taps, 2) what the taps read (m)."""
+    rear: jax.Array
+    """(2,) the delay line read one wheelbase back: the estimate of the road under the rear
+    wheels now (m), RL, RR (recorded; the taps themselves are not)."""
 
 
 class Preview(eqx.Module):
@@ -234,11 +235,9 @@ class Preview(eqx.Module):
     def init(self, dt):
         dtype = self.gain.dtype
         z2 = jnp.zeros(2, dtype)
-        n_taps = self.alpha.shape[0]
         return PreviewState(z_wheel=z2, v_wheel=z2,
                             buffer=jnp.zeros((self.buffer_size(dt), 2), dtype),
-                            index=jnp.zeros((), int), road=z2,
-                            taps=jnp.zeros((n_taps, 2), dtype))
+                            index=jnp.zeros((), int), road=z2, rear=z2)
 
     def step(self, state: PreviewState, meas, dt):
         if meas.speed is None:
@@ -251,18 +250,21 @@ class Preview(eqx.Module):
         buffer = jax.lax.dynamic_update_slice(state.buffer, road[None, :],
                                               (k, jnp.zeros((), k.dtype)))
         speed = jnp.maximum(meas.speed, 1e-3)
-        d = jnp.clip(self.delays(speed) / dt, 0.0, n - 2.0)
+        # The taps' delays, and one wheelbase (the rear wheels' road now, recorded).
+        delays = jnp.concatenate([self.delays(speed), (self.wheelbase / speed)[None]])
+        d = jnp.clip(delays / dt, 0.0, n - 2.0)
         i0 = jax.lax.stop_gradient(jnp.floor(d))
         f = (d - i0)[:, None]
         i0 = i0.astype(k.dtype)
-        taps = (1.0 - f) * buffer[(k - i0) % n] + f * buffer[(k - i0 - 1) % n]
-        force = self.gain @ taps.reshape(-1)
+        read = (1.0 - f) * buffer[(k - i0) % n] + f * buffer[(k - i0 - 1) % n]
+        force = self.gain @ read[:-1].reshape(-1)
         return force, PreviewState(z_wheel=z, v_wheel=v, buffer=buffer, index=k, road=road,
-                                   taps=taps)
+                                   rear=read[-1])
 
     def record(self, state: PreviewState):
-        """The road estimate and the taps at each sample (not the buffer)."""
-        return dict(road=state.road, taps=state.taps)
+        """The front road estimate and its reading one wheelbase back, at each sample (not the
+        buffer, not the taps)."""
+        return dict(road=state.road, rear=state.rear)
 
 
 class WithPreview(Controller):

@@ -32,19 +32,19 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
     the road the simulator drives under the front wheels (the wheel's equation of motion and the
     integral of its velocity, no road knowledge); the lead-0 tap, at a speed where the wheelbase
     is 800 whole samples, is that estimate 800 samples earlier, bit for bit, and so the rear
-    wheels' road. With its zero gain the ride is the base controller's, bit for bit."""
+    wheels' road (so is the lead-0 tap: the gradient test feeds it). With its zero gain the ride is the base controller's, bit for bit."""
     p = ambujax.Params()
     base = _sof()
     ctrl = WithPreview(base, Preview.from_params(p, leak=1e4))
     traj = _ride(ctrl)
     road_hat = np.asarray(traj.controller_state[1]["road"])
-    taps = np.asarray(traj.controller_state[1]["taps"])
+    rear = np.asarray(traj.controller_state[1]["rear"])
     road = np.asarray(traj.road)
     assert road[:, :2].max() > 0.09  # the hump (0.1 m) is under the front wheels in the ride
     # The estimate at sample k is read with the sensors at k (the road at k).
     np.testing.assert_allclose(road_hat, road[:, :2], atol=2e-5)
-    np.testing.assert_array_equal(taps[800:, REAR0], road_hat[:-800])
-    np.testing.assert_allclose(taps[:, REAR0], road[:, 2:], atol=2e-5)
+    np.testing.assert_array_equal(rear[800:], road_hat[:-800])
+    np.testing.assert_allclose(rear, road[:, 2:], atol=2e-5)
     assert road[:, 2:].max() > 0.09  # and the rear wheels' too
     alone = _ride(base)
     np.testing.assert_array_equal(np.asarray(alone.x), np.asarray(traj.x))
