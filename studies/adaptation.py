@@ -30,6 +30,18 @@ Run: ``python studies/adaptation.py [--json] [--out DIR] [--quick]``; ``--json``
 JSON object (``adaptive_worst_a_w``, ``fixed_worst_a_w`` in m/s², ``limits_ok`` for both, ...).
 ``--quick``: 4 sampled cases, 3 s rides and a few iterations, to try it; its numbers are not
 results.
+
+**The oracle bound** (``--oracle``): what the best adaptation could buy at most, measured as the
+best *fixed* design of each ride — the static output feedback and air spring optimized for
+that ride alone, knowing its load, its load changes and its spring rate (`Problem.select`),
+every limit with the same margin — on the fresh rides where the worst a_w is decided (the
+Watt hump rides: the fixed design's a_w there is 1.5x any other road's). An adaptive
+controller that identified every ride's load at once would at best ride like that ride's own
+fixed design, so the worst of these per-ride optima bounds the worst a_w adaptation could
+reach (it is a lower bound on that worst: the other rides only add cases). Adaptation could
+meet "10 % below the fixed design" only if that bound is at least 10 % below it. Reads the two
+designs kept in ``studies/designs/`` (``--fixed``, ``--adaptive``), writes
+``OUT/adaptation/oracle/`` (a resumable run folder per ride, ``oracle.json``, ``oracle.md``).
 """
 
 from __future__ import annotations
@@ -68,6 +80,16 @@ SETTINGS = {"learning_rate": 0.01, "warmup": 5, "lr_decay": 0.995, "patience": 4
 for two loads, breaks the stroke and thermal limits under the set's loads by 100-200 %)."""
 MAX_ITER = 200
 QUICK = {"cases": 4, "duration": 3.0, "changes": [1.0, 2.0], "max_iter": 3}
+FIXED = HERE / "designs" / "uncertainty_sof.toml"
+ADAPTIVE = HERE / "designs" / "uncertainty_sof_mrac.toml"
+"""The two designs of the first full run (``studies/designs/adaptation/``), read by ``--oracle``."""
+ORACLE_ROADS = ("watt",)
+"""Rides whose own best fixed design the oracle bound computes: those on these roads."""
+ORACLE_SETTINGS = {"learning_rate": 0.003, "warmup": 5, "lr_decay": 0.995, "patience": 40,
+                   "rel_tol": 1e-3}
+"""Optimizer settings of the per-ride designs (a finer step than the study's: each starts from
+the fixed design, feasible or nearly so on its ride)."""
+ORACLE_ITER = 150
 _GAMMAS = ("gamma_x", "gamma_r", "gamma_theta")
 
 
@@ -241,6 +263,90 @@ def _markdown(summary, names) -> str:
     return "\n".join(lines)
 
 
+def _design_of(path: Path, problem):
+    values, _ = D.start_values(path, problem.space)
+    z = problem.space.from_values(values)
+    return z, problem.space.params(z), problem.space.controller(z)
+
+
+def oracle(out: Path, quick: bool = False, overwrite: bool = False, fixed: Path = FIXED,
+           adaptive: Path = ADAPTIVE) -> dict:
+    """The oracle bound (module docstring): every fresh hump ride's own best fixed design."""
+    folder = out / "adaptation" / "oracle"
+    t0 = time.perf_counter()
+    fresh, _, _ = O.problem_from_config(_config("sof", quick, FRESH_SEED))
+    fresh_a, _, _ = O.problem_from_config(_config("sof_mrac", quick, FRESH_SEED))
+    z_f, p_f, c_f = _design_of(fixed, fresh)
+    _, p_a, c_a = _design_of(adaptive, fresh_a)
+    judged = {"fixed": _judge(fresh, p_f, c_f), "adaptive": _judge(fresh_a, p_a, c_a)}
+    settings = dataclasses.replace(O.ALSettings(), **ORACLE_SETTINGS)
+    rides = [i for i, n in enumerate(fresh.names)
+             if n.split(": ")[-1].split("@")[0] in ORACLE_ROADS]
+    rows = []
+    for i in rides:
+        name = fresh.names[i]
+        print(f"the best fixed design of {name} alone...", file=sys.stderr, flush=True)
+        one = fresh.select([i])
+        result = O.optimize(one, max_iter=QUICK["max_iter"] if quick else ORACLE_ITER,
+                            settings=settings, out=folder / f"ride_{i:02d}", overwrite=overwrite,
+                            resume=(folder / f"ride_{i:02d}" / "run.json").is_file()
+                            and not overwrite, checkpoint_every=10,
+                            config_meta={"study": "adaptation --oracle", "ride": name,
+                                         "start": str(fixed)}, starts=[z_f],
+                            start_names=[fixed.name])
+        z = result.state.z
+        own = _judge(one, one.space.params(z), one.space.controller(z))
+        rows.append({"ride": name, "index": i, "fixed_a_w": float(judged["fixed"]["a_w"][i]),
+                     "adaptive_a_w": float(judged["adaptive"]["a_w"][i]),
+                     "fixed_worst_margin": float(judged["fixed"]["worst_margin"][i]),
+                     "own_a_w": float(own["a_w"][0]),
+                     "own_worst_margin": float(own["worst_margin"][0]),
+                     "own_binding": own["binding"][0], "own_limits_ok": own["limits_ok"],
+                     "iterations": len(result.history), "stop": result.final.get("stop")})
+    ok = [r for r in rows if r["own_limits_ok"]]
+    bound = max(r["own_a_w"] for r in ok) if ok else float("nan")
+    fixed_worst = judged["fixed"]["worst_a_w"]
+    summary = jsonable({
+        "fixed_design": str(fixed.relative_to(HERE.parent)),
+        "adaptive_design": str(adaptive.relative_to(HERE.parent)), "fresh_seed": FRESH_SEED,
+        "quick": quick, "roads": list(ORACLE_ROADS),
+        "fixed_worst_a_w": fixed_worst, "adaptive_worst_a_w": judged["adaptive"]["worst_a_w"],
+        "oracle_worst_a_w": bound,
+        "oracle_gain_pct": 100.0 * (1.0 - bound / fixed_worst),
+        "target_a_w": 0.9 * fixed_worst, "target_within_bound": bool(bound <= 0.9 * fixed_worst),
+        "rides": rows, "wall_time_s": time.perf_counter() - t0})
+    io.atomic_write_text(folder / "oracle.json", json.dumps(summary, indent=1, default=float))
+    io.atomic_write_text(folder / "oracle.md", _oracle_markdown(summary))
+    return summary
+
+
+def _oracle_markdown(s: dict) -> str:
+    lines = [
+        "# The oracle bound: each ride's own best fixed design", "",
+        f"Fresh sample (seed {s['fresh_seed']}) of `studies/uncertainty.toml`; the rides on "
+        f"{', '.join(s['roads'])}, where the worst a_w is decided. For each, the static output "
+        "feedback and air spring optimized for that ride alone (its load, load changes and "
+        f"spring rate known), from the fixed design `{s['fixed_design']}`, every limit 1 % "
+        "inside its rating. Margin = 1 − value / limit.", "",
+        "| ride | a_w fixed (m/s²) | a_w adaptive (m/s²) | a_w, its own fixed design (m/s²) | "
+        "own design's worst margin | binds |", "|---|---:|---:|---:|---:|---|"]
+    for r in s["rides"]:
+        lines.append(f"| {r['ride']} | {r['fixed_a_w']:.4f} | {r['adaptive_a_w']:.4f} | "
+                     f"{r['own_a_w']:.4f} | {100 * r['own_worst_margin']:.1f} % | "
+                     f"{r['own_binding']} |")
+    lines += ["", f"Worst a_w over the fresh sample: fixed design {s['fixed_worst_a_w']:.4f} "
+              f"m/s², adaptive design {s['adaptive_worst_a_w']:.4f} m/s². The worst of the "
+              f"rides' own best fixed designs — the most a perfect adaptation could reach — is "
+              f"{s['oracle_worst_a_w']:.4f} m/s², {s['oracle_gain_pct']:.1f} % below the fixed "
+              f"design; 10 % below it is {s['target_a_w']:.4f} m/s², "
+              + ("within this bound." if s["target_within_bound"] else
+                 "below this bound: no adaptation of this structure can reach it on these "
+                 "rides."), ""]
+    if s["quick"]:
+        lines += ["**Quick run (`--quick`): these numbers are not results.**", ""]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("results"), help="output folder")
@@ -248,7 +354,23 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a short try; not results")
     ap.add_argument("--overwrite", action="store_true",
                     help="move earlier runs aside and start again")
+    ap.add_argument("--oracle", action="store_true",
+                    help="the oracle bound: each fresh hump ride's own best fixed design "
+                    "(OUT/adaptation/oracle/)")
+    ap.add_argument("--fixed", type=Path, default=FIXED, help="fixed design, for --oracle")
+    ap.add_argument("--adaptive", type=Path, default=ADAPTIVE,
+                    help="adaptive design, for --oracle")
     args = ap.parse_args(argv)
+    if args.oracle:
+        s = oracle(args.out, args.quick, args.overwrite, args.fixed.resolve(),
+                   args.adaptive.resolve())
+        if args.json:
+            print(json.dumps({k: s[k] for k in (
+                "fixed_worst_a_w", "adaptive_worst_a_w", "oracle_worst_a_w", "oracle_gain_pct",
+                "target_a_w", "target_within_bound", "quick")}))
+        else:
+            print((args.out / "adaptation" / "oracle" / "oracle.md").read_text())
+        return 0
     folder = args.out / "adaptation"
     t0 = time.perf_counter()
     runs = {}

@@ -61,20 +61,36 @@ came within 70 iterations, after which the multipliers pushed the iterate 2-3 % 
 limits and the convergence test stopped it."""
 MAX_ITER = 1000
 QUICK = {"duration": 2.0, "max_iter": 8}
+PREVIEW_PROBLEM = HERE / "preview.toml"
+"""The preview design problem (the default one with the wheelbase preview switched on)."""
+PREVIEW_CAUSAL = HERE / "designs" / "sof_mrac_preview.toml"
+"""Its design (``ambujax optimize --config studies/preview.toml``): the causal design set beside
+the preview-limited bounds, and their start (replayed, masked)."""
+PREVIEW_ROADS = ("watt",)
+"""The preview-limited bounds are of these scenarios alone (the issue's target is the hump's a_w
+cut, nominal and Table 5 load): the most any controller with that look-ahead could give there,
+whatever it gave on the other rides."""
+DISTANCES = (0.0, 0.25, 0.5, 0.75, 1.0)
+"""Look-ahead ahead of the front axle (m). 0: the road known where the front wheels meet it
+(the wheelbase preview's information, and every causal controller's); the scenarios' features
+begin 1 m into the ride, so 1 m is the non-causal bound of these rides."""
 
 
-def _config(objective: str, quick: bool) -> dict:
-    cfg = O.load_config(PROBLEM)
+def _config(objective: str, quick: bool, problem_file: Path = PROBLEM, roads=None) -> dict:
+    """The bounded problem's config: `problem_file` with `objective`, its scenarios on `roads`
+    only (None: all)."""
+    cfg = O.load_config(problem_file)
     opt = {**cfg["optimize"], "objective": objective}
     opt.pop("start", None)  # the bound starts from the causal design's replay, below
     if quick:
         opt["duration"] = QUICK["duration"]
-    return {**cfg, "optimize": opt}
+    scenarios = [sc for sc in cfg["scenario"] if roads is None or sc["road"] in roads]
+    return {**cfg, "optimize": opt, "scenario": scenarios}
 
 
-def _causal(problem):
-    """``(params, controller)`` of the causal design `CAUSAL` in `problem`'s design space."""
-    values, _ = D.start_values(CAUSAL, problem.space)
+def _causal(problem, causal: Path = CAUSAL):
+    """``(params, controller)`` of the causal design `causal` in `problem`'s design space."""
+    values, _ = D.start_values(causal, problem.space)
     z = problem.space.from_values(values)
     return problem.space.params(z), problem.space.controller(z)
 
@@ -94,16 +110,19 @@ def _rows(per, margins, names) -> dict:
 _EVAL = eqx.filter_jit(lambda problem, p, c: problem.evaluate_design(p, c))
 
 
-def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool = False) -> dict:
-    """The bound of the default problem for `objective` (run folder `folder`, resumed if it
-    holds the run; `overwrite` moves a run there aside and starts again), and the causal design
-    evaluated on the same problem."""
-    cfg = _config(objective, quick)
+def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool = False, *,
+              cfg: dict | None = None, causal: Path = CAUSAL, preview: float | None = None,
+              max_iter: int = MAX_ITER) -> dict:
+    """The bound of the default problem (or of `cfg`'s) for `objective` (run folder `folder`,
+    resumed if it holds the run; `overwrite` moves a run there aside and starts again), started
+    from the replay of the design `causal`, which is evaluated on the same problem beside it;
+    `preview`: the preview-limited bound with that look-ahead (m), None the non-causal one."""
+    cfg = _config(objective, quick) if cfg is None else cfg
     problem, settings, run = O.problem_from_config(cfg)
     names = run["names"]
-    params, ctrl = _causal(problem)
-    bp = B.bound_problem(problem, knot=KNOT, start=(params, ctrl))
-    settings = dataclasses.replace(settings, **SETTINGS,
+    params, ctrl = _causal(problem, causal)
+    bp = B.bound_problem(problem, knot=KNOT, start=(params, ctrl), preview=preview)
+    settings = dataclasses.replace(settings, **SETTINGS, step_scale=(),  # one unit: the schedule
                                    learning_rate=LEARNING_RATE[objective])
     t0 = time.perf_counter()
 
@@ -113,12 +132,12 @@ def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool
                   f"{rec['objective']:.4f}, worst margin {-100 * rec['worst_constraint']:+.1f} %",
                   flush=True)
 
-    result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else MAX_ITER,
+    result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else max_iter,
                         settings=settings, out=folder, overwrite=overwrite,
                         resume=(folder / "run.json").is_file() and not overwrite,
                         checkpoint_every=20, progress=progress,
-                        config_meta={"config": cfg, "bound": {"knot": KNOT,
-                                                              "start": CAUSAL.name}})
+                        config_meta={"config": cfg, "bound": {"knot": KNOT, "preview": preview,
+                                                              "start": causal.name}})
     obj_c, _, aux_c = _EVAL(problem, params, ctrl)
     causal_margins = -np.where(np.asarray(aux_c["status"])[:, None] == 0,
                                np.asarray(aux_c["g_true"]), np.nan)
@@ -137,14 +156,16 @@ def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool
                   "vehicle": {k: v["value"] for k, v in bp.space.describe(z).items()},
                   "scenarios": _rows(result.final["per_scenario"], result.final["margins"],
                                      names)},
-        "causal": {"design": str(CAUSAL.relative_to(HERE.parent)), "objective": float(obj_c),
+        "preview_m": preview,
+        "causal": {"design": str(causal.relative_to(HERE.parent)), "objective": float(obj_c),
                    "scenarios": _rows({k: np.asarray(v) for k, v in aux_c.items()},
                                       causal_margins, names)},
         "names": names, "problem": bp, "z": z, "params": params, "controller": ctrl,
     }
 
 
-def _figure(r: dict, path: Path):
+def _figure(r: dict, path: Path, causal_label: str = "causal design (sof_mrac)",
+            bound_label: str | None = None):
     """The Watt hump ride at the nominal load: the causal design against the bound."""
     import matplotlib.pyplot as plt
 
@@ -158,8 +179,8 @@ def _figure(r: dict, path: Path):
     ours = eqx.filter_jit(lambda b, zz: b.rides(zz))(bp, r["z"])
     motor = bp.problem.space.base.motor
     fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    for traj, label, style in ((causal, "causal design (sof_mrac)", "-"),
-                               (ours, f"non-causal bound ({r['objective']})", "-")):
+    bound_label = bound_label or f"non-causal bound ({r['objective']})"
+    for traj, label, style in ((causal, causal_label, "-"), (ours, bound_label, "-")):
         t = np.asarray(traj.t[i])
         ax[0].plot(t, np.asarray(traj.pelvis_wk[i]), style, lw=1, label=label)
         stroke = np.asarray(traj.stroke[i])
@@ -177,7 +198,7 @@ def _figure(r: dict, path: Path):
     ax[1].set_ylabel("AVI stroke at the mount\nof the largest (mm)")
     ax[2].set_ylabel("commanded force of the\nmost loaded motor (kN)")
     ax[2].set_xlabel("time (s)")
-    ax[0].set_title(f"Watt hump at 20 km/h, nominal load: causal design against the bound")
+    ax[0].set_title("Watt hump at 20 km/h, nominal load: causal design against the bound")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="upper right")
@@ -242,20 +263,112 @@ def run(out: Path, quick: bool = False, overwrite: bool = False) -> dict:
     return results
 
 
+def _preview_figure(rows: list, causal_cut: dict, path: Path):
+    """The hump's a_w cut of the preview-limited bound against the look-ahead, both loads, with
+    the causal preview design and the 95 % target."""
+    import matplotlib.pyplot as plt
+
+    from ambujax.report.plots import save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    d = [r["preview_m"] for r in rows]
+    for (name, cut), marker in zip(causal_cut.items(), ("o", "s")):
+        ax.plot(d, [r["cut"][name] for r in rows], marker=marker, lw=1,
+                label=f"preview-limited bound, {name}")
+        ax.axhline(cut, ls=":", lw=1, color="C2" if marker == "o" else "C3",
+                   label=f"causal wheelbase-preview design, {name} ({cut:.1f} %)")
+    ax.axhline(95.0, color="k", ls="--", lw=0.8, label="target 95 %")
+    ax.set_xlabel("look-ahead ahead of the front axle (m)")
+    ax.set_ylabel("a_w cut on the Watt hump (%)")
+    ax.set_title("Watt hump at 20 km/h: the most a look-ahead could buy, every limit with 1 % "
+                 "margin", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    save_figure(fig, path)
+
+
+def run_preview(out: Path, quick: bool = False, overwrite: bool = False) -> dict:
+    """The preview-limited bounds of the preview problem's hump rides at every look-ahead of
+    `DISTANCES`, and the causal preview design beside them: ``OUT/bound/preview/``."""
+    t0 = time.perf_counter()
+    folder = Path(out) / "bound" / "preview"
+    cfg = _config("a_w", quick, PREVIEW_PROBLEM, PREVIEW_ROADS)
+    results = []
+    for d in DISTANCES:
+        print(f"== preview-limited bound, look-ahead {d:g} m", flush=True)
+        results.append(bound_one("a_w", folder / f"lookahead_{d:g}m", quick, overwrite, cfg=cfg,
+                                 causal=PREVIEW_CAUSAL, preview=float(d)))
+    names = results[0]["names"]
+    causal_cut = {n: results[0]["causal"]["scenarios"][n]["reduction_a_w_pct"] for n in names}
+    rows = [{"preview_m": r["preview_m"], "objective": r["bound"]["objective"],
+             "margin_met": r["bound"]["margin_met"], "iterations": r["bound"]["iterations"],
+             "cut": {n: r["bound"]["scenarios"][n]["reduction_a_w_pct"] for n in names},
+             "binding": {n: r["bound"]["scenarios"][n]["binding"] for n in names},
+             "first_sample": B.information_start(r["problem"].problem,
+                                                 r["preview_m"]).tolist()}
+            for r in results]
+    _preview_figure(rows, causal_cut, folder / "bound_preview.png")
+    _figure(results[0], folder / "bound_preview_watt.png",
+            causal_label="wheelbase-preview design (sof_mrac_preview)",
+            bound_label="preview-limited bound, look-ahead 0 m")
+    wall = time.perf_counter() - t0
+    keep = ("objective", "objective_weights", "preview_m", "bound", "causal", "names")
+    io.write_json(folder / "bound_preview.json", {
+        "problem": str(PREVIEW_PROBLEM.relative_to(HERE.parent)), "roads": list(PREVIEW_ROADS),
+        "knot_samples": KNOT, "quick": quick, "wall_time_s": wall, "curve": rows,
+        "causal_cut_pct": causal_cut,
+        "results": [{f: r[f] for f in keep} for r in results]})
+    dt = results[0]["problem"].problem.dt
+    md = ["# The preview-limited bound of the hump", "",
+          f"The Watt hump rides of `{PREVIEW_PROBLEM.relative_to(HERE.parent)}` (20 km/h, "
+          "nominal and Table 5 load; the same limits, 1 % margin, air spring and damper free) "
+          "solved for the force schedule that is zero until the hump can be known — where a "
+          "sensor looking the given distance ahead of the front axle first sees it — and free "
+          "after, knowing the rest of the hump. No controller with that look-ahead can do "
+          "better on these rides (`ambujax.analysis.bound`). Look-ahead 0 m is the information "
+          "of the wheelbase preview (the rear road is known from the front axle's passage); "
+          "the hump begins 1 m into the ride, so 1 m is the non-causal bound of these rides.",
+          "", "| look-ahead (m) | free from (s) | " + " | ".join(f"a_w cut {n}" for n in names)
+          + " | binds | every limit with its margin | iterations |",
+          "|---:|---:|" + "---:|" * len(names) + "---|---|---:|"]
+    for r in rows:
+        md.append(f"| {r['preview_m']:g} | {r['first_sample'][0] * dt:.3f} | "
+                  + " | ".join(f"{r['cut'][n]:.1f} %" for n in names)
+                  + f" | {', '.join(sorted(set(r['binding'].values())))} | "
+                  f"{'yes' if r['margin_met'] else 'no'} | {r['iterations']} |")
+    md.append("| causal design | — | " + " | ".join(f"{causal_cut[n]:.1f} %" for n in names)
+              + f" | | | `{PREVIEW_CAUSAL.relative_to(HERE.parent)}` |")
+    if quick:
+        md += ["", "**Quick run (`--quick`): a few iterations on 2 s rides; these numbers are "
+               "not results.**"]
+    md += ["", "![a_w cut against look-ahead](bound/preview/bound_preview.png)", "",
+           "![the hump: causal design against the look-ahead-0 bound]"
+           "(bound/preview/bound_preview_watt.png)", "", f"_Study wall time {wall:.0f} s._", ""]
+    io.atomic_write_text(folder / "bound_preview.md", "\n".join(md))
+    io.atomic_write_text(Path(out) / "bound_preview.md", "\n".join(md))
+    return {"curve": rows, "causal_cut_pct": causal_cut}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--quick", action="store_true",
                     help="2 s rides and a few iterations (tries the study; not results)")
+    ap.add_argument("--preview", action="store_true",
+                    help="the preview-limited bounds of the preview problem's hump at look-aheads "
+                    f"{', '.join(f'{d:g}' for d in DISTANCES)} m (OUT/bound/preview/)")
     ap.add_argument("--overwrite", action="store_true",
                     help="start again: move the runs in OUT/bound aside (previous-<UTC time>/)")
     args = ap.parse_args(argv)
     try:
-        run(args.out, args.quick, args.overwrite)
+        if args.preview:
+            run_preview(args.out, args.quick, args.overwrite)
+        else:
+            run(args.out, args.quick, args.overwrite)
     except ValueError as e:
         print(f"bound.py: {e}", file=sys.stderr)
         return 2
-    print((args.out / "bound.md").read_text())
+    print((args.out / ("bound_preview.md" if args.preview else "bound.md")).read_text())
     return 0
 
 

@@ -29,6 +29,19 @@ plant is linear; only the motors' smooth saturation above 80 % of the peak force
 the optimizer's answer approaches the true optimum as it converges. Like every design on the
 same scenarios, the schedule is judged over the ride's duration only: it may start with a force
 at the first sample and leave the compartment off centre at the end.
+
+**Preview-limited bound.** ``bound_problem(..., preview=d)`` keeps the schedule at zero until
+the first sample at which a controller looking `d` metres ahead of its front axle could know
+that the road is not flat: on a road that starts flat and meets a single feature (the step,
+the Watt hump) every causal controller at rest commands no force before that sample (its
+readings are those of the levelled vehicle at rest), whatever it does after. From that sample
+on the schedule is free, knowing the rest of the feature — so this too is an upper bound on
+the comfort of every controller that looks at most `d` ahead of the front wheels, wheelbase
+preview to the rear axle included (the rear wheels' road is then known from the front axle's
+passage). ``preview=0`` bounds every controller that measures the road at its own front axle
+at the earliest; a larger `d`, a look-ahead road sensor. On a random road the road is not flat
+from the first sample, the mask is empty and the bound is the non-causal one: the
+information structure of a stochastic road is not a start time.
 """
 
 from __future__ import annotations
@@ -60,6 +73,9 @@ class ScheduleSpace(eqx.Module):
     """Samples between knots (1: one value per sample)."""
     force_scale: float = eqx.field(static=True)
     """Force of one schedule unit (N): the base vehicle's peak motor force."""
+    mask: jax.Array | None = None
+    """(S, N) 1 from the sample the road's first feature can be known on, 0 before (a
+    preview-limited bound), or None: every sample free (the non-causal bound)."""
 
     @property
     def n_knots(self) -> int:
@@ -77,13 +93,13 @@ class ScheduleSpace(eqx.Module):
     def feedforward(self, z):
         """The (S, N, 4) commanded forces (N) of `z`'s schedule: linear between the knots."""
         u = z[SCHEDULE] * self.force_scale
-        if self.knot == 1:
-            return u
-        a = jnp.arange(self.knot, dtype=u.dtype) / self.knot
-        seg = (u[:, :-1, None, :] * (1.0 - a)[None, None, :, None]
-               + u[:, 1:, None, :] * a[None, None, :, None])
-        s = u.shape[0]
-        return jnp.concatenate([seg.reshape(s, -1, 4), u[:, -1:]], axis=1)[:, :self.n_steps]
+        if self.knot != 1:
+            a = jnp.arange(self.knot, dtype=u.dtype) / self.knot
+            seg = (u[:, :-1, None, :] * (1.0 - a)[None, None, :, None]
+                   + u[:, 1:, None, :] * a[None, None, :, None])
+            s = u.shape[0]
+            u = jnp.concatenate([seg.reshape(s, -1, 4), u[:, -1:]], axis=1)[:, :self.n_steps]
+        return u if self.mask is None else u * self.mask[:, :, None]
 
     def describe(self, z) -> dict:
         """The hardware variables (as `DesignSpace.describe`) and the schedule's largest
@@ -147,22 +163,56 @@ def _fit_knots(forces, knot: int, n_steps: int):
     return np.moveaxis(sol.reshape(k, forces.shape[0], 4), 0, 1)
 
 
+FLAT = 1e-9
+"""Road height (m) below which the road under a wheel counts as flat (`information_start`)."""
+
+
+def information_start(problem: Problem, preview: float) -> np.ndarray:
+    """Per scenario, the first sample at which a controller looking `preview` metres ahead of
+    its front axle could know the road is not flat: the first sample with a road height above
+    `FLAT` under either front wheel ``preview / speed`` later (0 on a road that is not flat from
+    the start, such as a random road). Concrete: computed from the scenario batch's roads."""
+    from ..road import wheel_inputs
+
+    batch, n, dt = problem.batch, problem.n_steps, problem.dt
+    wheelbase = float(problem.space.base.geometry.wheelbase)
+    starts = []
+    for i in range(int(batch.speed.shape[0])):
+        road = jax.tree_util.tree_map(lambda x: x[i], batch.road)
+        v = float(batch.speed[i])
+        t = np.arange(n) * dt + float(preview) / v
+        z = np.asarray(wheel_inputs(road, v, wheelbase, jnp.asarray(t)))[:, :2]
+        hit = np.flatnonzero(np.any(np.abs(z) > FLAT, axis=1))
+        starts.append(int(hit[0]) if hit.size else n)
+    return np.asarray(starts)
+
+
 @eqx.filter_jit
 def _commands(problem: Problem, params, controller):
     return problem.rides(params, controller).force_cmd
 
 
-def bound_problem(problem: Problem, *, knot: int = 1, start=None) -> BoundProblem:
+def bound_problem(problem: Problem, *, knot: int = 1, start=None,
+                  preview: float | None = None) -> BoundProblem:
     """The non-causal bound of `problem` (module docstring).
 
     - `knot`: samples between the schedule's knots (1: every sample).
     - `start`: ``(params, controller)`` of a design to start from: its hardware variables and
-      the replay of its commanded forces in every scenario (fitted to the knots); None starts
-      from the problem's initial hardware and no force.
+      the replay of its commanded forces in every scenario (fitted to the knots, masked as the
+      bound is); None starts from the problem's initial hardware and no force.
+    - `preview`: None for the non-causal bound; a distance (m) >= 0 ahead of the front axle for
+      the preview-limited bound (module docstring): no force before the first sample at which
+      a controller looking that far ahead could know the road's first feature.
     """
     if isinstance(knot, bool) or not isinstance(knot, int) or knot < 1:
         raise ValueError(f"knot = {knot!r} must be a whole number of samples >= 1 (1: one "
                          "schedule value per sample).")
+    if preview is not None and not (isinstance(preview, (int, float))
+                                    and not isinstance(preview, bool) and preview >= 0
+                                    and np.isfinite(preview)):
+        raise ValueError(f"preview = {preview!r} must be a distance (m) >= 0 ahead of the front "
+                         "axle (0: the road known at the front wheels), or None for the "
+                         "non-causal bound.")
     n = problem.n_steps
     if knot >= n:
         raise ValueError(f"knot = {knot} samples is not shorter than the ride ({n} samples); "
@@ -170,6 +220,10 @@ def bound_problem(problem: Problem, *, knot: int = 1, start=None) -> BoundProble
     vehicle = _vehicle_space(problem)
     scale = float(problem.space.base.motor.peak_force)
     s = int(problem.batch.speed.shape[0])
+    mask = None
+    if preview is not None:
+        first = information_start(problem, preview)
+        mask = (np.arange(n)[None, :] >= first[:, None]).astype(float)
     if start is None:
         zv = vehicle.initial()
         u = np.zeros((s, n_knots(n, knot), 4))
@@ -177,10 +231,14 @@ def bound_problem(problem: Problem, *, knot: int = 1, start=None) -> BoundProble
         params, controller = start
         zv = vehicle.from_values({v.name: np.asarray(P.get_path(params, v.name))
                                   for v in vehicle.variables})
-        u = _fit_knots(np.asarray(_commands(problem, params, controller)), knot, n) / scale
+        forces = np.asarray(_commands(problem, params, controller))
+        if mask is not None:
+            forces = forces * mask[:, :, None]
+        u = _fit_knots(forces, knot, n) / scale
     z0 = {"vehicle": zv, SCHEDULE: jnp.asarray(u, float)}
     return BoundProblem(problem=problem, space=ScheduleSpace(
-        vehicle=vehicle, start=z0, n_steps=n, knot=knot, force_scale=scale))
+        vehicle=vehicle, start=z0, n_steps=n, knot=knot, force_scale=scale,
+        mask=None if mask is None else jnp.asarray(mask)))
 
 
 def signature(problem: Problem) -> dict:

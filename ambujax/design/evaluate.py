@@ -182,6 +182,22 @@ class Problem(eqx.Module):
         """Samples per ride."""
         return int(round(self.duration / self.dt))
 
+    def select(self, indices) -> "Problem":
+        """The same problem on the rides at `indices` alone (batch order, `names`): their
+        scenarios, sampled cases and references, the same objective statistic, limits and
+        margin — e.g. one ride's own best design (`studies/adaptation.py --oracle`)."""
+        idx = [int(i) for i in indices]
+        n = int(self.batch.speed.shape[0])
+        bad = [i for i in idx if not 0 <= i < n]
+        if not idx or bad:
+            raise ValueError(f"select: ride indices {bad or idx} are not in 0 ... {n - 1} "
+                             f"(this problem has {n} rides: {', '.join(self.names)}).")
+        take = jnp.asarray(idx)
+        return dataclasses.replace(
+            self, batch=jax.tree_util.tree_map(lambda x: x[take], self.batch),
+            reference={k: v[take] for k, v in self.reference.items()},
+            names=tuple(self.names[i] for i in idx) if self.names else ())
+
     def rides(self, params: P.Params, controller, config="isolated", feedforward=None):
         """The trajectories (leading axis: scenario) of the vehicle `params` (nominal load; each
         scenario's load is added) under `controller`; `feedforward`: an (S, N, 4) force

@@ -132,3 +132,47 @@ def test_the_report_compares_only_a_bound_of_the_same_problem(problem):
     comfort = {**entry, "objective_weights": {"a_w": 1.0, "vdv": 1.0, "a_w_head": 1.0}}
     text = "\n".join(bound_text(problem, final, names, {"results": {"c": comfort}}, "b.json"))
     assert "holds no bound for this objective" in text
+
+
+def test_the_preview_limited_bound_starts_when_the_road_can_be_known(problem):
+    """`information_start` is the first sample at which the road `preview` metres ahead of the
+    front axle is not flat: the features of the default scenarios begin 1 m into the ride, so
+    sample floor((1 m - d) / (v dt)) + 1 (a reference from the scenario geometry alone), and 0
+    once the look-ahead reaches the feature at the start. The mask zeroes the schedule before
+    that sample and leaves it alone after."""
+    v, dt = 20.0 / 3.6, problem.dt
+    for d in (0.05, 0.35):  # not a whole number of samples from the feature
+        first = B.information_start(problem, d)
+        ref = int(np.floor((1.0 - d) / (v * dt))) + 1
+        assert first.tolist() == [ref, ref]
+    assert B.information_start(problem, 1.5).tolist() == [0, 0]
+    bp = B.bound_problem(problem, knot=3, preview=0.3)
+    first = int(B.information_start(problem, 0.3)[0])
+    free = B.bound_problem(problem, knot=3)
+    u = np.random.default_rng(2).normal(size=(2, bp.space.n_knots, 4))
+    z = {**bp.space.initial(), B.SCHEDULE: jnp.asarray(u)}
+    ff, ff_free = np.asarray(bp.space.feedforward(z)), np.asarray(free.space.feedforward(z))
+    assert np.all(ff[:, :first] == 0.0)
+    np.testing.assert_array_equal(ff[:, first:], ff_free[:, first:])
+
+
+def test_a_causal_design_is_inside_its_preview_limited_bound(problem):
+    """The bound's premise: a causal controller at rest on the levelled vehicle commands no
+    force before the road's first feature reaches its front wheels, so its replay with the
+    preview-0 mask is its ride (same objective and margins)."""
+    params, ctrl = _design(problem)
+    forces = np.asarray(B._commands(problem, params, ctrl))
+    first = B.information_start(problem, 0.0)
+    for s in range(2):
+        assert np.max(np.abs(forces[s, :first[s]])) < 1e-9
+    bp = B.bound_problem(problem, knot=1, start=(params, ctrl), preview=0.0)
+    replay = D.final_check(bp, bp.space.initial())
+    design = D.final_check(problem, problem.space.initial())
+    assert replay["objective"] == pytest.approx(design["objective"], rel=1e-10)
+    np.testing.assert_allclose(replay["margins"], design["margins"], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("preview", [-1.0, float("nan"), True, "2 m"])
+def test_a_bad_preview_distance_is_refused(problem, preview):
+    with pytest.raises(ValueError, match=r"preview = .* must be a distance \(m\) >= 0"):
+        B.bound_problem(problem, preview=preview)

@@ -70,6 +70,16 @@ def test_the_batch_rides_are_the_cases_simulated_by_hand_and_the_objective_is_th
         m = S.ride_metrics(traj)
         assert float(aux["a_w"][1 + c]) == pytest.approx(float(m["a_w"]), rel=1e-10)
         assert float(aux["max_stroke"][1 + c]) == pytest.approx(float(m["max_stroke"]), rel=1e-10)
+    # One ride of the batch on its own (`Problem.select`): the same ride, its own reference,
+    # its load schedule, and its comfort ratio as the objective.
+    one = prob.select([2])
+    assert one.names == (prob.names[2],)
+    obj1, g1, aux1 = D.evaluate._FORWARD(one, z)
+    assert float(aux1["a_w"][0]) == pytest.approx(float(aux["a_w"][2]), rel=1e-12)
+    assert float(obj1) == pytest.approx(float(aux["comfort"][2]), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(g1[0]), np.asarray(g[2]), rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match=r"select: ride indices \[3\] are not in 0 \.\.\. 2"):
+        prob.select([3])
 
 
 @pytest.mark.parametrize("table, match", [
