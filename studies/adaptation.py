@@ -69,9 +69,10 @@ use_float64()
 HERE = Path(__file__).resolve().parent
 PROBLEM = HERE / "uncertainty.toml"
 """The design problem: the default one over the uncertainty set."""
-FIXED_STARTS = (HERE / "designs" / "sof.toml", HERE / "designs" / "sof_mrac.toml")
-"""Starts of the fixed design: the best static output feedback known, and the adaptive start's
-baseline gain (mapped by field)."""
+FIXED_STARTS = (HERE / "designs" / "sof.toml", HERE / "designs" / "sof_mrac.toml",
+                HERE / "designs" / "uncertainty_sof.toml")
+"""Starts of the fixed design: the best static output feedback known, the adaptive start's
+baseline gain (mapped by field) and the fixed design of the last run (the best is kept)."""
 FRESH_SEED = 1
 """Seed of the fresh sample both designs are judged on (the problem's own is 0)."""
 SETTINGS = {"learning_rate": 0.01, "warmup": 5, "lr_decay": 0.995, "patience": 40,

@@ -70,21 +70,26 @@ PREVIEW_ROADS = ("watt",)
 """The preview-limited bounds are of these scenarios alone (the issue's target is the hump's a_w
 cut, nominal and Table 5 load): the most any controller with that look-ahead could give there,
 whatever it gave on the other rides."""
-DISTANCES = (0.0, 0.25, 0.5, 0.75, 1.0)
+DISTANCES = (0.0, 1.0, 2.0, 3.0, 5.0)
 """Look-ahead ahead of the front axle (m). 0: the road known where the front wheels meet it
-(the wheelbase preview's information, and every causal controller's); the scenarios' features
-begin 1 m into the ride, so 1 m is the non-causal bound of these rides."""
+(the wheelbase preview's information, and every causal controller's)."""
+PREVIEW_LEAD = 6.0
+"""Run-up (m) of the preview-limited bounds' rides: the hump begins 6 m into the ride (1 m in
+the design problem) so that every look-ahead of `DISTANCES` is a real limit (a look-ahead as
+long as the run-up knows the whole ride: the non-causal bound)."""
 
 
-def _config(objective: str, quick: bool, problem_file: Path = PROBLEM, roads=None) -> dict:
+def _config(objective: str, quick: bool, problem_file: Path = PROBLEM, roads=None,
+            lead: float | None = None) -> dict:
     """The bounded problem's config: `problem_file` with `objective`, its scenarios on `roads`
-    only (None: all)."""
+    only (None: all), with the run-up `lead` (m; None: the file's)."""
     cfg = O.load_config(problem_file)
     opt = {**cfg["optimize"], "objective": objective}
     opt.pop("start", None)  # the bound starts from the causal design's replay, below
     if quick:
         opt["duration"] = QUICK["duration"]
-    scenarios = [sc for sc in cfg["scenario"] if roads is None or sc["road"] in roads]
+    scenarios = [{**sc, **({} if lead is None else {"lead_m": float(lead)})}
+                 for sc in cfg["scenario"] if roads is None or sc["road"] in roads]
     return {**cfg, "optimize": opt, "scenario": scenarios}
 
 
@@ -173,7 +178,7 @@ def _figure(r: dict, path: Path, causal_label: str = "causal design (sof_mrac)",
     from ambujax.report.plots import save_figure
 
     bp, names = r["problem"], r["names"]
-    i = next(k for k, n in enumerate(names) if n.startswith("watt") and n.endswith("nominal"))
+    i = next(k for k, n in enumerate(names) if n.startswith("watt") and "/nominal" in n)
     causal = eqx.filter_jit(lambda pr, p, c: pr.rides(p, c))(bp.problem, r["params"],
                                                             r["controller"])
     ours = eqx.filter_jit(lambda b, zz: b.rides(zz))(bp, r["z"])
@@ -278,6 +283,8 @@ def _preview_figure(rows: list, causal_cut: dict, path: Path):
         ax.axhline(cut, ls=":", lw=1, color="C2" if marker == "o" else "C3",
                    label=f"causal wheelbase-preview design, {name} ({cut:.1f} %)")
     ax.axhline(95.0, color="k", ls="--", lw=0.8, label="target 95 %")
+    low = min([*causal_cut.values(), *(c for r in rows for c in r["cut"].values())])
+    ax.set_ylim(low - 1.0, 100.0)
     ax.set_xlabel("look-ahead ahead of the front axle (m)")
     ax.set_ylabel("a_w cut on the Watt hump (%)")
     ax.set_title("Watt hump at 20 km/h: the most a look-ahead could buy, every limit with 1 % "
@@ -288,11 +295,12 @@ def _preview_figure(rows: list, causal_cut: dict, path: Path):
 
 
 def run_preview(out: Path, quick: bool = False, overwrite: bool = False) -> dict:
-    """The preview-limited bounds of the preview problem's hump rides at every look-ahead of
-    `DISTANCES`, and the causal preview design beside them: ``OUT/bound/preview/``."""
+    """The preview-limited bounds of the preview problem's hump rides (run-up `PREVIEW_LEAD`) at
+    every look-ahead of `DISTANCES`, and the causal preview design beside them:
+    ``OUT/bound/preview/``."""
     t0 = time.perf_counter()
     folder = Path(out) / "bound" / "preview"
-    cfg = _config("a_w", quick, PREVIEW_PROBLEM, PREVIEW_ROADS)
+    cfg = _config("a_w", quick, PREVIEW_PROBLEM, PREVIEW_ROADS, PREVIEW_LEAD)
     results = []
     for d in DISTANCES:
         print(f"== preview-limited bound, look-ahead {d:g} m", flush=True)
@@ -315,19 +323,21 @@ def run_preview(out: Path, quick: bool = False, overwrite: bool = False) -> dict
     keep = ("objective", "objective_weights", "preview_m", "bound", "causal", "names")
     io.write_json(folder / "bound_preview.json", {
         "problem": str(PREVIEW_PROBLEM.relative_to(HERE.parent)), "roads": list(PREVIEW_ROADS),
+        "lead_m": PREVIEW_LEAD,
         "knot_samples": KNOT, "quick": quick, "wall_time_s": wall, "curve": rows,
         "causal_cut_pct": causal_cut,
         "results": [{f: r[f] for f in keep} for r in results]})
     dt = results[0]["problem"].problem.dt
     md = ["# The preview-limited bound of the hump", "",
           f"The Watt hump rides of `{PREVIEW_PROBLEM.relative_to(HERE.parent)}` (20 km/h, "
-          "nominal and Table 5 load; the same limits, 1 % margin, air spring and damper free) "
+          "nominal and Table 5 load; the same limits, 1 % margin, air spring and damper free; "
+          f"the hump {PREVIEW_LEAD:g} m into the ride instead of 1 m) "
           "solved for the force schedule that is zero until the hump can be known — where a "
           "sensor looking the given distance ahead of the front axle first sees it — and free "
           "after, knowing the rest of the hump. No controller with that look-ahead can do "
           "better on these rides (`ambujax.analysis.bound`). Look-ahead 0 m is the information "
-          "of the wheelbase preview (the rear road is known from the front axle's passage); "
-          "the hump begins 1 m into the ride, so 1 m is the non-causal bound of these rides.",
+          "of the wheelbase preview (the rear road is known from the front axle's passage). "
+          "The causal design is the preview problem's, ridden on the same rides.",
           "", "| look-ahead (m) | free from (s) | " + " | ".join(f"a_w cut {n}" for n in names)
           + " | binds | every limit with its margin | iterations |",
           "|---:|---:|" + "---:|" * len(names) + "---|---|---:|"]
@@ -341,11 +351,14 @@ def run_preview(out: Path, quick: bool = False, overwrite: bool = False) -> dict
     if quick:
         md += ["", "**Quick run (`--quick`): a few iterations on 2 s rides; these numbers are "
                "not results.**"]
-    md += ["", "![a_w cut against look-ahead](bound/preview/bound_preview.png)", "",
-           "![the hump: causal design against the look-ahead-0 bound]"
-           "(bound/preview/bound_preview_watt.png)", "", f"_Study wall time {wall:.0f} s._", ""]
-    io.atomic_write_text(folder / "bound_preview.md", "\n".join(md))
-    io.atomic_write_text(Path(out) / "bound_preview.md", "\n".join(md))
+    def figures(prefix):
+        return ["", f"![a_w cut against look-ahead]({prefix}bound_preview.png)", "",
+                "![the hump: causal design against the look-ahead-0 bound]"
+                f"({prefix}bound_preview_watt.png)", "", f"_Study wall time {wall:.0f} s._", ""]
+
+    io.atomic_write_text(folder / "bound_preview.md", "\n".join(md + figures("")))
+    io.atomic_write_text(Path(out) / "bound_preview.md",
+                         "\n".join(md + figures("bound/preview/")))
     return {"curve": rows, "causal_cut_pct": causal_cut}
 
 

@@ -1,6 +1,6 @@
 """Study: which controller structure gives the best design inside the motors' limits?
 
-Six structures, each tuned together with the air spring's volume and damping by the design
+Seven structures, each tuned together with the air spring's volume and damping by the design
 optimizer on the same problem — the default scenario set (step and Watt hump at 20 km/h, ISO
 8608 class C at 60 km/h, nominal and Table 5 load), 8 s rides, the a_w objective, every true
 limit kept at least `MARGIN` inside its rating:
@@ -11,7 +11,14 @@ limit kept at least `MARGIN` inside its rating:
 - ``mrac``: the model-reference adaptive controller (reference model, feedforward, Γ rates);
 - ``sof``: static output feedback, 64 gains from the 16 mount readings to the four motors;
 - ``sof_mrac``: that feedback as the baseline, the MRAC as an augmentation around it
-  (Lavretsky-Wise).
+  (Lavretsky-Wise);
+- ``sof_mrac_preview``: that controller with the wheelbase preview's feedforward
+  (`ambujax.controllers.preview`: the road under the front wheels, estimated from the front
+  axle's sensors, delayed by wheelbase / speed for the rear).
+
+Beside them, from the adaptation study's record (``studies/designs/adaptation/``, when it is
+there): the adaptive and the fixed design over the uncertainty set and the oracle bound, their
+worst a_w on its fresh sample.
 
 Writes ``OUT/structures/``: one resumable optimizer run folder per structure (interrupt the
 study and run it again: each run continues from its last checkpoint, a finished one and a
@@ -61,17 +68,22 @@ STRUCTURES = {
              "start": "designs/sof.toml"}, "static output feedback"),
     "sof_mrac": ({"learning_rate": 0.0005, "warmup": 10, "max_iter": 300,
                   "start": "designs/sof_mrac.toml"}, "output feedback + MRAC augmentation"),
+    "sof_mrac_preview": ({"learning_rate": 0.0005, "warmup": 10, "max_iter": 300,
+                          "step_scale": {"sof_mrac_preview.preview_gain": 8.0},
+                          "start": "designs/sof_mrac_preview.toml"},
+                         "output feedback + MRAC + wheelbase preview"),
 }
-"""The structures, in the order they run. The two with 64 gains start from their designs in
-``studies/designs/`` (written by ``studies/design_sof.toml`` and ``studies/design_sof_mrac.toml``,
-the same problem run from the paper's design: 800 and 1391 iterations, too long to repeat
-here) and are refined under this study's settings; the others start from the paper's design.
+"""The structures, in the order they run. The three with 64 gains start from their designs in
+``studies/designs/`` (written by ``studies/design_sof.toml``, ``studies/design_sof_mrac.toml``
+and ``studies/preview.toml``, the same problem: 800, 1391 and 1200 iterations, too long to
+repeat here) and are refined under this study's settings; the others start from the paper's
+design.
 Each structure's start is screened against the paper's design, the better one kept."""
 COMMON = {"objective": "a_w", "margin": MARGIN, "duration": 8.0, "dt": 1e-3, "method": "adam",
           "lr_decay": 0.997, "inner": 10, "penalty0": 10.0, "max_penalty": 100.0,
           "patience": 200, "rel_tol": 1e-3, "checkpoint_every": 10}
 """The [optimize] settings every structure shares."""
-ADAPTIVE = ("mrac", "sof_mrac")
+ADAPTIVE = ("mrac", "sof_mrac", "sof_mrac_preview")
 """Structures compared with their adaptation switched off (Γ = 0)."""
 STROKES = (0.050, 0.0625, 0.075, 0.090)
 """Stroke limits of the front (m)."""
@@ -185,6 +197,33 @@ def _front_figure(fronts: dict, path: Path):
     save_figure(fig, path)
 
 
+ADAPTATION = HERE / "designs" / "adaptation"
+"""The adaptation study's kept record (``python studies/adaptation.py [--oracle]``)."""
+
+
+def _uncertainty_rows() -> list:
+    """The adaptive and fixed designs over the uncertainty set and the oracle bound, from the
+    adaptation study's record (nothing when it is not there)."""
+    path = ADAPTATION / "adaptation.json"
+    if not path.is_file():
+        return []
+    a = json.loads(path.read_text())
+    oracle = ADAPTATION / "oracle.json"
+    o = json.loads(oracle.read_text()) if oracle.is_file() else None
+    md = ["## Over the uncertainty set", "",
+          f"From `{path.relative_to(HERE.parent)}`: optimized over `{a['problem']}` "
+          f"({a['cases']} sampled rides beside the nominal ones; worst ride's a_w ratio), "
+          f"judged on a fresh sample (seed {a['fresh_seed']}).", "",
+          "| design | worst a_w (m/s²) | every limit with its margin |", "|---|---:|---|"]
+    for key, label in (("adaptive", "adaptive (sof_mrac)"), ("fixed", "fixed (Γ = 0, sof)")):
+        md.append(f"| {label} | {a[key + '_worst_a_w']:.4f} | "
+                  f"{'yes' if a['limits_ok'][key] else 'no'} |")
+    if o is not None:
+        md.append(f"| oracle bound: each hump ride's own best fixed design | "
+                  f"{o['oracle_worst_a_w']:.4f} | yes |")
+    return md + [""]
+
+
 def run(out: Path, quick: bool = False) -> dict:
     t0 = time.perf_counter()
     folder = Path(out) / "structures"
@@ -258,6 +297,7 @@ def run(out: Path, quick: bool = False) -> dict:
                                          json.loads(BOUND.read_text()),
                                          str(BOUND.relative_to(HERE.parent)),
                                          who=f"the best structure ({ranked[0]})")
+    md += _uncertainty_rows()
     md += [f"_Study wall time {wall:.0f} s._", ""]
     io.atomic_write_text(folder / "structures.md", "\n".join(md))
     io.atomic_write_text(Path(out) / "design_structures.md", "\n".join(md))

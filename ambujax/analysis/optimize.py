@@ -74,6 +74,7 @@ from .. import params as P
 from ..io import recorder
 from ..design import (DEFAULT_SCENARIOS, Problem, Scenario, check_margin, design_space,
                       final_check, make_problem)
+from ..design.scenarios import LEAD
 from ..simulation import STATUS_OK
 
 # ----------------------------------------------------------------------------------------------
@@ -562,7 +563,7 @@ _OPTIMIZE_KEYS = {"controller", "max_iter", "duration", "dt", "method", "memory_
                   "lr_decay", "warmup", "inner", "penalty0", "penalty_growth", "shrink", "tolerance",
                   "max_penalty", "checkpoint_every", "remat", "preview_lags", "objective",
                   "patience", "rel_tol", "start", "margin", "step_scale"}
-_SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight"}
+_SCENARIO_KEYS = {"road", "speed_kmh", "load", "weight", "lead_m"}
 _VARIABLE_KEYS = {"lower", "upper", "initial", "scale", "unit"}
 
 
@@ -576,7 +577,7 @@ def load_config(path) -> dict:
     default —, objective, patience, rel_tol, margin — the fraction of every limit a design must
     keep free, 0 by default —, start — a design file or a list of them, relative
     to this file's folder, whose designs are screened with the initial design before the first
-    iteration, see `screen_starts`), ``[[scenario]]`` (road, speed_kmh, load, weight) and ``[variables."<name>"]``
+    iteration, see `screen_starts`), ``[[scenario]]`` (road, speed_kmh, load, weight, lead_m) and ``[variables."<name>"]``
     (lower, upper, initial, scale, unit) to change the bounds of a default variable, or to
     promote any tunable of the controller (``"NAME.FIELD"``: missing keys take the tunable's
     declared bounds and default) or any physical parameter (by its path: lower, upper and
@@ -725,7 +726,8 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
         scenarios.append(Scenario(
             sc["road"], C.number(f"{where} speed_kmh", sc["speed_kmh"], C.POSITIVE, "km/h"),
             C.choice(f"{where} load", sc.get("load", "nominal"), P.LOAD_CASES),
-            C.number(f"{where} weight", sc.get("weight", 1.0), C.NONNEGATIVE)))
+            C.number(f"{where} weight", sc.get("weight", 1.0), C.NONNEGATIVE),
+            C.number(f"{where} lead_m", sc.get("lead_m", LEAD), C.NONNEGATIVE, "m")))
     scenarios = tuple(scenarios) or DEFAULT_SCENARIOS
     run["scenarios"] = [dataclasses.asdict(s) for s in scenarios]
     try:

@@ -60,10 +60,11 @@ def cases(scenarios=DEFAULT_SCENARIOS) -> tuple:
     out = [Case(sc, noise=True) for sc in scenarios]
     seen = []
     for sc in scenarios:
-        key = (sc.road, sc.speed_kmh)
+        key = (sc.road, sc.speed_kmh, sc.lead_m)
         if key not in seen:
             seen.append(key)
-            out += [Case(Scenario(sc.road, sc.speed_kmh), f) for f in MASS_FACTORS]
+            out += [Case(Scenario(sc.road, sc.speed_kmh, lead_m=sc.lead_m), f)
+                    for f in MASS_FACTORS]
     out += [Case(Scenario("watt", v, load)) for v in HUMP_SPEEDS_KMH
             for load in ("nominal", "table5")]
     return tuple(out)

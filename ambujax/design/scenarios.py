@@ -2,7 +2,8 @@
 
 A `Scenario` is one ride — a road (``"step"``, ``"watt"``, ``"iso8608:CLASS[:SEED]"``), a
 speed (km/h), a load (``"nominal"`` or ``"table5"``, which the controller, designed on the
-nominal load, does not know) and a weight in the objective. Every scenario is expressed with one
+nominal load, does not know), a weight in the objective and the flat run-up before the step or
+the hump (`LEAD`, m). Every scenario is expressed with one
 road structure — a `Composite` of a step, a Watt hump and an ISO 8608 road whose amplitudes are
 per-scenario numbers (zero where absent) — and one payload slot, so that a whole set runs as
 **one jitted, vmapped simulation** (`scenario_batch`). The default set is the step and the Watt
@@ -36,15 +37,22 @@ def _road_numbers(spec: str):
     raise ValueError(f"unknown scenario road {spec!r}; use step, watt or iso8608:CLASS[:SEED].")
 
 
+LEAD = 1.0
+"""Flat road (m) the front wheels cross before a step or a Watt hump begins, by default."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """One ride: road (``"step"``, ``"watt"``, ``"iso8608:C[:seed]"``), speed (km/h), load
-    (``"nominal"``, ``"table5"``) and weight in the objective."""
+    (``"nominal"``, ``"table5"``), weight in the objective, and `lead_m`: the flat road (m)
+    before the step or the hump (the vehicle starts levelled and at rest; a random road starts
+    at once and ignores it)."""
 
     road: str
     speed_kmh: float
     load: str = "nominal"
     weight: float = 1.0
+    lead_m: float = LEAD
 
     def __post_init__(self):
         if not isinstance(self.road, str):
@@ -54,10 +62,12 @@ class Scenario:
         C.number("Scenario.speed_kmh", self.speed_kmh, C.POSITIVE, "km/h")
         C.choice("Scenario.load", self.load, P.LOAD_CASES)
         C.number("Scenario.weight", self.weight, C.NONNEGATIVE)
+        C.number("Scenario.lead_m", self.lead_m, C.NONNEGATIVE, "m")
 
     @property
     def name(self):
-        return f"{self.road}@{self.speed_kmh:g}/{self.load}"
+        lead = "" if self.lead_m == LEAD or self.random else f"/lead {self.lead_m:g} m"
+        return f"{self.road}@{self.speed_kmh:g}/{self.load}{lead}"
 
     @property
     def random(self):
@@ -102,7 +112,9 @@ def scenario_batch(scenarios=DEFAULT_SCENARIOS, params: P.Params | None = None) 
         if not sc.weight >= 0:
             raise ValueError(f"scenario {sc.name}: weight {sc.weight} must be >= 0.")
         h_step, h_hump, level, seed = _road_numbers(sc.road)
-        roads.append(Composite((Step(height=h_step, start=1.0), WattHump(height=h_hump, start=1.0),
+        lead = float(sc.lead_m)
+        roads.append(Composite((Step(height=h_step, start=lead),
+                                WattHump(height=h_hump, start=lead),
                                 ISO8608(g_d_n0=level, seed=seed))))
         c = P.load_case(sc.load, params).compartment
         if c.payload_mass.shape != (1,):

@@ -201,7 +201,7 @@ def case_names(u: UncertaintySet, cases: Cases, roads) -> tuple:
     """Names of the sampled cases: ``case 03: watt@20 +243 kg, join, move, k x1.12``."""
     out = []
     for i in range(u.cases):
-        road, speed = roads[int(cases.road_index[i])]
+        road, speed = roads[int(cases.road_index[i])][:2]
         ev = ", ".join(cases.events[i]) if cases.events[i] else "no change"
         out.append(f"case {i + 1:02d}: {road}@{speed:g} +{cases.start_mass[i]:.0f} kg, {ev}, "
                    f"k x{cases.stiffness[i]:.2f}")
@@ -224,9 +224,10 @@ def uncertain_batch(u: UncertaintySet, scenarios, params: P.Params, duration: fl
         if not t < duration:
             raise ValueError(f"uncertainty changes: the switch time {t:g} s must lie inside the "
                              f"ride (0, {duration:g}) s.")
-    roads = list(dict.fromkeys((sc.road, sc.speed_kmh) for sc in scenarios))
+    roads = list(dict.fromkeys((sc.road, sc.speed_kmh, sc.lead_m) for sc in scenarios))
     cases = sample(u, len(roads), params)
-    extra = [Scenario(*roads[int(i)], "nominal") for i in cases.road_index]
+    extra = [Scenario(road, speed, "nominal", lead_m=lead)
+             for road, speed, lead in (roads[int(i)] for i in cases.road_index)]
     batch = scenario_batch(tuple(scenarios) + tuple(extra), params)
     s0 = len(scenarios)
 

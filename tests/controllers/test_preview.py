@@ -168,7 +168,8 @@ def test_bad_preview_settings_and_speeds_are_named():
 
 def test_the_study_file_is_the_default_problem_with_preview():
     """studies/preview.toml is studies/design.toml with the preview controller (same
-    scenarios, objective, margin and start) and the preview gain's larger Adam steps."""
+    scenarios, objective and margin; the same start, and beside it the preview design of its
+    earlier runs) and the preview gain's larger Adam steps."""
     from pathlib import Path
 
     from ambujax.analysis import optimize as O
@@ -177,8 +178,10 @@ def test_the_study_file_is_the_default_problem_with_preview():
     cfg, base = (O.load_config(studies / f) for f in ("preview.toml", "design.toml"))
     assert cfg["optimize"]["controller"] == "sof_mrac_preview"
     assert base["optimize"]["controller"] == "sof_mrac"
-    for key in ("objective", "margin", "start", "duration", "dt"):
+    for key in ("objective", "margin", "duration", "dt"):
         assert cfg["optimize"][key] == base["optimize"][key], key
+    assert cfg["optimize"]["start"] == [*base["optimize"]["start"],
+                                        str(studies / "designs" / "sof_mrac_preview.toml")]
     assert cfg["scenario"] == base["scenario"]
     s = O.settings_from_config(cfg)
     assert s.step_scale == (("sof_mrac_preview.preview_gain", 8.0),)
