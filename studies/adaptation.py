@@ -287,7 +287,9 @@ def oracle(out: Path, quick: bool = False, overwrite: bool = False, fixed: Path 
     for i in rides:
         name = fresh.names[i]
         print(f"the best fixed design of {name} alone...", file=sys.stderr, flush=True)
-        one = fresh.select([i])
+        # One compiled program for every ride: the rides' problems differ only in their
+        # (static) name, so each runs under the same one (the record keeps the real name).
+        one = dataclasses.replace(fresh.select([i]), names=("one ride",))
         result = O.optimize(one, max_iter=QUICK["max_iter"] if quick else ORACLE_ITER,
                             settings=settings, out=folder / f"ride_{i:02d}", overwrite=overwrite,
                             resume=(folder / f"ride_{i:02d}" / "run.json").is_file()
