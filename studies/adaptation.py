@@ -31,17 +31,19 @@ JSON object (``adaptive_worst_a_w``, ``fixed_worst_a_w`` in m/s², ``limits_ok``
 ``--quick``: 4 sampled cases, 3 s rides and a few iterations, to try it; its numbers are not
 results.
 
-**The oracle bound** (``--oracle``): what the best adaptation could buy at most, measured as the
-best *fixed* design of each ride — the static output feedback and air spring optimized for
-that ride alone, knowing its load, its load changes and its spring rate (`Problem.select`),
-every limit with the same margin — on the fresh rides where the worst a_w is decided (the
-Watt hump rides: the fixed design's a_w there is 1.5x any other road's). An adaptive
+**The oracle bound** (``--oracle``): what the best adaptation could buy, measured as the best
+*fixed* design of each ride — the static output feedback and air spring optimized for that ride
+alone, knowing its load, its load changes and its spring rate (`Problem.select`), every limit
+with the same margin — on the fresh rides where the worst a_w is decided (the Watt hump rides:
+under the fixed design every other ride's a_w is below every hump ride's). An adaptive
 controller that identified every ride's load at once would at best ride like that ride's own
-fixed design, so the worst of these per-ride optima bounds the worst a_w adaptation could
-reach (it is a lower bound on that worst: the other rides only add cases). Adaptation could
-meet "10 % below the fixed design" only if that bound is at least 10 % below it. Reads the two
-designs kept in ``studies/designs/`` (``--fixed``, ``--adaptive``), writes
-``OUT/adaptation/oracle/`` (a resumable run folder per ride, ``oracle.json``, ``oracle.md``).
+fixed design. Each ride's figure is the best feasible design the optimizer found in
+`ORACLE_ITER` iterations, an *upper* estimate of that ride's optimum, so their worst is an upper
+estimate of what a perfect adaptation could reach on these rides: when it is 10 % or more below
+the fixed design, "10 % below" is within reach of adaptation in principle; when it is not, the
+bound decides nothing unless every ride's run converged. Reads the two designs kept in
+``studies/designs/`` (``--fixed``, ``--adaptive``), writes ``OUT/adaptation/oracle/`` (a
+resumable run folder per ride, ``oracle.json``, ``oracle.md``).
 """
 
 from __future__ import annotations
@@ -80,17 +82,20 @@ SETTINGS = {"learning_rate": 0.01, "warmup": 5, "lr_decay": 0.995, "patience": 4
 """Optimizer settings of both runs (a larger step than the default problem's: its start, tuned
 for two loads, breaks the stroke and thermal limits under the set's loads by 100-200 %)."""
 MAX_ITER = 200
-QUICK = {"cases": 4, "duration": 3.0, "changes": [1.0, 2.0], "max_iter": 3}
+QUICK = {"cases": 4, "duration": 3.0, "changes": [0.5, 1.0], "lead_m": 8.0, "max_iter": 3}
+"""``--quick``: 3 s rides, the changes at 0.5 and 1 s and the features 8 m (1.4 s) in."""
 FIXED = HERE / "designs" / "uncertainty_sof.toml"
 ADAPTIVE = HERE / "designs" / "uncertainty_sof_mrac.toml"
 """The two designs of the first full run (``studies/designs/adaptation/``), read by ``--oracle``."""
 ORACLE_ROADS = ("watt",)
 """Rides whose own best fixed design the oracle bound computes: those on these roads."""
-ORACLE_SETTINGS = {"learning_rate": 0.003, "warmup": 5, "lr_decay": 0.995, "patience": 40,
+ORACLE_SETTINGS = {"learning_rate": 0.003, "warmup": 5, "lr_decay": 0.998, "patience": 100,
                    "rel_tol": 1e-3}
 """Optimizer settings of the per-ride designs (a finer step than the study's: each starts from
 the fixed design, feasible or nearly so on its ride)."""
-ORACLE_ITER = 150
+ORACLE_ITER = 600
+"""Iterations per ride. Measured (2026-12-20, fresh case 14): 150 iterations reach 0.2822 m/s²,
+600 reach 0.2448 and still improve — each ride's figure is an upper estimate of its optimum."""
 _GAMMAS = ("gamma_x", "gamma_r", "gamma_theta")
 
 
@@ -100,12 +105,15 @@ def _config(controller: str, quick: bool, seed: int | None = None) -> dict:
     unc = dict(cfg["uncertainty"])
     if controller == "sof":
         opt["start"] = [str(p) for p in FIXED_STARTS]
+    scenarios = cfg["scenario"]
     if quick:
         opt["duration"] = QUICK["duration"]
         unc.update(cases=QUICK["cases"], changes=QUICK["changes"])
+        scenarios = [{**sc, "lead_m": QUICK["lead_m"]} if "lead_m" in sc else sc
+                     for sc in scenarios]
     if seed is not None:
         unc["seed"] = seed
-    return {**cfg, "optimize": opt, "uncertainty": unc}
+    return {**cfg, "optimize": opt, "uncertainty": unc, "scenario": scenarios}
 
 
 def _optimize(controller: str, folder: Path, quick: bool, overwrite: bool):
@@ -317,6 +325,7 @@ def oracle(out: Path, quick: bool = False, overwrite: bool = False, fixed: Path 
         "oracle_worst_a_w": bound,
         "oracle_gain_pct": 100.0 * (1.0 - bound / fixed_worst),
         "target_a_w": 0.9 * fixed_worst, "target_within_bound": bool(bound <= 0.9 * fixed_worst),
+        "all_converged": all(r["stop"] == "converged" for r in rows),
         "rides": rows, "wall_time_s": time.perf_counter() - t0})
     io.atomic_write_text(folder / "oracle.json", json.dumps(summary, indent=1, default=float))
     io.atomic_write_text(folder / "oracle.md", _oracle_markdown(summary))
@@ -330,21 +339,27 @@ def _oracle_markdown(s: dict) -> str:
         f"{', '.join(s['roads'])}, where the worst a_w is decided. For each, the static output "
         "feedback and air spring optimized for that ride alone (its load, load changes and "
         f"spring rate known), from the fixed design `{s['fixed_design']}`, every limit 1 % "
-        "inside its rating. Margin = 1 − value / limit.", "",
+        f"inside its rating; at most {ORACLE_ITER} iterations per ride. Margin = 1 − value / "
+        "limit. A ride's own figure is the best design found: an upper estimate of its "
+        "optimum.", "",
         "| ride | a_w fixed (m/s²) | a_w adaptive (m/s²) | a_w, its own fixed design (m/s²) | "
-        "own design's worst margin | binds |", "|---|---:|---:|---:|---:|---|"]
+        "own design's worst margin | binds | iterations, stop |",
+        "|---|---:|---:|---:|---:|---|---|"]
     for r in s["rides"]:
         lines.append(f"| {r['ride']} | {r['fixed_a_w']:.4f} | {r['adaptive_a_w']:.4f} | "
                      f"{r['own_a_w']:.4f} | {100 * r['own_worst_margin']:.1f} % | "
-                     f"{r['own_binding']} |")
+                     f"{r['own_binding']} | {r['iterations']}, {r['stop']} |")
     lines += ["", f"Worst a_w over the fresh sample: fixed design {s['fixed_worst_a_w']:.4f} "
               f"m/s², adaptive design {s['adaptive_worst_a_w']:.4f} m/s². The worst of the "
-              f"rides' own best fixed designs — the most a perfect adaptation could reach — is "
-              f"{s['oracle_worst_a_w']:.4f} m/s², {s['oracle_gain_pct']:.1f} % below the fixed "
-              f"design; 10 % below it is {s['target_a_w']:.4f} m/s², "
-              + ("within this bound." if s["target_within_bound"] else
-                 "below this bound: no adaptation of this structure can reach it on these "
-                 "rides."), ""]
+              f"rides' own best fixed designs — an upper estimate of the most a perfect "
+              f"adaptation could reach — is {s['oracle_worst_a_w']:.4f} m/s², "
+              f"{s['oracle_gain_pct']:.1f} % below the fixed design; 10 % below it is "
+              f"{s['target_a_w']:.4f} m/s², "
+              + ("within reach in principle." if s["target_within_bound"] else
+                 "below this estimate: " + (
+                     "every ride's run converged, so no adaptation of this structure reaches it "
+                     "on these rides." if s["all_converged"] else
+                     "not every ride's run converged, so this decides nothing.")), ""]
     if s["quick"]:
         lines += ["**Quick run (`--quick`): these numbers are not results.**", ""]
     return "\n".join(lines)
@@ -370,7 +385,7 @@ def main(argv=None) -> int:
         if args.json:
             print(json.dumps({k: s[k] for k in (
                 "fixed_worst_a_w", "adaptive_worst_a_w", "oracle_worst_a_w", "oracle_gain_pct",
-                "target_a_w", "target_within_bound", "quick")}))
+                "target_a_w", "target_within_bound", "all_converged", "quick")}))
         else:
             print((args.out / "adaptation" / "oracle" / "oracle.md").read_text())
         return 0
