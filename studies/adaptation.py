@@ -86,7 +86,8 @@ QUICK = {"cases": 4, "duration": 3.0, "changes": [0.5, 1.0], "lead_m": 8.0, "max
 """``--quick``: 3 s rides, the changes at 0.5 and 1 s and the features 8 m (1.4 s) in."""
 FIXED = HERE / "designs" / "uncertainty_sof.toml"
 ADAPTIVE = HERE / "designs" / "uncertainty_sof_mrac.toml"
-"""The two designs of the first full run (``studies/designs/adaptation/``), read by ``--oracle``."""
+"""The two designs of the study's last full run (its record: ``studies/designs/adaptation/``),
+read by ``--oracle``."""
 ORACLE_ROADS = ("watt",)
 """Rides whose own best fixed design the oracle bound computes: those on these roads."""
 ORACLE_SETTINGS = {"learning_rate": 0.003, "warmup": 5, "lr_decay": 0.998, "patience": 100,
@@ -273,8 +274,7 @@ def _markdown(summary, names) -> str:
 
 
 def _design_of(path: Path, problem):
-    values, _ = D.start_values(path, problem.space)
-    z = problem.space.from_values(values)
+    z = D.design_point(path, problem.space)
     return z, problem.space.params(z), problem.space.controller(z)
 
 
@@ -314,8 +314,10 @@ def oracle(out: Path, quick: bool = False, overwrite: bool = False, fixed: Path 
                      "own_worst_margin": float(own["worst_margin"][0]),
                      "own_binding": own["binding"][0], "own_limits_ok": own["limits_ok"],
                      "iterations": len(result.history), "stop": result.final.get("stop")})
-    ok = [r for r in rows if r["own_limits_ok"]]
-    bound = max(r["own_a_w"] for r in ok) if ok else float("nan")
+    # A ride without a design of its own inside the limits has no estimate of its optimum, and
+    # leaving it out would lower the worst: then there is no bound (NaN).
+    bound = (max(r["own_a_w"] for r in rows) if rows and all(r["own_limits_ok"] for r in rows)
+             else float("nan"))
     fixed_worst = judged["fixed"]["worst_a_w"]
     summary = jsonable({
         "fixed_design": str(fixed.relative_to(HERE.parent)),
@@ -324,7 +326,8 @@ def oracle(out: Path, quick: bool = False, overwrite: bool = False, fixed: Path 
         "fixed_worst_a_w": fixed_worst, "adaptive_worst_a_w": judged["adaptive"]["worst_a_w"],
         "oracle_worst_a_w": bound,
         "oracle_gain_pct": 100.0 * (1.0 - bound / fixed_worst),
-        "target_a_w": 0.9 * fixed_worst, "target_within_bound": bool(bound <= 0.9 * fixed_worst),
+        "target_a_w": 0.9 * fixed_worst,
+        "target_within_bound": bool(bound <= 0.9 * fixed_worst),  # False for NaN
         "all_converged": all(r["stop"] == "converged" for r in rows),
         "rides": rows, "wall_time_s": time.perf_counter() - t0})
     io.atomic_write_text(folder / "oracle.json", json.dumps(summary, indent=1, default=float))

@@ -95,8 +95,7 @@ def _config(objective: str, quick: bool, problem_file: Path = PROBLEM, roads=Non
 
 def _causal(problem, causal: Path = CAUSAL):
     """``(params, controller)`` of the causal design `causal` in `problem`'s design space."""
-    values, _ = D.start_values(causal, problem.space)
-    z = problem.space.from_values(values)
+    z = D.design_point(causal, problem.space)
     return problem.space.params(z), problem.space.controller(z)
 
 
@@ -116,8 +115,8 @@ _EVAL = eqx.filter_jit(lambda problem, p, c: problem.evaluate_design(p, c))
 
 
 def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool = False, *,
-              cfg: dict | None = None, causal: Path = CAUSAL, preview: float | None = None,
-              max_iter: int = MAX_ITER) -> dict:
+              cfg: dict | None = None, causal: Path = CAUSAL,
+              preview: float | None = None) -> dict:
     """The bound of the default problem (or of `cfg`'s) for `objective` (run folder `folder`,
     resumed if it holds the run; `overwrite` moves a run there aside and starts again), started
     from the replay of the design `causal`, which is evaluated on the same problem beside it;
@@ -137,7 +136,7 @@ def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool
                   f"{rec['objective']:.4f}, worst margin {-100 * rec['worst_constraint']:+.1f} %",
                   flush=True)
 
-    result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else max_iter,
+    result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else MAX_ITER,
                         settings=settings, out=folder, overwrite=overwrite,
                         resume=(folder / "run.json").is_file() and not overwrite,
                         checkpoint_every=20, progress=progress,

@@ -798,15 +798,14 @@ def start_designs(space, paths) -> list | None:
     design first, then each file's design (`ambujax.design.start_values`), as ``(name, z)``
     pairs (a file's name relative to the working folder where it lies inside it); None without files. A file's value outside the space's bounds raises `ValueError`
     naming the file and the variable."""
-    from ..design import start_values
+    from ..design import design_point
 
     if not paths:
         return None
     out = [("initial design", space.initial())]
     for path in paths:
         try:
-            values, _ = start_values(path, space)
-            out.append((_shown(path), space.from_values(values)))
+            out.append((_shown(path), design_point(path, space)))
         except ValueError as e:
             raise ValueError(f"[optimize] start {path}: {e}") from None
     return out

@@ -27,6 +27,7 @@ from .evaluate import ride_outputs as ride_outputs
 from .evaluate import smooth_max as smooth_max
 from .files import design_toml as design_toml
 from .files import read_design as read_design
+from .files import design_point as design_point
 from .files import start_values as start_values
 from .scenarios import DEFAULT_SCENARIOS as DEFAULT_SCENARIOS
 from .scenarios import Scenario as Scenario

@@ -121,3 +121,11 @@ def start_values(path, space) -> tuple[dict, list]:
         else:
             out[new] = x
     return out, ignored
+
+
+def design_point(path, space):
+    """The point of `space` (its unconstrained coordinates) that a design file gives: the
+    file's values for the space's variables (`start_values`), the others at their initial
+    values."""
+    values, _ = start_values(path, space)
+    return space.from_values(values)
