@@ -332,7 +332,8 @@ class _Segment(eqx.Module):
     g_0: jax.Array  # (nx, 4) FOH road weights at the start of the step
     g_1: jax.Array  # (nx, 4) ... at the end of the step
     const: jax.Array  # (nx + ny,) per-step contribution of a constant force (0 if none)
-    s_x: jax.Array  # (ny, nx) sensors from the state (ny = 24, or 37 with the chassis sensors)
+    s_x: jax.Array  # (ny, nx) sensors from the state (ny = 24; 37 with the chassis sensors;
+    #                 40 with the road scanner too)
     sensors: _model.Output
     sensor_offset: jax.Array  # (ny,) constant sensor offset from the constant force
     outputs: dict  # name -> (Output, constant offset) on the plant state
@@ -359,7 +360,8 @@ def _acc_offset(model, rows, force):
     return rows @ jnp.linalg.solve(model.mass, force)
 
 
-def _segment(params, config, dt, dtype, k_air=None, force=None, chassis=False) -> _Segment:
+def _segment(params, config, dt, dtype, k_air=None, force=None, chassis=False,
+             scan=False) -> _Segment:
     model = _model.build_model(params, config, air_spring_stiffness=k_air)
     n = model.n_dof
     force = jnp.zeros(n, dtype) if force is None else force
@@ -378,12 +380,13 @@ def _segment(params, config, dt, dtype, k_air=None, force=None, chassis=False) -
     phi, g_uc, g_0, g_1 = c2d(a, jnp.concatenate([b_u, b_c], axis=1), b_r,
                               jnp.asarray(dt, dtype))
     g_u, g_c = g_uc[:, :4], g_uc[:, 4]
-    sensor_out = _sensors.sensor_output(model, chassis)
+    sensor_out = _sensors.sensor_output(model, chassis, scan)
     sensor_offset = jnp.concatenate([
         jnp.zeros(16, dtype), _acc_offset(model, model.comp_mount_rows, force),
         _acc_offset(model, model.body_mount_rows, force)] + ([
             jnp.zeros(8, dtype), _acc_offset(model, model.wheel_rows, force),
-            jnp.zeros(1, dtype)] if chassis else []))
+            jnp.zeros(1, dtype)] if chassis else [])
+        + ([jnp.zeros(_sensors.N_SCAN, dtype)] if scan else []))
     s_x = sensor_out.c
     phi_p, g_up, g_cp = phi[:nx, :nx], g_u[:nx], g_c[:nx]
     f_mat = jnp.concatenate([phi_p, s_x @ phi_p])
@@ -603,7 +606,8 @@ def _plant_loop_bwd(res, grad_obj, perturbed, args, static):
     return (d_w.T @ xi_hist, d_w.T @ u_hist, *d_rest)
 
 
-def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype, chassis=False):
+def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype, chassis=False,
+             scan=False):
     """Stretch `j` of the load schedule `sched`: its segment and its parameters.
 
     The air-spring pressures (hence `k_air`, the rates levelled with stretch 0's load) stay as
@@ -612,12 +616,13 @@ def _stretch(params, sched: "LoadSchedule", j: int, k_air, config, dt, dtype, ch
     """
     p_j = sched.params_at(params, j)
     if j == 0:
-        return _segment(p_j, config, dt, dtype, chassis=chassis), p_j
+        return _segment(p_j, config, dt, dtype, chassis=chassis, scan=scan), p_j
     model_tmp = _model.build_model(p_j, config, air_spring_stiffness=k_air)
     xc, yc = P.avi_centre(params)
     rows = _model.point_rows(model_tmp, p_j, xc + sched.dx, yc + sched.dy, on="compartment")
     force = -params.gravity * ((sched.mass[j] - sched.mass[0]) @ rows)
-    return _segment(p_j, config, dt, dtype, k_air=k_air, force=force, chassis=chassis), p_j
+    return _segment(p_j, config, dt, dtype, k_air=k_air, force=force, chassis=chassis,
+                    scan=scan), p_j
 
 
 def _state_map(params_before, params_after, config, n, dtype):
@@ -837,19 +842,24 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
     sched = None if load_change is None else (
         load_change.schedule() if isinstance(load_change, LoadChange) else load_change)
     chassis = _sensors.wants_chassis(controller)
+    scanner = _sensors.scanner_of(controller)
+    scan = scanner is not None
     if sched is None:
-        seg1, p0 = _segment(params, config, dt, dtype, chassis=chassis), params
+        seg1, p0 = _segment(params, config, dt, dtype, chassis=chassis, scan=scan), params
     else:
-        seg1, p0 = _stretch(params, sched, 0, None, config, dt, dtype, chassis)
+        seg1, p0 = _stretch(params, sched, 0, None, config, dt, dtype, chassis, scan)
         k_air = P.air_spring_stiffness(p0)  # levelled with what stands there at the start
     nx = seg1.n_plant
     t = jnp.arange(n_steps + 1, dtype=dtype) * dt
     r = wheel_inputs(road, speed, params.geometry.wheelbase, t).astype(dtype)
-    n_y = seg1.s_x.shape[0]
+    n_y = seg1.s_x.shape[0] - (_sensors.N_SCAN if scan else 0)
     meas_noise = (jnp.zeros((n_steps + 1, n_y), dtype) if noise is None
                   else noise.sample(n_steps + 1, dtype, chassis))
-    if chassis:  # the CAN bus's speed: the last reading, constant over the ride
+    if chassis:  # the CAN bus's speed: the last chassis reading, constant over the ride
         meas_noise = meas_noise.at[:, -1].add(speed)
+    if scan:  # the road scanner's readings, after the chassis sensors
+        meas_noise = jnp.concatenate(
+            [meas_noise, scanner.readings(road, speed, t, dt).astype(dtype)], axis=1)
     peak = params.motor.peak_force
 
     def drive(seg, k0, k1):
@@ -882,7 +892,7 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
     seg, p_seg = seg1, p0
     for j, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:])):
         if j > 0:
-            seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype, chassis)
+            seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype, chassis, scan)
             xi, _, cstate = carry
             xi = _state_map(p_seg, p_next, config, seg.model.n_dof, dtype) @ xi
             # The sensors at the switch already read the new plant (the mass is there).

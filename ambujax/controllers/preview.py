@@ -34,8 +34,18 @@ front estimate now.
 tunable gain ``G`` (4 motors × 2 n_taps, N/m), zero by default: a preview part with zero gain
 changes nothing.
 
+**Look-ahead road scanner** (optional; `ambujax.sensors.RoadScanner`, the stretch beyond the
+wheelbase preview): with a scanner that reads the road `distance` ahead of the front axle, the
+ring buffer holds the scanner's readings instead of the estimate (the last valid reading held
+through a dropout), and every delay grows by ``distance / v``: the same taps read the same
+places on the road, and front taps may now have negative delays, reading the road the front
+wheels meet that many seconds from now (up to ``distance / v``; a lead beyond it reads the
+newest scan).
+
 `WithPreview` adds the part to any controller (its force is added to the base's). Registered
-as ``"sof_preview"`` and ``"sof_mrac_preview"``: the base's tunables plus ``preview_gain``.
+as ``"sof_preview"`` and ``"sof_mrac_preview"``: the base's tunables plus ``preview_gain``;
+``"sof_mrac_scan"`` is the second with a 2 m scanner (`SCANNER`) and taps that use it
+(`SCAN_REAR_LEADS`, `SCAN_FRONT_LEADS`).
 """
 
 from __future__ import annotations
@@ -49,6 +59,7 @@ import numpy as np
 
 from .. import params as P
 from .._checks import FINITE, POSITIVE, check_range, is_traced
+from ..sensors import RoadScanner
 from .base import Controller
 from .registry import ControllerSpec, Tunable, get, register
 
@@ -68,6 +79,17 @@ constant velocity bias b becomes a constant offset b · `LEAK` (5 mm/s: 5 mm at 
 iterations, 2026-12-19): the optimized feedforward uses the high-passed road."""
 MIN_SPEED = 10.0 / 3.6
 """The lowest speed (m/s) the default delay line covers (its buffer: wheelbase / this)."""
+SCANNER = RoadScanner(distance=2.0, noise=0.002, dropout=0.02, burst=0.1)
+"""The road scanner of ``"sof_mrac_scan"``: 2 m beyond the front axle (0.36 s at 20 km/h),
+2 mm r.m.s. height noise, lost 2 % of the time in 0.1 s bursts. Assumed figures of a camera or
+lidar height scan, not a datasheet's; `studies/scanner.py` rides the tuned design with other
+noise, dropout and ideal readings."""
+SCAN_REAR_LEADS = tuple(round(1.1 - 0.05 * i, 2) for i in range(7))
+"""The scanner variant's extra rear taps (s ahead): every 50 ms from 1.1 s (the wheelbase plus
+2 m at 20 km/h: 1.14 s) down to 0.8 s, beyond the wheelbase preview's 0.75 s."""
+SCAN_FRONT_LEADS = tuple(round(0.05 * (i + 1), 2) for i in range(7))
+"""The scanner variant's front leads (s ahead): every 50 ms from 0.05 s to 0.35 s (2 m at
+20 km/h: 0.36 s)."""
 GAIN_BOUND = 5e4
 """Optimizer bound on every preview gain, ±(N/m): 5 kN per 0.1 m of road."""
 
@@ -140,7 +162,8 @@ def _taps(rear_leads, front_delays):
 
 class PreviewState(eqx.Module):
     """The preview part's state: the road estimate's integrator, the ring buffer of estimates
-    (n_buf, 2) and the index of the newest sample."""
+    (or of scans) (n_buf, 2), the index of the newest sample and the scanner's last valid
+    reading."""
 
     z_wheel: jax.Array
     v_wheel: jax.Array
@@ -151,6 +174,8 @@ class PreviewState(eqx.Module):
     rear: jax.Array
     """(2,) the delay line read one wheelbase back: the estimate of the road under the rear
     wheels now (m), RL, RR (recorded; the taps themselves are not)."""
+    held: jax.Array
+    """(2,) the scanner's last valid reading (m); zeros without a scanner."""
 
 
 class Preview(eqx.Module):
@@ -171,10 +196,14 @@ class Preview(eqx.Module):
     """(n_taps,) constant part of each tap's delay (s)."""
     max_delay: float = eqx.field(static=True)
     """The longest delay the ring buffer holds (s); fixes the buffer's size."""
+    scanner: RoadScanner | None = None
+    """The look-ahead road scanner whose readings fill the buffer, or None (the wheelbase
+    preview: the buffer holds the estimate)."""
 
     @classmethod
     def from_params(cls, params: P.Params | None = None, *, gain=None, rear_leads=REAR_LEADS,
-                    front_delays=FRONT_DELAYS, leak=LEAK, min_speed=MIN_SPEED) -> "Preview":
+                    front_delays=FRONT_DELAYS, leak=LEAK, min_speed=MIN_SPEED,
+                    scanner: RoadScanner | None = None) -> "Preview":
         """The preview part designed on the nominal `params`.
 
         - `gain`: (4, 2 n_taps) N/m, zero by default (n_taps = len(rear_leads) +
@@ -183,13 +212,19 @@ class Preview(eqx.Module):
         - `leak`: the road estimate's integrator time constant (s).
         - `min_speed`: the lowest speed (m/s) the delay line covers; with the nominal wheelbase
           it sizes the buffer (a static setting).
+        - `scanner`: a look-ahead `ambujax.sensors.RoadScanner` (module docstring), or None.
+          With one, `front_delays` may be negative (leads) and the buffer also covers its
+          distance at `min_speed` (the distance sizes it, so it is read here as a number).
         """
         params = P.Params() if params is None else params
         alpha, beta = _taps(rear_leads, front_delays)
-        if not np.all(np.isfinite(beta)) or np.any(beta[alpha == 0] < 0):
+        if scanner is not None and not isinstance(scanner, RoadScanner):
+            raise TypeError(f"Preview scanner must be an ambujax.sensors.RoadScanner or None, "
+                            f"got {type(scanner).__name__}.")
+        if not np.all(np.isfinite(beta)) or (scanner is None and np.any(beta[alpha == 0] < 0)):
             raise ValueError(f"Preview front_delays = {list(front_delays)} must be finite and "
                              ">= 0 s (a front tap cannot read the road before the front axle "
-                             "meets it).")
+                             "meets it; give the preview a RoadScanner to read ahead).")
         check_range("Preview min_speed", min_speed, POSITIVE, "m/s",
                     "It is the lowest speed the delay line covers.")
         wheelbase = params.geometry.wheelbase
@@ -198,7 +233,8 @@ class Preview(eqx.Module):
                 wb = float(P.Params().geometry.wheelbase)
         else:
             wb = float(wheelbase)
-        max_delay = max(wb / float(min_speed) + max(0.0, float(np.max(beta))), 0.0)
+        look = 0.0 if scanner is None else _concrete(scanner.distance)
+        max_delay = max((wb + look) / float(min_speed) + max(0.0, float(np.max(beta))), 0.0)
         n = alpha.size
         gain = jnp.zeros((4, 2 * n)) if gain is None else jnp.asarray(gain, float)
         if jnp.shape(gain) != (4, 2 * n):
@@ -207,25 +243,32 @@ class Preview(eqx.Module):
                              f"front) it must be (4, {2 * n}).")
         return cls(estimator=RoadEstimator.from_params(params, leak), gain=gain,
                    wheelbase=jnp.asarray(wheelbase, float), alpha=jnp.asarray(alpha),
-                   beta=jnp.asarray(beta), max_delay=max_delay)
+                   beta=jnp.asarray(beta), max_delay=max_delay, scanner=scanner)
 
     def buffer_size(self, dt) -> int:
         """Samples the ring buffer holds at sample interval `dt` (s)."""
         return int(np.ceil(self.max_delay / dt)) + 2
 
+    @property
+    def look_ahead(self):
+        """How far ahead of the front axle the buffer's newest entry lies (m): the scanner's
+        distance, 0 without one."""
+        return jnp.zeros(()) if self.scanner is None else self.scanner.distance
+
     def delays(self, speed):
         """(n_taps,) each tap's delay (s) at `speed` (m/s), before clipping to the buffer."""
-        return self.alpha * self.wheelbase / speed + self.beta
+        return (self.alpha * self.wheelbase + self.look_ahead) / speed + self.beta
 
     def check_speed(self, speed):
         """On a concrete `speed` (m/s): `ValueError` if the buffer cannot hold the rear taps'
         delay (naming the lowest speed it covers)."""
-        if is_traced((speed, self.alpha, self.beta, self.wheelbase)):
+        if is_traced((speed, self.alpha, self.beta, self.wheelbase, self.look_ahead)):
             return
         longest = float(np.max(np.asarray(self.delays(float(speed)))))
         if longest > self.max_delay + 1e-12:
-            low = float(self.wheelbase) / (self.max_delay - float(np.max(np.where(
-                np.asarray(self.alpha) > 0, np.asarray(self.beta), -np.inf))))
+            low = (float(self.wheelbase) + float(self.look_ahead)) / (
+                self.max_delay - float(np.max(np.where(np.asarray(self.alpha) > 0,
+                                                       np.asarray(self.beta), -np.inf))))
             raise ValueError(
                 f"speed = {float(speed):.4g} m/s is below the lowest speed the preview's delay "
                 f"line covers ({low:.4g} m/s: at this speed its taps need a {longest:.3f} s "
@@ -237,21 +280,30 @@ class Preview(eqx.Module):
         z2 = jnp.zeros(2, dtype)
         return PreviewState(z_wheel=z2, v_wheel=z2,
                             buffer=jnp.zeros((self.buffer_size(dt), 2), dtype),
-                            index=jnp.zeros((), int), road=z2, rear=z2)
+                            index=jnp.zeros((), int), road=z2, rear=z2, held=z2)
 
     def step(self, state: PreviewState, meas, dt):
         if meas.speed is None:
             raise ValueError("the preview reads the chassis sensors, but the measurement has "
                              "none: run it through a controller with chassis_sensors = True "
                              "(WithPreview).")
-        road, (z, v) = self.estimator.step((state.z_wheel, state.v_wheel), meas, dt)
+        if self.scanner is None:
+            road, (z, v) = self.estimator.step((state.z_wheel, state.v_wheel), meas, dt)
+            held = state.held
+        else:
+            if meas.scan is None:
+                raise ValueError("the preview reads a road scanner, but the measurement has no "
+                                 "scan: run it through WithPreview (its road_scanner).")
+            z, v = state.z_wheel, state.v_wheel
+            road = held = jnp.where(meas.scan_valid > 0.5, meas.scan, state.held)
         n = state.buffer.shape[0]
         k = (state.index + 1) % n
         buffer = jax.lax.dynamic_update_slice(state.buffer, road[None, :],
                                               (k, jnp.zeros((), k.dtype)))
         speed = jnp.maximum(meas.speed, 1e-3)
-        # The taps' delays, and one wheelbase (the rear wheels' road now, recorded).
-        delays = jnp.concatenate([self.delays(speed), (self.wheelbase / speed)[None]])
+        # The taps' delays, and the rear wheels' road now (recorded).
+        delays = jnp.concatenate([self.delays(speed),
+                                  ((self.wheelbase + self.look_ahead) / speed)[None]])
         d = jnp.clip(delays / dt, 0.0, n - 2.0)
         i0 = jax.lax.stop_gradient(jnp.floor(d))
         f = (d - i0)[:, None]
@@ -259,10 +311,11 @@ class Preview(eqx.Module):
         read = (1.0 - f) * buffer[(k - i0) % n] + f * buffer[(k - i0 - 1) % n]
         force = self.gain @ read[:-1].reshape(-1)
         return force, PreviewState(z_wheel=z, v_wheel=v, buffer=buffer, index=k, road=road,
-                                   rear=read[-1])
+                                   rear=read[-1], held=held)
 
     def record(self, state: PreviewState):
-        """The front road estimate and its reading one wheelbase back, at each sample (not the
+        """The buffer's newest entry (the front road estimate, or the held scan) and its reading
+        one wheelbase (and the look-ahead) back: the rear road now, at each sample (not the
         buffer, not the taps)."""
         return dict(road=state.road, rear=state.rear)
 
@@ -286,6 +339,11 @@ class WithPreview(Controller):
     def record(self, state):
         return (self.base.record(state[0]), self.preview.record(state[1]))
 
+    @property
+    def road_scanner(self):
+        """The preview's look-ahead scanner (the simulator adds its readings), or None."""
+        return self.preview.scanner
+
     def check_ride(self, params, speed):
         """Concrete checks before a ride (called by the simulator's validation)."""
         self.preview.check_speed(speed)
@@ -302,11 +360,12 @@ def _preview_tunables(n_taps):
 
 
 def register_preview(base_name: str, *, name: str | None = None, rear_leads=REAR_LEADS,
-                     front_delays=FRONT_DELAYS, min_speed=MIN_SPEED):
+                     front_delays=FRONT_DELAYS, min_speed=MIN_SPEED,
+                     scanner: RoadScanner | None = None):
     """Register ``"<base>_preview"``: the registered controller `base_name` with a preview
-    part (taps `rear_leads`, `front_delays`; `min_speed`). Its tunables are the base's plus
-    ``preview_gain`` (4, 2 n_taps; a design variable) and ``preview_leak`` (s; `LEAK` unless a
-    design promotes it)."""
+    part (taps `rear_leads`, `front_delays`; `min_speed`; a look-ahead `scanner` or none). Its
+    tunables are the base's plus ``preview_gain`` (4, 2 n_taps; a design variable) and
+    ``preview_leak`` (s; `LEAK` unless a design promotes it; unused with a scanner)."""
     base = get(base_name)
     n_taps = len(rear_leads) + len(front_delays)
     names = {t.name for t in base.tunables}
@@ -315,14 +374,29 @@ def register_preview(base_name: str, *, name: str | None = None, rear_leads=REAR
         inner = base.build(params, **{k: v for k, v in settings.items() if k in names})
         return WithPreview(inner, Preview.from_params(
             params, gain=preview_gain, rear_leads=rear_leads, front_delays=front_delays,
-            leak=preview_leak, min_speed=min_speed))
+            leak=preview_leak, min_speed=min_speed, scanner=scanner))
 
+    what = ("a wheelbase-preview feedforward from the front axle's road estimate"
+            if scanner is None else
+            f"a preview feedforward from a road scanner {float(scanner.distance):g} m ahead of "
+            "the front axle")
     return register(ControllerSpec(
         name=name or f"{base_name}_preview", cls=WithPreview, build=build,
-        tunables=base.tunables + _preview_tunables(n_taps),
-        summary=f"{base.summary}, with a wheelbase-preview feedforward from the front axle's "
-                "road estimate"))
+        tunables=base.tunables + _preview_tunables(n_taps), summary=f"{base.summary}, with {what}"))
+
+
+def _concrete(x) -> float:
+    if is_traced(x):
+        raise ValueError("the road scanner's distance sizes the preview's buffer: give it as a "
+                         "number when the preview is built (vmap over the other settings).")
+    return float(x)
 
 
 SOF_PREVIEW = register_preview("sof")
 SOF_MRAC_PREVIEW = register_preview("sof_mrac")
+SOF_MRAC_SCAN = register_preview(
+    "sof_mrac", name="sof_mrac_scan", rear_leads=REAR_LEADS + SCAN_REAR_LEADS,
+    front_delays=FRONT_DELAYS + tuple(-x for x in SCAN_FRONT_LEADS), scanner=SCANNER)
+"""The output feedback with its MRAC augmentation and a preview from the 2 m road scanner
+`SCANNER`: the wheelbase preview's 33 taps, then 7 more rear taps (0.8–1.1 s ahead), then 7
+front leads (0.05–0.35 s ahead): 47 taps, a (4, 94) gain."""
