@@ -203,3 +203,24 @@ def test_scanner_readings_and_bad_settings_are_named():
     with pytest.raises(ValueError, match="sizes the preview's buffer"):
         jax.jit(lambda d: Preview.from_params(ambujax.Params(),
                                               scanner=RoadScanner(distance=d)).gain)(1.0)
+
+
+def test_the_scanner_study_file_is_the_preview_problem_with_the_scanner():
+    """studies/scanner.toml is studies/preview.toml with the scanner controller (same
+    scenarios, objective, margin, ride settings), started from its own design, whose preview
+    gains on the wheelbase preview's taps are the preview design's."""
+    from pathlib import Path
+
+    from ambujax import design as D
+    from ambujax.analysis import optimize as O
+
+    studies = Path(__file__).resolve().parents[2] / "studies"
+    cfg, base = (O.load_config(studies / f) for f in ("scanner.toml", "preview.toml"))
+    assert cfg["optimize"]["controller"] == "sof_mrac_scan"
+    for key in ("objective", "margin", "duration", "dt", "learning_rate"):
+        assert cfg["optimize"][key] == base["optimize"][key], key
+    assert cfg["scenario"] == base["scenario"]
+    assert cfg["optimize"]["start"] == [str(studies / "designs" / "sof_mrac_scan.toml")]
+    _, scan = D.read_design(studies / "designs" / "sof_mrac_scan.toml")
+    assert scan["sof_mrac_scan.preview_gain"].shape == (4, 94)
+    assert O.settings_from_config(cfg).step_scale == (("sof_mrac_scan.preview_gain", 8.0),)
