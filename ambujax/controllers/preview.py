@@ -36,8 +36,10 @@ changes nothing.
 
 **Look-ahead road scanner** (optional; `ambujax.sensors.RoadScanner`, the stretch beyond the
 wheelbase preview): with a scanner that reads the road `distance` ahead of the front axle, the
-ring buffer holds the scanner's readings instead of the estimate (the last valid reading held
-through a dropout), and every delay grows by ``distance / v``: the same taps read the same
+ring buffer holds the scanner's readings instead of the estimate — the last valid reading held
+through a dropout, then high-passed at 1/`leak` like the estimate (``y_k = a y_{k−1} + x_k −
+x_{k−1}``, ``a = exp(−dt/leak)``), so that the same gains see the same signal and a step in the
+road gives no lasting force — and every delay grows by ``distance / v``: the same taps read the same
 places on the road, and front taps may now have negative delays, reading the road the front
 wheels meet that many seconds from now (up to ``distance / v``; a lead beyond it reads the
 newest scan).
@@ -176,6 +178,9 @@ class PreviewState(eqx.Module):
     wheels now (m), RL, RR (recorded; the taps themselves are not)."""
     held: jax.Array
     """(2,) the scanner's last valid reading (m); zeros without a scanner."""
+    scan_hp: jax.Array
+    """(2,) that reading high-passed at 1/leak (m): what enters the buffer; zeros without a
+    scanner."""
 
 
 class Preview(eqx.Module):
@@ -280,7 +285,7 @@ class Preview(eqx.Module):
         z2 = jnp.zeros(2, dtype)
         return PreviewState(z_wheel=z2, v_wheel=z2,
                             buffer=jnp.zeros((self.buffer_size(dt), 2), dtype),
-                            index=jnp.zeros((), int), road=z2, rear=z2, held=z2)
+                            index=jnp.zeros((), int), road=z2, rear=z2, held=z2, scan_hp=z2)
 
     def step(self, state: PreviewState, meas, dt):
         if meas.speed is None:
@@ -289,13 +294,15 @@ class Preview(eqx.Module):
                              "(WithPreview).")
         if self.scanner is None:
             road, (z, v) = self.estimator.step((state.z_wheel, state.v_wheel), meas, dt)
-            held = state.held
+            held, hp = state.held, state.scan_hp
         else:
             if meas.scan is None:
                 raise ValueError("the preview reads a road scanner, but the measurement has no "
                                  "scan: run it through WithPreview (its road_scanner).")
             z, v = state.z_wheel, state.v_wheel
-            road = held = jnp.where(meas.scan_valid > 0.5, meas.scan, state.held)
+            held = jnp.where(meas.scan_valid > 0.5, meas.scan, state.held)
+            road = hp = (jnp.exp(-dt / self.estimator.leak) * state.scan_hp
+                         + held - state.held)
         n = state.buffer.shape[0]
         k = (state.index + 1) % n
         buffer = jax.lax.dynamic_update_slice(state.buffer, road[None, :],
@@ -311,11 +318,11 @@ class Preview(eqx.Module):
         read = (1.0 - f) * buffer[(k - i0) % n] + f * buffer[(k - i0 - 1) % n]
         force = self.gain @ read[:-1].reshape(-1)
         return force, PreviewState(z_wheel=z, v_wheel=v, buffer=buffer, index=k, road=road,
-                                   rear=read[-1], held=held)
+                                   rear=read[-1], held=held, scan_hp=hp)
 
     def record(self, state: PreviewState):
-        """The buffer's newest entry (the front road estimate, or the held scan) and its reading
-        one wheelbase (and the look-ahead) back: the rear road now, at each sample (not the
+        """The buffer's newest entry (the front road estimate, or the high-passed scan) and its
+        reading one wheelbase (and the look-ahead) back: the rear road now, at each sample (not the
         buffer, not the taps)."""
         return dict(road=state.road, rear=state.rear)
 
@@ -365,7 +372,8 @@ def register_preview(base_name: str, *, name: str | None = None, rear_leads=REAR
     """Register ``"<base>_preview"``: the registered controller `base_name` with a preview
     part (taps `rear_leads`, `front_delays`; `min_speed`; a look-ahead `scanner` or none). Its
     tunables are the base's plus ``preview_gain`` (4, 2 n_taps; a design variable) and
-    ``preview_leak`` (s; `LEAK` unless a design promotes it; unused with a scanner)."""
+    ``preview_leak`` (s; `LEAK` unless a design promotes it; with a scanner, the time constant
+    of the scan's high-pass)."""
     base = get(base_name)
     n_taps = len(rear_leads) + len(front_delays)
     names = {t.name for t in base.tunables}

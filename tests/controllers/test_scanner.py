@@ -33,24 +33,30 @@ def _ride(controller, speed=WHOLE, duration=2.5, road=None, **kw):
                             duration=duration, dt=DT, **kw)
 
 
-def _scan_preview(scanner, **kw):
-    return WithPreview(_sof(), Preview.from_params(ambujax.Params(), scanner=scanner, **kw))
+LONG = 1e4  # s: a high-pass this slow passes a 2.5 s ride to 3e-5 m
+
+
+def _scan_preview(scanner, leak=LONG, **kw):
+    return WithPreview(_sof(), Preview.from_params(ambujax.Params(), scanner=scanner,
+                                                   leak=leak, **kw))
 
 
 def test_an_ideal_scanner_reads_the_road_ahead_and_the_taps_read_the_same_places():
-    """With no noise and no dropout the buffer's newest entry at sample k is the road the front
-    wheels meet `AHEAD` samples later, and the delay line read one wheelbase back (+ the
-    look-ahead) is the road under the rear wheels now: the taps' delays grow by distance / v,
-    so each tap reads the place on the road it read without the scanner. With zero gain the
-    ride is the base controller's, bit for bit."""
+    """With no noise, no dropout and a long leak the buffer's newest entry at sample k is the
+    road the front wheels meet `AHEAD` samples later, and the delay line read one wheelbase
+    back (+ the look-ahead) is that entry 1000 samples earlier, bit for bit, and the road under
+    the rear wheels now: the taps' delays grow by distance / v, so each tap reads the place on
+    the road it read without the scanner. With zero gain the ride is the base controller's,
+    bit for bit."""
     ctrl = _scan_preview(RoadScanner(distance=DISTANCE))
     traj = _ride(ctrl)
     road = np.asarray(traj.road)
     newest = np.asarray(traj.controller_state[1]["road"])
     rear = np.asarray(traj.controller_state[1]["rear"])
     assert road[:, :2].max() > 0.09 and road[:, 2:].max() > 0.09
-    np.testing.assert_allclose(newest[:-AHEAD], road[AHEAD:, :2], atol=1e-12)
-    np.testing.assert_allclose(rear[800 + AHEAD:], road[800 + AHEAD:, 2:], atol=1e-12)
+    np.testing.assert_allclose(newest[:-AHEAD], road[AHEAD:, :2], atol=3e-5)
+    np.testing.assert_array_equal(rear[800 + AHEAD:], newest[:-(800 + AHEAD)])
+    np.testing.assert_allclose(rear[800 + AHEAD:], road[800 + AHEAD:, 2:], atol=3e-5)
     # The hump reaches the scan before the front wheels: 200 samples earlier.
     k_scan = int(np.argmax(newest[:, 0] > 0.05))
     k_front = int(np.argmax(road[:, 0] > 0.05))
@@ -76,13 +82,30 @@ def test_a_front_lead_reads_the_road_the_front_wheels_meet_later():
 
     ctrl = WithPreview(Zero(), Preview.from_params(
         ambujax.Params(), gain=gain, rear_leads=(), front_delays=(-lead,),
-        scanner=RoadScanner(distance=DISTANCE)))
+        scanner=RoadScanner(distance=DISTANCE), leak=LONG))
     traj = _ride(ctrl, duration=1.5)
     road = np.asarray(traj.road[:, 0])
     # The command at sample k is computed from the readings at k (the road at k + 100).
     force = np.asarray(traj.force_cmd[:, 0])
-    np.testing.assert_allclose(force[:-100], road[100:], atol=1e-12)
+    np.testing.assert_allclose(force[:-100], road[100:], atol=3e-5)
     assert road.max() > 0.09
+    k_force, k_road = (int(np.argmax(x > 0.05)) for x in (force, road))
+    assert k_road - k_force == 100
+
+
+def test_the_scan_is_high_passed_like_the_estimate():
+    """A step ahead: with a 1 s leak the buffer's entry decays as the high-passed step (no
+    lasting preview force on a level change), as the front axle's estimate does."""
+    traj = _ride(_scan_preview(RoadScanner(distance=DISTANCE), leak=1.0),
+                 road=ambujax.road.Step(start=3.0), duration=3.5)
+    scan = np.asarray(traj.controller_state[1]["road"][:, 0])
+    road = np.asarray(traj.road[:, 0])
+    h = road.max()
+    k0 = int(np.argmax(scan))  # the (ramped) step has reached the scan
+    assert k0 == int(np.argmax(road >= h)) - AHEAD
+    assert scan[k0] == pytest.approx(h, rel=0.03)
+    for secs in (1.0, 2.0):
+        assert scan[k0 + int(secs / DT)] == pytest.approx(scan[k0] * np.exp(-secs), rel=1e-3)
 
 
 def test_dropouts_have_the_fraction_and_burst_length_asked_for_and_are_seeded():
@@ -102,7 +125,8 @@ def test_dropouts_have_the_fraction_and_burst_length_asked_for_and_are_seeded():
 
 def test_noise_has_its_standard_deviation_and_a_lost_reading_is_held():
     """The scanner's readings carry white noise of the asked standard deviation on each track;
-    while a reading is lost (flag 0, reading 0) the preview holds the last valid one."""
+    while a reading is lost (flag 0, reading 0) the preview holds the last valid one (seen
+    through a long leak)."""
     t = jnp.arange(100_000) * DT
     flat = ambujax.road.Step(height=0.0)
     r = np.asarray(RoadScanner(distance=1.0, noise=0.002).readings(flat, 5.0, t, DT))
@@ -124,7 +148,8 @@ def test_noise_has_its_standard_deviation_and_a_lost_reading_is_held():
         if valid[k]:
             last = read[k, :2]
         expect[k] = last
-    np.testing.assert_allclose(held, expect, atol=1e-12)
+    np.testing.assert_allclose(held, expect, atol=3e-5)
+    assert np.abs(np.diff(expect[:, 0])).max() > 1e-3  # noise steps of 1 mm are resolved
 
 
 def test_scan_gradients_match_central_differences():
