@@ -20,8 +20,10 @@ Steps:
    ideal readings, more noise, more and longer dropouts — beside the wheelbase-preview design
    on its own problem.
 
-Writes ``OUT/scanner/``: ``scanner.json``, ``scanner.md`` and ``scanner_hump.png`` (the Watt
-hump at nominal load: the scanner design against the wheelbase preview in time).
+Writes ``OUT/scanner/``: ``scanner.json``, ``scanner.md``, ``scanner_hump.png`` (the Watt
+hump at nominal load: the scanner design against the wheelbase preview in time) and
+``scanner_lookahead.png`` (the hump's a_w cut against the look-ahead beyond the front axle: the
+two designs beside the preview-limited bound of ``studies/designs/bound_preview/``).
 
 Run: ``python studies/scanner.py [--out DIR] [--design FILE] [--iterations N] [--json]``;
 ``python studies/scanner.py --map`` rewrites the start design.
@@ -58,6 +60,8 @@ PROBLEM = HERE / "scanner.toml"
 DESIGN = HERE / "designs" / "sof_mrac_scan.toml"
 PREVIEW_PROBLEM = HERE / "preview.toml"
 PREVIEW_DESIGN = HERE / "designs" / "sof_mrac_preview.toml"
+BOUND = HERE / "designs" / "bound_preview" / "bound_preview.json"
+"""The preview-limited bound's record (``python studies/bound.py --preview``)."""
 SCANNERS = {
     "as designed (2 mm, 2 % lost in 0.1 s bursts)": PV.SCANNER,
     "ideal (no noise, never lost)": RoadScanner(distance=PV.SCANNER.distance),
@@ -167,6 +171,43 @@ def _plot(problem, params, ctrl, p_problem, p_params, p_ctrl, path):
     io.atomic_write_bytes(path, buf.getvalue())
 
 
+def _lookahead_plot(summary, path):
+    """The hump's a_w cut against the look-ahead: the bound's curve and the two designs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = summary["names"]
+    rides = summary["rides"]
+    scan = rides[next(k for k in rides if k.startswith("scanner, as designed"))]
+    wheel = rides[next(k for k in rides if k.startswith("wheelbase preview"))]
+    distance = float(PV.SCANNER.distance)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for load, colour, word in (("nominal", "C0", "nominal"), ("table5", "C1", "Table 5")):
+        k = names.index(f"watt@20/{load}")
+        if BOUND.is_file():
+            curve = json.loads(BOUND.read_text())["curve"]
+            d = [c["preview_m"] for c in curve]
+            cut = [next(v for n, v in c["cut"].items() if n.startswith(f"watt@20/{load}"))
+                   for c in curve]
+            ax.plot(d, cut, "--", color=colour, marker=".",
+                    label=f"preview-limited bound, {word} load")
+        ax.plot([0.0, distance], [wheel["reduction_a_w_pct"][k], scan["reduction_a_w_pct"][k]],
+                "-", color=colour, marker="o",
+                label=f"designs (wheelbase preview, scanner), {word} load")
+    ax.set_xlabel("look-ahead beyond the front axle (m)")
+    ax.set_ylabel("a_w cut on the Watt hump (%)")
+    ax.set_title("Watt hump at 20 km/h: comfort against look-ahead")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    buf = BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    io.atomic_write_bytes(path, buf.getvalue())
+
+
 def _markdown(s) -> str:
     names = s["names"]
     lines = [f"# Road scanner against wheelbase preview: {s['design']}", "",
@@ -181,7 +222,11 @@ def _markdown(s) -> str:
                  zip(r["reduction_a_w_pct"], r["worst_margin_pct"], r["binding"])]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {r['limits_ok']} |")
     lines += ["", "Each cell: a_w cut (worst margin, the limit it is).", "",
-              "![the Watt hump](scanner_hump.png)", ""]
+              "![the Watt hump](scanner_hump.png)", "",
+              "![comfort against look-ahead](scanner_lookahead.png)", "",
+              "The bound (`studies/designs/bound_preview/`) is the most any controller with that "
+              "look-ahead could give on the hump under the same limits (its rides have a 6 m "
+              "run-up; at the designs' 1 m it gave the same figures at 0 m).", ""]
     return "\n".join(lines)
 
 
@@ -211,6 +256,7 @@ def main(argv=None) -> int:
                         "margin": float(problem.margin), "names": list(problem.names),
                         "rides": rides})
     _plot(problem, params, ctrl, p_problem, p_params, p_ctrl, folder / "scanner_hump.png")
+    _lookahead_plot(summary, folder / "scanner_lookahead.png")
     io.atomic_write_text(folder / "scanner.json", json.dumps(summary, indent=1, default=float))
     io.atomic_write_text(folder / "scanner.md", _markdown(summary))
     if args.json:
