@@ -186,10 +186,9 @@ def _figure_case(problem, fresh_cases) -> int:
 
 
 def _plot(problem, designs, index, path, cases):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ambujax.report.plots import save_figure
 
     s0 = len(problem.names) - problem.uncertainty.cases
     trajs = {name: _RIDES(problem, p, c) for name, (p, c) in designs.items()}
@@ -232,12 +231,7 @@ def _plot(problem, designs, index, path, cases):
         a.grid(alpha=0.3)
         a.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    from io import BytesIO
-
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    io.atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 def _markdown(summary, names) -> str:

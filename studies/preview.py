@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from io import BytesIO
 from pathlib import Path
 
 import equinox as eqx
@@ -34,6 +33,7 @@ from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.cli._common import jsonable
 from ambujax.controllers import WithPreview
+from ambujax.report.plots import save_figure
 
 use_float64()
 
@@ -62,16 +62,11 @@ def _judge(problem, params, ctrl) -> dict:
                               and np.all(margins >= float(problem.margin) - 1e-12))}
 
 
-def _plot(problem, params, designs, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    i = problem.names.index("watt@20/nominal")
-    trajs = {k: _RIDES(problem, params, c) for k, c in designs.items()}
+def plot_hump_rides(ax, problem, params, trajs: dict, i: int, title: str):
+    """On three axes: the pelvis acceleration, the largest |stroke| with its limit and the
+    largest |motor force| with its peak rating of ride `i` of each trajectory in `trajs`
+    (label -> batched trajectory)."""
     t = np.arange(problem.n_steps) * problem.dt
-    fig, ax = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
     for k, tr in trajs.items():
         ax[0].plot(t, np.asarray(tr.pelvis_acc)[i], label=k, lw=1)
         ax[1].plot(t, 1e3 * np.max(np.abs(np.asarray(tr.stroke)[i]), axis=1), label=k)
@@ -82,6 +77,23 @@ def _plot(problem, params, designs, path):
     ax[1].axhline(lim * (1 - float(problem.margin)), color="r", ls="--", lw=0.8,
                   label="limit less the required margin")
     ax[2].axhline(float(motor.peak_force), color="r", ls=":", label="peak force rating")
+    ax[0].set_ylabel("pelvis acceleration (m/s²)")
+    ax[0].set_title(title)
+    ax[1].set_ylabel("largest |stroke| (mm)")
+    ax[1].set_title("strokes")
+    ax[2].set_ylabel("largest |motor force| (N)")
+    ax[2].set_title("motor forces")
+
+
+def _plot(problem, params, designs, path):
+    import matplotlib.pyplot as plt
+
+    i = problem.names.index("watt@20/nominal")
+    trajs = {k: _RIDES(problem, params, c) for k, c in designs.items()}
+    t = np.arange(problem.n_steps) * problem.dt
+    fig, ax = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
+    plot_hump_rides(ax, problem, params, trajs, i, "Watt hump at 20 km/h, nominal load: the "
+                    "design with and without its preview feedforward")
     tr = trajs["with preview"]
     rec = tr.controller_state[1]
     road = np.asarray(tr.road)[i]
@@ -91,13 +103,6 @@ def _plot(problem, params, designs, path):
     ax[3].plot(t, 1e3 * road[:, 2], "0.3", lw=2, alpha=0.4, label="road under the rear left wheel")
     ax[3].plot(t, 1e3 * np.asarray(rec["rear"])[i, :, 0], "m--", lw=1,
                label="the estimate read one wheelbase back")
-    ax[0].set_ylabel("pelvis acceleration (m/s²)")
-    ax[0].set_title("Watt hump at 20 km/h, nominal load: the design with and without its "
-                    "preview feedforward")
-    ax[1].set_ylabel("largest |stroke| (mm)")
-    ax[1].set_title("strokes")
-    ax[2].set_ylabel("largest |motor force| (N)")
-    ax[2].set_title("motor forces")
     ax[3].set_ylabel("road height (mm)")
     ax[3].set_title("road estimate and delay line")
     ax[3].set_xlabel("time (s)")
@@ -106,10 +111,7 @@ def _plot(problem, params, designs, path):
         a.legend(fontsize=8, loc="upper right")
     ax[0].set_xlim(0, 4)
     fig.tight_layout()
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    io.atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 def _markdown(s) -> str:

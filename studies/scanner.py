@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from io import BytesIO
 from pathlib import Path
 
 import equinox as eqx
@@ -48,6 +47,7 @@ from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.cli._common import jsonable
 from ambujax.controllers import preview as PV
+from ambujax.report.plots import save_figure
 from ambujax.sensors import RoadScanner
 
 use_float64()
@@ -133,49 +133,25 @@ def _point(problem_file, design):
 
 
 def _plot(problem, params, ctrl, p_problem, p_params, p_ctrl, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     i = problem.names.index("watt@20/nominal")
     trajs = {"road scanner 2 m ahead": _preview._RIDES(problem, params, ctrl),
              "wheelbase preview": _preview._RIDES(p_problem, p_params, p_ctrl)}
-    t = np.arange(problem.n_steps) * problem.dt
     fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
-    for k, tr in trajs.items():
-        ax[0].plot(t, np.asarray(tr.pelvis_acc)[i], label=k, lw=1)
-        ax[1].plot(t, 1e3 * np.max(np.abs(np.asarray(tr.stroke)[i]), axis=1), label=k)
-        ax[2].plot(t, np.max(np.abs(np.asarray(tr.force)[i]), axis=1), label=k)
-    motor = params.motor
-    lim = 1e3 * float(motor.stroke_limit)
-    ax[1].axhline(lim, color="r", ls=":", label="stroke limit")
-    ax[1].axhline(lim * (1 - float(problem.margin)), color="r", ls="--", lw=0.8,
-                  label="limit less the required margin")
-    ax[2].axhline(float(motor.peak_force), color="r", ls=":", label="peak force rating")
-    ax[0].set_ylabel("pelvis acceleration (m/s²)")
-    ax[0].set_title("Watt hump at 20 km/h, nominal load: road scanner against wheelbase preview")
-    ax[1].set_ylabel("largest |stroke| (mm)")
-    ax[1].set_title("strokes")
-    ax[2].set_ylabel("largest |motor force| (N)")
-    ax[2].set_title("motor forces")
+    _preview.plot_hump_rides(ax, problem, params, trajs, i, "Watt hump at 20 km/h, nominal "
+                             "load: road scanner against wheelbase preview")
     ax[2].set_xlabel("time (s)")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=8, loc="upper right")
     ax[0].set_xlim(0, 4)
     fig.tight_layout()
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    io.atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 def _lookahead_plot(summary, path):
     """The hump's a_w cut against the look-ahead: the bound's curve and the two designs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names = summary["names"]
@@ -202,10 +178,7 @@ def _lookahead_plot(summary, path):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    io.atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 def _markdown(s) -> str:

@@ -27,7 +27,7 @@ DURATION = 0.3
 
 
 BUILT_IN = ("passive", "skyhook", "sof", "pole", "lqr", "mrac", "sof_mrac", "sof_preview",
-            "sof_mrac_preview")
+            "sof_mrac_preview", "sof_mrac_scan")
 
 
 def test_the_parametrization_below_is_every_registered_controller():
@@ -42,9 +42,11 @@ def test_the_parametrization_below_is_every_registered_controller():
 # preview controllers are slow-marked too (suite time): their rides run under jit(vmap) in
 # controllers/test_preview.py (test_registered_preview_controllers_build_vmap_and_start_as_
 # their_base) and their gradients against central differences there
-# (test_preview_gain_and_speed_gradients_match_central_differences).
+# (test_preview_gain_and_speed_gradients_match_central_differences), the scanner's in
+# controllers/test_scanner.py.
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
-                                  if n in ("mrac", "sof_preview", "sof_mrac_preview") else n
+                                  if n in ("mrac", "sof_preview", "sof_mrac_preview",
+                                           "sof_mrac_scan") else n
                                   for n in controllers.names()])
 def test_every_registered_controller_under_jit_vmap_grad(name):
     """Each controller of the registry (as registered when the tests are collected), built
