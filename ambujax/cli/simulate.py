@@ -27,7 +27,8 @@ def add_parser(sub) -> None:
                             "passive, or the controller of --design)")
     sim.add_argument("--design", type=Path, default=None, metavar="FILE",
                      help="a design.toml or design.json written by 'ambujax optimize': its "
-                          "vehicle and controller settings")
+                          "vehicle and controller settings (with another --controller: its "
+                          "vehicle only)")
     sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="set a tunable of the controller (e.g. skyhook.gain=5000, "
                           "mrac.lam=3.1,3.1,6.3) or a vehicle parameter by its path (e.g. "
@@ -172,6 +173,9 @@ def _controller(args):
         owner, values = D.read_design(args.design)
         if name is not None and name != owner:  # keep the hardware, drop the other's settings
             values = {k: v for k, v in values.items() if D.resolve(k, owner)[0] == "param"}
+            print(f"note: {args.design} is a design of the controller {owner!r}; the ride uses "
+                  f"its vehicle values with {name!r} at its default settings (leave out "
+                  "--controller to ride the design's own).", file=sys.stderr)
         name = name or owner
     name = name or "passive"
     for attr, option, ctrl, tunables, factor in _SHORTCUTS:

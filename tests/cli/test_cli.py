@@ -98,6 +98,14 @@ def test_simulate_set_shortcut_and_design_file_agree_with_the_api(capsys, tmp_pa
     code, _, err = _run(capsys, *ride, "--controller", "pole", "--set", "skyhook.gain=5000")
     assert code == cli.EXIT_BAD_INPUT
     assert "'skyhook.gain' is a tunable of the controller 'skyhook'" in err
+    # Another controller with the design file rides its vehicle only, and says so.
+    code, text, err = _run(capsys, *ride, "--design", str(tmp_path / "design.toml"),
+                           "--controller", "passive")
+    passive = aj.ride_metrics(aj.simulate(p, aj.road.parse_road("step"), aj.Passive(),
+                                          speed=20 / 3.6, duration=1.5))
+    assert code == 0 and json.loads(text)["a_w"] == pytest.approx(float(passive["a_w"]),
+                                                                  rel=1e-12)
+    assert "is a design of the controller 'skyhook'" in err and "'passive'" in err
 
 
 @pytest.mark.parametrize("argv,match", [
