@@ -26,7 +26,8 @@ aside), ``adaptation.json``,
 road: the adaptive estimates after each load change against the weight that changed, the
 tracking error with and without adaptation, the strokes of the three designs with the limit).
 
-Run: ``python studies/adaptation.py [--json] [--out DIR] [--quick]``; ``--json`` prints one
+Run: ``python studies/adaptation.py [--json] [--out DIR] [--quick] [--oracle | --why]``;
+``--json`` prints one
 JSON object (``adaptive_worst_a_w``, ``fixed_worst_a_w`` in m/s², ``limits_ok`` for both, ...).
 ``--quick``: 4 sampled cases, 3 s rides and a few iterations, to try it; its numbers are not
 results.
@@ -44,6 +45,12 @@ the fixed design, "10 % below" is within reach of adaptation in principle; when 
 bound decides nothing unless every ride's run converged. Reads the two designs kept in
 ``studies/designs/`` (``--fixed``, ``--adaptive``), writes ``OUT/adaptation/oracle/`` (a
 resumable run folder per ride, ``oracle.json``, ``oracle.md``).
+
+**What each part of the adaptation does** (``--why``): the adaptive design kept in
+``studies/designs/`` re-ridden on the fresh sample with each part of its adaptive law changed
+in turn (`ambujax.controllers.mrac.ablations`: adaptation off, faster rates, no saturation
+freeze, wider projection boxes, and the dead zone and e-modification off where the design has
+them): the worst a_w and the worst margin of each; writes ``OUT/adaptation/why.{json,md}``.
 """
 
 from __future__ import annotations
@@ -64,6 +71,7 @@ from ambujax import io
 from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.cli._common import jsonable
+from ambujax.controllers.mrac import ablations
 from ambujax.design import uncertainty as U
 
 use_float64()
@@ -362,6 +370,38 @@ def _oracle_markdown(s: dict) -> str:
     return "\n".join(lines)
 
 
+def why(out: Path, quick: bool = False, adaptive: Path = ADAPTIVE) -> dict:
+    """The adaptive design on the fresh sample with each part of its law changed in turn
+    (module docstring); writes ``OUT/adaptation/why.{json,md}``."""
+    problem, _, _ = O.problem_from_config(_config("sof_mrac", quick, FRESH_SEED))
+    z = D.design_point(adaptive, problem.space)
+    params, ctrl = problem.space.params(z), problem.space.controller(z)
+    rows = {}
+    for label, law in ablations(ctrl).items():
+        r = _judge(problem, params, law)
+        k = int(np.nanargmax(r["a_w"])) if np.any(np.isfinite(r["a_w"])) else 0
+        rows[label] = {"worst_a_w": r["worst_a_w"], "worst_ride": problem.names[k],
+                       "worst_margin_pct": 100.0 * float(np.nanmin(r["worst_margin"])),
+                       "limits_ok": r["limits_ok"]}
+    s = jsonable({"design": str(adaptive.relative_to(HERE.parent)) if adaptive.is_relative_to(
+        HERE.parent) else str(adaptive), "fresh_seed": FRESH_SEED, "quick": quick,
+        "margin": float(problem.margin), "parts": rows})
+    folder = out / "adaptation"
+    io.atomic_write_text(folder / "why.json", json.dumps(s, indent=1, default=float))
+    lines = [f"# What each part of the adaptation does: {s['design']}", "",
+             f"The fresh sample (seed {FRESH_SEED}) of `studies/uncertainty.toml`; each row "
+             "changes one part of the adaptive law (`ambujax.controllers.mrac.ablations`). "
+             "Worst margin = the smallest 1 − value / limit over every ride and limit; "
+             f"required {100 * s['margin']:.0f} %.", "",
+             "| adaptive law | worst a_w (m/s²) | on the ride | worst margin | every limit with "
+             "its margin |", "|---|---:|---|---:|---|"]
+    for label, r in rows.items():
+        lines.append(f"| {label} | {r['worst_a_w']:.4f} | {r['worst_ride']} | "
+                     f"{r['worst_margin_pct']:+.1f} % | {'yes' if r['limits_ok'] else 'no'} |")
+    io.atomic_write_text(folder / "why.md", "\n".join(lines + [""]))
+    return s
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("results"), help="output folder")
@@ -374,8 +414,16 @@ def main(argv=None) -> int:
                     "(OUT/adaptation/oracle/)")
     ap.add_argument("--fixed", type=Path, default=FIXED, help="fixed design, for --oracle")
     ap.add_argument("--adaptive", type=Path, default=ADAPTIVE,
-                    help="adaptive design, for --oracle")
+                    help="adaptive design, for --oracle and --why")
+    ap.add_argument("--why", action="store_true",
+                    help="the adaptive design with each part of its law changed in turn "
+                    "(OUT/adaptation/why.md)")
     args = ap.parse_args(argv)
+    if args.why:
+        s = why(args.out, args.quick, args.adaptive.resolve())
+        print(json.dumps(s["parts"]) if args.json else
+              (args.out / "adaptation" / "why.md").read_text())
+        return 0
     if args.oracle:
         s = oracle(args.out, args.quick, args.overwrite, args.fixed.resolve(),
                    args.adaptive.resolve())

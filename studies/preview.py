@@ -13,7 +13,11 @@ its limit, the largest motor force with its peak rating, and the road estimate u
 wheels against the road the simulator drove, with the rear wheels' road and the tap that reads
 it).
 
-Run: ``python studies/preview.py [--design FILE] [--out DIR] [--json]``.
+``--why``: the design's hump rides with each part of its MRAC augmentation changed in turn
+(`ambujax.controllers.mrac.ablations`: adaptation off, faster rates, no saturation freeze,
+wider projection boxes), to show which part holds the stroke; writes ``OUT/preview/why.{json,md}``.
+
+Run: ``python studies/preview.py [--design FILE] [--out DIR] [--json] [--why]``.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.cli._common import jsonable
 from ambujax.controllers import WithPreview
+from ambujax.controllers.mrac import ablations
 from ambujax.report.plots import save_figure
 
 use_float64()
@@ -132,11 +137,40 @@ def _markdown(s) -> str:
     return "\n".join(lines)
 
 
+def _why(problem, params, ctrl: WithPreview, folder: Path, design: Path) -> dict:
+    """The hump rides with each part of the base's adaptive law changed in turn."""
+    hump = [k for k, n in enumerate(problem.names) if n.startswith("watt")]
+    rows = {}
+    for label, law in ablations(ctrl.base).items():
+        r = _judge(problem, params, eqx.tree_at(lambda c: c.base, ctrl, law))
+        rows[label] = {"rides": [problem.names[k] for k in hump],
+                       **{key: [r[key][k] for k in hump] for key in (
+                           "reduction_a_w_pct", "worst_margin_pct", "binding")}}
+    shown = design.relative_to(HERE.parent) if design.is_absolute() and design.is_relative_to(
+        HERE.parent) else design
+    s = jsonable({"design": str(shown), "margin": float(problem.margin), "parts": rows})
+    io.atomic_write_text(folder / "why.json", json.dumps(s, indent=1, default=float))
+    lines = [f"# Which part of the MRAC augmentation holds the stroke: {shown}", "",
+             "The Watt hump rides of `studies/preview.toml`, each row with one part of the "
+             "adaptive law changed (`ambujax.controllers.mrac.ablations`): a_w cut (worst "
+             f"margin 1 − value / limit, the limit it is); required {100 * s['margin']:.0f} %.",
+             "", "| adaptive law | " + " | ".join(rows["as designed"]["rides"]) + " |",
+             "|---|" + "---:|" * len(hump)]
+    for label, r in rows.items():
+        lines.append(f"| {label} | " + " | ".join(
+            f"{a:.1f} % ({m:+.1f} %, {b})" for a, m, b in zip(
+                r["reduction_a_w_pct"], r["worst_margin_pct"], r["binding"])) + " |")
+    io.atomic_write_text(folder / "why.md", "\n".join(lines + [""]))
+    return s
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--design", type=Path, default=DESIGN, help="the preview design file")
     ap.add_argument("--out", type=Path, default=Path("results"), help="output folder")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--why", action="store_true",
+                    help="the hump rides with each part of the MRAC augmentation changed")
     args = ap.parse_args(argv)
     problem, _, run = O.problem_from_config(O.load_config(PROBLEM))
     values, ignored = D.start_values(args.design, problem.space)
@@ -147,6 +181,10 @@ def main(argv=None) -> int:
     params, ctrl = problem.space.params(z), problem.space.controller(z)
     off = _without_preview(ctrl)
     folder = args.out / "preview"
+    if args.why:
+        s = _why(problem, params, ctrl, folder, args.design)
+        print(json.dumps(s["parts"]) if args.json else (folder / "why.md").read_text())
+        return 0
     summary = {"design": str(args.design), "problem": str(PROBLEM.relative_to(HERE.parent)),
                "margin": float(problem.margin), "names": list(problem.names),
                "with_preview": _judge(problem, params, ctrl),

@@ -430,6 +430,42 @@ class AdaptiveLaw(Controller):
         return u, new
 
 
+RATES = ("gamma_x", "gamma_r", "gamma_theta")
+"""The adaptation rates of an `AdaptiveLaw`, by field name."""
+
+
+def ablations(law: AdaptiveLaw, rate_factor: float = 3.0, box_factor: float = 10.0) -> dict:
+    """The adaptive law with each of its parts changed in turn, to measure on a ride what each
+    part does: ``{label: law}`` with the law as designed; adaptation off (every rate 0: with a
+    baseline, the baseline alone); every rate × `rate_factor`; no saturation freeze (the freeze
+    factor 1 at any force); every projection box × `box_factor`; no dead zone; no
+    e-modification. A part that is off in the design is left out of the last two."""
+    zero = {g: jnp.zeros_like(getattr(law, g)) for g in RATES}
+
+    def rates(values):
+        return eqx.tree_at(lambda c: tuple(getattr(c, g) for g in RATES), law,
+                           tuple(values[g] for g in RATES))
+
+    out = {
+        "as designed": law,
+        "adaptation off (Γ = 0)": rates(zero),
+        f"every rate × {rate_factor:g}": rates({g: getattr(law, g) * rate_factor
+                                                for g in RATES}),
+        # A peak force beyond any command: the freeze factor is 1 throughout.
+        "no saturation freeze": eqx.tree_at(lambda c: c.design.peak_force, law,
+                                            jnp.full_like(law.design.peak_force, 1e12)),
+        f"projection boxes × {box_factor:g}": eqx.tree_at(
+            lambda c: (c.bound_x, c.bound_r, c.bound_theta), law,
+            (law.bound_x * box_factor, law.bound_r * box_factor, law.bound_theta * box_factor)),
+    }
+    if np.any(np.asarray(law.dead_zone) > 0):
+        out["no dead zone"] = eqx.tree_at(lambda c: c.dead_zone, law,
+                                          jnp.zeros_like(law.dead_zone))
+    if np.any(np.asarray(law.sigma) > 0):
+        out["no e-modification"] = eqx.tree_at(lambda c: c.sigma, law, jnp.zeros_like(law.sigma))
+    return out
+
+
 def projection_bounds(design: DesignModel, a21, a22, b_r, uncertainty):
     """Projection half-widths ``(bound_x, bound_r)``, (6, 3) and (n_r, 3), for a reference model
     with acceleration row ``(A_21, A_22, B_r)`` (`AdaptiveLaw.reference_accel`).

@@ -117,6 +117,33 @@ def test_adaptation_freezes_when_a_motor_saturates():
     np.testing.assert_array_equal(kx[frozen + 1], kx[frozen])  # no change while saturated
 
 
+def test_ablations_switch_off_one_part_each():
+    """`ablations`: on the saturating ride above the law without its freeze keeps adapting
+    (freeze factor 1 throughout, where the design froze); with Γ = 0 its estimates never move;
+    the boxes and rates are scaled, nothing else changes."""
+    from ambujax.controllers.mrac import RATES, ablations
+
+    law = eqx.tree_at(lambda c: c.dead_zone, _mrac(1e6), jnp.asarray(0.01))
+    parts = ablations(law, rate_factor=2.0, box_factor=5.0)
+    assert list(parts) == ["as designed", "adaptation off (Γ = 0)", "every rate × 2",
+                           "no saturation freeze", "projection boxes × 5", "no dead zone"]
+    assert parts["as designed"] is law
+    road = aj.Step(height=0.2, start=1.0)
+    free = aj.simulate(TABLE5, road, parts["no saturation freeze"], duration=3.0)
+    np.testing.assert_array_equal(np.asarray(free.controller_state.freeze), 1.0)
+    assert np.max(np.abs(np.asarray(free.force_cmd))) > float(NOMINAL.motor.peak_force)
+    off = aj.simulate(TABLE5, road, parts["adaptation off (Γ = 0)"], duration=3.0)
+    kx = np.asarray(off.controller_state.k_x)
+    np.testing.assert_array_equal(kx, kx[:1].repeat(len(kx), 0))
+    for g in RATES:
+        np.testing.assert_array_equal(np.asarray(getattr(parts["every rate × 2"], g)),
+                                      2 * np.asarray(getattr(law, g)))
+    np.testing.assert_array_equal(np.asarray(parts["projection boxes × 5"].bound_r),
+                                  5 * np.asarray(law.bound_r))
+    assert float(parts["no dead zone"].dead_zone) == 0.0
+    assert "no e-modification" not in parts  # sigma is 0 in this design
+
+
 def test_vmap_over_gains_and_loads_equals_loop():
     lams = jnp.array([2.0, 3.0, 5.0])
     masses = jnp.array([0.0, 78.0, 150.0])
