@@ -58,8 +58,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    import numpy as np
-
     from .. import comfort
     from .. import params as P
     from .. import road as R
@@ -83,8 +81,13 @@ def run(args) -> int:
     traj = S.simulate(params, road, controller, config=args.config, speed=speed_kmh * KMH,
                       duration=args.duration, dt=args.dt, load_change=change,
                       allow_coarse_dt=args.allow_coarse_dt)
+    from .. import design as D
+
     metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
     ok = int(traj.status) == S.STATUS_OK
+    limits = D.ride_limits(D.ride_outputs(traj, params), params,
+                           random=args.road.startswith("iso8608"))
+    limits_ok = ok and all(v["margin"] >= 0 for v in limits.values() if v["applies"])
     result = {
         "a_w": metrics["a_w"],
         "vdv": metrics["vdv"],
@@ -96,6 +99,13 @@ def run(args) -> int:
         "a_w_head": metrics["a_w_head"],
         "max_speed": metrics["max_speed"],
         "rms_force": metrics["rms_force"],
+        "limits": {name: {"value": v["value"], "limit": v["limit"], "unit": v["unit"],
+                          "margin_pct": 100.0 * v["margin"], "applies": v["applies"]}
+                   for name, v in limits.items()},
+        "limits_ok": limits_ok,
+        "units": {k: S.METRICS[k][0] for k in ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke",
+                                                "max_force", "a_w_head", "max_speed",
+                                                "rms_force")},
         "status": S.status_word(traj.status),
         "reason": S.status_message(traj.status),
         "config": args.config,
@@ -126,8 +136,10 @@ def run(args) -> int:
         print(f"{args.config} / {args.controller} / {args.road} at {speed_kmh:g} km/h, "
               f"{args.load} load, {args.duration:g} s")
         for k, u in units.items():
-            print(f"  {k:<12} {np.format_float_positional(result[k], 4, trim='-'):>12} {u}")
+            num, unit = _shown(result[k], u)
+            print(f"  {k:<12} {num:>10} {unit}")
         print(f"  {'comfort':<12} {result['comfort_class']}")
+        print(_limits_text(limits, limits_ok))
         for path in result.get("written", []):
             print(f"  wrote {path}")
     if not ok:  # a failed ride has no comfort numbers: say why, on one line, and fail
@@ -135,6 +147,29 @@ def run(args) -> int:
               "comfort metrics.", file=sys.stderr)
         return EXIT_FAILED_RIDE
     return 0
+
+
+def _shown(value, unit):
+    """``(number, unit)`` as an engineer reads them: strokes in mm, the rest in SI, 4
+    significant figures."""
+    if unit == "m":
+        value, unit = 1e3 * value, "mm"
+    return f"{value:.4g}", unit
+
+
+def _limits_text(limits: dict, limits_ok: bool) -> str:
+    """The limits table of the text output: each limit's value, rating and margin
+    (1 − value / limit, positive inside), violations marked."""
+    lines = ["  limits (margin = 1 - value / limit):"]
+    for v in limits.values():
+        mark = "" if not v["applies"] else ("  OVER THE LIMIT" if v["margin"] < 0 else "")
+        note = "" if v["applies"] else "  (applies on random roads only)"
+        (num, unit), (lim, _) = _shown(v["value"], v["unit"]), _shown(v["limit"], v["unit"])
+        lines.append(f"    {v['label']:<20} {num:>8} {unit:<4} of {lim:>6} {unit:<4} "
+                     f"{100 * v['margin']:+7.1f} %{mark}{note}")
+    over = [v["label"] for v in limits.values() if v["applies"] and not v["margin"] >= 0]
+    lines.append(f"  limits held: {'yes' if limits_ok else 'NO (' + ', '.join(over) + ')'}")
+    return "\n".join(lines)
 
 
 _SHORTCUTS = (("skyhook_gain", "--skyhook-gain", "skyhook", ("gain",), 1.0),

@@ -23,6 +23,7 @@ from .evaluate import constraint as constraint
 from .evaluate import final_check as final_check
 from .evaluate import make_problem as make_problem
 from .evaluate import objective_weights as objective_weights
+from .evaluate import ride_limits as ride_limits
 from .evaluate import ride_outputs as ride_outputs
 from .evaluate import smooth_max as smooth_max
 from .files import design_toml as design_toml

@@ -155,6 +155,22 @@ def ride_outputs(traj, params: P.Params) -> dict:
     return out
 
 
+def ride_limits(outputs: dict, params: P.Params, random: bool) -> dict:
+    """Every hardware limit of one ride, from its `ride_outputs` (concrete values): constraint
+    name -> ``{"label", "value", "limit", "unit", "margin", "applies"}`` with the ride's value
+    and the rating (both in the limit's SI unit), the margin ``1 − value / limit`` (a fraction,
+    positive inside the limit; NaN for a failed ride) and whether the limit applies to the ride
+    (the r.m.s. force only on a random road, as in the design problem)."""
+    out = {}
+    for c in CONSTRAINTS:
+        out[c.name] = {"label": c.label, "value": float(outputs[c.metric]),
+                       "limit": float(P.get_path(params, c.limit)),
+                       "unit": P.field_info(c.limit)["unit"],
+                       "margin": float(outputs[c.margin]),
+                       "applies": bool(random or not c.random_only)}
+    return out
+
+
 class Problem(eqx.Module):
     """A design problem: the design space, the scenario batch and the simulation settings."""
 

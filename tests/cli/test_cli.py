@@ -28,6 +28,34 @@ def test_simulate_json_keys_and_values(capsys):
                                     "very uncomfortable", "extremely uncomfortable")
 
 
+def test_simulate_reports_every_limit_and_flags_the_broken_one(capsys):
+    """Skyhook on the Watt hump breaks the 75 mm stroke: the JSON gives each limit's value,
+    rating (SI, unit named) and margin 1 − value / limit in %, ``limits_ok`` false; the text
+    shows the stroke in mm and marks it. The r.m.s. force applies on random roads only (as
+    in the design problem), so it does not fail the hump ride."""
+    ride = ("simulate", "--controller", "skyhook", "--road", "watt", "--duration", "4")
+    code, out, _ = _run(capsys, *ride, "--json")
+    assert code == 0
+    res = json.loads(out)
+    stroke = res["limits"]["stroke"]
+    assert stroke["unit"] == "m" and stroke["limit"] == 0.075
+    assert stroke["value"] == res["max_stroke"] > 0.075
+    assert stroke["margin_pct"] == pytest.approx(100 * (1 - res["max_stroke"] / 0.075))
+    assert res["limits_ok"] is False and res["units"]["max_stroke"] == "m"
+    assert res["limits"]["rms_force"]["applies"] is False
+    assert res["limits"]["peak_force"]["margin_pct"] > 0
+    code, text, _ = _run(capsys, *ride)
+    line = next(x for x in text.splitlines() if "AVI stroke" in x)
+    assert "OVER THE LIMIT" in line and f"{1e3 * res['max_stroke']:.4g} mm" in line
+    assert "limits held: NO (AVI stroke)" in text
+    assert "OVER THE LIMIT" not in next(x for x in text.splitlines() if "r.m.s." in x)
+    # Passive on the step holds every limit.
+    code, out, _ = _run(capsys, "simulate", "--road", "step", "--duration", "3", "--json")
+    res = json.loads(out)
+    assert res["limits_ok"] is True
+    assert all(v["margin_pct"] >= 0 for v in res["limits"].values())
+
+
 def test_simulate_nonisolated_has_no_stroke_and_load_changes_result(capsys):
     _, out, _ = _run(capsys, "simulate", "--config", "nonisolated", "--road", "step",
                      "--duration", "3", "--json")
