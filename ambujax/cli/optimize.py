@@ -48,7 +48,7 @@ class _Progress:
         i = rec["iteration"] + 1
         if rec.get("accepted"):
             text = (f"iter {i:4d}/{self.total}  objective {rec['objective']:.4f}  "
-                    f"worst margin {-rec['worst_constraint']:+.3f}")
+                    f"worst margin {-100 * rec['worst_constraint']:+.1f} % (1 - value/limit)")
         else:
             text = f"iter {i:4d}/{self.total}  trial step rejected (step x{rec['step_scale']:g})"
         width = 20

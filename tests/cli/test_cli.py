@@ -264,3 +264,20 @@ def test_robustness_of_a_design_file(capsys, tmp_path):
     assert res["summary"]["all_limits_held"] == all(c["limits_held"] for c in res["cases"])
     assert json.loads((out / "robustness.json").read_text())["cases"] == res["cases"]
     assert "| watt@40/table5 |" in (out / "robustness.md").read_text()
+
+
+def test_optimize_progress_gives_the_worst_margin_in_percent():
+    """The progress line's margin is 1 − value / limit in %, positive inside every limit (the
+    log's worst_constraint is value / limit − 1), a line every 10 iterations when piped."""
+    import io as _io
+
+    from ambujax.cli.optimize import _Progress
+
+    stream = _io.StringIO()
+    progress = _Progress(20, stream)
+    for i in range(20):
+        progress({"iteration": i, "accepted": True, "objective": 0.5,
+                  "worst_constraint": -0.017 if i < 10 else 0.25})
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2
+    assert "worst margin +1.7 %" in lines[0] and "worst margin -25.0 %" in lines[1]
