@@ -120,6 +120,9 @@ def test_cli_reports_a_failed_ride_as_a_failure(capsys, tmp_path):
     res = json.loads(captured.out)  # strict JSON: no bare NaN
     assert res["status"] == "diverged" and "exceeded" in res["reason"]
     assert res["a_w"] is None and res["vdv"] is None and res["comfort_class"] is None
+    # Its limits are not "held": no margins, limits_ok false.
+    assert res["limits_ok"] is False
+    assert all(v["margin_pct"] is None and v["value"] is None for v in res["limits"].values())
     assert "the ride failed" in captured.err and len(captured.err.strip().splitlines()) == 1
     written = json.loads((tmp_path / "metrics.json").read_text())
     assert written["status"] == res["status"] and written["a_w"] is None
