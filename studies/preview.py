@@ -110,7 +110,12 @@ def _plot(problem, params, designs, path):
                label="the estimate read one wheelbase back")
     ax[3].set_ylabel("road height (mm)")
     ax[3].set_title("road estimate and delay line")
-    ax[3].set_xlabel("time (s)")
+    finish_hump_figure(fig, ax, path)
+
+
+def finish_hump_figure(fig, ax, path):
+    """Time axis, grids and legends of a hump figure (its first 4 s), written to `path`."""
+    ax[-1].set_xlabel("time (s)")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=8, loc="upper right")

@@ -141,13 +141,7 @@ def _plot(problem, params, ctrl, p_problem, p_params, p_ctrl, path):
     fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     _preview.plot_hump_rides(ax, problem, params, trajs, i, "Watt hump at 20 km/h, nominal "
                              "load: road scanner against wheelbase preview")
-    ax[2].set_xlabel("time (s)")
-    for a in ax:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8, loc="upper right")
-    ax[0].set_xlim(0, 4)
-    fig.tight_layout()
-    save_figure(fig, path)
+    _preview.finish_hump_figure(fig, ax, path)
 
 
 def _lookahead_plot(summary, path):
