@@ -126,8 +126,11 @@ def _optimize(out: Path, iterations: int | None):
     return path
 
 
-def _point(problem_file, design):
-    problem, _, _ = O.problem_from_config(O.load_config(problem_file))
+def _point(problem_file, design, scenarios=None):
+    cfg = O.load_config(problem_file)
+    if scenarios is not None:
+        cfg = {**cfg, "scenario": scenarios}
+    problem, _, _ = O.problem_from_config(cfg)
     z = D.design_point(design, problem.space)
     return problem, problem.space.params(z), problem.space.controller(z)
 
@@ -135,7 +138,7 @@ def _point(problem_file, design):
 def _plot(problem, params, ctrl, p_problem, p_params, p_ctrl, path):
     import matplotlib.pyplot as plt
 
-    i = problem.names.index("watt@20/nominal")
+    i = next(k for k, n in enumerate(problem.names) if n.startswith("watt@20/nominal"))
     trajs = {"road scanner 2 m ahead": _preview._RIDES(problem, params, ctrl),
              "wheelbase preview": _preview._RIDES(p_problem, p_params, p_ctrl)}
     fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
@@ -155,7 +158,7 @@ def _lookahead_plot(summary, path):
     distance = float(PV.SCANNER.distance)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for load, colour, word in (("nominal", "C0", "nominal"), ("table5", "C1", "Table 5")):
-        k = names.index(f"watt@20/{load}")
+        k = next(j for j, n in enumerate(names) if n.startswith(f"watt@20/{load}"))
         if BOUND.is_file():
             curve = json.loads(BOUND.read_text())["curve"]
             d = [c["preview_m"] for c in curve]
@@ -215,7 +218,9 @@ def main(argv=None) -> int:
     for label, scanner in SCANNERS.items():
         c = eqx.tree_at(lambda c: c.preview.scanner, ctrl, scanner)
         rides[f"scanner, {label}"] = _preview._judge(problem, params, c)
-    p_problem, p_params, p_ctrl = _point(PREVIEW_PROBLEM, PREVIEW_DESIGN)
+    # The wheelbase preview on the same rides (its own problem's, with the scanner's run-up).
+    p_problem, p_params, p_ctrl = _point(PREVIEW_PROBLEM, PREVIEW_DESIGN,
+                                         O.load_config(PROBLEM)["scenario"])
     assert p_problem.names == problem.names
     rides["wheelbase preview (studies/designs/sof_mrac_preview.toml)"] = _preview._judge(
         p_problem, p_params, p_ctrl)

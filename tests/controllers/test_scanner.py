@@ -232,8 +232,8 @@ def test_scanner_readings_and_bad_settings_are_named():
 
 def test_the_scanner_study_file_is_the_preview_problem_with_the_scanner():
     """studies/scanner.toml is studies/preview.toml with the scanner controller (same
-    scenarios, objective, margin, ride settings), started from its own design, whose preview
-    gains on the wheelbase preview's taps are the preview design's."""
+    scenarios but for their run-up, objective, margin, ride settings), started from its own
+    design."""
     from pathlib import Path
 
     from ambujax import design as D
@@ -244,7 +244,10 @@ def test_the_scanner_study_file_is_the_preview_problem_with_the_scanner():
     assert cfg["optimize"]["controller"] == "sof_mrac_scan"
     for key in ("objective", "margin", "duration", "dt", "learning_rate"):
         assert cfg["optimize"][key] == base["optimize"][key], key
-    assert cfg["scenario"] == base["scenario"]
+    # The same rides, the step and the hump 3 m into them (the scanner looks 2 m ahead).
+    assert [{k: v for k, v in sc.items() if k != "lead_m"} for sc in cfg["scenario"]] == \
+        base["scenario"]
+    assert [sc.get("lead_m") for sc in cfg["scenario"]] == [3.0] * 4 + [None] * 2
     assert cfg["optimize"]["start"] == [str(studies / "designs" / "sof_mrac_scan.toml")]
     _, scan = D.read_design(studies / "designs" / "sof_mrac_scan.toml")
     assert scan["sof_mrac_scan.preview_gain"].shape == (4, 94)
