@@ -196,7 +196,7 @@ def _markdown(s) -> str:
               "![comfort against look-ahead](scanner_lookahead.png)", "",
               "The bound (`studies/designs/bound_preview/`) is the most any controller with that "
               "look-ahead could give on the hump under the same limits (its rides have a 6 m "
-              "run-up; at the designs' 1 m it gave the same figures at 0 m).", ""]
+              "run-up; with a 1 m run-up its 0 m figures were the same).", ""]
     return "\n".join(lines)
 
 
