@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import model as _model
-from ._checks import FINITE, NONNEGATIVE, POSITIVE, Range, check_range
+from ._checks import NONNEGATIVE, POSITIVE, Range, check_range
 from ._ops import split
 
 
