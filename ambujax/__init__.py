@@ -30,6 +30,7 @@ from . import params as params  # noqa: E402
 from . import io as io  # noqa: E402
 from . import report as report  # noqa: E402
 from . import road as road  # noqa: E402
+from . import interop as interop  # noqa: E402
 from .comfort import weighting_response as weighting_response  # noqa: E402
 from .controllers import Controller as Controller  # noqa: E402
 from .controllers import Passive as Passive  # noqa: E402
@@ -45,6 +46,9 @@ from .controllers import register as register_controller  # noqa: E402
 from .design import Scenario as Scenario  # noqa: E402
 from .design import design_space as design_space  # noqa: E402
 from .design import make_problem as make_problem  # noqa: E402
+from .interop import to_pandas as to_pandas  # noqa: E402
+from .interop import to_statespace as to_statespace  # noqa: E402
+from .interop import to_xarray as to_xarray  # noqa: E402
 from .model import build_model as build_model  # noqa: E402
 from .model import state_space as state_space  # noqa: E402
 from .modes import modes as modal_analysis  # noqa: E402
