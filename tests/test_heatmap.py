@@ -162,4 +162,21 @@ def test_title_axis_labels_with_units_and_colorbar():
     assert ax.get_ylabel() == "motor peak force (N)"
     assert cax.get_ylabel().endswith("(m/s^2)")
     plt.close(fig)
+    # A dimensionless metric or axis still says so: (-).
+    fig = plot_heatmap(_grid(np.linspace(1000.0, 4000.0, 4), np.linspace(1000.0, 3000.0, 3)),
+                       "margin_force", GAIN, FORCE)
+    assert fig.axes[1].get_ylabel() == "force margin (-)"
+    plt.close(fig)
+
+
+def test_figure_has_what_a_reader_needs():
+    from ambujax.report import plots
+
+    if not hasattr(plots, "figure_problems"):
+        pytest.skip("ambujax.report.plots.figure_problems is not available")
+    for ds in (_grid(np.geomspace(300.0, 20000.0, 20), np.linspace(500.0, 3000.0, 12),
+                     failed=[(19, 0)]), _lhs()):
+        fig = plot_heatmap(ds, "a_w", GAIN, FORCE)
+        assert plots.figure_problems(fig) == []
+        plt.close(fig)
 

@@ -115,9 +115,10 @@ def _legend_below(fig, ax, handles) -> None:
 
 
 def _label(da) -> str:
+    """An axis label: the long name and the units in parentheses, ``(-)`` when dimensionless."""
     unit = da.attrs.get("units", "")
     long = da.attrs.get("long_name", da.name)
-    return f"{long} ({unit})" if unit and unit != "1" else str(long)
+    return f"{long} ({'-' if unit in ('', '1', '-') else unit})"
 
 
 def _edges(c: np.ndarray, log: bool) -> np.ndarray:
