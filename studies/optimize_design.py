@@ -3,9 +3,11 @@
 Runs the design optimization of ``studies/design.toml`` (or a shorter version with
 ``--max-iter``) from its starts to its convergence test, checks the design's robustness
 (`ambujax.analysis.robustness`), then writes under ``OUT/optimize/``: ``design.toml`` and ``design.json`` (the
-optimized design), ``convergence.png``, ``optimized_design.md`` (the paper's design against the
-optimized one in every scenario, every constraint's margin, the robustness check, the
-non-causal bound of the problem from ``studies/designs/bound.json``) and ``log.jsonl`` /
+optimized design), ``convergence.png``, ``time_histories.png`` (the rides of the non-isolated
+ambulance, the paper's design and the optimized one), ``optimized_design.md`` (the paper's
+design, the initial and the optimized one in every scenario, every limit's margin, the
+optimized design with its adaptation off, the robustness check, the non-causal bound of the
+problem from ``studies/designs/bound.json``) and ``log.jsonl`` /
 ``checkpoints/`` (the run can be resumed with ``--resume``). ``OUT/optimize/`` follows the
 run-folder rules of `ambujax.analysis.optimize`: if it holds an earlier run, pass ``--resume`` to continue
 it or ``--overwrite`` to move it into ``OUT/optimize/previous-<UTC time>/`` and start again.
@@ -20,16 +22,20 @@ import json
 import sys
 from pathlib import Path
 
-from ambujax import io
 from ambujax.analysis import optimize as O
 from ambujax.analysis import robustness as R
-from ambujax import design as D
+from ambujax import controllers
+from ambujax.report import fmt
 from ambujax.report import optimize as report_optimize
 from ambujax import use_float64  # noqa: E402
 
 use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 HERE = Path(__file__).resolve().parent
+PAPER = "paper's design (MRAC)"
+"""The source paper's design: its hardware and its MRAC (λ = 0.5 Hz, ζ = 1, its adaptation
+rates; `ambujax.controllers.get("mrac")` at its defaults), ridden on the design problem's rides
+beside the optimized design."""
 BOUND = HERE / "designs" / "bound.json"
 """The non-causal bound of the default problem (``python studies/bound.py``, its
 ``bound/bound.json``), set beside the optimized design in the report."""
@@ -45,8 +51,8 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
 
     def progress(rec):
         if rec["iteration"] % 10 == 0 or not rec["accepted"]:
-            state = (f"objective {rec['objective']:.4f}, worst margin "
-                     f"{-100 * rec['worst_constraint']:+.1f} %" if rec["accepted"]
+            state = (f"objective {rec['objective']:.4f}, worst {fmt.MARGIN_ASCII} "
+                     f"{fmt.margin_pct(-rec['worst_constraint'])}" if rec["accepted"]
                      else "trial step rejected")
             print(f"  iteration {rec['iteration']:4d}: {state}", flush=True)
 
@@ -61,11 +67,12 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
     bound = None
     if BOUND.is_file():  # the committed non-causal bound of the default problem
         bound = (json.loads(BOUND.read_text()), str(BOUND.relative_to(HERE.parent)))
+    print("  riding the paper's design, the initial and the optimized one (and the "
+          "optimized one with its adaptation off) for the report...", flush=True)
+    base = problem.space.base
+    paper = {PAPER: (base, controllers.get("mrac").make(base))}
     summary = report_optimize.write_results(problem, result, folder, names, robustness=rows,
-                                            bound=bound)
-    # The report's section (run_all collects it).
-    text = (folder / "optimized_design.md").read_text()
-    io.atomic_write_text(Path(out) / "optimize_design.md", text)
+                                            bound=bound, compare=paper)
     return summary
 
 
@@ -79,7 +86,7 @@ def main(argv=None):
     again.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
     run(args.out, args.max_iter, args.resume, duration=args.duration, overwrite=args.overwrite)
-    print((args.out / "optimize_design.md").read_text())
+    print(f"report: {args.out / 'optimize' / 'optimized_design.md'}")
     return 0
 
 

@@ -28,6 +28,8 @@ import numpy as np  # noqa: E402
 
 import ambujax as aj  # noqa: E402
 from ambujax import comfort, io
+from ambujax import design as D
+from ambujax.report import fmt
 from ambujax.report import plots  # noqa: E402
 from ambujax import model as M  # noqa: E402
 from ambujax import modes as modal  # noqa: E402
@@ -59,8 +61,11 @@ def run(out: Path, duration: float = 10.0) -> dict:
                                    speed=SPEED_KMH / 3.6, duration=duration)
                 trajs[label] = traj
                 m = {k: float(v) for k, v in aj.ride_metrics(traj).items()}
+                limits = (D.ride_limits(D.ride_outputs(traj, params), params, random=False)
+                          if config == "isolated" else None)  # no AVI units without isolation
                 rows.append({"road": road_name, "load": load, "case": label, **m,
-                             "comfort_class": comfort.comfort_class(m["a_w"])})
+                             "comfort_class": comfort.comfort_class(m["a_w"]),
+                             "limits": limits})
             _figure(trajs, out / f"passive_baseline_{road_name}_{load}.png",
                     f"{road_name} at {SPEED_KMH:g} km/h, {load} load")
     for r in rows:
@@ -68,8 +73,6 @@ def run(out: Path, duration: float = 10.0) -> dict:
                     and b["case"] == "non-isolated")
         r["reduction_a_w_pct"] = 100.0 * (1.0 - r["a_w"] / base["a_w"])
         r["reduction_peak_pct"] = 100.0 * (1.0 - r["peak_acc"] / base["peak_acc"])
-        r["stroke_ok"] = r["max_stroke"] <= 0.075
-        r["force_ok"] = r["max_force"] <= 1488.0
     wall = time.perf_counter() - t0
 
     mode_tables = {c: modal.modes(M.build_model(aj.Params(), c))
@@ -119,23 +122,29 @@ def _markdown(result) -> str:
         f"Step (0.05 m) and Watt hump (3.7 m x 0.1 m) at {result['speed_kmh']:g} km/h, "
         f"{result['duration_s']:g} s at 1 kHz. Patient pelvis at the nominal compartment CG "
         "(Wk), head 0.8 m forward (Wj). Reductions are of a_w against the non-isolated "
-        "ambulance on the same road and load. Skyhook gain 3000 N s/m per AVI unit. Limits: "
-        "stroke ±75 mm, peak force 1488 N.",
+        "ambulance on the same road and load. Skyhook gain 3000 N s/m per AVI unit.",
         "",
         "| road | load | case | a_w (m/s²) | VDV (m/s^1.75) | MTVV (m/s²) | peak (m/s²) | "
-        "comfort class | max stroke (mm) | max force (N) | a_w reduction |",
-        "|---|---|---|---:|---:|---:|---:|---|---:|---:|---:|",
+        "comfort class | max stroke (mm) | max force (N) | a_w cut | limits |",
+        "|---|---|---|---:|---:|---:|---:|---|---:|---:|---:|---|",
     ]
     for r in result["rows"]:
-        flag = "" if r["stroke_ok"] else " ⚠"
         lines.append(
-            f"| {r['road']} | {r['load']} | {r['case']} | {r['a_w']:.3f} | {r['vdv']:.3f} | "
-            f"{r['mtvv']:.3f} | {r['peak_acc']:.2f} | {r['comfort_class']} | "
-            f"{1e3 * r['max_stroke']:.1f}{flag} | {r['max_force']:.0f} | "
-            f"{r['reduction_a_w_pct']:.0f} % |"
-        )
-    lines += ["", "⚠: the stroke exceeds the ±75 mm of the AVI unit (no end stop is modelled).",
-              ""]
+            f"| {r['road']} | {r['load']} | {r['case']} | {fmt.number(r['a_w'])} | "
+            f"{fmt.number(r['vdv'])} | {fmt.number(r['mtvv'])} | {fmt.number(r['peak_acc'])} | "
+            f"{r['comfort_class']} | "
+            + ("— | — | — | no AVI units |" if r["limits"] is None else
+               f"{fmt.shown(r['max_stroke'], 'm')[0]} | {fmt.number(r['max_force'])} | "
+               f"{r['reduction_a_w_pct']:.0f} % | {_limits_cell(r['limits'])} |"))
+    lines += ["", f"Limits: every limit of the AVI units that applies to the ride (the r.m.s. "
+              f"force counts on random roads only); a broken one is named with its "
+              f"{fmt.MARGIN}. No end stop is modelled: a stroke beyond the limit is what the "
+              "unit would need.", ""]
+    for road in ROADS:
+        for load in LOADS:
+            lines += [f"![{road} at {result['speed_kmh']:g} km/h, {load} load: the patient's "
+                      f"displacement and acceleration for the three configurations]"
+                      f"(passive_baseline_{road}_{load}.png)", ""]
     for config, ms in result["modes"].items():
         lines += [f"## Modes, {config} model (nominal load)", "",
                   "| f_n (Hz) | ζ | dominant DOF | energy share |", "|---:|---:|---|---:|"]
@@ -144,8 +153,16 @@ def _markdown(result) -> str:
             lines.append(f"| {d['frequency_hz']:.3f} | {d['damping_ratio']:.3f} | "
                          f"{d['dominant_dof']}{tag} | {d['energy_share']:.0%} |")
         lines.append("")
-    lines += ["Figures: `passive_baseline_<road>_<load>.png`, `transmissibility.png`.", ""]
+    lines += ["![Road-to-pelvis transmissibility of the non-isolated and the isolated (passive) "
+              "ambulance, with the Wk weighting](transmissibility.png)", ""]
     return "\n".join(lines)
+
+
+def _limits_cell(limits: dict) -> str:
+    """"held" or the broken limits with their margins."""
+    over = [f"⚠ {v['label']} {fmt.margin_pct(v['margin'])}" for v in limits.values()
+            if v["applies"] and not v["margin"] >= 0]
+    return "; ".join(over) if over else "held"
 
 
 def main(argv=None):

@@ -18,6 +18,7 @@ from .evaluate import SMOOTH_TAU as SMOOTH_TAU
 from .evaluate import Constraint as Constraint
 from .evaluate import OBJECTIVES as OBJECTIVES
 from .evaluate import Problem as Problem
+from .evaluate import check_design as check_design
 from .evaluate import check_margin as check_margin
 from .evaluate import constraint as constraint
 from .evaluate import final_check as final_check

@@ -269,7 +269,11 @@ class Problem(eqx.Module):
         """Objective, constraints ``g`` (S, 4) and per-scenario diagnostics of the vehicle
         `params` under `controller` (see the module docstring), with an optional (S, N, 4)
         feedforward force schedule (`rides`)."""
-        trajs = self.rides(params, controller, feedforward=feedforward)
+        return self.assess(params, self.rides(params, controller, feedforward=feedforward))
+
+    def assess(self, params: P.Params, trajs):
+        """Objective, constraints ``g`` (S, 4) and per-scenario diagnostics of the rides
+        `trajs` (leading axis: scenario, as `rides` gives them) of the vehicle `params`."""
         metrics = jax.vmap(ride_metrics)(trajs)
         ref = self.reference
         total = sum(wk for _, wk in self.objective)
@@ -372,9 +376,28 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
 _FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))
 
 
+@eqx.filter_jit
+def _forward_design(problem: Problem, params: P.Params, controller):
+    trajs = problem.rides(params, controller)
+    return (*problem.assess(params, trajs), trajs)
+
+
 def final_check(problem: Problem, z) -> dict:
     """Re-simulate design `z` and report every true constraint's margin per scenario."""
-    obj, g, aux = _FORWARD(problem, z)
+    return _checked(problem, *_FORWARD(problem, z))
+
+
+def check_design(problem: Problem, params: P.Params, controller) -> dict:
+    """`final_check` of the vehicle `params` under `controller` (e.g. a design with its
+    adaptation off, `DesignSpace.without_adaptation`): the objective, every true margin per
+    scenario (``margins``: ``1 − value / limit``, a fraction; NaN for a failed ride), the
+    per-scenario diagnostics and the rides themselves (``trajectories``: a `Trajectory` whose
+    leading axis is the scenario). One compiled program per controller structure."""
+    *out, trajs = _forward_design(problem, params, controller)
+    return {**_checked(problem, *out), "trajectories": trajs}
+
+
+def _checked(problem: Problem, obj, g, aux) -> dict:
     status = np.asarray(aux["status"])
     # A failed ride has no margins (its trajectory is not a result): NaN, with its status.
     g_true = np.where((status == STATUS_OK)[:, None], np.asarray(aux["g_true"]), np.nan)

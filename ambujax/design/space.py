@@ -289,6 +289,29 @@ class DesignSpace(eqx.Module):
                 settings[target] = values[v.name]
         return self.spec.make(self.params_of(values, base), settings)
 
+    def without_adaptation(self, z: dict):
+        """Design `z` with its adaptation off: ``(params, controller)`` of the same vehicle and
+        controller with every adaptation rate (`ambujax.controllers.mrac.RATES`, whether a
+        design variable or at its default) 0 — the fixed controller the adaptive one adapts
+        around (for a baseline + MRAC augmentation, the baseline alone). `ValueError` if the
+        controller has no adaptation rates."""
+        from ..controllers.mrac import RATES
+
+        rates = [t for t in self.spec.tunables if t.name in RATES]
+        if not rates:
+            raise ValueError(f"the controller {self.controller_name!r} has no adaptation rates "
+                             f"({', '.join(RATES)}); only an adaptive controller (mrac, "
+                             "sof_mrac, ...) can be ridden with its adaptation off.")
+        values = self.values(z)
+        variables = {resolve(v.name, self.controller_name)[1]: v.name for v in self.variables}
+        defaults = {}
+        for t in rates:
+            if t.name in variables:
+                values[variables[t.name]] = jnp.zeros_like(values[variables[t.name]])
+            else:
+                defaults[t.name] = np.zeros(np.shape(t.default))
+        return self.params_of(values), self.controller_of(values, defaults=defaults)
+
     def params(self, z: dict) -> P.Params:
         """The physical parameters of design `z` (nominal load)."""
         return self.params_of(self.values(z))

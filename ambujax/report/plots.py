@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io as _io
+import re
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -14,8 +16,62 @@ import numpy as np  # noqa: E402
 from ..io import atomic_write_bytes  # noqa: E402
 
 
+class FigureWarning(UserWarning):
+    """A figure that does not say what it shows (`figure_problems`); the test suite makes it
+    an error, so every figure a test writes is checked."""
+
+
+_UNIT = re.compile(r"\([^()]*\S[^()]*\)\s*$")
+
+
+def _labelled_lines(ax) -> int:
+    return sum(1 for line in ax.get_lines() if not line.get_label().startswith("_"))
+
+
+def figure_problems(fig) -> list[str]:
+    """What a reader would miss in `fig`: each axes that shows data needs a title (its own, one
+    above it in its column, or the figure's), an x and a y label ending in a unit in parentheses
+    (``"time (s)"``, ``"transmissibility (-)"``; an axes may borrow the label of the axes in its
+    column (x) or row (y) that carries it), and a legend (its own or the figure's) where it
+    draws several labelled lines. Returns one line per problem (empty: none)."""
+    axes = [ax for ax in fig.get_axes() if ax.get_visible() and ax.has_data()
+            and ax.get_label() != "<colorbar>"]
+    suptitle = fig._suptitle.get_text() if getattr(fig, "_suptitle", None) else ""
+    figure_legend = bool(fig.legends)
+
+    def spec(ax):
+        ss = ax.get_subplotspec()
+        return None if ss is None else (ss.rowspan, ss.colspan)
+
+    problems = []
+    for k, ax in enumerate(axes):
+        name = f"axes {k + 1}" + (f" ({ax.get_title()!r})" if ax.get_title() else "")
+        sp = spec(ax)
+        col = [a for a in axes if sp and spec(a) and spec(a)[1] == sp[1]]
+        row = [a for a in axes if sp and spec(a) and spec(a)[0] == sp[0]]
+        if not (ax.get_title() or suptitle or any(a.get_title() for a in col)):
+            problems.append(f"{name}: no title")
+        xl = ax.get_xlabel() or next((a.get_xlabel() for a in col if a.get_xlabel()), "")
+        yl = ax.get_ylabel() or next((a.get_ylabel() for a in row if a.get_ylabel()), "")
+        for axis, label in (("x", xl), ("y", yl)):
+            if not label:
+                problems.append(f"{name}: no {axis} label")
+            elif not _UNIT.search(label):
+                problems.append(f"{name}: the {axis} label {label!r} has no unit in "
+                                "parentheses")
+        if _labelled_lines(ax) > 1 and ax.get_legend() is None and not figure_legend:
+            problems.append(f"{name}: {_labelled_lines(ax)} labelled lines and no legend")
+    return problems
+
+
 def save_figure(fig, path) -> Path:
-    """Write `fig` as a PNG (110 dpi) to `path` atomically, close it and return the path."""
+    """Write `fig` as a PNG (110 dpi) to `path` atomically, close it and return the path. A
+    figure with `figure_problems` is written all the same, with a `FigureWarning` naming
+    them."""
+    problems = figure_problems(fig)
+    if problems:
+        warnings.warn(f"figure {Path(path).name}: " + "; ".join(problems), FigureWarning,
+                      stacklevel=2)
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -44,6 +100,7 @@ def plot_trajectory(traj, path, title=""):
     ax[2].set_ylabel("AVI stroke (mm)")
     ax[3].set_ylabel("motor force (N)")
     ax[2].legend(loc="upper right", fontsize=8, ncol=4)
+    ax[3].legend(loc="upper right", fontsize=8, ncol=4)
     ax[3].set_xlabel("time (s)")
     for a in ax:
         a.grid(alpha=0.3)
