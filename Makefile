@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test install clean
+.PHONY: demo test install browser clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,7 +17,14 @@ install: $(VENV)/.installed
 demo: install
 	$(PY) studies/run_all.py --out results
 
-test: install
+# The HTML report's test loads it in headless Chromium: Debian's package, installed where make
+# runs as root with apt; elsewhere that one test is skipped and says so.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
+	  && (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) \
+	  >/dev/null 2>&1; } || echo "make test: no Chromium here; the report's browser test is skipped"
+
+test: install browser
 	$(PY) -m pytest -q
 
 clean:
