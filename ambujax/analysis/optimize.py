@@ -55,6 +55,7 @@ from the last good checkpoint and ends with the same result as an uninterrupted 
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import json
 import os
@@ -337,12 +338,13 @@ def _design_g(aux):
 
 
 def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
-                  names=None) -> tuple[int, list]:
+                  names=None, status: Callable | None = None) -> tuple[int, list]:
     """Evaluate each starting design of `starts` (unconstrained vectors, as
     `DesignSpace.initial`) and choose one (module docstring, "Starts").
 
     **Arguments:** `problem`, the `starts`, the `settings` of the run (the evaluation is the
-    iterations' own, compiled once) and optional `names` of the starts for the table.
+    iterations' own, compiled once), optional `names` of the starts for the table, and
+    `status`, called with a line of text before the screening and after each start.
 
     **Returns:** ``(index, rows)``: the chosen start and one row per start (name, objective,
     worst true constraint ``max g`` — negative inside every limit, the worst margin's
@@ -358,6 +360,9 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
     names = [f"start {k}" for k in range(len(starts))] if names is None else list(names)
     state = _init_state(problem, settings)
     rows = []
+    say = status or (lambda message: None)
+    say(f"screening {len(starts)} start(s); the first evaluation compiles the objective's "
+        "gradient (first call)...")
     for name, z in zip(names, starts):
         z = jax.tree_util.tree_map(lambda a, b: jnp.asarray(b, dtype=a.dtype), state.z, z)
         t0 = time.perf_counter()
@@ -368,6 +373,10 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
                      "feasible": bool(finite) and bool(jnp.all(_design_g(aux) <= 0.0)),
                      "finite": bool(finite),
                      "seconds": time.perf_counter() - t0})
+        r = rows[-1]
+        say(f"  start {len(rows)}/{len(starts)} {name}: objective {r['objective']:.4g}, worst "
+            f"margin {-100 * worst:+.4g} % ({r['seconds']:.4g} s"
+            + (", compiling included)" if len(rows) == 1 else ")"))
     feasible = [k for k, r in enumerate(rows) if r["feasible"]]
     finite = [k for k, r in enumerate(rows) if r["finite"]]
     if feasible:
@@ -394,7 +403,7 @@ class Result(NamedTuple):
 def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = None,
              out: Path | str | None = None, resume=False, overwrite=False, checkpoint_every=10,
              progress: Callable | None = None, config_meta: dict | None = None,
-             starts=None, start_names=None) -> Result:
+             starts=None, start_names=None, status: Callable | None = None) -> Result:
     """Run the augmented-Lagrangian design optimization (see the module docstring).
 
     **Arguments:**
@@ -414,6 +423,8 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
       at the end).
     - `progress`: called with each iteration's log record (a dict: iteration, accepted,
       objective, worst_constraint, ...).
+    - `status`: called with a line of text before and after each phase that can take long
+      (the screening of the starts, the gradient's first compilation, the final check).
     - `config_meta`: JSON-serializable description of the run; a checkpoint written with a
       different one is refused on resume.
     - `starts`, `start_names`: starting designs (unconstrained vectors) to screen before the
@@ -428,6 +439,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     """
     settings = ALSettings() if settings is None else settings
     check_step_scale(problem.space, settings)
+    say = status or (lambda message: None)
     t_start = time.perf_counter()
     state = _init_state(problem, settings)
     # `prev` is the last accepted iterate (to go back to when a trial step fails); it is part of
@@ -471,13 +483,13 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
         if from_ckpt is not None:
             history = [r for r in recorder.RunLog.history(log_path) if r["iteration"] < start]
         if from_ckpt is None and starts is not None:
-            carry, screened = _screened_carry(problem, settings, starts, start_names)
+            carry, screened = _screened_carry(problem, settings, starts, start_names, status)
             io.write_json(out / "starts.json", screened)
         log.append(log.segment_record(start, checkpoint=from_ckpt, config_hash=chash))
         if from_ckpt is None:  # a checkpoint of the start: a run killed early can resume too
             ckpt.maybe_save(start, carry, {"config_hash": chash}, force=True)
     elif starts is not None:
-        carry, screened = _screened_carry(problem, settings, starts, start_names)
+        carry, screened = _screened_carry(problem, settings, starts, start_names, status)
 
     # With starts screened, the first screening evaluation compiled the step.
     compile_time = screened[0]["seconds"] if screened and not resume else None
@@ -491,10 +503,13 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             stop = "converged"
             break
         t0 = time.perf_counter()
+        if compile_time is None:
+            say("compiling the objective's gradient (first call)...")
         lval, obj, g, aux, grad, finite = _evaluate_step(problem, state)
         if compile_time is None:
             jax.block_until_ready(lval)
             compile_time = time.perf_counter() - t0
+            say(f"  compiled and evaluated in {compile_time:.4g} s")
         it = int(state.iteration)
         if not bool(finite):
             if not bool(has_prev):
@@ -534,7 +549,10 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
                         {"config_hash": chash}, force=True)
     # The answer: the best feasible iterate; if none was feasible, the last accepted one.
     answer = best_z if np.isfinite(float(best_obj)) else (prev.z if bool(has_prev) else state.z)
+    say(f"final check: the answer re-simulated in every scenario ({len(problem.names)} rides)...")
+    t0 = time.perf_counter()
     final = final_check(problem, answer)
+    say(f"  done in {time.perf_counter() - t0:.4g} s")
     final["feasible_iterate_found"] = bool(np.isfinite(float(best_obj)))
     final["stop"] = stop
     if screened is not None:
@@ -544,10 +562,10 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
                   compile_time_s=float(compile_time or 0.0))
 
 
-def _screened_carry(problem, settings, starts, names):
+def _screened_carry(problem, settings, starts, names, status=None):
     """The optimizer's first carry from the start `screen_starts` chooses, and the screening's
     rows."""
-    best, rows = screen_starts(problem, starts, settings, names)
+    best, rows = screen_starts(problem, starts, settings, names, status)
     state = _init_state(problem, settings)
     z = jax.tree_util.tree_map(lambda a, b: jnp.asarray(b, dtype=a.dtype), state.z,
                                list(starts)[best])
@@ -650,8 +668,11 @@ def settings_from_config(cfg: dict) -> ALSettings:
         raise ValueError(str(e).replace("ALSettings.", "[optimize] ")) from None
 
 
-def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
-    """Build the `Problem`, the `ALSettings` and the run options from a loaded config.
+def problem_from_config(cfg: dict, status: Callable | None = None
+                        ) -> tuple[Problem, ALSettings, dict]:
+    """Build the `Problem`, the `ALSettings` and the run options from a loaded config (`status`:
+    called with a line of text before and after the reference rides are simulated; by default
+    `optimize_config`'s).
 
     Every setting is checked first — its type (a number where a number belongs, a whole number
     for counts, a string for names), its range, and the design variables' bounds against the
@@ -739,10 +760,19 @@ def problem_from_config(cfg: dict) -> tuple[Problem, ALSettings, dict]:
     margin = check_margin("[optimize] margin", opt.get("margin", 0.0))
     uncertainty = uncertainty_of(cfg)
     run["uncertainty"] = None if uncertainty is None else dataclasses.asdict(uncertainty)
+    say = status or _STATUS.get() or (lambda message: None)
+    say(f"building the problem: the non-isolated reference rides of {len(scenarios)} "
+        "scenario(s) (compiled on the first call)...")
+    t0 = time.perf_counter()
     problem = make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
                            objective=dict(objective), margin=margin, uncertainty=uncertainty)
+    say(f"  done in {time.perf_counter() - t0:.4g} s")
     run["names"] = list(problem.names)
     return problem, settings, run
+
+
+_STATUS = contextvars.ContextVar("ambujax_optimize_status", default=None)
+"""The `status` callback of the `optimize_config` call in progress, for `problem_from_config`."""
 
 
 def uncertainty_of(cfg: dict):
@@ -767,22 +797,29 @@ def uncertainty_of(cfg: dict):
 
 
 def optimize_config(cfg: dict, *, max_iter: int | None = None, out=None, resume=False,
-                    overwrite=False, progress: Callable | None = None):
+                    overwrite=False, progress: Callable | None = None,
+                    status: Callable | None = None):
     """Build the problem of a loaded design file (`load_config`, or ``{}`` for the built-in
     defaults) and optimize it from its starts (`start_designs`), as ``ambujax optimize`` does.
 
     **Returns:** ``(problem, result, run)``: the `Problem`, the `Result` and the run options of
     `problem_from_config` (scenarios, max_iter, ...). `max_iter` overrides the file's; `out`,
-    `resume`, `overwrite` and `progress` are `optimize`'s.
+    `resume`, `overwrite`, `progress` and `status` are `optimize`'s (`status` also hears of the
+    problem's construction, which simulates the reference rides).
     """
-    problem, settings, run = problem_from_config(cfg)
+    token = _STATUS.set(status)  # problem_from_config's status (its signature kept as it was)
+    try:
+        problem, settings, run = problem_from_config(cfg)
+    finally:
+        _STATUS.reset(token)
     starts = run["starts"]
     result = optimize(problem, max_iter=run["max_iter"] if max_iter is None else max_iter,
                       settings=settings, out=out, resume=resume, overwrite=overwrite,
                       checkpoint_every=run["checkpoint_every"], progress=progress,
                       config_meta={"config": cfg},
                       starts=None if starts is None else [z for _, z in starts],
-                      start_names=None if starts is None else [n for n, _ in starts])
+                      start_names=None if starts is None else [n for n, _ in starts],
+                      status=status)
     return problem, result, run
 
 

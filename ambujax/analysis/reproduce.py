@@ -12,7 +12,9 @@ Used by ``ambujax reproduce`` and ``studies/paper_reproduction.py``.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -60,19 +62,34 @@ def _index(tree, i):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
-def run(duration: float = 10.0) -> dict:
-    """Run the study; returns plain-Python rows and the trajectories needed for figures."""
+def run(duration: float = 10.0, progress: Callable | None = None) -> dict:
+    """Run the study; returns plain-Python rows and the trajectories needed for figures.
+
+    `progress`, if given, is called with a line of text after each road and controller (both
+    loads in one call) and each ride of the load-change scenario: what ran, in how many
+    seconds, out of how many."""
     nominal = P.Params()
+    ctrls = controllers(nominal)
+    total = len(ROADS) * len(ctrls) + 2  # + the load change's two rides
+    done = []
+    say = progress or (lambda message: None)
+
+    def tick(what, t0):
+        done.append(what)
+        say(f"{len(done)}/{total} {what} ({time.perf_counter() - t0:.3g} s)")
+
     batch = _stack([P.load_case(name) for name in LOADS])
     speed = SPEED_KMH / 3.6
     rows, trajectories = [], {}
     # The limits of the paper's study: the peaks (the r.m.s. force is a random-road limit).
     peaks = {c.name: c.margin for c in CONSTRAINTS if not c.random_only}
     for road_name, road in ROADS.items():
-        for label, (config, ctrl) in controllers(nominal).items():
+        for label, (config, ctrl) in ctrls.items():
+            t0 = time.perf_counter()
             trajs = jax.vmap(lambda p: simulate(p, road, ctrl, config=config, speed=speed,
                                                 duration=duration))(batch)
-            metrics = jax.vmap(ride_outputs)(trajs, batch)  # metrics and margins
+            metrics = jax.block_until_ready(jax.vmap(ride_outputs)(trajs, batch))
+            tick(f"{road_name}, {label}, both loads", t0)
             for i, load in enumerate(LOADS):
                 m = {k: float(v[i]) for k, v in metrics.items() if k != "status"}
                 rows.append({
@@ -94,17 +111,20 @@ def run(duration: float = 10.0) -> dict:
         r["limits_ok"] = bool(r["stroke_ok"] and r["force_ok"] and r["speed_ok"]
                               and r["status"] == "ok")
     return {"speed_kmh": SPEED_KMH, "duration_s": duration, "rows": rows,
-            "trajectories": trajectories, "load_change": _load_change_run(nominal, duration)}
+            "trajectories": trajectories,
+            "load_change": _load_change_run(nominal, duration, tick)}
 
 
-def _load_change_run(nominal, duration):
+def _load_change_run(nominal, duration, tick=None):
     """The Table 5 specialist joins at t = 0.2 T, before a Watt hump reached at 0.36 T (T the
-    duration: t = 2 s and 3.6 s for the default 10 s)."""
+    duration: t = 2 s and 3.6 s for the default 10 s). `tick(what, t0)` is told of each ride
+    done."""
     change = LoadChange.table5(0.2 * duration)
     road = WattHump(start=0.36 * duration * SPEED_KMH / 3.6)
     out = {}
     mrac = _controllers.get("mrac")
     for label, gamma in (("MRAC adapting", None), ("MRAC, Γ = 0", 0.0)):
+        t0 = time.perf_counter()
         off = {} if gamma is None else {g: gamma for g in ("gamma_x", "gamma_r", "gamma_theta")}
         ctrl = mrac.make(nominal, off)
         tr = simulate(nominal, road, ctrl, speed=SPEED_KMH / 3.6, duration=duration,
@@ -117,6 +137,8 @@ def _load_change_run(nominal, duration):
             "final_stroke_m": float(jnp.max(jnp.abs(tr.stroke[-1000:]))),
             **{k: float(v) for k, v in ride_metrics(tr).items()},
         }
+        if tick is not None:
+            tick(f"load change, {label}", t0)
     return out
 
 

@@ -1,4 +1,5 @@
-"""``ambujax optimize``: the design problem of a design file, resumable (`ambujax.analysis.optimize`)."""
+"""``ambujax optimize``: the design problem of a design file, resumable
+(`ambujax.analysis.optimize`); status lines and the iterations' progress on stderr."""
 
 from __future__ import annotations
 
@@ -6,14 +7,15 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import check_out_folder, jsonable
+from ._common import Progress, check_out_folder, jsonable, shown, slow_phase, status
+from ._common import timed_phase
 
 
 def add_parser(sub) -> None:
     """Add this subcommand to the ``ambujax`` parser's subparsers."""
     opt = sub.add_parser("optimize", help="tune the AVI hardware and a controller together (any "
                                           "registered one; the MRAC by default)")
-    opt.add_argument("--config", type=Path, default=None,
+    opt.add_argument("--config", type=Path, default=None, metavar="FILE",
                      help="design TOML file (default: the built-in scenario set and variables)")
     again = opt.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
@@ -21,7 +23,9 @@ def add_parser(sub) -> None:
     again.add_argument("--overwrite", action="store_true",
                        help="start a new run in --out even if it holds one: the earlier run's "
                             "files are moved into OUT/previous-<UTC time>/ (nothing is deleted)")
-    opt.add_argument("--max-iter", type=int, default=None, help="total iterations")
+    opt.add_argument("--max-iter", type=int, default=None, metavar="N",
+                     help="total iterations, those of a resumed run's earlier segments included "
+                          "(default: the design file's [optimize] max_iter; 60 without one)")
     opt.add_argument("--start", type=Path, action="append", default=None, metavar="DESIGN",
                      help="a design file (design.toml or design.json of an earlier run) to "
                           "screen as a start with the initial design and the design file's "
@@ -37,36 +41,40 @@ def add_parser(sub) -> None:
     opt.set_defaults(handler=run)
 
 
-class _Progress:
-    """A one-line progress bar on a terminal, a line every 10 iterations otherwise."""
+def _iteration_text(rec) -> str:
+    """One iteration's progress text: the objective and the worst margin 1 − value / limit in %
+    (positive inside every limit; the log's worst_constraint is value / limit − 1), or the
+    rejected trial step."""
+    if rec.get("accepted"):
+        return (f"objective {shown(rec['objective'])[0]}  worst margin "
+                f"{shown(-100 * rec['worst_constraint'], sign=True)[0]} % (1 - value/limit)")
+    return f"trial step rejected (step x{shown(rec['step_scale'])[0]})"
 
-    def __init__(self, total, stream):
-        self.total, self.stream = total, stream
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+class _Progress:
+    """The iterations' progress on stderr (`ambujax.cli._common.Progress`: a tqdm bar on a
+    terminal, else a plain line at the first iteration, every `every` iterations (default: a
+    tenth of the run, at most 10), at every rejected step and at the last); called with each
+    iteration's log record."""
+
+    def __init__(self, total, stream=None, every=None, tty=None):
+        self.bar = Progress(total, "optimize", stream=stream, unit="iter", every=every, tty=tty)
 
     def __call__(self, rec):
-        i = rec["iteration"] + 1
-        if rec.get("accepted"):
-            text = (f"iter {i:4d}/{self.total}  objective {rec['objective']:.4f}  "
-                    f"worst margin {-100 * rec['worst_constraint']:+.1f} % (1 - value/limit)")
-        else:
-            text = f"iter {i:4d}/{self.total}  trial step rejected (step x{rec['step_scale']:g})"
-        width = 20
-        bar = "#" * int(width * i / max(self.total, 1))
-        line = f"[{bar:<{width}}] {text}"
-        if self.tty:
-            print("\r" + line, end="" if i < self.total else "\n", file=self.stream, flush=True)
-        elif i % 10 == 0 or i == self.total or not rec.get("accepted"):
-            print(line, file=self.stream, flush=True)
+        self.bar.update(rec["iteration"] + 1, _iteration_text(rec),
+                        notable=not rec.get("accepted"))
+
+    def close(self, summary=None):
+        self.bar.close(summary)
 
 
 def _robustness(problem, z):
     """The robustness check of design `z` of `problem` (its rides' duration and dt)."""
     from ..analysis import robustness as R
 
-    print(f"  robustness check of the optimized design ({len(R.cases())} rides)...",
-          file=sys.stderr, flush=True)
-    return R.check_design(problem, z)
+    with timed_phase("optimize", f"robustness check of the optimized design ({len(R.cases())} "
+                                 "rides, one compiled program)..."):
+        return R.check_design(problem, z)
 
 
 def run(args) -> int:
@@ -89,12 +97,21 @@ def run(args) -> int:
     O.check_out_folder(args.out, O.settings_from_config(cfg), {"config": cfg},
                        resume=args.resume, overwrite=args.overwrite)
     max_iter = args.max_iter if args.max_iter is not None else O.max_iter_of(cfg)
-    problem, result, run = O.optimize_config(cfg, max_iter=max_iter, out=args.out,
-                                             resume=args.resume, overwrite=args.overwrite,
-                                             progress=_Progress(max_iter, sys.stderr))
+    progress = _Progress(max_iter, sys.stderr)
+    try:
+        problem, result, run = O.optimize_config(
+            cfg, max_iter=max_iter, out=args.out, resume=args.resume, overwrite=args.overwrite,
+            progress=progress, status=lambda message: status("optimize", message))
+    finally:
+        progress.close()
+    stop = {"max_iter": "the iteration budget reached", "converged": "converged"}
+    status("optimize", f"{len(result.history)} iterations in {shown(result.wall_time_s)[0]} s; "
+                       f"stopped: {stop.get(result.final['stop'], result.final['stop'])}")
     names = run["names"]
     rows = None if args.no_robustness else _robustness(problem, result.state.z)
-    summary = report_optimize.write_results(problem, result, args.out, names, robustness=rows)
+    with slow_phase("optimize", "writing the results (tables, convergence figure)..."):
+        summary = report_optimize.write_results(problem, result, args.out, names,
+                                                robustness=rows)
     if args.json:
         print(json.dumps(jsonable(summary)))
     else:

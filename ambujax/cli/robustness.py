@@ -4,10 +4,9 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
-from ._common import add_design_option, check_out_folder, jsonable, positive_float
+from ._common import add_design_option, check_out_folder, jsonable, positive_float, timed_phase
 
 
 def add_parser(sub) -> None:
@@ -18,11 +17,12 @@ def add_parser(sub) -> None:
              "Watt-hump speeds 10-40 km/h; every limit's margin in every case")
     add_design_option(p)
     p.add_argument("--out", type=Path, default=None,
-                   help="folder to write robustness.md and robustness.json into")
+                   help="folder to write robustness.md and robustness.json into (default: "
+                        "print only)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--duration", type=positive_float, default=8.0,
+    p.add_argument("--duration", type=positive_float, default=8.0, metavar="S",
                    help="simulated time of every ride (s), as in the design problem")
-    p.add_argument("--dt", type=positive_float, default=1e-3,
+    p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S",
                    help="controller sample interval (s)")
     p.set_defaults(handler=run)
 
@@ -38,9 +38,9 @@ def run(args) -> int:
                           else (None, None))
     space, z = design_point(design, controller)
     params, ctrl = space.params(z), space.controller(z)
-    print(f"  simulating {len(R.cases())} cases (one compiled program)...", file=sys.stderr,
-          flush=True)
-    rows = R.robustness_check(params, ctrl, duration=args.duration, dt=args.dt)
+    with timed_phase("robustness", f"simulating {len(R.cases())} cases, {args.duration:g} s "
+                                   "rides (one program, compiled first)..."):
+        rows = R.robustness_check(params, ctrl, duration=args.duration, dt=args.dt)
     result = {"design_file": None if args.design is None else str(args.design),
               "controller": space.controller_name, "duration_s": args.duration, "dt_s": args.dt,
               "summary": R.summary(rows), "cases": rows}

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (EXIT_FAILED_RIDE, KMH, add_common, check_out_folder, jsonable,
-                      nonneg_float, positive_float)
+from ._common import (EXIT_FAILED_RIDE, KMH, add_common, check_out_folder,
+                      check_retired_config, jsonable, nonneg_float, positive_float, shown,
+                      slow_phase)
 
 
 def add_parser(sub) -> None:
@@ -36,24 +37,30 @@ def add_parser(sub) -> None:
     sim.add_argument("--road", default="watt",
                      help="step, watt, iso8608:CLASS[:SEED] (e.g. iso8608:C) or FILE.csv "
                           "(columns x,z_left,z_right in m)")
-    sim.add_argument("--speed-kmh", type=positive_float, default=None,
-                     help="vehicle speed in km/h (default 20; 60 on iso8608 roads)")
-    sim.add_argument("--duration", type=positive_float, default=10.0, help="simulated time (s)")
-    sim.add_argument("--dt", type=positive_float, default=1e-3,
+    sim.add_argument("--speed-kmh", type=positive_float, default=None, metavar="KMH",
+                     help="vehicle speed in km/h (default: 20; 60 on iso8608 roads)")
+    sim.add_argument("--duration", type=positive_float, default=10.0, metavar="S",
+                     help="simulated time (s)")
+    sim.add_argument("--dt", type=positive_float, default=1e-3, metavar="S",
                      help="controller sample interval (s); refused when too coarse for the "
                           "model's fastest mode (the dt rule, ambujax.validation)")
     sim.add_argument("--allow-coarse-dt", action="store_true",
                      help="run a --dt that breaks the dt rule anyway, with a warning")
-    sim.add_argument("--skyhook-gain", type=nonneg_float, default=None,
-                     help="skyhook damping per AVI unit (N s/m); short for --set skyhook.gain=")
-    sim.add_argument("--mrac-lambda-hz", type=positive_float, default=None,
-                     help="MRAC reference-model natural frequency, all axes (Hz)")
-    sim.add_argument("--mrac-zeta", type=positive_float, default=None,
-                     help="MRAC reference-model damping ratio, all axes")
-    sim.add_argument("--mrac-gamma", type=nonneg_float, default=None,
-                     help="MRAC adaptation rate of all three laws (0: adaptation off)")
+    sim.add_argument("--skyhook-gain", type=nonneg_float, default=None, metavar="NS_PER_M",
+                     help="skyhook damping per AVI unit (N s/m); short for --set skyhook.gain= "
+                          "(default: the controller's or the design's)")
+    sim.add_argument("--mrac-lambda-hz", type=positive_float, default=None, metavar="HZ",
+                     help="MRAC reference-model natural frequency, all axes (Hz) (default: the "
+                          "controller's or the design's)")
+    sim.add_argument("--mrac-zeta", type=positive_float, default=None, metavar="ZETA",
+                     help="MRAC reference-model damping ratio, all axes (default: the "
+                          "controller's or the design's)")
+    sim.add_argument("--mrac-gamma", type=nonneg_float, default=None, metavar="GAMMA",
+                     help="MRAC adaptation rate of all three laws (0: adaptation off) (default: "
+                          "the controller's or the design's)")
     sim.add_argument("--join-at", type=positive_float, default=None, metavar="T",
-                     help="the Table 5 specialist (78 kg) joins the compartment at T seconds")
+                     help="the Table 5 specialist (78 kg) joins the compartment at T seconds "
+                          "(default: nobody joins)")
     sim.set_defaults(handler=run)
 
 
@@ -63,10 +70,11 @@ def run(args) -> int:
     from .. import road as R
     from .. import simulation as S
 
+    check_retired_config(args)
     name, params, controller = _controller(args)
     args.controller = name
-    if args.config == "nonisolated" and args.controller != "passive":
-        raise ValueError(f"--controller {args.controller} needs the AVI motors; use --config "
+    if args.model == "nonisolated" and args.controller != "passive":
+        raise ValueError(f"--controller {args.controller} needs the AVI motors; use --model "
                          "isolated (or --controller passive).")
     if args.join_at is not None and not args.join_at < args.duration:
         raise ValueError(f"--join-at {args.join_at:g} s must lie inside the ride (before "
@@ -78,15 +86,19 @@ def run(args) -> int:
         speed_kmh = 60.0 if args.road.startswith("iso8608") else 20.0
     params = P.load_case(args.load, params)
     change = None if args.join_at is None else S.LoadChange.table5(args.join_at, params)
-    traj = S.simulate(params, road, controller, config=args.config, speed=speed_kmh * KMH,
-                      duration=args.duration, dt=args.dt, load_change=change,
-                      allow_coarse_dt=args.allow_coarse_dt)
     from .. import design as D
 
-    metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
-    ok = int(traj.status) == S.STATUS_OK
-    limits = D.ride_limits(D.ride_outputs(traj, params), params,
-                           random=args.road.startswith("iso8608"))
+    # The first ride of a process compiles it (tens of seconds on a small machine): say so when
+    # it takes more than 2 s.
+    with slow_phase("simulate", f"compiling and running the ride ({shown(args.duration)[0]} s "
+                                f"at {shown(1 / args.dt)[0]} Hz; the first call compiles)..."):
+        traj = S.simulate(params, road, controller, config=args.model, speed=speed_kmh * KMH,
+                          duration=args.duration, dt=args.dt, load_change=change,
+                          allow_coarse_dt=args.allow_coarse_dt)
+        metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
+        ok = int(traj.status) == S.STATUS_OK
+        limits = D.ride_limits(D.ride_outputs(traj, params), params,
+                               random=args.road.startswith("iso8608"))
     limits_ok = ok and all(v["margin"] >= 0 for v in limits.values() if v["applies"])
     result = {
         "a_w": metrics["a_w"],
@@ -108,7 +120,7 @@ def run(args) -> int:
                                                 "rms_force")},
         "status": S.status_word(traj.status),
         "reason": S.status_message(traj.status),
-        "config": args.config,
+        "model": args.model,
         "controller": args.controller,
         "road": args.road,
         "speed_kmh": speed_kmh,
@@ -123,7 +135,7 @@ def run(args) -> int:
         if ok:
             written.append(io.write_csv(out / "trajectory.csv", _trajectory_columns(traj)))
             plots.plot_trajectory(traj, out / "trajectory.png",
-                                  title=f"{args.config}, {args.controller}, {args.road}, "
+                                  title=f"{args.model}, {args.controller}, {args.road}, "
                                         f"{speed_kmh:g} km/h, {args.load} load")
             written.append(out / "trajectory.png")
         result["written"] = [str(p) for p in written]
@@ -133,10 +145,10 @@ def run(args) -> int:
         units = {k: S.METRICS[k][0] for k in ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke",
                                               "max_force", "a_w_head", "max_speed",
                                               "rms_force")}
-        print(f"{args.config} / {args.controller} / {args.road} at {speed_kmh:g} km/h, "
-              f"{args.load} load, {args.duration:g} s")
+        print(f"{args.model} / {args.controller} / {args.road} at {shown(speed_kmh)[0]} km/h, "
+              f"{args.load} load, {shown(args.duration)[0]} s")
         for k, u in units.items():
-            num, unit = _shown(result[k], u)
+            num, unit = shown(result[k], u)
             print(f"  {k:<12} {num:>10} {unit}")
         print(f"  {'comfort':<12} {result['comfort_class']}")
         print(_limits_text(limits, limits_ok))
@@ -149,14 +161,6 @@ def run(args) -> int:
     return 0
 
 
-def _shown(value, unit):
-    """``(number, unit)`` as an engineer reads them: strokes in mm, the rest in SI, 4
-    significant figures."""
-    if unit == "m":
-        value, unit = 1e3 * value, "mm"
-    return f"{value:.4g}", unit
-
-
 def _limits_text(limits: dict, limits_ok: bool) -> str:
     """The limits table of the text output: each limit's value, rating and margin
     (1 − value / limit, positive inside), violations marked."""
@@ -164,9 +168,9 @@ def _limits_text(limits: dict, limits_ok: bool) -> str:
     for v in limits.values():
         mark = "" if not v["applies"] else ("  OVER THE LIMIT" if v["margin"] < 0 else "")
         note = "" if v["applies"] else "  (applies on random roads only)"
-        (num, unit), (lim, _) = _shown(v["value"], v["unit"]), _shown(v["limit"], v["unit"])
+        (num, unit), (lim, _) = shown(v["value"], v["unit"]), shown(v["limit"], v["unit"])
         lines.append(f"    {v['label']:<20} {num:>8} {unit:<4} of {lim:>6} {unit:<4} "
-                     f"{100 * v['margin']:+7.1f} %{mark}{note}")
+                     f"{shown(100 * v['margin'], sign=True)[0]:>7} %{mark}{note}")
     over = [v["label"] for v in limits.values() if v["applies"] and not v["margin"] >= 0]
     lines.append(f"  limits held: {'yes' if limits_ok else 'NO (' + ', '.join(over) + ')'}")
     return "\n".join(lines)

@@ -1,27 +1,30 @@
-"""``ambujax sweep``: a ride over a grid or a Latin hypercube of any parameters (`ambujax.analysis.sweep`)."""
+"""``ambujax sweep``: a ride over a grid or a Latin hypercube of any parameters
+(`ambujax.analysis.sweep`); the progress, a line per chunk, on stderr."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from ._common import check_out_folder
+from ._common import Progress, check_out_folder, quantity, shown, status
 
 
 def add_parser(sub) -> None:
     """Add ``ambujax sweep`` to the parser's subparsers."""
     p = sub.add_parser("sweep", help="evaluate a ride over a grid or a Latin hypercube "
                                             "of any parameters")
-    p.add_argument("--config", type=Path, required=True,
+    p.add_argument("--config", type=Path, required=True, metavar="FILE",
                    help="sweep TOML file ([sweep] table and [[sweep.axis]] entries)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for sweep.nc, sweep.csv, heat maps and the chunk checkpoints "
-                        "(a rerun with the same config resumes; another sweep is refused)")
+                        "(a rerun with the same config resumes; another sweep is refused; "
+                        "default: print only)")
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh in --out even if it holds a sweep: its files are moved "
                         "into OUT/previous-<UTC time>/ first (nothing is deleted)")
     p.add_argument("--json", action="store_true", help="print the points as JSON")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar or status lines on stderr")
     p.set_defaults(handler=run)
 
 
@@ -50,10 +53,26 @@ def run(args) -> int:
     elif args.overwrite:
         raise ValueError("--overwrite needs --out (the folder whose earlier sweep to move "
                          "aside).")
-    ds = sweep(run["case"], run["axes"], method=run["method"], samples=run["samples"],
-               seed=run["seed"], chunk_size=run["chunk_size"],
-               checkpoint_dir=None if out is None else out / "checkpoints",
-               progress=not args.no_progress)
+    bar = progress = None
+    if not args.no_progress:
+        status("sweep", f"{run['method']} sweep: the first chunk computed compiles the ride "
+                        "program (tens of seconds on a small machine); then a line per "
+                        "chunk...")
+
+        def bar(done, total):
+            nonlocal progress
+            if progress is None:
+                progress = Progress(total, "sweep", unit="points", every=1)
+            progress.update(done, notable=True)
+
+    try:
+        ds = sweep(run["case"], run["axes"], method=run["method"], samples=run["samples"],
+                   seed=run["seed"], chunk_size=run["chunk_size"],
+                   checkpoint_dir=None if out is None else out / "checkpoints",
+                   progress=bar if bar is not None else False)
+    finally:
+        if progress is not None:
+            progress.close()
     written = []
     if out is not None:
         written += [str(p) for p in save(ds, out, "sweep").values()]
@@ -84,20 +103,23 @@ def run(args) -> int:
         return 0
     cols = axis_names + [m for m in run["metrics"] if m != "status"] + ["status"]
     widths = [max(12, len(c)) for c in cols]
+    units = {c: "" if c in ("status", "reason") else _info(c)[0] for c in cols}
     print(f"sweep of {n} points ({ds.attrs['method']}), {ds.attrs['controller']} on "
-          f"{ds.attrs['road']} at {3.6 * ds.attrs['speed']:g} km/h, {ds.attrs['load']} load, "
-          f"{ds.attrs['duration']:g} s; {ds.attrs['n_failed']} failed; "
-          f"{ds.attrs['wall_time_s']:.1f} s")
+          f"{ds.attrs['road']} at {quantity(3.6 * ds.attrs['speed'], 'km/h')}, "
+          f"{ds.attrs['load']} load, {quantity(ds.attrs['duration'], 's')} rides; "
+          f"{ds.attrs['n_failed']} failed; {quantity(ds.attrs['wall_time_s'], 's')}")
     print("  ".join(f"{c:>{w}}" for c, w in zip(cols, widths)))
-    print("  ".join(f"{'(' + _info(c)[0] + ')':>{w}}" for c, w in zip(cols, widths)))
+    print("  ".join(f"{'(' + shown(None, units[c])[1] + ')' if units[c] else '':>{w}}"
+                    for c, w in zip(cols, widths)))
     for row in rows[:200]:
-        print("  ".join(f"{row[c]:>{w}.6g}" if isinstance(row[c], float) else f"{row[c]:>{w}}"
-                        for c, w in zip(cols, widths)))
+        cells = [shown(row[c], units[c])[0] if isinstance(row[c], float) else str(row[c])
+                 for c in cols]
+        print("  ".join(f"{x:>{w}}" for x, w in zip(cells, widths)))
     if len(rows) > 200:
         print(f"... {len(rows) - 200} more rows in the CSV")
     failed = [r for r in rows if r["status"] != STATUS_OK]
     for r in failed[:10]:
-        print(f"  failed: {', '.join(f'{a} = {r[a]:g}' for a in axis_names)}: "
+        print(f"  failed: {', '.join(f'{a} = {quantity(r[a], units[a])}' for a in axis_names)}: "
               f"{status_message(r['status'])}")
     for p in written:
         print(f"wrote {p}")

@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from ambujax import cli
@@ -15,7 +16,7 @@ def _run(capsys, *argv):
 
 
 def test_simulate_json_keys_and_values(capsys):
-    code, out, _ = _run(capsys, "simulate", "--config", "isolated", "--controller", "skyhook",
+    code, out, _ = _run(capsys, "simulate", "--model", "isolated", "--controller", "skyhook",
                         "--road", "watt", "--speed-kmh", "20", "--duration", "3", "--json")
     assert code == 0
     res = json.loads(out)
@@ -57,11 +58,12 @@ def test_simulate_reports_every_limit_and_flags_the_broken_one(capsys):
 
 
 def test_simulate_nonisolated_has_no_stroke_and_load_changes_result(capsys):
-    _, out, _ = _run(capsys, "simulate", "--config", "nonisolated", "--road", "step",
+    _, out, _ = _run(capsys, "simulate", "--model", "nonisolated", "--road", "step",
                      "--duration", "3", "--json")
     nominal = json.loads(out)
+    assert nominal["model"] == "nonisolated"
     assert nominal["max_stroke"] == 0.0 and nominal["max_force"] == 0.0
-    _, out, _ = _run(capsys, "simulate", "--config", "nonisolated", "--road", "step",
+    _, out, _ = _run(capsys, "simulate", "--model", "nonisolated", "--road", "step",
                      "--duration", "3", "--json", "--load", "table5")
     assert json.loads(out)["a_w"] != nominal["a_w"]
 
@@ -80,13 +82,13 @@ def test_simulate_out_writes_csv_and_png(capsys, tmp_path):
 
 
 def test_modes_json(capsys):
-    code, out, _ = _run(capsys, "modes", "--config", "nonisolated", "--json")
+    code, out, _ = _run(capsys, "modes", "--model", "nonisolated", "--json")
     assert code == 0
     modes = json.loads(out)
     assert len(modes) >= 7
     for m in modes:
         assert {"frequency_hz", "damping_ratio", "dominant_dof"} <= set(m)
-    iso = json.loads(_run(capsys, "modes", "--config", "isolated", "--load", "table5",
+    iso = json.loads(_run(capsys, "modes", "--model", "isolated", "--load", "table5",
                           "--json")[1])
     assert any(m["dominant_dof"] == "z_c" for m in iso)
 
@@ -138,7 +140,8 @@ def test_simulate_set_shortcut_and_design_file_agree_with_the_api(capsys, tmp_pa
 
 @pytest.mark.parametrize("argv,match", [
     (["simulate", "--bogus"], "unrecognized arguments: --bogus"),
-    (["simulate", "--config", "half"], "invalid choice: 'half'"),
+    (["simulate", "--model", "half"], "invalid choice: 'half'"),
+    (["modes", "--model", "rigid"], "invalid choice: 'rigid'"),
     (["simulate", "--controller", "mpc"], "invalid choice: 'mpc'"),
     (["simulate", "--speed-kmh", "-3"], "must be a finite positive number"),
     (["simulate", "--speed-kmh", "inf"], "must be a finite positive number"),
@@ -156,8 +159,8 @@ def test_bad_cli_options_are_rejected(capsys, argv, match):
 def test_bad_road_and_incompatible_controller(capsys):
     code, _, err = _run(capsys, "simulate", "--road", "cobblestones", "--duration", "1")
     assert code == 2 and "cobblestones" in err
-    code, _, err = _run(capsys, "simulate", "--config", "nonisolated", "--controller", "skyhook")
-    assert code == 2 and "--controller skyhook needs the AVI motors" in err
+    code, _, err = _run(capsys, "simulate", "--model", "nonisolated", "--controller", "skyhook")
+    assert code == 2 and "--controller skyhook needs the AVI motors; use --model isolated" in err
 
 
 # pole and lqr slow-marked: the command's path is the same, and both controllers ride by default
@@ -184,9 +187,12 @@ def test_simulate_join_at_adds_the_specialist(capsys):
 
 @pytest.mark.slow  # the whole reproduction study (make demo runs it too)
 def test_reproduce_json(capsys, tmp_path):
-    code, out, _ = _run(capsys, "reproduce", "--json", "--duration", "1.5", "--out",
-                        str(tmp_path))
+    code, out, err = _run(capsys, "reproduce", "--json", "--duration", "1.5", "--out",
+                          str(tmp_path))
     assert code == 0
+    # A status line per controller and road, and per load-change ride, as the study runs.
+    assert "ambujax reproduce:   1/12 step, non-isolated, both loads (" in err
+    assert "ambujax reproduce:   12/12 load change, MRAC, Γ = 0 (" in err
     res = json.loads(out)
     assert set(res["scenarios"]) == {"step/nominal", "step/table5", "watt/nominal",
                                      "watt/table5"}
@@ -215,7 +221,16 @@ def test_optimize_json_and_resume(capsys, tmp_path):
     sc = res["scenarios"]["step@20/nominal"]
     for k in ("a_w", "vdv", "max_force", "max_stroke", "max_speed", "rms_force"):
         assert k in sc
-    assert "iter" in err  # the progress bar went to stderr
+    # Piped (capsys is no terminal): a status line before each long phase, then the
+    # iterations' progress as plain lines, every one of the three (no carriage returns).
+    assert "\r" not in err
+    for line in ("ambujax optimize: building the problem: the non-isolated reference rides of 1 "
+                 "scenario(s)", "ambujax optimize: compiling the objective's gradient (first "
+                 "call)...", "ambujax optimize:   compiled and evaluated in ",
+                 "optimize: 1/3 iter  objective ", "optimize: 2/3 iter", "optimize: 3/3 iter",
+                 "ambujax optimize: final check", "ambujax optimize: 3 iterations in ",
+                 "ambujax optimize: robustness check of the optimized design (22 rides"):
+        assert line in err, line
     rob = res["robustness"]  # the check of the optimized design, on by default
     assert len(rob["cases"]) == 22 and rob["all_limits_held"] == all(
         c["limits_held"] for c in rob["cases"])
@@ -244,7 +259,8 @@ def test_optimize_json_and_resume(capsys, tmp_path):
 
 def test_robustness_refuses_a_missing_design_file(capsys, tmp_path):
     code, _, err = _run(capsys, "robustness", "--design", str(tmp_path / "none.toml"))
-    assert code == cli.EXIT_BAD_INPUT and f"design file {tmp_path / 'none.toml'} does not exist" in err
+    assert code == cli.EXIT_BAD_INPUT
+    assert f"design file {tmp_path / 'none.toml'} does not exist" in err
 
 
 @pytest.mark.slow  # the check itself is tested by default in analysis/test_robustness.py
@@ -266,18 +282,140 @@ def test_robustness_of_a_design_file(capsys, tmp_path):
     assert "| watt@40/table5 |" in (out / "robustness.md").read_text()
 
 
-def test_optimize_progress_gives_the_worst_margin_in_percent():
-    """The progress line's margin is 1 − value / limit in %, positive inside every limit (the
-    log's worst_constraint is value / limit − 1), a line every 10 iterations when piped."""
+def _records(n, bad=()):
+    """`n` optimizer log records, iterations in `bad` rejected; the worst constraint moves from
+    inside the limits (-0.017) to outside (+0.25) half-way."""
+    return [{"iteration": i, "accepted": False, "step_scale": 0.5} if i in bad else
+            {"iteration": i, "accepted": True, "objective": 0.5,
+             "worst_constraint": -0.017 if i < n // 2 else 0.25} for i in range(n)]
+
+
+def test_optimize_progress_piped_gives_plain_periodic_lines():
+    """Piped (not a terminal), the iterations' progress is plain lines, no carriage returns: the
+    first iteration, every `every`-th, each rejected step and the last; the margin is
+    1 − value / limit in %, positive inside every limit (the log's worst_constraint is
+    value / limit − 1)."""
     import io as _io
 
     from ambujax.cli.optimize import _Progress
 
     stream = _io.StringIO()
-    progress = _Progress(20, stream)
-    for i in range(20):
-        progress({"iteration": i, "accepted": True, "objective": 0.5,
-                  "worst_constraint": -0.017 if i < 10 else 0.25})
+    progress = _Progress(20, stream, every=5)
+    for rec in _records(20, bad={7}):
+        progress(rec)
+    progress.close()
+    text = stream.getvalue()
+    assert "\r" not in text
+    lines = text.splitlines()
+    assert [line.split()[1] for line in lines] == ["1/20", "5/20", "8/20", "10/20", "15/20",
+                                                   "20/20"]
+    assert "worst margin +1.7 %" in lines[0] and "worst margin -25 %" in lines[-1]
+    assert "trial step rejected (step x0.5)" in lines[2]
+    # By default a line every tenth of the run (at most every 10 iterations), first and last.
+    for total, n in ((3, 3), (20, 11), (150, 16)):
+        stream = _io.StringIO()
+        progress = _Progress(total, stream)
+        for rec in _records(total):
+            progress(rec)
+        progress.close()
+        assert len(stream.getvalue().splitlines()) == n, total
+
+
+def test_optimize_progress_says_the_last_iteration_of_a_run_that_stops_early():
+    """A run that converges before its budget: the last iteration's line still comes (from
+    `close`), so the piped output ends with where the run stopped."""
+    import io as _io
+
+    from ambujax.cli.optimize import _Progress
+
+    stream = _io.StringIO()
+    progress = _Progress(150, stream)
+    for rec in _records(23):
+        progress(rec)
+    progress.close()
     lines = stream.getvalue().splitlines()
-    assert len(lines) == 2
-    assert "worst margin +1.7 %" in lines[0] and "worst margin -25.0 %" in lines[1]
+    assert lines[-1].split()[1] == "23/150" and lines[-2].split()[1] == "20/150"
+
+
+def test_optimize_progress_on_a_terminal_is_a_tqdm_bar():
+    import io as _io
+
+    from ambujax.cli.optimize import _Progress
+
+    stream = _io.StringIO()
+    progress = _Progress(4, stream, tty=True)
+    for rec in _records(4):
+        progress(rec)
+    progress.close()
+    text = stream.getvalue()
+    assert "\r" in text and "4/4" in text and "100%" in text  # tqdm's bar, redrawn in place
+    assert "worst margin -25 %" in text
+
+
+def test_numbers_are_shown_with_four_significant_figures_and_units():
+    from ambujax.bench import _fmt
+    from ambujax.cli._common import quantity, shown
+
+    assert shown(0.0123456, "m") == ("12.35", "mm")  # lengths in mm
+    assert shown(1487.98765, "N") == ("1488", "N")
+    assert shown(0.1 + 0.2) == ("0.3", "")  # not 0.30000000000000004
+    assert shown(123456.7, "N") == ("1.235e+05", "N")
+    assert shown(None, "m") == ("-", "mm") and shown(True) == ("yes", "")
+    assert shown(np.int64(7)) == ("7", "") and shown(np.float32(2.5), "s") == ("2.5", "s")
+    assert quantity(0.075, "m") == "75 mm" and quantity(None, "s") == "-"
+    assert _fmt(0.123456) == "0.1235" and _fmt(None) == "-"  # the bench table's cells
+
+
+def test_slow_phase_speaks_only_when_slow():
+    """The status line of a phase (simulate's first compilation) comes after `after` s, with
+    the time it took; a quick phase says nothing."""
+    import io as _io
+    import time
+
+    from ambujax.cli._common import slow_phase
+
+    stream = _io.StringIO()
+    with slow_phase("simulate", "compiling the ride...", after=0.05, stream=stream):
+        time.sleep(0.3)
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "ambujax simulate: compiling the ride..."
+    assert lines[1].startswith("ambujax simulate:   done in 0.") and lines[1].endswith(" s")
+    stream = _io.StringIO()
+    with slow_phase("simulate", "compiling the ride...", after=5.0, stream=stream):
+        pass
+    assert stream.getvalue() == ""
+
+
+@pytest.mark.parametrize("command", ["simulate", "modes"])
+@pytest.mark.parametrize("model", ["isolated", "nonisolated"])
+def test_config_no_longer_names_the_vehicle_model(capsys, command, model):
+    """``--config`` names a file only; the old ``--config MODEL`` of simulate and modes is
+    refused, before anything is computed, with one line naming the new spelling."""
+    code, out, err = _run(capsys, command, "--config", model, "--duration" if command ==
+                          "simulate" else "--speed-kmh", "1")
+    assert code == cli.EXIT_BAD_INPUT and out == ""
+    assert err.count("\n") == 1 and f"--config {model}" in err and f"use --model {model}" in err
+    code, _, err = _run(capsys, command, "--config", "studies/design.toml")
+    assert code == cli.EXIT_BAD_INPUT and f"{command} takes no configuration file" in err
+
+
+def test_help_shows_the_defaults(capsys):
+    """Every subcommand's --help gives its options' defaults, sensitivity's too (set in one
+    place, the parser class)."""
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # the lines joined as one
+    for shown_default in ("--model {nonisolated,isolated} the vehicle",
+                          "(default: isolated)", "simulated time (s) (default: 10.0)",
+                          "(default: 0.001)", "(default: watt)",
+                          "vehicle speed in km/h (default: 20; 60 on iso8608 roads)"):
+        assert shown_default in text
+    assert "--config" not in text  # the retired spelling is not offered
+    assert "--json print the result as JSON (default" not in text  # no flag's False
+    for command, default in (("sensitivity", "(default: results/sensitivity)"),
+                             ("modes", "(default: 20.0)"),
+                             ("optimize", "(default: results/optimize)"),
+                             ("robustness", "(default: 8.0)"), ("reproduce", "(default: 10.0)")):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        assert default in " ".join(capsys.readouterr().out.split()), command
