@@ -97,8 +97,8 @@ class Tyres(eqx.Module):
 
     k_front: jax.Array = _field(287e3, POSITIVE, "N/m", "front tyre stiffness per wheel")
     """Front tyre stiffness per wheel (N/m)."""
-    k_rear: jax.Array = _field(446e3, POSITIVE, "N/m", "rear (twin) tyre stiffness per wheel")
-    """Rear (twin) tyre stiffness per wheel (N/m)."""
+    k_rear: jax.Array = _field(446e3, POSITIVE, "N/m", "rear twin-tyre stiffness per wheel")
+    """Rear twin-tyre stiffness per wheel (N/m)."""
 
 
 class Body(eqx.Module):

@@ -8,9 +8,9 @@ finite differences, and writes into OUT: ``sensitivity.md`` (the section `run_al
 ``sensitivity.html`` (self-contained), ``sensitivity.json`` (every elasticity) and the tornado
 figures ``sensitivity_<metric>.png``.
 
-The built-in scenario set, shortened to `duration` seconds per ride (4 s by default, so the
-study stays within about a minute on a 2-core machine, compilation included: the transients of
-the step and the hump have decayed by then).
+The settings are `ambujax.analysis.sensitivity.SETTINGS`, the same as ``ambujax sensitivity``'s
+defaults (4 s rides, why in `Settings`), so the study and the command line give the same report
+of the same design; ``--duration`` overrides the ride length (and the report says so).
 
 Run: ``python studies/sensitivity_report.py [--out DIR] [--design FILE] [--duration S]``.
 """
@@ -18,12 +18,12 @@ Run: ``python studies/sensitivity_report.py [--out DIR] [--design FILE] [--durat
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
 
 from ambujax import io
-from ambujax import design as D
 from ambujax.analysis import sensitivity as SE
 from ambujax.report import sensitivity as SR
 from ambujax import use_float64  # noqa: E402
@@ -31,13 +31,12 @@ from ambujax import use_float64  # noqa: E402
 use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX setting)
 
 
-def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: int = 3,
-        dt: float = 1e-3) -> dict:
-    """Write the sensitivity report of `design` into `out`; returns a summary dict.
+def run(out: Path, design=None, settings: SE.Settings = SE.SETTINGS) -> dict:
+    """Write the sensitivity report of `design` into `out` with `settings`; returns a summary
+    dict.
 
     `design`: a design file (``design.toml``/``design.json`` from ``ambujax optimize``), a dict
-    name -> physical value, or None for the paper's design. `top`: rows per ranked table;
-    `fd_top`: entries of comfort, peak force and stroke checked by finite differences.
+    name -> physical value, or None for the paper's design.
     """
     t0 = time.perf_counter()
     out = Path(out)
@@ -47,18 +46,16 @@ def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: in
         controller, design = SE.read_design_file(design)
     else:
         controller = None
-    scenarios = D.DEFAULT_SCENARIOS
-    names = [s.name for s in scenarios]
-    problem, z = SE.problem_for_design(design, scenarios, duration=duration, dt=dt,
-                                       controller=controller)
+    problem, z = SE.problem_for_design(design, settings.scenarios, duration=settings.duration,
+                                       dt=settings.dt, controller=controller)
     t_problem = time.perf_counter() - t0
-    sens = SE.sensitivity(problem, z, top=fd_top, fd_metrics=("objective", "peak_force",
-                                                                "stroke"),
-                          scenario_names=names,
+    sens = SE.sensitivity(problem, z, top=settings.fd_top, fd_metrics=settings.fd_metrics,
+                          fd_step=settings.fd_step, curvature=settings.curvature,
+                          scenario_names=[s.name for s in settings.scenarios],
                           progress=lambda msg: print(f"  {msg}", flush=True))
     sens.settings["design_file"] = source
     sens.timing["problem"] = t_problem
-    written = SR.write_report(sens, out, html_page=True, top=top)
+    written = SR.write_report(sens, out, html_page=True, top=settings.top)
     wall = time.perf_counter() - t0
     # The section run_all collects: the report plus the study's own wall time and source.
     md = (out / "sensitivity.md").read_text()
@@ -71,7 +68,7 @@ def run(out: Path, design=None, duration: float = 4.0, top: int = 10, fd_top: in
         "wall_time_s": wall,
         "timing_s": sens.timing,
         "objective": sens.metrics["objective"].value,
-        "top": {metric: sens.ranked(metric, 5) for _, metric in SR.FAMILIES},
+        "top": {metric: sens.ranked(metric, settings.top) for _, metric in SR.FAMILIES},
         "written": [str(p) for p in written.values()],
     }
 
@@ -80,9 +77,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--design", type=Path, default=None)
-    ap.add_argument("--duration", type=float, default=4.0)
+    ap.add_argument("--duration", type=float, default=SE.SETTINGS.duration,
+                    help="simulated time of every ride (s)")
     args = ap.parse_args(argv)
-    res = run(args.out, args.design, args.duration)
+    res = run(args.out, args.design, dataclasses.replace(SE.SETTINGS, duration=args.duration))
     print((args.out / "sensitivity.md").read_text().split("## Comfort")[0])
     print(f"wall time {res['wall_time_s']:.1f} s; wrote {', '.join(res['written'])}")
     return 0

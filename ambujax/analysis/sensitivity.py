@@ -1,7 +1,7 @@
 """Sensitivity of comfort and of the motor limits to every physical parameter and design variable.
 
-At a design ``z`` of a `ambujax.analysis.optimize.Problem`, `sensitivity` returns the derivative of every
-metric with respect to
+At a design ``z`` of a `ambujax.analysis.optimize.Problem`, `sensitivity` returns the derivative
+of every metric with respect to
 
 * every **physical parameter**: every float leaf of `ambujax.Params`, named by its path
   (``body.mass``, ``suspension.k_front``, ``air_spring.volume``, ...), in its SI unit;
@@ -19,12 +19,15 @@ metric with respect to
 * ``objective``: the scenario-weighted comfort relative to the non-isolated ambulance (-);
 * ``a_w[scenario]`` (m/s²) and ``vdv[scenario]`` (m/s^1.75) of the patient in every scenario;
 * ``peak_force``, ``stroke``, ``motor_speed``, ``rms_force``: the worst case over the scenarios of
-  each *smooth* constraint value ``c = g + 1`` — the smooth maximum of the normalized peak (or the
-  r.m.s. force) as a fraction of its limit. The derivative is that of the worst (active)
-  scenario, which the report names.
+  each *smooth* constraint value ``c = value / limit`` — the smooth maximum of the normalized
+  peak (or the r.m.s. force) as a fraction of its limit (`ambujax.design.evaluate`; the
+  optimizer's ``g = c − 1`` at zero required margin). The derivative is that of the worst
+  (active) scenario, which the report names. Its closeness to the limit is reported as the
+  project's **margin** ``1 − c`` (`Metric.margin`, a fraction; positive inside the limit), as
+  everywhere else (`ambujax.design.ride_limits`).
 
 **Elasticities.** ``E = (p / J) ∂J/∂p``: a 1 % larger ``p`` changes ``J`` by ``E`` %. For a
-constraint ``J = c = g + 1`` (never near zero, unlike the margin ``−g``), so ``E`` is the
+constraint ``J = c`` (never near zero, unlike the margin ``1 − c``), so ``E`` is the
 elasticity of the smooth peak itself with respect to every parameter other than the limit; the
 limit's own elasticity is about −1. Entries are ranked by ``|E|``. A parameter that is exactly
 zero (e.g. the feedforward gains ``mrac.k_ff`` of the paper's design, the CG offsets) has zero
@@ -42,7 +45,7 @@ nothing else is skipped.
 derivative of the current piece. The wheelbase sets the rear axle's delay: on the ideal step the
 rear wheel's input jumps at a sample that the wheelbase moves, so the wheelbase's derivatives of
 the step's comfort metrics agree with finite differences only to about 10 %; the report flags
-every parameter whose check disagrees by more than `ROUGH`.
+every parameter whose check disagrees beyond the tolerance of `fd_agreement`.
 
 **What a change of a physical parameter means.** "What if the hardware were different": the
 MRAC is designed on the nominal parameters (`DesignSpace.controller` designs it on
@@ -58,12 +61,19 @@ quantities (comfort, a_w, VDV and the four ``c``) with respect to the flat vecto
 physical parameters and design values, vmapped over the scenarios, so a scenario's backward pass
 only runs through its own simulation; the metrics are assembled from those rows (the objective is
 their weighted mean). The top entries are cross-checked by central finite differences (relative
-step ``fd_step``, default 1e-3, with one Richardson extrapolation from ``h`` and ``h/2``); the
+step ``fd_step``, `Settings`, with one Richardson extrapolation from ``h`` and ``h/2``), judged
+by `fd_agreement` (a relative tolerance plus the differences' rounding-noise floor); the
 same points give the second derivative (``curvature="fd"``), or it is computed exactly as a
 Hessian-vector product, the gradient of ``∇J · t`` (``curvature="hvp"``, one more compilation).
 The normalized curvature ``κ = (p² / J) ∂²J/∂p²`` gives
 ``J(p (1 + ε)) ≈ J (1 + E ε + κ ε² / 2)``; the linear model holds to within itself for
 ``|ε| < |2E/κ|`` (the "linear range").
+
+**Settings.** `SETTINGS` (a `Settings`) is the one definition of how a report is computed —
+ride duration and sample interval, scenarios, table rows, which entries are checked by finite
+differences and with what step: ``ambujax sensitivity`` takes its defaults from it and
+`studies/sensitivity_report.py` uses it, so both give the same numbers; every report records
+the settings it used (`Sensitivity.settings`).
 
 **Reports.** `ambujax.report.sensitivity.write_report` writes Markdown, a self-contained HTML
 page (figures as base64 PNG, inline CSS), JSON (every entry) and the tornado figures, all
@@ -91,7 +101,8 @@ from ..simulation import METRICS, STATUS_OK, status_message
 
 PER_SCENARIO = ("comfort", "a_w", "vdv") + D.CONSTRAINT_NAMES
 """The seven quantities differentiated per scenario: comfort relative to the non-isolated
-ambulance (-), a_w (m/s²), VDV (m/s^1.75) and the four smooth constraint values ``g + 1``."""
+ambulance (-), a_w (m/s²), VDV (m/s^1.75) and the four smooth constraint values
+``c = value / limit`` (-)."""
 SKIPPED = {n: P.field_info(n)["set_by"] for n in P.leaf_names() if P.field_info(n)["set_by"]}
 """Float leaves of `Params` without a sensitivity, and why (their ``set_by`` metadata: the
 payload is set per scenario by its load case)."""
@@ -102,9 +113,128 @@ ZERO_STEP_SCALE = {n: P.field_info(n)["magnitude"] for n in P.leaf_names()
 the larger magnitude of its bounds): the anti-roll bar's 20 kN/m."""
 METRIC_UNITS = {"objective": "-", "a_w": METRICS["a_w"][0], "vdv": METRICS["vdv"][0],
                 **{c: "-" for c in D.CONSTRAINT_NAMES}}
+MARGIN_UNIT = "fraction of the limit (1 − value/limit; positive inside the limit)"
+"""The unit of `Metric.margin` and of the ``margin`` entries of the JSON report."""
 _METRIC_TITLES = {"objective": "comfort (objective)", "peak_force": "peak motor force",
                   "stroke": "AVI stroke", "motor_speed": "motor speed",
                   "rms_force": "r.m.s. motor force"}
+
+
+# ----------------------------------------------------------------------------------------------
+# Settings and the finite-difference tolerance, defined once
+
+CURVATURE_METHODS = (None, "fd", "hvp")
+"""The values of `Settings.curvature` (and of `sensitivity`'s `curvature`)."""
+FD_RTOL = 1e-3
+"""Relative tolerance of the finite-difference check (-): a derivative whose difference quotient
+disagrees by more than this (beyond the noise floor, `fd_agreement`) is flagged as a mismatch;
+the report treats its derivatives as approximate (a ride only piecewise smooth in it)."""
+FD_NOISE = 1e-12
+"""Relative rounding noise of one evaluation of a metric (-), for the finite-difference noise
+floor (`fd_agreement`). On the smooth parameters of the default report the differences agree
+with reverse mode to 1e-16 to 1e-15 of the metric per step; 1e-12 leaves three decades for the
+rounding of longer rides and stays far below the piecewise-smooth disagreements (≥ 1e-8)."""
+FD_AGREE, FD_MISMATCH, FD_BELOW_NOISE = "agrees", "mismatch", "both ≈ 0 (below the FD noise)"
+"""The verdicts of `fd_agreement`."""
+
+
+def _check_fd_options(top, fd_metrics, fd_step, curvature, fd=True, top_name="top"):
+    """`ValueError` naming the field, its value and the fix for a bad finite-difference or
+    curvature option (shared by `Settings` and `sensitivity`)."""
+    if curvature not in CURVATURE_METHODS:
+        raise ValueError(f"curvature = {curvature!r}: use 'fd', 'hvp' or None.")
+    if curvature == "fd" and not fd:
+        raise ValueError("curvature = 'fd' uses the finite-difference points; set fd=True or "
+                         "use curvature='hvp' (or None).")
+    if not (isinstance(top, int) and not isinstance(top, bool) and top >= 1):
+        raise ValueError(f"{top_name} = {top!r} must be a positive integer (e.g. 3).")
+    if not (isinstance(fd_step, (int, float)) and 0 < fd_step < 0.1):
+        raise ValueError(f"fd_step = {fd_step!r} must be a small positive relative step "
+                         "(e.g. 1e-3).")
+    bad = sorted(set(fd_metrics) - {"objective", *D.CONSTRAINT_NAMES})
+    if bad or isinstance(fd_metrics, str):
+        raise ValueError(f"fd_metrics = {fd_metrics!r}: unknown {bad or fd_metrics}; give a "
+                         f"tuple of objective, {', '.join(D.CONSTRAINT_NAMES)}.")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """How a sensitivity report is computed, defined once (`SETTINGS`): ``ambujax sensitivity``
+    takes its defaults from it and `studies/sensitivity_report.py` runs it, so the two give the
+    same objective and ranking of the same design.
+
+    - `duration`: simulated time of every ride (s). 4 s: the wheels meet the step or the hump
+      within the first second, and by 4 s their response has decayed: on
+      ``studies/designs/sof_mrac.toml`` the step's and the hump's VDV (an integral, not a
+      mean) and every peak constraint are the same at 4 s and 6 s to 4 figures. The objective
+      is 0.1518 at 4 s and 0.1539 at 6 s (+1.4 %), because a_w is an r.m.s. over the whole
+      ride and the random road rides 2 s longer; the same three parameters lead comfort, the
+      first two (elasticities 0.66 and 0.63 at 4 s) swapping places. The report's time grows
+      with the duration (about a minute at 4 s on two cores, compilation included), which
+      keeps the main job short.
+    - `dt`: controller sample interval (s).
+    - `scenarios`: the rides (`ambujax.design.Scenario`); the optimizer's six by default.
+    - `top`: rows of every ranked table (and entries of the command line's printout).
+    - `fd_top`: entries of each metric in `fd_metrics` cross-checked by finite differences
+      (and, of the objective, given a curvature).
+    - `fd_metrics`: the metrics whose top entries are checked.
+    - `fd_step`: relative finite-difference step (-).
+    - `curvature`: ``"fd"``, ``"hvp"`` or None (`sensitivity`).
+
+    `ValueError` names the field, its value and the fix for a bad setting; the duration, the
+    sample interval and the scenarios are checked where the problem is built
+    (`ambujax.design.make_problem`).
+    """
+
+    duration: float = 4.0
+    dt: float = 1e-3
+    scenarios: tuple = D.DEFAULT_SCENARIOS
+    top: int = 10
+    fd_top: int = 3
+    fd_metrics: tuple = ("objective", "peak_force", "stroke")
+    fd_step: float = 1e-3
+    curvature: str | None = "fd"
+
+    def __post_init__(self):
+        _check_fd_options(self.fd_top, self.fd_metrics, self.fd_step, self.curvature,
+                          top_name="Settings.fd_top")
+        if not (isinstance(self.top, int) and not isinstance(self.top, bool) and self.top >= 1):
+            raise ValueError(f"Settings.top = {self.top!r} must be a positive integer "
+                             "(rows per table, e.g. 10).")
+        if not self.scenarios:
+            raise ValueError("Settings.scenarios is empty; give at least one "
+                             "ambujax.design.Scenario.")
+
+
+SETTINGS = Settings()
+"""The sensitivity report's settings (see `Settings`)."""
+
+
+def fd_agreement(ad, fd, value, step, *, rtol: float = FD_RTOL, noise: float = FD_NOISE):
+    """Whether finite differences confirm reverse-mode derivatives of one metric.
+
+    `ad`, `fd`: the derivatives ``∂J/∂p_i`` (unit of J per unit of p_i), NaN where not checked;
+    `value`: the metric ``J``; `step`: the absolute steps ``h_i`` (unit of p_i). The difference
+    quotient of evaluations with relative rounding noise `noise` has an error up to
+    ``atol_i = 3 · noise · |J| / h_i`` (the Richardson combination of the steps ``h`` and
+    ``h/2``); the check agrees where ``|fd − ad| ≤ rtol · |ad| + atol``, and where both are
+    within ``atol`` of zero it says `FD_BELOW_NOISE` (no relative error is meaningful there).
+
+    Returns ``(verdict, atol)``: arrays of `FD_AGREE`, `FD_MISMATCH`, `FD_BELOW_NOISE` (``""``
+    where not checked) and of the noise floors.
+    """
+    ad, fd = np.asarray(ad, float), np.asarray(fd, float)
+    step = np.broadcast_to(np.asarray(step, float), ad.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        atol = np.where(step > 0, 3.0 * noise * abs(float(value)) / step, np.nan)
+    checked = np.isfinite(fd) & np.isfinite(ad) & np.isfinite(atol)
+    err = np.abs(fd - ad)
+    verdict = np.full(ad.shape, "", dtype=object)
+    verdict[checked] = np.where(err[checked] <= rtol * np.abs(ad[checked]) + atol[checked],
+                                FD_AGREE, FD_MISMATCH)
+    below = checked & (np.maximum(np.abs(ad), np.abs(fd)) <= atol)
+    verdict[below] = FD_BELOW_NOISE
+    return verdict, atol
 
 
 # ----------------------------------------------------------------------------------------------
@@ -269,7 +399,9 @@ class Metric:
     `value` is the metric (its unit in `unit`); `derivative[i]` is ``∂J/∂p_i`` (unit of J per
     unit of p_i) and `elasticity[i]` ``(p_i/J) ∂J/∂p_i`` (-), NaN where ``p_i = 0`` or
     ``J = 0``. `fd_derivative` and `fd_rel_error` are the finite-difference check (NaN where not
-    checked); `scenario` names the active scenario of a worst-case constraint.
+    checked), `fd_check` its verdict (`fd_agreement`: `FD_AGREE`, `FD_MISMATCH`,
+    `FD_BELOW_NOISE`; ``""`` where not checked) and `fd_noise` its noise floor (unit of
+    `derivative`); `scenario` names the active scenario of a worst-case constraint.
     """
 
     name: str
@@ -281,11 +413,20 @@ class Metric:
     scenario: str | None = None
     fd_derivative: np.ndarray | None = None
     fd_rel_error: np.ndarray | None = None
+    fd_check: np.ndarray | None = None
+    fd_noise: np.ndarray | None = None
 
     @property
     def defined(self) -> bool:
         """Whether the metric has elasticities (it is not exactly zero)."""
         return self.value != 0.0
+
+    @property
+    def margin(self) -> float | None:
+        """A constraint's margin ``1 − c`` (`MARGIN_UNIT`: a fraction of the limit, positive
+        inside it; the definition of `ambujax.design.evaluate`), of its smooth value ``c``;
+        None for the objective and the comfort metrics."""
+        return 1.0 - self.value if self.name in D.CONSTRAINT_NAMES else None
 
 
 @dataclasses.dataclass
@@ -331,6 +472,7 @@ class Sensitivity:
     def _entry(self, m: Metric, i: int) -> dict:
         fd = None if m.fd_derivative is None else m.fd_derivative[i]
         err = None if m.fd_rel_error is None else m.fd_rel_error[i]
+        check = None if m.fd_check is None else (m.fd_check[i] or None)
         e = m.elasticity[i]
         return {
             "name": self.names[i], "kind": self.kinds[i], "value": float(self.values[i]),
@@ -341,6 +483,7 @@ class Sensitivity:
                               or self.values[i] == 0.0
                               else float(self.values[i] / m.value * fd)),
             "fd_rel_error": None if err is None or not np.isfinite(err) else float(err),
+            "fd_check": check,
         }
 
     def to_json(self) -> dict:
@@ -349,6 +492,8 @@ class Sensitivity:
             "settings": self.settings,
             "timing_s": self.timing,
             "metrics": {k: {"title": m.title, "unit": m.unit, "value": m.value,
+                            **({"margin": m.margin, "margin_unit": MARGIN_UNIT}
+                               if m.margin is not None else {}),
                             "active_scenario": m.scenario, "has_elasticity": m.defined,
                             "ranked": self.ranked(k), "zero_valued": self.zero_valued(k)}
                         for k, m in self.metrics.items()},
@@ -374,9 +519,9 @@ def _rel_error(a, b):
         return np.where(den > 0, np.abs(a - b) / den, 0.0)
 
 
-def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
-                fd: bool = True, fd_metrics=("objective",) + D.CONSTRAINT_NAMES,
-                fd_step: float = 1e-3, curvature: str | None = "fd",
+def sensitivity(problem: Problem, z: dict | None = None, *, top: int = SETTINGS.fd_top,
+                fd: bool = True, fd_metrics=SETTINGS.fd_metrics,
+                fd_step: float = SETTINGS.fd_step, curvature: str | None = SETTINGS.curvature,
                 scenario_names=None, progress=None) -> Sensitivity:
     """Sensitivities of every metric to every physical parameter and design value at `z`.
 
@@ -386,11 +531,13 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
     - `z`: the design's unconstrained vector (default: the space's initial design, the paper's).
     - `top`: how many of the top entries (by |elasticity|) of each metric in `fd_metrics` are
       cross-checked by finite differences (and the zero-valued parameter with the largest raw
-      derivative of the objective), and of the objective get a curvature.
+      derivative of the objective), and of the objective get a curvature (`Settings.fd_top`).
+      The defaults of this and the next options are `SETTINGS`'.
     - `fd`: run the finite-difference cross-check.
     - `fd_metrics`: the metrics whose top entries are checked; the check evaluates all metrics
       at those points, so every metric gets an FD value for the union of the checked entries.
-    - `fd_step`: relative step (absolute for a zero parameter, times `ZERO_STEP_SCALE`).
+    - `fd_step`: relative step (absolute for a zero parameter, times `ZERO_STEP_SCALE`); the
+      check's verdict is `fd_agreement`'s.
     - `curvature`: ``"fd"`` (second differences from the FD points; needs `fd`), ``"hvp"``
       (exact Hessian-vector products, one more compilation; also reports the FD value when
       `fd`), or None.
@@ -399,16 +546,7 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
 
     **Returns:** a `Sensitivity`.
     """
-    if curvature not in (None, "fd", "hvp"):
-        raise ValueError(f"curvature={curvature!r}: use 'fd', 'hvp' or None.")
-    if curvature == "fd" and not fd:
-        raise ValueError("curvature='fd' uses the finite-difference points; set fd=True or "
-                         "use curvature='hvp' (or None).")
-    if not (isinstance(top, int) and top >= 1):
-        raise ValueError(f"top = {top!r} must be a positive integer.")
-    if not 0 < fd_step < 0.1:
-        raise ValueError(f"fd_step = {fd_step} must be a small positive relative step "
-                         "(e.g. 1e-3).")
+    _check_fd_options(top, tuple(fd_metrics), fd_step, curvature, fd)
     say = progress or (lambda msg: None)
     space = problem.space
     z = space.initial() if z is None else z
@@ -419,11 +557,8 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
     names_sc = (tuple(scenario_names) if scenario_names is not None
                 else tuple(f"s{i}" for i in range(n_sc)))
     if len(names_sc) != n_sc:
-        raise ValueError(f"{len(names_sc)} scenario names for {n_sc} scenarios.")
-    bad_metric = sorted(set(fd_metrics) - {"objective", *D.CONSTRAINT_NAMES})
-    if bad_metric:
-        raise ValueError(f"fd_metrics {bad_metric} unknown; choose from objective, "
-                         f"{', '.join(D.CONSTRAINT_NAMES)}.")
+        raise ValueError(f"scenario_names: {len(names_sc)} names for {n_sc} scenarios; give "
+                         "one name per scenario of the problem.")
 
     timing = {}
     t0 = time.perf_counter()
@@ -466,7 +601,9 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
                     for n, k in zip(layout.names, layout.kinds) if k == "shadowed"}},
         settings={"design": space.describe(z), "scenarios": list(names_sc),
                   "weights": w.tolist(), "duration_s": problem.duration, "dt_s": problem.dt,
-                  "fd_step": fd_step, "top": top, "curvature": curvature},
+                  "fd": bool(fd), "fd_top": top, "fd_metrics": list(fd_metrics),
+                  "fd_step": fd_step, "fd_rtol": FD_RTOL, "fd_noise": FD_NOISE,
+                  "curvature": curvature},
         timing=timing)
 
     # Which entries to check: the top of each checked metric and of the objective, and the
@@ -514,9 +651,13 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = 5,
                     c1 = (fp - 2 * centre[k] + fm) / hi ** 2
                     c2 = (fp2 - 2 * centre[k] + fm2) / (0.5 * hi) ** 2
                     fd_second[i] = (4 * c2 - c1) / 3 if good else np.nan
+        steps = np.full(len(sens.names), np.nan)
+        steps[sel] = h
         for k, m in metrics.items():
             m.fd_derivative = fd_d[k]
-            m.fd_rel_error = np.where(np.isfinite(fd_d[k]),
+            m.fd_check, m.fd_noise = fd_agreement(m.derivative, fd_d[k], m.value, steps)
+            # A relative error means nothing below the noise floor: none is given there.
+            m.fd_rel_error = np.where(np.isfinite(fd_d[k]) & (m.fd_check != FD_BELOW_NOISE),
                                       _rel_error(m.derivative, fd_d[k]), np.nan)
 
     hvp = {}
@@ -618,11 +759,13 @@ def design_point(design: dict | None = None, controller: str | None = None):
     return space, space.from_values({k: v for k, v in design.items() if k in defaults})
 
 
-def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS, *,
-                       duration=6.0, dt=1e-3, remat=False, controller: str | None = None):
+def problem_for_design(design: dict | None = None, scenarios=SETTINGS.scenarios, *,
+                       duration=SETTINGS.duration, dt=SETTINGS.dt, remat=False,
+                       controller: str | None = None):
     """The default design space of `controller` around `design` (`design_point`: a physical
     parameter set by the design appears among the physical parameters) and a `Problem` on
-    `scenarios`; returns ``(problem, z)``.
+    `scenarios` with rides of `duration` at the sample interval `dt` (s; defaults: `SETTINGS`);
+    returns ``(problem, z)``.
     """
     space, z = design_point(design, controller)
     problem = D.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
@@ -631,10 +774,6 @@ def problem_for_design(design: dict | None = None, scenarios=D.DEFAULT_SCENARIOS
 
 # ----------------------------------------------------------------------------------------------
 # Aliased parameters
-
-
-ROUGH = 1e-3
-"""Relative disagreement with finite differences above which the summary flags a parameter."""
 
 
 def aliases(sens: Sensitivity, rtol: float = 1e-7) -> list[list[tuple[str, int]]]:

@@ -1,6 +1,9 @@
 """Sensitivity reports: tornado figures, the plain-language summary, Markdown, a self-contained
 HTML page (figures as base64 PNG, inline CSS) and JSON, all written atomically (`write_report`).
-The numbers come from `ambujax.analysis.sensitivity`."""
+The numbers come from `ambujax.analysis.sensitivity`; they are written as `ambujax.report.fmt`
+writes numbers (4 significant figures) and margins (``1 − value/limit`` in %, named
+`ambujax.report.fmt.MARGIN`), and every output states the settings it was computed with
+(`settings_text`)."""
 
 from __future__ import annotations
 
@@ -14,14 +17,17 @@ import numpy as np
 
 from .. import design as D
 from .. import io
-from ..analysis.sensitivity import ROUGH, Metric, Sensitivity, aliases
+from ..analysis.sensitivity import (FD_AGREE, FD_BELOW_NOISE, FD_MISMATCH, SETTINGS, Metric,
+                                    Sensitivity, aliases)
+from . import fmt
 
 FAMILIES = (("Comfort (the objective)", "objective"), ("Peak force limit", "peak_force"),
             ("Stroke limit", "stroke"))
 """The metric families of the tornado figures and the summary: (title, metric)."""
 
 
-def tornado_figure(sens: Sensitivity, metric: str, top: int = 10, title: str | None = None):
+def tornado_figure(sens: Sensitivity, metric: str, top: int = SETTINGS.top,
+                   title: str | None = None):
     """Horizontal bars of the `top` largest elasticities of `metric`, the largest at the top;
     physical parameters in blue, design variables in orange. Returns a matplotlib figure."""
     from . import plots  # noqa: F401  (selects the Agg backend)
@@ -36,15 +42,19 @@ def tornado_figure(sens: Sensitivity, metric: str, top: int = 10, title: str | N
     y = np.arange(len(entries))
     ax.barh(y, vals, color=colors)
     ax.set_yticks(y, labels, fontsize=8)
+    ax.set_ylabel("parameter")
     ax.axvline(0.0, color="k", lw=0.8)
     for yi, v in zip(y, vals):
-        ax.annotate(f"{v:+.3g}", (v, yi), xytext=(3 if v >= 0 else -3, 0),
+        ax.annotate(f"{v:+.4g}", (v, yi), xytext=(3 if v >= 0 else -3, 0),
                     textcoords="offset points", va="center", ha="left" if v >= 0 else "right",
                     fontsize=7)
     lim = max([abs(v) for v in vals] + [1e-12]) * 1.3
     ax.set_xlim(-lim, lim)
-    ax.set_xlabel("elasticity (p/J) ∂J/∂p (-)" if m.defined else "∂J/∂p")
+    ax.set_xlabel("elasticity (p/J) ∂J/∂p (-): % change of J per 1 % of p" if m.defined
+                  else f"∂J/∂p ({_per_unit(m)})")
     where = f", worst in {m.scenario}" if m.scenario else ""
+    if m.margin is not None:
+        where += f", {fmt.MARGIN} {fmt.margin_pct(m.margin)}"
     ax.set_title(title or f"{m.title}{where}", fontsize=10)
     from matplotlib.patches import Patch
 
@@ -65,15 +75,21 @@ def _png(fig) -> bytes:
 
 
 def _fmt(x, digits=4):
-    if x is None:
-        return "—"
+    """A number as `ambujax.report.fmt.number` writes it (4 significant figures, scientific
+    beyond 1e±4); text as it is; ``"—"`` for None or a non-finite value."""
     if isinstance(x, str):
         return x
-    if not np.isfinite(x):
-        return "—"
-    if x == 0:
+    if x is not None and x == 0:
         return "0"
-    return f"{x:.{digits}g}"
+    return fmt.number(x, digits)
+
+
+def _per_unit(m: Metric) -> str:
+    return "per unit of p" if m.unit in ("", "-") else f"{m.unit} per unit of p"
+
+
+def _check(e) -> str:
+    return e["fd_check"] or "—"
 
 
 def _table_rows(sens, metric, top, zero=False):
@@ -81,33 +97,34 @@ def _table_rows(sens, metric, top, zero=False):
     m = sens.metrics[metric]
     entries = sens.zero_valued(metric, top) if zero else sens.ranked(metric, top)
     if zero:
-        per = "per unit of p" if m.unit in ("", "-") else f"{m.unit} per unit of p"
-        head = ["#", "parameter", "kind", "unit", f"∂J/∂p ({per})", "FD ∂J/∂p",
-                "FD rel. error"]
+        head = ["#", "parameter", "kind", "unit", f"∂J/∂p ({_per_unit(m)})", "FD ∂J/∂p",
+                "FD rel. error (-)", "FD check"]
         rows = [[str(r + 1), e["name"], e["kind"], e["unit"] or "—", _fmt(e["derivative"]),
-                 _fmt(e["fd_derivative"]), _fmt(e["fd_rel_error"], 2)]
+                 _fmt(e["fd_derivative"]), _fmt(e["fd_rel_error"], 2), _check(e)]
                 for r, e in enumerate(entries)]
     else:
-        head = ["#", "parameter", "kind", "value", "unit", "elasticity", "∂J/∂p",
-                "FD elasticity", "FD rel. error"]
+        head = ["#", "parameter", "kind", "value", "unit", "elasticity (-)",
+                f"∂J/∂p ({_per_unit(m)})", "FD elasticity (-)", "FD rel. error (-)",
+                "FD check"]
         rows = [[str(r + 1), e["name"], e["kind"], _fmt(e["value"]), e["unit"] or "—",
                  _fmt(e["elasticity"]), _fmt(e["derivative"]), _fmt(e["fd_elasticity"]),
-                 _fmt(e["fd_rel_error"], 2)] for r, e in enumerate(entries)]
+                 _fmt(e["fd_rel_error"], 2), _check(e)] for r, e in enumerate(entries)]
     return head, rows
 
 
 def _curvature_rows(sens):
-    head = ["parameter", "value", "unit", "elasticity E", "∂²J/∂p²",
-            "κ = (p²/J) ∂²J/∂p²", "linear range |2E/κ|", "method"]
+    per = _per_unit(sens.metrics["objective"]) + "²"
+    head = ["parameter", "value", "unit", "elasticity E (-)", f"∂²J/∂p² ({per})",
+            "κ = (p²/J) ∂²J/∂p² (-)", "linear range |2E/κ| (%)", "method"]
     rows = []
     for c in sens.curvature:
         method = c["method"]
         if "fd_rel_error" in c:
-            method += f" (FD rel. error {c['fd_rel_error']:.1e})"
+            method += f" (FD rel. error {_fmt(c['fd_rel_error'], 2)})"
         lr = c["linear_range"]
         rows.append([c["name"], _fmt(c["value"]), c["unit"] or "—", _fmt(c["elasticity"]),
                      _fmt(c["second_derivative"]), _fmt(c["normalized"]),
-                     "—" if lr is None else f"{100 * lr:.3g} %", method])
+                     "—" if lr is None else _fmt(100 * lr), method])
     return head, rows
 
 
@@ -117,7 +134,7 @@ def _describe_top(sens, metric, k=3, exclude=()):
         return "no elasticities (the metric is exactly zero)"
     parts = []
     for e in [e for e in sens.ranked(metric) if e["name"] not in exclude][:k]:
-        parts.append(f"`{e['name']}` ({e['kind']}, E = {e['elasticity']:+.3g})")
+        parts.append(f"`{e['name']}` ({e['kind']}, E = {e['elasticity']:+.4g})")
     return ", ".join(parts)
 
 
@@ -129,10 +146,10 @@ def summary_text(sens: Sensitivity) -> list[str]:
     lead = top[0] if top else None
     lines.append(
         f"**Comfort.** The objective (comfort relative to the non-isolated ambulance, "
-        f"{obj.value:.4f}; lower is better) is most sensitive to "
+        f"{_fmt(obj.value)}; lower is better) is most sensitive to "
         f"{_describe_top(sens, 'objective')}."
         + (f" A 1 % larger `{lead['name']}` {'raises' if lead['elasticity'] > 0 else 'lowers'} "
-           f"the objective by {abs(lead['elasticity']):.2g} % "
+           f"the objective by {_fmt(abs(lead['elasticity']))} % "
            f"({'worse' if lead['elasticity'] > 0 else 'better'} comfort)." if lead else ""))
     for fam, metric in (("peak motor force", "peak_force"), ("stroke", "stroke"),
                         ("motor speed", "motor_speed"), ("r.m.s. motor force", "rms_force")):
@@ -144,15 +161,16 @@ def summary_text(sens: Sensitivity) -> list[str]:
         own = ""
         if limit in sens.names:
             e = m.elasticity[sens.names.index(limit)]
-            own = f" (the limit itself, `{limit}`, has E = {e:+.3g}: it normalizes the value)"
-        lines.append(f"**{fam.capitalize()} limit.** Worst in {m.scenario} at "
-                     f"{100 * m.value:.1f} % of the limit (smooth maximum); besides the limit, "
-                     f"most sensitive to {_describe_top(sens, metric, exclude=(limit,))}{own}.")
+            own = f" (the limit itself, `{limit}`, has E = {e:+.4g}: it normalizes the value)"
+        lines.append(f"**{fam.capitalize()} limit.** Worst in {m.scenario}: {fmt.MARGIN} "
+                     f"{fmt.margin_pct(m.margin)} ({_inside(m)}; smooth maximum); besides the "
+                     f"limit, most sensitive to "
+                     f"{_describe_top(sens, metric, exclude=(limit,))}{own}.")
     z = sens.zero_valued("objective", 1)
     if z and z[0]["derivative"] != 0.0:
         lines.append(f"Of the parameters that are zero at this design (no elasticity), the "
                      f"objective changes fastest with `{z[0]['name']}` "
-                     f"(∂J/∂p = {z[0]['derivative']:+.3g}"
+                     f"(∂J/∂p = {z[0]['derivative']:+.4g}"
                      + (f" per {z[0]['unit']})." if z[0]["unit"] not in ("", "-")
                         else ", per unit of the dimensionless parameter)."))
     for group in aliases(sens):
@@ -162,36 +180,72 @@ def summary_text(sens: Sensitivity) -> list[str]:
                      "every metric: the model sees them only through one product of their "
                      "powers" + (" (the air-spring rate K_a = γ F_s A_c / V0, with F_s the "
                                  "static load that gravity scales)." if air else "."))
-    fd_err = [m.fd_rel_error[np.isfinite(m.fd_rel_error)] for m in sens.metrics.values()
-              if m.fd_rel_error is not None]
-    fd_err = np.concatenate(fd_err) if fd_err else np.zeros(0)
-    if fd_err.size:
-        lines.append(f"Finite differences confirm the reverse-mode derivatives: median relative "
-                     f"error {np.median(fd_err):.1e}, largest {np.max(fd_err):.1e} over "
-                     f"{fd_err.size} checked derivatives.")
-        rough = {}
-        for k, m in sens.metrics.items():
-            if m.fd_rel_error is None:
-                continue
-            for i in np.flatnonzero(np.nan_to_num(m.fd_rel_error) > ROUGH):
-                if m.fd_rel_error[i] > rough.get(sens.names[i], (0.0, ""))[0]:
-                    rough[sens.names[i]] = (float(m.fd_rel_error[i]), k)
-        if rough:
-            parts = [f"`{n}` (up to {100 * e:.2g} %, on {k})" for n, (e, k) in rough.items()]
-            why = (" The wheelbase sets the rear axle's delay, so the ideal step and the "
-                   "road's kinks move between samples; reverse mode differentiates the sampled "
-                   "ride with them fixed." if "geometry.wheelbase" in rough else "")
-            lines.append(f"Finite differences disagree by more than {100 * ROUGH:g} % for "
-                         f"{', '.join(parts)}: the ride is only piecewise smooth in "
-                         f"{'it' if len(rough) == 1 else 'them'}, so treat "
-                         f"{'its' if len(rough) == 1 else 'their'} derivatives as "
-                         f"approximate.{why}")
+    lines += _fd_summary(sens)
     return lines
 
 
+def _inside(m: Metric) -> str:
+    return "inside the limit" if m.margin >= 0 else "beyond the limit"
+
+
+def _fd_summary(sens: Sensitivity) -> list[str]:
+    """The finite-difference check in words: how many derivatives agree, how many are below the
+    noise floor, and which parameters disagree (`ambujax.analysis.sensitivity.fd_agreement`)."""
+    verdicts = [(k, i, m) for k, m in sens.metrics.items() if m.fd_check is not None
+                for i in np.flatnonzero(m.fd_check != "")]
+    if not verdicts:
+        return []
+    s = sens.settings
+    count = {v: sum(m.fd_check[i] == v for _, i, m in verdicts)
+             for v in (FD_AGREE, FD_MISMATCH, FD_BELOW_NOISE)}
+    err = np.array([m.fd_rel_error[i] for _, i, m in verdicts
+                    if m.fd_check[i] != FD_BELOW_NOISE])
+    lines = [f"Finite differences check {len(verdicts)} reverse-mode derivatives "
+             f"(agreement: |FD − AD| ≤ {_fmt(s['fd_rtol'])} |AD| + the FD noise floor "
+             f"3 · {_fmt(s['fd_noise'])} · |J| / h): {count[FD_AGREE]} agree, "
+             f"{count[FD_MISMATCH]} disagree and {count[FD_BELOW_NOISE]} are "
+             f"{FD_BELOW_NOISE}"
+             + (f"; relative error median {_fmt(np.median(err), 2)}, largest "
+                f"{_fmt(np.max(err), 2)}." if err.size else ".")]
+    rough = {}
+    for k, i, m in verdicts:
+        if m.fd_check[i] == FD_MISMATCH and m.fd_rel_error[i] > rough.get(sens.names[i],
+                                                                          (0.0, ""))[0]:
+            rough[sens.names[i]] = (float(m.fd_rel_error[i]), k)
+    if rough:
+        parts = [f"`{n}` (up to {_fmt(100 * e, 2)} %, on {k})" for n, (e, k) in rough.items()]
+        why = (" The wheelbase sets the rear axle's delay, so the ideal step and the "
+               "road's kinks move between samples; reverse mode differentiates the sampled "
+               "ride with them fixed." if "geometry.wheelbase" in rough else "")
+        one = len(rough) == 1
+        lines.append(f"Finite differences disagree beyond that tolerance for "
+                     f"{', '.join(parts)}: the ride is only piecewise smooth in "
+                     f"{'it' if one else 'them'}, so treat {'its' if one else 'their'} "
+                     f"derivatives as approximate.{why}")
+    return lines
+
+
+def settings_text(sens: Sensitivity, top: int = SETTINGS.top) -> str:
+    """The settings a report was computed with, in one line (every output states them)."""
+    s = sens.settings
+    if s.get("fd"):
+        fd = (f"finite-difference check of the top {s['fd_top']} of "
+              f"{', '.join(s['fd_metrics'])} (central differences, relative step "
+              f"{_fmt(s['fd_step'])} with one Richardson extrapolation, tolerance "
+              f"{_fmt(s['fd_rtol'])} relative plus the noise floor from a relative rounding "
+              f"noise of {_fmt(s['fd_noise'])})")
+    else:
+        fd = "no finite-difference check"
+    return (f"rides {_fmt(s['duration_s'])} s at dt {_fmt(1e3 * s['dt_s'])} ms; scenarios "
+            f"{', '.join(s['scenarios'])} (weights {', '.join(_fmt(x) for x in s['weights'])}); "
+            f"{fd}; curvature {s['curvature'] or 'not computed'}; {top} rows per table.")
+
+
 _NOTES = [
-    "Elasticity E = (p/J) ∂J/∂p: a 1 % larger parameter changes the metric by E %. For the "
-    "constraints J = g + 1, the smooth peak as a fraction of its limit (worst scenario).",
+    "Elasticity E = (p/J) ∂J/∂p: a 1 % larger parameter changes the metric by E %. For a "
+    "constraint, J = value/limit, the smooth peak as a fraction of its limit (worst scenario); "
+    f"its closeness to the limit is the {fmt.MARGIN} = 1 − J, in %, positive inside the "
+    "limit.",
     "Design variables are differentiated with respect to their physical value; array variables "
     "per element (axes heave, pitch, roll; `mrac.k_ff[i,j]`: columns 0–2 body velocity, 3–5 "
     "body acceleration at the AVI rectangle centre, 6 and up the front-to-rear preview lags).",
@@ -199,27 +253,31 @@ _NOTES = [
     "on the nominal parameters); the non-isolated reference of the objective and the Table 5 "
     "payload are held fixed.",
     "Zero-valued parameters have no elasticity; their raw derivatives are listed separately. "
-    "FD: central differences, relative step h, Richardson extrapolation from h and h/2.",
+    "FD: central differences, relative step h, Richardson extrapolation from h and h/2. "
+    "Where both derivatives lie within the noise floor of the differences, the check says "
+    f"“{FD_BELOW_NOISE}” and gives no relative error.",
 ]
 
 
 def _value_text(m: Metric) -> str:
     if m.name == "objective":
-        return (f"Objective {m.value:.5g} (comfort relative to the non-isolated ambulance, "
+        return (f"Objective {_fmt(m.value)} (comfort relative to the non-isolated ambulance, "
                 "dimensionless; lower is better).")
-    if m.name in D.CONSTRAINT_NAMES:
-        return (f"Smooth constraint value g + 1 = {m.value:.5g} (fraction of the limit), worst "
-                f"in {m.scenario}.")
-    return f"Value {m.value:.5g} {m.unit}."
+    if m.margin is not None:
+        return (f"Worst in {m.scenario}: {fmt.MARGIN} {fmt.margin_pct(m.margin)} "
+                f"({_inside(m)}; of the smooth maximum, value/limit = {_fmt(m.value)}, whose "
+                "elasticities follow).")
+    return f"Value {fmt.quantity(m.value, m.unit)}."
 
 
-_LEFT = {"#", "parameter", "kind", "unit", "method", "reason", "design variable", "scale"}
+_LEFT = {"#", "parameter", "kind", "unit", "method", "reason", "design variable", "scale",
+         "FD check"}
 
 
 def _sections(sens, top):
     """The report as (kind, payload) items shared by Markdown and HTML."""
-    s = sens.settings
-    items = [("h1", "Sensitivity report"), ("h2", "Summary")]
+    items = [("h1", "Sensitivity report"), ("p", f"**Settings:** {settings_text(sens, top)}"),
+             ("h2", "Summary")]
     items += [("p", line) for line in summary_text(sens)]
     for title, metric in FAMILIES:
         m = sens.metrics[metric]
@@ -241,7 +299,7 @@ def _sections(sens, top):
     items.append(("h2", "Per-scenario comfort"))
     for name, m in sens.metrics.items():
         if name.startswith(("a_w[", "vdv[")):
-            items.append(("h3", f"{m.title} ({m.value:.4g} {m.unit})"))
+            items.append(("h3", f"{m.title} ({fmt.quantity(m.value, m.unit)})"))
             items.append(("table", _table_rows(sens, name, top)))
     items.append(("h2", "Curvature"))
     if sens.curvature:
@@ -253,28 +311,52 @@ def _sections(sens, top):
     items.append(("h2", "Skipped parameters"))
     items.append(("table", (["parameter", "reason"], [[k, v] for k, v in sens.skipped.items()])))
     items.append(("h2", "Settings"))
-    items.append(("p", f"Scenarios: {', '.join(s['scenarios'])} (weights "
-                       f"{', '.join(f'{x:g}' for x in s['weights'])}); duration "
-                       f"{s['duration_s']:g} s, dt {s['dt_s']:g} s; FD relative step "
-                       f"{s['fd_step']:g}; top {s['top']}; curvature {s['curvature']}. "
-                       f"Wall time {sens.timing.get('total', float('nan')):.1f} s (Jacobian "
-                       f"{sens.timing.get('jacobian', float('nan')):.1f} s, including "
-                       "compilation)."))
+    items.append(("p", f"{settings_text(sens, top)} Wall time "
+                       f"{_fmt(sens.timing.get('total'))} s (Jacobian "
+                       f"{_fmt(sens.timing.get('jacobian'))} s, including compilation)."))
     items.append(("table", (["design variable", "value", "unit", "bounds", "scale"],
-                            [[n, str(np.round(np.asarray(d["value"], float), 5).tolist()),
-                              d["unit"] or "—",
-                              f"[{np.min(d['lower']):.4g}, {np.max(d['upper']):.4g}]",
-                              d["scale"]] for n, d in s["design"].items()])))
+                            _design_rows(sens))))
     items.append(("h2", "Method"))
     items += [("p", n) for n in _NOTES]
     return items
+
+
+def _design_rows(sens: Sensitivity) -> list:
+    """The design-variable table: a scalar variable on one row; an array variable on one row
+    per unit of its elements (e.g. the MRAC feedforward's 1/s and - columns), with the range of
+    their values and bounds, so that every row has the table's five cells."""
+    units = dict(zip(sens.names, sens.units))
+    rows = []
+    for name, d in sens.settings["design"].items():
+        value = np.asarray(d["value"], float)
+        lower = np.broadcast_to(np.asarray(d["lower"], float), value.shape).ravel()
+        upper = np.broadcast_to(np.asarray(d["upper"], float), value.shape).ravel()
+        if value.ndim == 0:
+            rows.append([name, _fmt(float(value)), units.get(name, d["unit"]) or "—",
+                         f"[{_fmt(lower[0])}, {_fmt(upper[0])}]", d["scale"]])
+            continue
+        el = [units.get(n, d["unit"]) for n in _index_names(name, value.shape)]
+        shape = "×".join(str(n) for n in value.shape)
+        for u in dict.fromkeys(el):
+            sel = np.array([x == u for x in el])
+            v, lo, hi = value.ravel()[sel], lower[sel], upper[sel]
+            same = np.all(lo == lo[0]) and np.all(hi == hi[0])
+            rows.append([f"{name} ({shape}): {sel.sum()} elements in {u}",
+                         f"{_fmt(v.min())} to {_fmt(v.max())}", u or "—",
+                         f"[{_fmt(lo.min())}, {_fmt(hi.max())}]"
+                         + ("" if same else " (per element)"), d["scale"]])
+    return rows
+
+
+def _index_names(name, shape):
+    return [f"{name}[{','.join(str(i) for i in idx)}]" for idx in np.ndindex(*shape)]
 
 
 def _md_cell(x):
     return str(x).replace("|", "\\|")
 
 
-def markdown_report(sens: Sensitivity, figures: dict, top: int = 10) -> str:
+def markdown_report(sens: Sensitivity, figures: dict, top: int = SETTINGS.top) -> str:
     """The report as Markdown; `figures` maps a metric to its PNG file name (relative)."""
     out = []
     for kind, payload in _sections(sens, top):
@@ -320,7 +402,7 @@ def _inline_md(text: str) -> str:
     return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
 
 
-def html_report(sens: Sensitivity, pngs: dict, top: int = 10) -> str:
+def html_report(sens: Sensitivity, pngs: dict, top: int = SETTINGS.top) -> str:
     """The report as one self-contained HTML page (inline CSS, figures as base64 PNG)."""
     out = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
            "<title>ambujax sensitivity report</title>", f"<style>{_CSS}</style></head><body>"]
@@ -352,7 +434,7 @@ def html_report(sens: Sensitivity, pngs: dict, top: int = 10) -> str:
     return "\n".join(out) + "\n"
 
 
-def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = 10,
+def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = SETTINGS.top,
                  prefix: str = "sensitivity") -> dict:
     """Write ``<prefix>.md``, ``<prefix>.json``, the tornado PNGs ``<prefix>_<metric>.png`` and
     (with `html_page`) ``<prefix>.html`` into `out`, atomically. Returns name -> path."""
@@ -371,5 +453,8 @@ def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = 1
     if html_page:
         written[f"{prefix}.html"] = io.atomic_write_text(out / f"{prefix}.html",
                                                          html_report(sens, pngs, top))
-    written[f"{prefix}.json"] = io.write_json(out / f"{prefix}.json", sens.to_json())
+    data = sens.to_json()
+    data["settings"] = {**data["settings"], "table_rows": top,
+                        "summary": settings_text(sens, top)}
+    written[f"{prefix}.json"] = io.write_json(out / f"{prefix}.json", data)
     return written

@@ -6,8 +6,11 @@ uses the same problem structure, so it reuses the compiled Jacobian.
 """
 
 import base64
+import dataclasses
 import functools
+import html
 import json
+import re
 from html.parser import HTMLParser
 
 import equinox as eqx
@@ -17,7 +20,9 @@ import pytest
 
 from ambujax import cli
 from ambujax import design as D
+from ambujax import params as P
 from ambujax.analysis import sensitivity as SE
+from ambujax.report import fmt
 from ambujax.report import sensitivity as SR
 from ambujax.design import DesignSpace
 
@@ -49,7 +54,8 @@ def _evaluate(problem, z):
 
 
 def _metric(problem, space, z, sens, metric):
-    """`metric` straight from `Problem.evaluate` (independent of ambujax.analysis.sensitivity's glue)."""
+    """`metric` straight from `Problem.evaluate` (independent of the glue of
+    ambujax.analysis.sensitivity)."""
     p = D.Problem(space=space, batch=problem.batch, reference=problem.reference,
                   duration=problem.duration, dt=problem.dt, remat=problem.remat)
     obj, g, aux = _evaluate(p, z)
@@ -267,7 +273,7 @@ def test_markdown_and_json_reports(report, case):
     assert md.startswith("# Sensitivity report")
     for h in ("## Summary", "## Curvature", "## Settings"):
         assert h in md
-    header = "| # | parameter | kind | value | unit | elasticity |"
+    header = "| # | parameter | kind | value | unit | elasticity (-) |"
     assert md.count(header) >= 3
     top = sens.ranked("objective", 1)[0]["name"]
     assert f"| 1 | {top} |" in md
@@ -280,6 +286,125 @@ def test_markdown_and_json_reports(report, case):
     assert len(obj["ranked"]) + len(obj["zero_valued"]) == len(sens.names)
     assert obj["ranked"][0]["name"] == top
     assert data["settings"]["duration_s"] == DURATION
+    # Every output states its settings; margins follow the project's convention.
+    line = SR.settings_text(sens, 8)
+    assert line.startswith(f"rides {DURATION:g} s at dt 1 ms; scenarios {NAMES[0]}, {NAMES[1]}")
+    assert line in md and data["settings"]["summary"] == line
+    assert html.escape(line) in (out / "sensitivity.html").read_text()
+    assert "g + 1" not in md
+    for c in D.CONSTRAINT_NAMES:
+        m = sens.metrics[c]
+        assert data["metrics"][c]["margin"] == pytest.approx(1.0 - m.value, abs=1e-15)
+        assert data["metrics"][c]["margin_unit"] == SE.MARGIN_UNIT
+    assert "margin" not in data["metrics"]["objective"]
+    peak = sens.metrics["peak_force"]
+    assert (f"{fmt.MARGIN} {fmt.margin_pct(1.0 - peak.value)}" in md)
+
+
+def _cells(line):
+    """The cells of a Markdown table row (an escaped ``\\|`` is not a separator)."""
+    return len(line.replace("\\|", "").strip().strip("|").split("|"))
+
+
+def test_markdown_tables_are_well_formed(report, case):
+    """Every row has its header's cells (array design variables included: the paper's MRAC
+    feedforward has elements in 1/s and in -), and numbers have 4 significant figures."""
+    out, _ = report
+    lines = (out / "sensitivity.md").read_text().splitlines()
+    tables = 0
+    for i, line in enumerate(lines):
+        if line.startswith("|") and (i == 0 or not lines[i - 1].startswith("|")):
+            tables += 1
+            n = _cells(line)
+            j = i
+            while j < len(lines) and lines[j].startswith("|"):
+                assert _cells(lines[j]) == n, (line, lines[j])
+                j += 1
+    assert tables >= 10
+    rows = {r[0]: r for r in SR._design_rows(case[2])}
+    k_ff = [r for name, r in rows.items() if name.startswith("mrac.k_ff")]
+    assert sorted(r[2] for r in k_ff) == ["-", "1/s"]
+    assert all(len(r) == 5 for r in rows.values())
+    assert SR._fmt(67308618.563) == "6.731e+07" and SR._fmt(960.6928) == "960.7"
+    assert SR._fmt(1.234567e-7) == "1.235e-07"
+
+
+def test_units_come_from_the_parameter_metadata(case):
+    sens = case[2]
+    assert sens.units[sens.names.index("tyres.k_rear")] == "N/m"
+    for name, kind, unit in zip(sens.names, sens.kinds, sens.units):
+        if kind == "physical":
+            info = P.field_info(name)
+            assert unit == info["unit"], name
+            # A label carries no aside in parentheses that a reader could take for its unit.
+            assert "(" not in info["label"], (name, info["label"])
+
+
+def test_fd_agreement_noise_floor_and_real_mismatch():
+    value, h = 0.15, np.array([1e-3, 1e-3, 1e-3, 20.0])
+    ad = np.array([1e-13, 0.5, 0.5, 0.0])
+    fd = np.array([0.0, 0.5 * (1 + 1e-5), 0.55, 1e-14])  # h = 20: floor 2.3e-14
+    verdict, atol = SE.fd_agreement(ad, fd, value, h)
+    assert list(verdict) == [SE.FD_BELOW_NOISE, SE.FD_AGREE, SE.FD_MISMATCH,
+                             SE.FD_BELOW_NOISE]
+    assert atol[0] == pytest.approx(3 * SE.FD_NOISE * value / 1e-3)
+    # Not checked (NaN): no verdict.
+    verdict, _ = SE.fd_agreement([1.0], [np.nan], value, [1e-3])
+    assert list(verdict) == [""]
+
+
+def test_fd_check_flags_a_wrong_derivative_but_not_a_zero_one(case):
+    """On the report itself: no entry is a mismatch only because both derivatives are ~0, and a
+    deliberately wrong reverse-mode value fed to the comparison is flagged."""
+    _, _, sens = case
+    m = sens.metrics["objective"]
+    i = sens.names.index(sens.ranked("objective", 1)[0]["name"])
+    checked = np.flatnonzero(m.fd_check != "")
+    noise = m.fd_noise[checked]
+    tiny = checked[np.maximum(np.abs(m.derivative[checked]), np.abs(m.fd_derivative[checked]))
+                   <= noise]
+    assert all(m.fd_check[k] == SE.FD_BELOW_NOISE for k in tiny)
+    assert not any(m.fd_check[k] == SE.FD_MISMATCH for k in tiny)
+    h = 3 * SE.FD_NOISE * abs(m.value) / m.fd_noise[i]  # the step of the check (its floor)
+    wrong = m.derivative.copy()
+    wrong[i] *= 1.05
+    verdict, _ = SE.fd_agreement(wrong[[i]], m.fd_derivative[[i]], m.value, [h])
+    assert verdict[0] == SE.FD_MISMATCH
+    verdict, _ = SE.fd_agreement(m.derivative[[i]], m.fd_derivative[[i]], m.value, [h])
+    assert verdict[0] == SE.FD_AGREE
+    # The summary names a flagged parameter and says how many were below the noise.
+    flagged = dataclasses.replace(m, fd_check=m.fd_check.copy(),
+                                  fd_rel_error=m.fd_rel_error.copy())
+    flagged.fd_check[i], flagged.fd_rel_error[i] = SE.FD_MISMATCH, 0.05
+    text = "\n".join(SR._fd_summary(dataclasses.replace(
+        sens, metrics={**sens.metrics, "objective": flagged})))
+    assert f"`{sens.names[i]}` (up to 5 %, on objective)" in text
+
+
+def test_one_definition_of_the_settings(monkeypatch):
+    """The command line's defaults and the study's are `SETTINGS`, and a bad setting is a
+    ValueError naming the field, its value and the fix."""
+    parser = cli._parser()
+    args = parser.parse_args(["sensitivity"])
+    s = SE.SETTINGS
+    assert (args.duration, args.dt, args.top, args.fd_top) == (s.duration, s.dt, s.top,
+                                                               s.fd_top)
+    import inspect
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[2] / "studies"))
+    try:
+        import sensitivity_report
+    finally:
+        sys.path.pop(0)
+    assert inspect.signature(sensitivity_report.run).parameters["settings"].default is s
+    for field, value, text in (("fd_top", 0, "Settings.fd_top = 0"), ("top", -1,
+                               "Settings.top = -1"), ("fd_step", 0.5, "fd_step = 0.5"),
+                               ("fd_metrics", ("comfort",), "unknown ['comfort']"),
+                               ("curvature", "exact", "curvature = 'exact'")):
+        with pytest.raises(ValueError, match=re.escape(text)):
+            dataclasses.replace(s, **{field: value})
 
 
 def test_cli_writes_reports_and_prints_json(capsys, tmp_path, case):
