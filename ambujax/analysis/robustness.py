@@ -26,9 +26,10 @@ import numpy as np
 
 from .. import params as P
 from ..controllers import Passive
-from ..design import CONSTRAINTS, DEFAULT_SCENARIOS, Scenario, scenario_batch
-from ..design.evaluate import ride_outputs
+from ..design import CONSTRAINTS, DEFAULT_SCENARIOS, Scenario, constraint, scenario_batch
+from ..design.evaluate import ride_limits, ride_outputs
 from ..design.uncertainty import SENSOR_ERRORS
+from ..report import fmt
 from ..simulation import SensorNoise, simulate, status_message
 
 NOISE = SENSOR_ERRORS
@@ -119,10 +120,8 @@ def robustness_check(params: P.Params, controller, *, scenarios=DEFAULT_SCENARIO
     out = _run(params, controller, all_cases, duration, dt)
     rows = []
     for j, case in enumerate(all_cases):
-        margins = {}
-        for c in CONSTRAINTS:
-            applies = case.scenario.random or not c.random_only
-            margins[c.name] = float(out[c.margin][j]) if applies else None
+        limits = ride_limits({k: v[j] for k, v in out.items()}, params, case.scenario.random)
+        margins = {name: v["margin"] if v["applies"] else None for name, v in limits.items()}
         applied = [m for m in margins.values() if m is not None]
         status = int(out["status"][j])
         worst = float(np.min(applied))  # NaN where a ride failed
@@ -165,17 +164,18 @@ def summary(rows) -> dict:
 def markdown(rows) -> str:
     """The check as a Markdown table (margins in % of each limit, positive inside it)."""
     names = [c.name for c in CONSTRAINTS]
-    head = ("| case | a_w (m/s²) | a_w cut | " + " | ".join(f"{n} margin" for n in names)
+    head = ("| case | a_w (m/s²) | a_w cut | " + " | ".join(f"{c.label} margin"
+                                                          for c in CONSTRAINTS)
             + " | limits held |")
     lines = [head, "|---|---:|---:|" + "---:|" * len(names) + "---|"]
     for r in rows:
         cells = []
         for n in names:
             m = r["margins"][n]
-            cells.append("—" if m is None else ("NaN" if not np.isfinite(m) else
-                                                f"{100 * m:+.1f} %"))
+            cells.append("—" if m is None else ("failed" if not np.isfinite(m) else
+                                                fmt.margin_pct(m)))
         held = "yes" if r["limits_held"] else ("no" if r["status"] == "ok" else r["status"])
-        lines.append(f"| {r['case']} | {r['a_w']:.3f} | {r['reduction_a_w_pct']:.1f} % | "
+        lines.append(f"| {r['case']} | {fmt.number(r['a_w'])} | {r['reduction_a_w_pct']:.1f} % | "
                      + " | ".join(cells) + f" | {held} |")
     return "\n".join(lines)
 
@@ -185,18 +185,20 @@ def report_text(rows) -> str:
     case and by how much each broken limit is exceeded."""
     s = summary(rows)
     if s["all_limits_held"]:
-        head = (f"Every limit held in all {len(rows)} cases; the smallest margin is "
-                f"{100 * s['worst_margin']:+.1f} % ({s['worst_case']}).")
+        head = (f"Every limit held in all {len(rows)} cases; the smallest {fmt.MARGIN} is "
+                f"{fmt.margin_pct(s['worst_margin'])} ({s['worst_case']}).")
     else:
-        broken = [f"{name} by {-100 * v['worst_margin']:.1f} % of its limit ({v['case']})"
-                  for name, v in s["per_limit"].items() if v["worst_margin"] < 0]
+        broken = [f"the {constraint(name).label} (margin {fmt.margin_pct(v['worst_margin'])}, "
+                  f"{v['case']})" for name, v in s["per_limit"].items()
+                  if v["worst_margin"] < 0]
         held = sum(r["limits_held"] for r in rows)
-        head = (f"Limits broken in {len(rows) - held} of {len(rows)} cases; worst excess: "
+        head = (f"Limits broken in {len(rows) - held} of {len(rows)} cases; the worst: "
                 + "; ".join(broken) + ".")
         if s["failed_rides"]:
             head += f" Failed rides: {', '.join(s['failed_rides'])}."
     words = ("Cases: every design scenario with sensor noise and bias (`NOISE`), the compartment's "
              f"mass and inertias x{' and x'.join(f'{f:g}' for f in MASS_FACTORS)}, and the Watt "
              f"hump at {', '.join(f'{v:g}' for v in HUMP_SPEEDS_KMH)} km/h with both loads; "
-             "the controller is unchanged. Margin = 1 - value / limit, positive inside the limit.")
+             f"the controller is unchanged. {fmt.MARGIN[0].upper() + fmt.MARGIN[1:]}, in %, "
+             "positive inside the limit; the r.m.s. force counts on random roads only.")
     return "\n\n".join([head, words, markdown(rows)])

@@ -8,6 +8,7 @@ import pytest
 import ambujax as aj
 from ambujax import design as D
 from ambujax.analysis import robustness as R
+from ambujax.report import fmt
 from ambujax.design.evaluate import ride_outputs
 
 
@@ -67,7 +68,8 @@ def test_each_case_is_the_ride_it_names(monkeypatch):
     if broken:
         assert text.startswith(f"Limits broken in {len(broken)} of {len(rows)} cases")
         for name, v in s["per_limit"].items():
-            assert (f"{name} by {-100 * v['worst_margin']:.1f} %" in text) == (
+            label = D.constraint(name).label
+            assert (f"the {label} (margin {fmt.margin_pct(v['worst_margin'])}" in text) == (
                 v["worst_margin"] < 0)
     else:
         assert text.startswith(f"Every limit held in all {len(rows)} cases")
