@@ -24,10 +24,13 @@ from .. import comfort
 from .. import controllers as _controllers
 from .. import params as P
 from ..design import CONSTRAINTS, ride_outputs
+from ..report import fmt
 from ..road import Step, WattHump
 from ..simulation import LoadChange, ride_metrics, simulate, status_message
 
 SPEED_KMH = 20.0
+WINDOW = 5.0
+"""Seconds of each ride the figures show (the transients of the step and the hump are over)."""
 ROADS = {"step": Step(height=0.05, start=1.0), "watt": WattHump(start=1.0)}
 LOADS = ("nominal", "table5")
 
@@ -186,7 +189,9 @@ def markdown(result) -> str:
         f"{result['duration_s']:g} s at 1 kHz. Every controller is designed on the nominal load; "
         "the Table 5 load (78 kg specialist, CG 39.75 mm forward and 23.9 mm right) is unknown "
         "to it. Reductions are against the non-isolated ambulance on the same road and load. "
-        "Limits: stroke ±75 mm, peak force 1488 N, speed 3.5 m/s.",
+        "Limits: " + ", ".join(
+            f"{c.label} {fmt.quantity(float(P.get_path(P.Params(), c.limit)), P.field_info(c.limit)['unit'])}"
+            for c in CONSTRAINTS if not c.random_only) + ".",
         "",
         "| road | load | controller | a_w (m/s²) | a_w reduction | peak (m/s²) | peak reduction "
         "| comfort class | max stroke (mm) | max force (N) | limits |",
@@ -266,17 +271,37 @@ def write_results(result, out) -> list:
                                     markdown(result) + _figure_list())]
     trajs = result["trajectories"]
     duration = result["duration_s"]
+    stroke_limit = 1e3 * float(P.get_path(P.Params(), "motor.stroke_limit"))
+    styles = ("-", "--", "-.", ":", (0, (5, 1, 1, 1)))
     for road in ROADS:
         for load in LOADS:
-            fig, ax = plt.subplots(figsize=(8, 4))
+            fig, ax = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+            k = 0
             for (rd, ld, label), tr in trajs.items():
-                if rd == road and ld == load:
-                    ax.plot(np.asarray(tr.t), np.asarray(tr.pelvis_acc), label=label, lw=1)
-            ax.set_xlabel("time (s)")
-            ax.set_ylabel("patient vertical acceleration (m/s²)")
-            ax.set_title(f"{road} at {SPEED_KMH:g} km/h, {load} load")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+                if rd != road or ld != load:
+                    continue
+                t = np.asarray(tr.t)
+                keep = t <= WINDOW
+                iso = label != "non-isolated"
+                st = dict(color=f"C{k}" if iso else "0.6", ls=styles[k % len(styles)],
+                          lw=1.3 if iso else 1.0)
+                k += iso
+                ax[0].plot(t[keep], np.asarray(tr.pelvis_acc)[keep], label=label, **st)
+                if iso:
+                    s = np.asarray(tr.stroke)[keep]
+                    unit = int(np.argmax(np.max(np.abs(s), axis=0)))
+                    ax[1].plot(t[keep], 1e3 * s[:, unit], label=label, **st)
+            for sign in (1, -1):
+                ax[1].axhline(sign * stroke_limit, color="C3", lw=0.9, ls="--",
+                              label="stroke limit" if sign > 0 else None)
+            ax[0].set_ylabel("patient vertical acceleration (m/s²)")
+            ax[1].set_ylabel("AVI stroke, unit that moves most (mm)")
+            ax[1].set_xlabel("time (s)")
+            ax[0].set_title(f"{road} at {SPEED_KMH:g} km/h, {load} load (first {WINDOW:g} s)")
+            for a in ax:
+                a.grid(alpha=0.3)
+            ax[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+            ax[1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
             written.append(plots.save_figure(fig, out / f"paper_reproduction_{road}_{load}.png"))
         written.append(_tracking(
             trajs[(road, "table5", "MRAC, λ = 0.5 Hz")], out / f"mrac_tracking_{road}.png",
@@ -319,8 +344,16 @@ def _tracking(tr, path, title, compare=None):
 
 
 def _figure_list():
-    return ("\nFigures: `paper_reproduction_<road>_<load>.png` (patient acceleration per "
-            "controller), `mrac_tracking_<road>.png` (the paper's Figs. 14–15), "
-            "`mrac_load_change.png`.\n")
+    lines = [""]
+    for road in ROADS:
+        for load in LOADS:
+            lines += [f"![{road} at {SPEED_KMH:g} km/h, {load} load: the patient's acceleration "
+                      f"and the largest AVI stroke under each controller, the stroke limit "
+                      f"dashed](paper_reproduction_{road}_{load}.png)", ""]
+        lines += [f"![MRAC tracking its reference model on the {road}, Table 5 load (the "
+                  f"paper's Figs. 14–15)](mrac_tracking_{road}.png)", ""]
+    lines += ["![MRAC while the specialist joins during the ride, against the same MRAC with "
+              "Γ = 0](mrac_load_change.png)", ""]
+    return "\n".join(lines)
 
 
