@@ -68,6 +68,7 @@ import numpy as np
 
 from ambujax import design as D
 from ambujax import io
+from ambujax.report import fmt
 from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.cli._common import jsonable
@@ -134,7 +135,7 @@ def _optimize(controller: str, folder: Path, quick: bool, overwrite: bool):
     def progress(rec):
         if rec["iteration"] % 20 == 0 and rec["accepted"]:
             print(f"  {controller} iteration {rec['iteration']}: objective "
-                  f"{rec['objective']:.4f}, worst margin {-100 * rec['worst_constraint']:+.1f} %",
+                  f"{rec['objective']:.4f}, worst margin {fmt.margin_pct(rec['worst_margin'])}",
                   flush=True)
 
     result = O.optimize(problem, max_iter=QUICK["max_iter"] if quick else MAX_ITER,

@@ -36,6 +36,7 @@ import numpy as np
 
 from ambujax import design as D
 from ambujax import io
+from ambujax.report import fmt
 from ambujax import use_float64
 from ambujax.analysis import bound as B
 from ambujax.analysis import optimize as O
@@ -133,7 +134,7 @@ def bound_one(objective: str, folder: Path, quick: bool = False, overwrite: bool
     def progress(rec):
         if rec["iteration"] % 50 == 0 and rec["accepted"]:
             print(f"  {objective} iteration {rec['iteration']}: objective "
-                  f"{rec['objective']:.4f}, worst margin {-100 * rec['worst_constraint']:+.1f} %",
+                  f"{rec['objective']:.4f}, worst margin {fmt.margin_pct(rec['worst_margin'])}",
                   flush=True)
 
     result = O.optimize(bp, max_iter=QUICK["max_iter"] if quick else MAX_ITER,

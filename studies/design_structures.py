@@ -45,6 +45,7 @@ import numpy as np
 
 from ambujax import design as D
 from ambujax import io
+from ambujax.report import fmt
 from ambujax import use_float64
 from ambujax.analysis import optimize as O
 from ambujax.analysis import pareto
@@ -123,7 +124,7 @@ def optimize_structure(name: str, out: Path, quick: bool = False):
     def progress(rec):
         if rec["iteration"] % 50 == 0:
             state = (f"objective {rec['objective']:.4f}, worst margin "
-                     f"{-100 * rec['worst_constraint']:+.1f} % (required {100 * MARGIN:g} %)"
+                     f"{fmt.margin_pct(rec['worst_margin'])} (required {100 * MARGIN:g} %)"
                      if rec["accepted"] else "trial step rejected")
             print(f"  {name} iteration {rec['iteration']}: {state}", flush=True)
 

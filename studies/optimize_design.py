@@ -52,7 +52,7 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
     def progress(rec):
         if rec["iteration"] % 10 == 0 or not rec["accepted"]:
             state = (f"objective {rec['objective']:.4f}, worst {fmt.MARGIN_ASCII} "
-                     f"{fmt.margin_pct(-rec['worst_constraint'])}" if rec["accepted"]
+                     f"{fmt.margin_pct(rec['worst_margin'])}" if rec["accepted"]
                      else "trial step rejected")
             print(f"  iteration {rec['iteration']:4d}: {state}", flush=True)
 

@@ -75,6 +75,10 @@ def summary_section(opt: dict) -> list[str]:
              f"{comp[paper]['objective']:.4g} for the paper's design.", "",
              f"- {CMP.limits_words('The optimized design', comp[best]['limits'], required)}",
              f"- {CMP.limits_words('The ' + paper, comp[paper]['limits'], required)}"]
+    lower = CMP.lower_but_broken("The " + paper, comp[paper]["limits"],
+                                 comp[paper]["objective"], comp[best]["objective"])
+    if lower:
+        lines.append(f"- {lower}")
     if "optimized, Γ = 0" in comp:
         g0 = comp["optimized, Γ = 0"]
         lines.append(f"- With its adaptation off (Γ = 0) the optimized design's objective is "

@@ -42,6 +42,7 @@ import numpy as np
 
 from ambujax import design as D
 from ambujax import io
+from ambujax.report import fmt
 from ambujax import params as P
 from ambujax import use_float64
 from ambujax.analysis import optimize as O
@@ -114,7 +115,7 @@ def _optimize(out: Path, iterations: int | None):
     def progress(rec):
         if rec["iteration"] % 20 == 0 and rec["accepted"]:
             print(f"  scanner iteration {rec['iteration']}: objective {rec['objective']:.4f}, "
-                  f"worst margin {-100 * rec['worst_constraint']:+.1f} %", flush=True)
+                  f"worst margin {fmt.margin_pct(rec['worst_margin'])}", flush=True)
 
     problem, result, _ = O.optimize_config(
         cfg, max_iter=iterations, out=folder, resume=(folder / "run.json").is_file(),

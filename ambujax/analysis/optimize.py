@@ -76,6 +76,7 @@ from ..io import recorder
 from ..design import (DEFAULT_SCENARIOS, Problem, Scenario, check_margin, design_space,
                       final_check, make_problem)
 from ..design.scenarios import LEAD
+from ..report import fmt
 from ..simulation import STATUS_OK
 
 # ----------------------------------------------------------------------------------------------
@@ -368,21 +369,21 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
         t0 = time.perf_counter()
         _, obj, _, aux, _, finite = jax.block_until_ready(
             _evaluate_step(problem, state._replace(z=z)))
-        worst = float(jnp.max(aux["g_true"]))
-        rows.append({"name": name, "objective": float(obj), "worst_constraint": worst,
+        worst = -float(jnp.max(aux["g_true"]))  # the smallest margin 1 − value / limit
+        rows.append({"name": name, "objective": float(obj), "worst_margin": worst,
                      "feasible": bool(finite) and bool(jnp.all(_design_g(aux) <= 0.0)),
                      "finite": bool(finite),
                      "seconds": time.perf_counter() - t0})
         r = rows[-1]
         say(f"  start {len(rows)}/{len(starts)} {name}: objective {r['objective']:.4g}, worst "
-            f"margin {-100 * worst:+.4g} % ({r['seconds']:.4g} s"
+            f"margin {fmt.margin_pct(worst)} ({r['seconds']:.4g} s"
             + (", compiling included)" if len(rows) == 1 else ")"))
     feasible = [k for k, r in enumerate(rows) if r["feasible"]]
     finite = [k for k, r in enumerate(rows) if r["finite"]]
     if feasible:
         best = min(feasible, key=lambda k: rows[k]["objective"])
     elif finite:
-        best = min(finite, key=lambda k: rows[k]["worst_constraint"])
+        best = max(finite, key=lambda k: rows[k]["worst_margin"])
     else:
         raise FloatingPointError(
             f"none of the {len(rows)} starting designs ({', '.join(names)}) simulates to "
@@ -390,6 +391,15 @@ def screen_starts(problem: Problem, starts, settings: ALSettings | None = None,
     for k, r in enumerate(rows):
         r["chosen"] = k == best
     return best, rows
+
+
+def _current(record: dict) -> dict:
+    """A log or screening record as this version writes it: records of runs logged before the
+    margin convention (``worst_constraint``, the largest value / limit − 1) gain
+    ``worst_margin`` (its negative, the smallest 1 − value / limit)."""
+    if "worst_constraint" in record and "worst_margin" not in record:
+        record = {**record, "worst_margin": -record["worst_constraint"]}
+    return record
 
 
 class Result(NamedTuple):
@@ -422,7 +432,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     - `checkpoint_every`: iterations between checkpoints (one is also written at the start and
       at the end).
     - `progress`: called with each iteration's log record (a dict: iteration, accepted,
-      objective, worst_constraint, ...).
+      objective, worst_margin — the smallest margin 1 − value / limit, a fraction —, ...).
     - `status`: called with a line of text before and after each phase that can take long
       (the screening of the starts, the gradient's first compilation, the final check).
     - `config_meta`: JSON-serializable description of the run; a checkpoint written with a
@@ -473,7 +483,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             if manifest is None:  # a folder from before run manifests: record whose it is
                 recorder.write_manifest(out, RUN_LAYOUT, chash)
         if mode == "resume" and (out / "starts.json").is_file():
-            screened = json.loads((out / "starts.json").read_text())
+            screened = [_current(r) for r in json.loads((out / "starts.json").read_text())]
         log = recorder.RunLog(log_path)
         # Records are numbered by the iteration they evaluated; a checkpoint at iteration N
         # holds the state about to evaluate N. Nothing is removed from the log: the records of
@@ -481,7 +491,8 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
         # RunLog.history) which records make up the run.
         start = int(carry[0].iteration)
         if from_ckpt is not None:
-            history = [r for r in recorder.RunLog.history(log_path) if r["iteration"] < start]
+            history = [_current(r) for r in recorder.RunLog.history(log_path)
+                       if r["iteration"] < start]
         if from_ckpt is None and starts is not None:
             carry, screened = _screened_carry(problem, settings, starts, start_names, status)
             io.write_json(out / "starts.json", screened)
@@ -528,7 +539,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
             record = {
                 "iteration": it, "accepted": True,
                 "objective": float(obj), "lagrangian": float(lval),
-                "worst_constraint": float(jnp.max(aux["g_true"])), "feasible": feasible,
+                "worst_margin": -float(jnp.max(aux["g_true"])), "feasible": feasible,
                 "constraints": np.asarray(g), "multipliers": np.asarray(state.multipliers),
                 "penalty": float(state.penalty), "step_scale": float(state.step_scale),
                 "reduction_a_w_pct": np.asarray(aux.get("reduction_a_w_pct", np.nan)),
@@ -549,7 +560,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
                         {"config_hash": chash}, force=True)
     # The answer: the best feasible iterate; if none was feasible, the last accepted one.
     answer = best_z if np.isfinite(float(best_obj)) else (prev.z if bool(has_prev) else state.z)
-    say(f"final check: the answer re-simulated in every scenario ({len(problem.names)} rides)...")
+    say("final check: the answer re-simulated in every scenario...")
     t0 = time.perf_counter()
     final = final_check(problem, answer)
     say(f"  done in {time.perf_counter() - t0:.4g} s")

@@ -45,24 +45,24 @@ def worst_limits(problem: Problem, check: dict, params: P.Params, names) -> list
 
 def limits_table(designs: dict, required: float = 0.0) -> str:
     """Markdown table: per limit its rating and, for each design (``label -> worst_limits``
-    rows), the ride that comes closest to it, the value there and the margin; a margin below
-    `required` (a fraction) is marked."""
+    rows, one column each), the value on the ride that comes closest to the limit, that ride
+    and the margin; a margin below `required` (a fraction) is marked."""
     labels = list(designs)
     first = next(iter(designs.values()))
-    head = ("| limit | rating | " + " | ".join(f"{lb}: closest ride | value | {fmt.MARGIN}"
-                                              for lb in labels) + " |")
-    lines = [head, "|---|---:|" + "---|---:|---:|" * len(labels)]
+    lines = ["| limit | rating | " + " | ".join(f"{lb}: value, ride, {fmt.MARGIN}"
+                                               for lb in labels) + " |",
+             "|---|---:|" + "---|" * len(labels)]
     for j, r0 in enumerate(first):
         cells = [r0["label"], fmt.quantity(r0["limit"], r0["unit"])]
         for lb in labels:
             r = designs[lb][j]
             if r["margin"] is None:
-                cells += ["failed ride" if r["failed"] else "—", "—", "—"]
+                cells.append("failed ride" if r["failed"] else "—")
                 continue
-            mark = (" ⚠ over" if r["margin"] < 0 else " ⚠ inside the limit, short of the "
-                    "margin" if r["margin"] < required else "")
-            cells += [r["scenario"], fmt.quantity(r["value"], r["unit"]),
-                      f"{fmt.margin_pct(r['margin'])}{mark}"]
+            mark = (" ⚠ **over**" if r["margin"] < 0 else " ⚠ short of the margin"
+                    if r["margin"] < required else "")
+            cells.append(f"{fmt.quantity(r['value'], r['unit'])} on {r['scenario']}: "
+                         f"**{fmt.margin_pct(r['margin'])}**{mark}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -90,6 +90,20 @@ def limits_words(label: str, rows: list[dict], required: float = 0.0) -> str:
                  f", short of the required {fmt.margin_pct(required)} on "
                  f"{', '.join(r['label'] for r in short)}")
     return text + "."
+
+
+def lower_but_broken(label: str, rows: list[dict], objective: float, best: float) -> str:
+    """A sentence for a design (`worst_limits` rows, its `objective`) whose objective is below
+    the optimized design's `best` only because it breaks a limit; "" otherwise."""
+    over = [r for r in rows if r["margin"] is not None and r["margin"] < 0]
+    if not over or not objective < best:
+        return ""
+    r = min(over, key=lambda r: r["margin"])
+    return (f"{label} scores lower ({objective:.4g} against {best:.4g}) only by breaking the "
+            f"limits — it would need {fmt.quantity(r['value'], r['unit'])} of "
+            f"{r['label']} where the hardware allows {fmt.quantity(r['limit'], r['unit'])} — so "
+            "it cannot be ridden on this hardware; the optimized design is the best found that "
+            "keeps every limit.")
 
 
 def comfort_table(problem: Problem, checks: dict, names) -> str:

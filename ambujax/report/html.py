@@ -26,7 +26,8 @@ body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; max-width:
        margin: 2rem auto; padding: 0 1rem; line-height: 1.45; color: #1b1b1b; }
 h1 { border-bottom: 2px solid #2b5797; padding-bottom: .3rem; }
 h2 { border-bottom: 1px solid #ccc; padding-bottom: .2rem; margin-top: 2.2rem; }
-table { border-collapse: collapse; margin: .8rem 0; font-size: .88rem; }
+table { border-collapse: collapse; margin: .8rem 0; font-size: .88rem; display: block;
+        overflow-x: auto; max-width: 100%; }
 th, td { border: 1px solid #d0d0d0; padding: .25rem .5rem; }
 th { background: #eef2f8; }
 tr:nth-child(even) td { background: #fafafa; }

@@ -78,7 +78,7 @@ def convergence_figure(history, path=None, margin: float = 0.0):
     ax[0].legend(fontsize=8)
     ax[0].set_ylabel("objective (ratio to non-isolated, -)")
     ax[0].set_title("Design optimization: objective and worst limit margin")
-    ax[1].plot(its, [-100 * r["worst_constraint"] for r in hist], label="worst margin")
+    ax[1].plot(its, [100 * r["worst_margin"] for r in hist], label="worst margin")
     ax[1].axhline(0.0, color="k", lw=0.8, label="limit (margin 0)")
     if margin:
         ax[1].axhline(100 * margin, color="C2", ls="--", lw=0.8, label="required margin")
@@ -102,7 +102,7 @@ def _starts_text(rows) -> list:
           f"| start | objective | worst {fmt.MARGIN} | every limit held | chosen |",
           "|---|---:|---:|---|---|"]
     for r in rows:
-        margin = (fmt.margin_pct(-r["worst_constraint"]) if r["finite"]
+        margin = (fmt.margin_pct(r["worst_margin"]) if r["finite"]
                   else "failed (not finite)")
         md.append(f"| {r['name']} | {r['objective']:.4f} | {margin} | "
                   f"{'yes' if r['feasible'] else 'no'} | {'yes' if r['chosen'] else ''} |")
@@ -251,7 +251,10 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
           f"**{result.final['objective']:.4g}** for the optimized design, against "
           f"{before['objective']:.4g} for the initial design"
           + "".join(f", {checks[lb]['objective']:.4g} for the {lb}" for lb in (compare or {}))
-          + f". {' '.join(words)}", "",
+          + f". {' '.join(words)}"
+          + "".join(" " + CMP.lower_but_broken(f"The {lb}", limits[lb], checks[lb]["objective"],
+                                               result.final["objective"])
+                    for lb in designs if lb not in ("optimized", "optimized, Γ = 0")), "",
           f"{summary['iterations']} iterations ({stop}; {summary['rejected_steps']} trial steps "
           f"rejected), wall time {result.wall_time_s:.1f} s (compilation "
           f"{result.compile_time_s:.1f} s); every limit had to keep a margin of "

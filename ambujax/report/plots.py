@@ -21,7 +21,22 @@ class FigureWarning(UserWarning):
     an error, so every figure a test writes is checked."""
 
 
-_UNIT = re.compile(r"\([^()]*\S[^()]*\)\s*$")
+_UNIT = re.compile(r"\([^()]*\S[^()]*\)")
+
+
+def _categorical(axis) -> bool:
+    """Whether `axis` names categories (its tick labels are words, not numbers): no unit."""
+    texts = [t.get_text().replace("−", "-") for t in axis.get_ticklabels()]
+    words = [t for t in texts if t.strip()]
+
+    def numeric(t):
+        try:
+            float(t)
+            return True
+        except ValueError:
+            return False
+
+    return bool(words) and not all(numeric(t) for t in words)
 
 
 def _labelled_lines(ax) -> int:
@@ -30,10 +45,11 @@ def _labelled_lines(ax) -> int:
 
 def figure_problems(fig) -> list[str]:
     """What a reader would miss in `fig`: each axes that shows data needs a title (its own, one
-    above it in its column, or the figure's), an x and a y label ending in a unit in parentheses
+    above it in its column, or the figure's), an x and a y label with a unit in parentheses
     (``"time (s)"``, ``"transmissibility (-)"``; an axes may borrow the label of the axes in its
     column (x) or row (y) that carries it), and a legend (its own or the figure's) where it
-    draws several labelled lines. Returns one line per problem (empty: none)."""
+    draws several labelled lines. An axis whose ticks name categories (parameters, cases) needs
+    a label but no unit. Returns one line per problem (empty: none)."""
     axes = [ax for ax in fig.get_axes() if ax.get_visible() and ax.has_data()
             and ax.get_label() != "<colorbar>"]
     suptitle = fig._suptitle.get_text() if getattr(fig, "_suptitle", None) else ""
@@ -53,10 +69,10 @@ def figure_problems(fig) -> list[str]:
             problems.append(f"{name}: no title")
         xl = ax.get_xlabel() or next((a.get_xlabel() for a in col if a.get_xlabel()), "")
         yl = ax.get_ylabel() or next((a.get_ylabel() for a in row if a.get_ylabel()), "")
-        for axis, label in (("x", xl), ("y", yl)):
+        for axis, label, obj in (("x", xl, ax.xaxis), ("y", yl, ax.yaxis)):
             if not label:
                 problems.append(f"{name}: no {axis} label")
-            elif not _UNIT.search(label):
+            elif not _UNIT.search(label) and not _categorical(obj):
                 problems.append(f"{name}: the {axis} label {label!r} has no unit in "
                                 "parentheses")
         if _labelled_lines(ax) > 1 and ax.get_legend() is None and not figure_legend:

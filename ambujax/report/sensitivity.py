@@ -7,10 +7,6 @@ writes numbers (4 significant figures) and margins (``1 − value/limit`` in %, 
 
 from __future__ import annotations
 
-import base64
-import html
-import io as _io
-import re
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +16,7 @@ from .. import io
 from ..analysis.sensitivity import (FD_AGREE, FD_BELOW_NOISE, FD_MISMATCH, SETTINGS, Metric,
                                     Sensitivity, aliases)
 from . import fmt
+from .plots import save_figure
 
 FAMILIES = (("Comfort (the objective)", "objective"), ("Peak force limit", "peak_force"),
             ("Stroke limit", "stroke"))
@@ -63,15 +60,6 @@ def tornado_figure(sens: Sensitivity, metric: str, top: int = SETTINGS.top,
               loc="best")
     ax.grid(alpha=0.3, axis="x")
     return fig
-
-
-def _png(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
 
 
 def _fmt(x, digits=4):
@@ -383,55 +371,14 @@ def markdown_report(sens: Sensitivity, figures: dict, top: int = SETTINGS.top) -
     return "\n".join(out)
 
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;
-margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
-h1{border-bottom:2px solid #444}h2{border-bottom:1px solid #bbb;margin-top:1.8em}
-table{border-collapse:collapse;margin:0.6em 0 1.2em;font-size:0.88em}
-th,td{border:1px solid #ccc;padding:3px 8px}th{background:#f0f0f0}
-td.num{text-align:right;font-variant-numeric:tabular-nums}
-tr:nth-child(even) td{background:#fafafa}img{max-width:100%;height:auto}
-code{background:#f4f4f4;padding:0 3px}
-"""
+def html_report(sens: Sensitivity, files: dict, base, top: int = SETTINGS.top) -> str:
+    """The report as one self-contained HTML page: `markdown_report` rendered by
+    `ambujax.report.html.page`, the tornado figures (`files`: metric -> PNG name in the
+    folder `base`) embedded."""
+    from . import html as _html
 
-
-def _inline_md(text: str) -> str:
-    """Escape `text` for HTML, turning `code` and **bold** into tags."""
-    t = html.escape(text)
-    t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
-    return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
-
-
-def html_report(sens: Sensitivity, pngs: dict, top: int = SETTINGS.top) -> str:
-    """The report as one self-contained HTML page (inline CSS, figures as base64 PNG)."""
-    out = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
-           "<title>ambujax sensitivity report</title>", f"<style>{_CSS}</style></head><body>"]
-    for kind, payload in _sections(sens, top):
-        if kind in ("h1", "h2", "h3"):
-            out.append(f"<{kind}>{html.escape(payload)}</{kind}>")
-        elif kind == "p":
-            out.append(f"<p>{_inline_md(payload)}</p>")
-        elif kind == "figure":
-            if payload in pngs:
-                b64 = base64.b64encode(pngs[payload]).decode("ascii")
-                out.append(f"<figure><img alt=\"tornado: {html.escape(payload)}\" "
-                           f"src=\"data:image/png;base64,{b64}\"></figure>")
-        elif kind == "table":
-            head, rows = payload
-            if not rows:
-                out.append("<p>(none)</p>")
-                continue
-            out.append("<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head)
-                       + "</tr></thead><tbody>")
-            for row in rows:
-                cells = []
-                for h, c in zip(head, row):
-                    cls = "" if h in _LEFT else " class=\"num\""
-                    cells.append(f"<td{cls}>{html.escape(str(c))}</td>")
-                out.append("<tr>" + "".join(cells) + "</tr>")
-            out.append("</tbody></table>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
+    return _html.page(markdown_report(sens, files, top), title="ambujax sensitivity report",
+                      base=base)
 
 
 def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = SETTINGS.top,
@@ -440,19 +387,18 @@ def write_report(sens: Sensitivity, out, *, html_page: bool = True, top: int = S
     (with `html_page`) ``<prefix>.html`` into `out`, atomically. Returns name -> path."""
     out = Path(out)
     written = {}
-    pngs, files = {}, {}
+    files = {}
     for _, metric in FAMILIES:
         if not sens.metrics[metric].defined:
             continue
-        data = _png(tornado_figure(sens, metric, top))
         name = f"{prefix}_{metric}.png"
-        written[name] = io.atomic_write_bytes(out / name, data)
-        pngs[metric], files[metric] = data, name
+        written[name] = save_figure(tornado_figure(sens, metric, top), out / name)
+        files[metric] = name
     written[f"{prefix}.md"] = io.atomic_write_text(out / f"{prefix}.md",
                                                    markdown_report(sens, files, top))
     if html_page:
         written[f"{prefix}.html"] = io.atomic_write_text(out / f"{prefix}.html",
-                                                         html_report(sens, pngs, top))
+                                                         html_report(sens, files, out, top))
     data = sens.to_json()
     data["settings"] = {**data["settings"], "table_rows": top,
                         "summary": settings_text(sens, top)}

@@ -71,7 +71,7 @@ def test_closest_ride_per_limit_and_the_words(problem):
     if stroke["margin"] < 0:
         assert "breaks" in words and "AVI stroke" in words
         assert fmt.margin_pct(stroke["margin"]) in words
-        assert "⚠ over" in CMP.limits_table({"paper": rows}, 0.01)
+        assert "⚠ **over**" in CMP.limits_table({"paper": rows}, 0.01)
     else:
         assert "keeps every limit" in words
 
