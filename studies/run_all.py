@@ -19,6 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import design_map  # noqa: E402
 import optimize_design  # noqa: E402
 import paper_reproduction  # noqa: E402
 import passive_baseline  # noqa: E402
@@ -37,6 +38,7 @@ STUDIES = (
     ("passive", "Passive baseline", passive_baseline, "passive_baseline.md"),
     ("reproduction", "Paper reproduction", paper_reproduction, "paper_reproduction.md"),
     ("optimize", "Design optimization", optimize_design, "optimize/optimized_design.md"),
+    ("map", "The optimized design's neighbourhood", design_map, "design_map.md"),
     ("sensitivity", "Sensitivity of the optimized design", sensitivity_report,
      "sensitivity.md"),
 )
@@ -123,7 +125,7 @@ def main(argv=None) -> int:
         print(f"== [{k}/{len(STUDIES)}] {title}", flush=True)
         if key == "optimize":
             results[key] = study.run(out, **SHORT_RUN)
-        elif key == "sensitivity":
+        elif key in ("map", "sensitivity"):
             results[key] = study.run(out, design=out / "optimize" / "design.toml")
         else:
             results[key] = study.run(out)
@@ -144,7 +146,8 @@ def main(argv=None) -> int:
                       "compartment", "",
                       "The studies on the built-in default scenarios: the non-isolated and the "
                       "passively isolated ambulance, the source paper's controllers, the design "
-                      "optimization and the sensitivity of its design. SI units; strokes in mm.",
+                      "optimization, its design's neighbourhood and its sensitivity. SI "
+                      "units; strokes in mm.",
                       "", *summary, *contents, *sections, *tail])
     report_md = io.atomic_write_text(out / "report.md", text)
     report = html.write_page(out / "report.html", text, title="ambujax report", base=out)

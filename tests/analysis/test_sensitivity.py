@@ -229,8 +229,8 @@ class _Collector(HTMLParser):
             self._rows += 1
         elif tag == "img":
             self.images.append(dict(attrs).get("src", ""))
-        elif tag in ("link", "script"):
-            self.images.append("EXTERNAL:" + str(dict(attrs)))
+        elif tag == "link" or (tag == "script" and "src" in dict(attrs)):
+            self.images.append("EXTERNAL:" + str(dict(attrs)))  # the page loads nothing else
 
     def handle_endtag(self, tag):
         if tag == self._tag:
