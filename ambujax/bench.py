@@ -26,7 +26,7 @@ Measurements (each a function returning a dict of plain numbers, reused by the s
 * `optimization` — wall time of `optimize(make_problem(), max_iter=N)`, s/iteration, compile
   time, and the number of simulator traces during the iterations (must be 0).
 
-`quick` runs a short version of all of them (shorter rides, fewer repeats, batches up to 1024
+`quick` runs a short version of all of them (its `tiny` smoke run: the rides and the batch) (shorter rides, fewer repeats, batches up to 1024
 designs, a few optimizer iterations) and `table` prints one table: quantity, ambujax, baseline,
 ratio, target, met. Compiled programs are cached per process, so a second run in one process
 reports near-zero compile times.
@@ -164,16 +164,20 @@ def ambujax_forward(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
     return {"compile_s": compile_s, "run_s": run_s, "traces": S.traces() - before}, traj
 
 
-def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook", "mrac")):
+def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook", "mrac"),
+            log=None):
     """One closed-loop simulation of each of `controllers`: compile time, steady run time and
     traces (``ambujax_<kind>_<figure>``). The same loops in numpy, scipy and python-control, and
-    the ratios against them, are in ``benchmarks/baselines.py`` (`compare_forward`).
+    the ratios against them, are in ``benchmarks/baselines.py`` (`compare_forward`). `log`, if
+    given, is called with a line of text before each controller's ride.
 
     **Returns:** ``(figures, trajectories)``: a flat dict of numbers, and each controller's
     `Trajectory` (for the baselines' agreement check)."""
     out = {"duration_s": duration, "dt_s": dt, "samples": int(round(duration / dt))}
     trajs = {}
     for kind in controllers:
+        if log is not None:
+            log(f"  {kind}: compiling and timing one {duration:g} s ride")
         res, trajs[kind] = ambujax_forward(kind, duration, dt, repeats)
         for k, v in res.items():
             out[f"ambujax_{kind}_{k}"] = v
@@ -185,10 +189,13 @@ def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook"
 
 
 @functools.lru_cache(maxsize=None)
-def _problem(duration, dt, scenarios, remat):
+def _problem(duration, dt, scenarios, remat, controller=None):
+    """The design problem over `scenarios` (cached): of the default controller, or over the
+    default variables of `controller`."""
     from . import design as D
 
-    return D.make_problem(scenarios=scenarios, duration=duration, dt=dt, remat=remat)
+    space = None if controller is None else D.design_space(controller=controller)
+    return D.make_problem(space, scenarios=scenarios, duration=duration, dt=dt, remat=remat)
 
 
 def _scenarios(spec):
@@ -248,18 +255,21 @@ def gradient_memory_mb(duration=20.0, dt=1e-3, remat=True):
 
 
 def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scenarios=None,
-             memory_duration=20.0, memory_remat=(False, True)):
+             memory_duration=20.0, memory_remat=(False, True), controller=None, log=None):
     """The design objective: forward, reverse-mode gradient and a measured central-FD gradient.
 
     `fd_pairs`: how many of the n central-difference pairs to time (all by default); the FD time
     is scaled by n/k. `memory_remat`: the `remat` settings whose 20 s gradient memory is
-    measured (empty: none)."""
+    measured (empty: none). `controller`: the design problem's (None: the default). `log`, if
+    given, is called with a line of text before each step that compiles."""
     import jax
     from jax.flatten_util import ravel_pytree
 
+    say = log or (lambda message: None)
     out = {}
     t0 = time.perf_counter()
-    prob = _problem(float(duration), float(dt), _scenarios(scenarios), False)
+    say("  building the problem (its reference rides)")
+    prob = _problem(float(duration), float(dt), _scenarios(scenarios), False, controller)
     out["problem_setup_s"] = time.perf_counter() - t0
     out["scenarios"] = int(prob.batch.speed.shape[0])
     out["duration_s"] = duration
@@ -267,9 +277,11 @@ def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scen
     n = int(v.size)
     out["n_design_scalars"] = n
     fwd, grad = _objective_programs(prob)
+    say("  compiling the objective")
     t0 = time.perf_counter()
     jax.block_until_ready(fwd(v))
     out["forward_compile_s"] = time.perf_counter() - t0
+    say("  compiling its gradient")
     t0 = time.perf_counter()
     g_ad = np.asarray(jax.block_until_ready(grad(v)))
     out["gradient_compile_s"] = time.perf_counter() - t0
@@ -279,6 +291,7 @@ def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scen
     out["finite_difference_gradient_s_estimate"] = 2 * n * out["forward_s"]
 
     k = n if fd_pairs is None else max(1, min(int(fd_pairs), n))
+    say(f"  timing the objective, the gradient and {k} central-difference pair(s)")
     idx = np.unique(np.linspace(0, n - 1, k).round().astype(int))
     k = int(idx.size)
     vn = np.asarray(v)
@@ -295,6 +308,7 @@ def gradient(duration=8.0, dt=1e-3, repeats=3, fd_pairs=None, fd_step=1e-5, scen
     out["fd_vs_ad_max_rel_diff"] = _rel_diff(g_fd, g_ad[idx])
     out["ratio_fd_over_ad_gradient"] = out["finite_difference_gradient_s"] / out["gradient_s"]
     for remat in memory_remat:
+        say(f"  compiling a {memory_duration:g} s gradient (remat {remat}) for its memory")
         out[f"gradient_memory_{memory_duration:g}s_remat_{remat}_MB"] = gradient_memory_mb(
             memory_duration, dt, remat)
     return out
@@ -364,21 +378,26 @@ def _cost_flops(compiled):
 
 def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
           controllers=("passive", "mrac"), duration=10.0, dt=1e-3, chunk=64, repeats=3,
-          gemm_n=2048, flop_check=True):
+          gemm_n=2048, flop_check=True, log=None):
     """Simulations per second for `sizes` distinct designs, and the roofline fraction.
 
     Batches up to `chunk` designs run as one vmapped call; larger ones as ``size / chunk`` calls
     of the one compiled `chunk`-design program (a host loop with asynchronous dispatch), which
     bounds the memory of the stored trajectories (each chunk is waited for before the next is
-    started). Sizes of at least 1024 are timed once, smaller
-    ones best of `repeats`. FLOPs per call from XLA's cost analysis of the compiled program
-    (``flop_check``: also compare the cost of a ride of half the length, which must be about
-    half, to confirm the loop's trip count is included).
+    started). Sizes of at least 1024 are timed once, smaller ones best of `repeats`. FLOPs per
+    call from XLA's cost analysis of the compiled program (``flop_check``: also compare the cost
+    of a ride of half the length, which must be about half, to confirm the loop's trip count is
+    included). `log`, if given, is called with a line of text before each case.
     """
     out = {"duration_s": duration, "dt_s": dt, "chunk": chunk}
+    if log is not None:
+        log(f"  dgemm and sgemm of {gemm_n} x {gemm_n} (the roofline's peak)")
     out.update(gemm(gemm_n))
     for kind in controllers:
         for dname in dtypes:
+            if log is not None:
+                log(f"  {kind}, {dname}: compiling the {min(min(sizes), chunk)}-design program, "
+                    f"timing {', '.join(str(n) for n in sizes)} designs")
             try:
                 _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n,
                             flop_check)
@@ -449,10 +468,15 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
 # End to end: the optimizer
 
 
-def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=False, method=None):
+def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=False, method=None,
+                 controller=None, log=None):
     """Wall time of `optimize(make_problem(...), max_iter)`; s/iteration; simulator traces.
 
-    `method`: the inner minimizer (`ALSettings.method`; None: the default)."""
+    `method`: the inner minimizer (`ALSettings.method`; None: the default); `controller`: the
+    design problem's (None: the default); `log`: called with a line of text before each phase
+    (the problem's reference rides, the gradient's compilation, each iteration, the final
+    check)."""
+    say = log or (lambda message: None)
     import dataclasses
 
     from .analysis import optimize as O
@@ -463,17 +487,20 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=Fals
     out = {"max_iter": max_iter, "method": settings.method}
     before = S.traces()
     t0 = time.perf_counter()
-    prob = _problem(float(duration), float(dt), _scenarios(scenarios), bool(remat))
+    say("  building the problem (its reference rides)")
+    prob = _problem(float(duration), float(dt), _scenarios(scenarios), bool(remat), controller)
     out["make_problem_s"] = time.perf_counter() - t0
     out["traces_make_problem"] = S.traces() - before
     marks = []
 
     def progress(rec):
         marks.append((time.perf_counter(), S.traces()))
+        say(f"  iteration {rec['iteration'] + 1}/{max_iter} done")
 
     before = S.traces()
     t_call = time.perf_counter()
-    res = O.optimize(prob, max_iter=max_iter, settings=settings, progress=progress)
+    res = O.optimize(prob, max_iter=max_iter, settings=settings, progress=progress,
+                     status=lambda message: say("  " + message))
     t_end = time.perf_counter()
     out["optimize_wall_s"] = res.wall_time_s
     out["compile_s"] = res.compile_time_s
@@ -507,13 +534,20 @@ def optimization(max_iter=150, duration=8.0, dt=1e-3, scenarios=None, remat=Fals
 QUICK = {"sim_duration": 2.0, "scipy_duration": 2.0, "repeats": 3, "batch_sizes": (1024,),
          "batch_duration": 1.0, "chunk": 64, "gemm_n": 2048, "grad_duration": 8.0,
          "fd_pairs": 2, "opt_iter": 4, "memory_duration": 20.0, "dt": 1e-3, "scenarios": None,
-         "method": None}
+         "method": None, "controllers": ("passive", "mrac"),
+         "stages": ("forward", "batch", "optimization", "gradient")}
 TINY = {"sim_duration": 0.2, "scipy_duration": 0.2, "repeats": 1, "batch_sizes": (8,),
         "batch_duration": 0.2, "chunk": 8, "gemm_n": 256, "grad_duration": 1.0, "fd_pairs": 1,
         "opt_iter": 3, "memory_duration": 0.2, "dt": 2e-3, "scenarios": "watt",
-        "method": "adam"}
-"""Settings of `quick` and of its `tiny` smoke version (one scenario, 1 s rides at 500 Hz, Adam
-inner steps: an L-BFGS step compiles the simulator's gradient again inside its line search)."""
+        "method": "adam", "controllers": ("skyhook",), "stages": ("forward", "batch")}
+"""Settings of `quick` and of its `tiny` smoke version. Either's time is mostly XLA compiling
+its programs (one per ride, batch, objective and gradient; tens of seconds each on a small
+machine), so the tiny one compiles two: one 0.2 s skyhook ride and one 8-design batch of them,
+at 500 Hz; it times no design problem (`stages`). `controllers`: the rides and batches timed by
+``ambujax bench`` (the baselines' comparison, ``benchmarks/bench_quick.py``, always times the
+passive and the MRAC rides). The scripts in ``benchmarks/`` take their own smoke runs' sizes
+from `TINY` (one scenario, 1 s rides at 500 Hz, Adam inner steps: an L-BFGS step compiles the
+simulator's gradient again inside its line search), on the default problem."""
 
 
 def _quick_scenarios(cfg):
@@ -524,9 +558,11 @@ def _quick_scenarios(cfg):
 
 def quick(tiny=False, log=None, compare=None) -> dict:
     """The short benchmark behind ``ambujax bench`` (`tiny`: a smoke version with meaningless
-    figures, for tests). `log` receives a progress line per stage. `compare` is a function like
-    ``benchmarks/baselines.py``'s `compare_forward`, which times the forward rides against the
-    numpy / scipy / python-control baselines; without it, those rows have no baseline."""
+    figures, for tests: the rides and the batch alone, `TINY`). `log` receives a line of text per stage and per step that compiles,
+    each with the time since the start. `compare` is a function like
+    ``benchmarks/baselines.py``'s `compare_forward`, which times the passive and MRAC rides
+    against the numpy / scipy / python-control baselines; without it, those rows have no
+    baseline."""
 
     cfg = TINY if tiny else QUICK
     dt = cfg["dt"]
@@ -539,26 +575,32 @@ def quick(tiny=False, log=None, compare=None) -> dict:
     res = {"date": datetime.date.today().isoformat(), "machine": machine(),
            "versions": versions(), "tiny": bool(tiny), "settings": dict(cfg)}
     scen = _quick_scenarios(cfg)
+    kinds = tuple(cfg["controllers"]) if compare is None else ("passive", "mrac")
+    res["settings"]["controllers"] = kinds
     if compare is None:
-        say("forward: one MRAC and one passive simulation")
-        res["forward"] = forward(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"))[0]
+        say(f"forward: one simulation each of {', '.join(kinds)}")
+        res["forward"] = forward(cfg["sim_duration"], dt, cfg["repeats"], kinds, log=say)[0]
     else:
         say("forward: one MRAC and one passive simulation against their baselines")
-        res["forward"] = compare(cfg["sim_duration"], dt, cfg["repeats"], ("passive", "mrac"),
+        res["forward"] = compare(cfg["sim_duration"], dt, cfg["repeats"], kinds,
                                  ("scipy", "control"), baseline_duration=cfg["scipy_duration"])
     res["baselines"] = compare is not None
     say(f"batch: simulations/s at {max(cfg['batch_sizes'])} designs")
-    res["batch"] = batch(cfg["batch_sizes"], ("float64",), ("passive", "mrac"),
+    res["batch"] = batch(cfg["batch_sizes"], ("float64",), kinds,
                          cfg["batch_duration"], dt, chunk=cfg["chunk"], repeats=cfg["repeats"],
-                         gemm_n=cfg["gemm_n"], flop_check=False)
-    say(f"optimization: {cfg['opt_iter']} iterations of the default problem")
-    res["optimization"] = optimization(cfg["opt_iter"], cfg["grad_duration"], dt, scen,
-                                       method=cfg["method"])
-    say("gradient: forward, reverse-mode gradient, finite differences, 20 s memory")
-    res["gradient"] = gradient(cfg["grad_duration"], dt, cfg["repeats"], cfg["fd_pairs"],
-                               scenarios=scen, memory_duration=cfg["memory_duration"],
-                               memory_remat=(False,))
+                         gemm_n=cfg["gemm_n"], flop_check=False, log=say)
+    if "optimization" in cfg["stages"]:
+        say(f"optimization: {cfg['opt_iter']} iterations of the default problem")
+        res["optimization"] = optimization(cfg["opt_iter"], cfg["grad_duration"], dt, scen,
+                                           method=cfg["method"], log=say)
+    if "gradient" in cfg["stages"]:
+        say(f"gradient: forward, reverse-mode gradient, finite differences, "
+            f"{cfg['memory_duration']:g} s memory")
+        res["gradient"] = gradient(cfg["grad_duration"], dt, cfg["repeats"], cfg["fd_pairs"],
+                                   scenarios=scen, memory_duration=cfg["memory_duration"],
+                                   memory_remat=(False,), log=say)
     res["wall_s"] = time.perf_counter() - t_start
+    say(f"done in {res['wall_s']:.4g} s")
     res["rows"] = rows(res)
     return res
 
@@ -570,16 +612,25 @@ def _row(quantity, ambujax, baseline, ratio, target, met, unit=""):
 
 def rows(res) -> list:
     """The table rows of a `quick` result."""
-    f, b, g, o = res["forward"], res["batch"], res["gradient"], res["optimization"]
+    f, b, g, o = res["forward"], res["batch"], res.get("gradient"), res.get("optimization")
     d = f["duration_s"]
+    # The MRAC first (the target is on its ride), then the others in their order.
+    kinds = sorted(res["settings"].get("controllers", ("passive", "mrac")),
+                   key=lambda k: k != "mrac")
+    main = kinds[0]
+    pretty = {"mrac": "MRAC"}
     out = []
     if not res.get("baselines", True):  # `ambujax bench`: ambujax's own times
-        out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz (the ratio to scipy "
-                        "RK45: python benchmarks/bench_quick.py)", f["ambujax_mrac_run_s"], None,
-                        None, f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x scipy", None,
-                        "s"))
-        out.append(_row(f"passive simulation, {d:g} s", f["ambujax_passive_run_s"], None, None,
-                        "-", None, "s"))
+        for kind in kinds:
+            if kind == "mrac":
+                out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz (the ratio "
+                                "to scipy RK45: python benchmarks/bench_quick.py)",
+                                f["ambujax_mrac_run_s"], None, None,
+                                f">= {TARGETS['forward_speedup_vs_scipy_rk45']:g}x scipy", None,
+                                "s"))
+            else:
+                out.append(_row(f"{kind} simulation, {d:g} s at {1 / f['dt_s']:g} Hz",
+                                f[f"ambujax_{kind}_run_s"], None, None, "-", None, "s"))
     sp = f.get("ratio_scipy_rk45_over_ambujax_mrac")
     if res.get("baselines", True):
         out.append(_row(f"MRAC simulation, {d:g} s at {1 / f['dt_s']:g} Hz: scipy RK45 time / "
@@ -596,14 +647,14 @@ def rows(res) -> list:
         out.append(_row(f"passive simulation, {d:g} s: python-control time / ambujax time",
                         f["ambujax_passive_run_s"],
                         f.get("control_forced_response_passive_run_s"), sp, "-", None, "s"))
-    c = f["ambujax_mrac_compile_s"]
-    out.append(_row("compile time, MRAC simulation (first call)", c, None, None,
-                    f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))
-    gc = g["gradient_compile_s"]
-    out.append(_row("compile time, design-objective gradient (first call)", gc, None, None, "-",
-                    None, "s"))
+    c = f[f"ambujax_{main}_compile_s"]
+    out.append(_row(f"compile time, {pretty.get(main, main)} simulation (first call)", c, None,
+                    None, f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))
+    if g is not None:
+        out.append(_row("compile time, design-objective gradient (first call)",
+                        g["gradient_compile_s"], None, None, "-", None, "s"))
     bd = b["duration_s"]
-    for kind in ("mrac", "passive"):
+    for kind in kinds:
         for key in [k for k in b if k.startswith(f"sims_per_s_{kind}_float64_")]:
             size = int(key.rsplit("_", 1)[1])
             rate10 = b[key] * bd / 10.0  # 10-s-ride equivalent (cost is linear in samples)
@@ -621,34 +672,37 @@ def rows(res) -> list:
                             b[f"GFLOPs_{kind}_float64_{size}"],
                             b[next(k for k in b if k.startswith("dgemm_"))], b[gfk], "-", None,
                             "GFLOP/s"))
-    r = g["ratio_gradient_over_forward"]
-    out.append(_row(f"gradient of the design objective ({g['n_design_scalars']} scalars) / "
-                    "one forward", g["gradient_s"], g["forward_s"], r,
-                    f"<= {TARGETS['gradient_over_forward']:g}x",
-                    r <= TARGETS["gradient_over_forward"], "s"))
-    out.append(_row(f"central FD gradient (measured {g['fd_pairs_timed']} of "
-                    f"{g['n_design_scalars']} pairs, scaled) / reverse mode", g["gradient_s"],
-                    g["finite_difference_gradient_s"], g["ratio_fd_over_ad_gradient"], "-", None,
-                    "s"))
-    mkey = next(k for k in g if k.startswith("gradient_memory_"))
-    mem = g[mkey]
-    out.append(_row(f"gradient memory, {res['settings']['memory_duration']:g} s at "
-                    f"{1 / res['settings']['dt']:g} Hz, no remat", mem, None, None,
-                    f"<= {TARGETS['gradient_memory_20s_MB']:g} MB",
-                    mem <= TARGETS["gradient_memory_20s_MB"], "MB"))
-    for label, key in (("first iteration (compiles the gradient step)", "first_iteration_s"),
-                       ("second iteration (a recompilation shows here)", "second_iteration_s"),
-                       ("steady s/iteration", "s_per_iteration")):
-        out.append(_row(f"optimizer, {label}", o[key], None, None, "-", None, "s"))
-    est = o["estimate_150_iterations_s"]
-    fd150 = 150 * g["finite_difference_gradient_s"]
-    out.append(_row(f"default optimization, 150 iterations (estimated from {o['iterations']}: "
-                    "setup + compile + steady s/iteration; baseline 150 FD gradients)", est,
-                    fd150, fd150 / est, f"<= {TARGETS['optimization_150_s']:g} s",
-                    est <= TARGETS["optimization_150_s"], "s"))
-    out.append(_row(f"simulator traces after the first of {o['iterations']} optimizer "
-                    "iterations (recompilations)", o["traces_during_iterations"],
-                    None, None, "0", o["traces_during_iterations"] == 0, ""))
+    if g is not None:  # (the tiny run times the rides and the batch alone)
+        r = g["ratio_gradient_over_forward"]
+        out.append(_row(f"gradient of the design objective ({g['n_design_scalars']} scalars) / "
+                        "one forward", g["gradient_s"], g["forward_s"], r,
+                        f"<= {TARGETS['gradient_over_forward']:g}x",
+                        r <= TARGETS["gradient_over_forward"], "s"))
+        out.append(_row(f"central FD gradient (measured {g['fd_pairs_timed']} of "
+                        f"{g['n_design_scalars']} pairs, scaled) / reverse mode",
+                        g["gradient_s"], g["finite_difference_gradient_s"],
+                        g["ratio_fd_over_ad_gradient"], "-", None, "s"))
+        mkey = next((k for k in g if k.startswith("gradient_memory_")), None)
+        if mkey is not None:
+            mem = g[mkey]
+            out.append(_row(f"gradient memory, {res['settings']['memory_duration']:g} s at "
+                            f"{1 / res['settings']['dt']:g} Hz, no remat", mem, None, None,
+                            f"<= {TARGETS['gradient_memory_20s_MB']:g} MB",
+                            mem <= TARGETS["gradient_memory_20s_MB"], "MB"))
+    if o is not None and g is not None:
+        for label, key in (("first iteration (compiles the gradient step)", "first_iteration_s"),
+                           ("second iteration (a recompilation shows here)", "second_iteration_s"),
+                           ("steady s/iteration", "s_per_iteration")):
+            out.append(_row(f"optimizer, {label}", o[key], None, None, "-", None, "s"))
+        est = o["estimate_150_iterations_s"]
+        fd150 = 150 * g["finite_difference_gradient_s"]
+        out.append(_row(f"default optimization, 150 iterations (estimated from {o['iterations']}: "
+                        "setup + compile + steady s/iteration; baseline 150 FD gradients)", est,
+                        fd150, fd150 / est, f"<= {TARGETS['optimization_150_s']:g} s",
+                        est <= TARGETS["optimization_150_s"], "s"))
+        out.append(_row(f"simulator traces after the first of {o['iterations']} optimizer "
+                        "iterations (recompilations)", o["traces_during_iterations"],
+                        None, None, "0", o["traces_during_iterations"] == 0, ""))
     return out
 
 
@@ -677,16 +731,11 @@ def print_figures(res, file=None):
 
 
 def _fmt(v):
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "NO"
-    if isinstance(v, (int, np.integer)):
-        return str(v)
-    v = float(v)
-    if not math.isfinite(v):
-        return "nan"
-    return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.4g}"
+    """A table cell: the command line's number format (`ambujax.cli._common.shown`: 4
+    significant figures; None as ``-``)."""
+    from .cli._common import shown
+
+    return shown(v)[0]
 
 
 def table(res) -> str:
@@ -706,6 +755,6 @@ def table(res) -> str:
             f"{v.get('numpy')}" if res.get("baselines") else
             "the rides' baselines not run (python benchmarks/bench_quick.py runs them)")
     lines.append(f"{res['date']}, {res['machine']}; {base}; "
-                 f"benchmark wall time {res['wall_s']:.0f} s"
+                 f"benchmark wall time {_fmt(res['wall_s'])} s"
                  + (" (tiny: figures meaningless)" if res["tiny"] else ""))
     return "\n".join(lines)

@@ -141,10 +141,16 @@ def test_bench_batch_tiny():
 @pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
 def test_cli_bench_tiny(capsys, tmp_path):
     assert cli.main(["bench", "--tiny", "--json", "--out", str(tmp_path)]) == 0
-    res = json.loads(capsys.readouterr().out)
-    assert {"forward", "batch", "gradient", "optimization", "rows", "versions"} <= set(res)
+    captured = capsys.readouterr()
+    res = json.loads(captured.out)  # the JSON is all of stdout; the status lines on stderr
+    for stage in ("forward: ", "  skyhook: compiling and timing", "batch: ", "done in "):
+        assert "ambujax bench: [" in captured.err and stage in captured.err, stage
+    assert res["settings"]["controllers"] == list(B.TINY["controllers"])
+    # The tiny run times the rides and a batch only (two compiled programs): no design problem.
+    assert {"forward", "batch", "rows", "versions"} <= set(res)
+    assert "optimization" not in res and "gradient" not in res
     quantities = [row["quantity"] for row in res["rows"]]
-    assert len(quantities) >= 10
+    assert len(quantities) == 4 and quantities[0].startswith("skyhook simulation, 0.2 s")
     for row in res["rows"]:
         assert set(row) >= {"quantity", "ambujax", "baseline", "ratio", "target", "met"}
         assert row["ambujax"] is not None

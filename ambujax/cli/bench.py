@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
+
+from ._common import check_out_folder, status
 
 
 def add_parser(sub) -> None:
@@ -12,23 +13,36 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "bench", help="quick benchmark of ambujax: rides, batches, the design gradient "
                       "against finite differences, the optimizer; prints one table of figures "
-                      "and targets (the scipy / python-control ride baselines: python "
-                      "benchmarks/bench_quick.py)")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+                      "and targets (about 3 min on a 2-core machine, measured 2026-12-20; "
+                      "--tiny: about 15 s; the scipy / python-control ride baselines: python "
+                      "benchmarks/bench_quick.py)",
+        description="Time ambujax's rides, batches of 1024 designs, the design objective's "
+                    "gradient against finite differences and a few optimizer iterations of "
+                    "the default problem, and print one table of figures and targets. Most of "
+                    "the time is XLA compiling its programs: about 3 min on a 2-core machine "
+                    "(3 min 7 s, measured 2026-12-20; 14 min while other jobs kept its load "
+                    "average near 8). A status line on stderr before every step.")
+    p.add_argument("--json", action="store_true",
+                   help="print the result as one JSON object (the only thing on stdout; the "
+                        "status lines stay on stderr)")
     p.add_argument("--out", type=Path, default=None,
-                   help="folder to write bench.json and bench.md into (atomically)")
+                   help="folder to write bench.json and bench.md into, atomically (default: "
+                        "print only)")
     p.add_argument("--tiny", action="store_true",
-                   help="a seconds-long smoke run (for tests; the figures mean nothing)")
+                   help="a smoke run of the rides and the batch alone (one 0.2 s skyhook ride "
+                        "and a batch of 8, at 500 Hz; no design problem): two compiled "
+                        "programs, about 15 s on a 2-core machine (14.8 s, measured 2026-12-20; "
+                        "2.5 min under a load average near 8); the figures mean nothing")
     p.set_defaults(handler=run)
 
 
 def run(args) -> int:
-    """Handler of ``ambujax bench``: returns the exit code."""
+    """Handler of ``ambujax bench``: returns the exit code. Status lines on stderr."""
     from .. import io
     from ..bench import quick, table
 
-    log = None if args.json else (lambda m: print(f"... {m}", file=sys.stderr, flush=True))
-    res = quick(tiny=args.tiny, log=log)
+    check_out_folder(args.out)
+    res = quick(tiny=args.tiny, log=lambda message: status("bench", message))
     if args.out is not None:
         io.write_json(Path(args.out) / "bench.json", res)
         io.atomic_write_text(Path(args.out) / "bench.md", table(res) + "\n")

@@ -43,11 +43,15 @@ def add_parser(sub) -> None:
 
 def _iteration_text(rec) -> str:
     """One iteration's progress text: the objective and the worst margin 1 − value / limit in %
-    (positive inside every limit; the log's worst_constraint is value / limit − 1), or the
-    rejected trial step."""
+    (positive inside every limit: the record's ``worst_margin``, or minus the
+    ``worst_constraint``, value / limit − 1, of logs written before it), or the rejected trial
+    step."""
+    from ..report import fmt
+
     if rec.get("accepted"):
-        return (f"objective {shown(rec['objective'])[0]}  worst margin "
-                f"{shown(-100 * rec['worst_constraint'], sign=True)[0]} % (1 - value/limit)")
+        margin = rec["worst_margin"] if "worst_margin" in rec else -rec["worst_constraint"]
+        return (f"objective {shown(rec['objective'])[0]}  worst {fmt.MARGIN_ASCII} "
+                f"{fmt.margin_pct(margin)}")
     return f"trial step rejected (step x{shown(rec['step_scale'])[0]})"
 
 

@@ -283,11 +283,15 @@ def test_robustness_of_a_design_file(capsys, tmp_path):
 
 
 def _records(n, bad=()):
-    """`n` optimizer log records, iterations in `bad` rejected; the worst constraint moves from
-    inside the limits (-0.017) to outside (+0.25) half-way."""
-    return [{"iteration": i, "accepted": False, "step_scale": 0.5} if i in bad else
+    """`n` optimizer log records, iterations in `bad` rejected; the worst margin moves from
+    inside the limits (+0.017) to beyond them (-0.25) half-way (the last record as logs before
+    ``worst_margin`` wrote it: ``worst_constraint``, value / limit − 1)."""
+    recs = [{"iteration": i, "accepted": False, "step_scale": 0.5} if i in bad else
             {"iteration": i, "accepted": True, "objective": 0.5,
-             "worst_constraint": -0.017 if i < n // 2 else 0.25} for i in range(n)]
+             "worst_margin": 0.017 if i < n // 2 else -0.25} for i in range(n)]
+    if recs[-1]["accepted"]:
+        recs[-1]["worst_constraint"] = -recs[-1].pop("worst_margin")
+    return recs
 
 
 def test_optimize_progress_piped_gives_plain_periodic_lines():
@@ -309,7 +313,8 @@ def test_optimize_progress_piped_gives_plain_periodic_lines():
     lines = text.splitlines()
     assert [line.split()[1] for line in lines] == ["1/20", "5/20", "8/20", "10/20", "15/20",
                                                    "20/20"]
-    assert "worst margin +1.7 %" in lines[0] and "worst margin -25 %" in lines[-1]
+    assert "worst margin (1 - value/limit) +1.7 %" in lines[0]
+    assert "worst margin (1 - value/limit) −25.0 %" in lines[-1]
     assert "trial step rejected (step x0.5)" in lines[2]
     # By default a line every tenth of the run (at most every 10 iterations), first and last.
     for total, n in ((3, 3), (20, 11), (150, 16)):
@@ -349,7 +354,7 @@ def test_optimize_progress_on_a_terminal_is_a_tqdm_bar():
     progress.close()
     text = stream.getvalue()
     assert "\r" in text and "4/4" in text and "100%" in text  # tqdm's bar, redrawn in place
-    assert "worst margin -25 %" in text
+    assert "worst margin (1 - value/limit) −25.0 %" in text
 
 
 def test_numbers_are_shown_with_four_significant_figures_and_units():
