@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from ambujax.analysis import optimize as O
@@ -56,14 +57,16 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
                      else "trial step rejected")
             print(f"  iteration {rec['iteration']:4d}: {state}", flush=True)
 
-    print("  screening the starts and compiling the gradient (first call)...", flush=True)
-    problem, result, opts = O.optimize_config(cfg, max_iter=max_iter, out=folder, resume=resume,
-                                              overwrite=overwrite, progress=progress)
+    problem, result, opts = O.optimize_config(
+        cfg, max_iter=max_iter, out=folder, resume=resume, overwrite=overwrite,
+        progress=progress, status=lambda message: print(f"  {message}", flush=True))
     names = opts["names"]
     rows = None
     if robustness:
         print("  robustness check of the optimized design...", flush=True)
+        t0 = time.perf_counter()
         rows = R.check_design(problem, result.state.z)
+        print(f"  robustness check done in {time.perf_counter() - t0:.1f} s", flush=True)
     bound = None
     if BOUND.is_file():  # the committed non-causal bound of the default problem
         bound = (json.loads(BOUND.read_text()), str(BOUND.relative_to(HERE.parent)))
@@ -71,8 +74,10 @@ def run(out: Path, max_iter: int | None = None, resume: bool = False,
           "optimized one with its adaptation off) for the report...", flush=True)
     base = problem.space.base
     paper = {PAPER: (base, controllers.get("mrac").make(base))}
+    t0 = time.perf_counter()
     summary = report_optimize.write_results(problem, result, folder, names, robustness=rows,
                                             bound=bound, compare=paper)
+    print(f"  report written in {time.perf_counter() - t0:.1f} s", flush=True)
     return summary
 
 

@@ -26,7 +26,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+import jax  # noqa: E402
+
 import ambujax as aj  # noqa: E402
+from ambujax.analysis import reproduce  # noqa: E402
 from ambujax import comfort, io
 from ambujax import design as D
 from ambujax.report import fmt
@@ -52,21 +55,30 @@ def run(out: Path, duration: float = 10.0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     t0 = time.perf_counter()
-    for road_name, road in ROADS.items():
-        for load in LOADS:
+    # Every road and load of a configuration in one compiled, vmapped simulation.
+    keys, roads, batch = reproduce.ride_batch(ROADS, LOADS)
+    trajs = {}
+    for label, config, controller in CASES:
+        tr = jax.vmap(lambda road, p: aj.simulate(p, road, controller, config=config,
+                                                  speed=SPEED_KMH / 3.6,
+                                                  duration=duration))(roads, batch)
+        outs = jax.vmap(D.ride_outputs)(tr, batch)
+        for i, (road_name, load) in enumerate(keys):
+            one = jax.tree_util.tree_map(lambda x: x[i], tr)
+            trajs[(road_name, load, label)] = one
+            o = {k: v[i] for k, v in outs.items()}
+            m = {k: float(v) for k, v in o.items() if k != "status"}
             params = aj.load_case(load)
-            trajs = {}
-            for label, config, controller in CASES:
-                traj = aj.simulate(params, road, controller, config=config,
-                                   speed=SPEED_KMH / 3.6, duration=duration)
-                trajs[label] = traj
-                m = {k: float(v) for k, v in aj.ride_metrics(traj).items()}
-                limits = (D.ride_limits(D.ride_outputs(traj, params), params, random=False)
-                          if config == "isolated" else None)  # no AVI units without isolation
-                rows.append({"road": road_name, "load": load, "case": label, **m,
-                             "comfort_class": comfort.comfort_class(m["a_w"]),
-                             "limits": limits})
-            _figure(trajs, out / f"passive_baseline_{road_name}_{load}.png",
+            limits = (D.ride_limits(o, params, random=False)
+                      if config == "isolated" else None)  # no AVI units without isolation
+            rows.append({"road": road_name, "load": load, "case": label, **m,
+                         "comfort_class": comfort.comfort_class(m["a_w"]),
+                         "limits": limits})
+    rows.sort(key=lambda r: (list(ROADS).index(r["road"]), LOADS.index(r["load"])))
+    for road_name in ROADS:
+        for load in LOADS:
+            _figure({label: trajs[(road_name, load, label)] for label, _, _ in CASES},
+                    out / f"passive_baseline_{road_name}_{load}.png",
                     f"{road_name} at {SPEED_KMH:g} km/h, {load} load")
     for r in rows:
         base = next(b for b in rows if b["road"] == r["road"] and b["load"] == r["load"]

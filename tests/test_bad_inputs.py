@@ -632,8 +632,11 @@ CASES = [
          r"unrecognized arguments: --speeed-kmh", "cli-simulate-unknown-option"),
     case(run_cli("simulate", "--out", "{tmp}/taken", files={"taken": "a file\n"}), EXIT,
          r"--out .*taken is a file, not a folder", "cli-simulate-out-is-a-file"),
-    case(run_cli("simulate", "--config", "nonisolated", "--controller", "skyhook"), EXIT,
+    case(run_cli("simulate", "--model", "nonisolated", "--controller", "skyhook"), EXIT,
          r"--controller skyhook needs the AVI motors", "cli-simulate-nonisolated-skyhook"),
+    case(run_cli("simulate", "--config", "nonisolated"), EXIT,
+         r"--config nonisolated: the vehicle model is chosen with --model now; use --model "
+         r"nonisolated", "cli-simulate-old-config-spelling"),
     case(run_cli("simulate", "--join-at", "20", "--duration", "5"), EXIT,
          r"--join-at", "cli-simulate-join-at-after-ride"),
     case(run_cli("optimize", "--max-iter", "-1", "--out", "{tmp}/opt"), EXIT,

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +26,7 @@ from .. import controllers as _controllers
 from .. import params as P
 from ..design import CONSTRAINTS, ride_outputs
 from ..report import fmt
-from ..road import Step, WattHump
+from ..road import Composite, Step, WattHump
 from ..simulation import LoadChange, ride_metrics, simulate, status_message
 
 SPEED_KMH = 20.0
@@ -65,6 +66,31 @@ def _index(tree, i):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
+def ride_batch(roads=None, loads=LOADS):
+    """The study's rides as one batch: ``(keys, roads, params)`` with ``keys`` the (road name,
+    load) of each ride, ``roads`` one `Composite` of a step and a Watt hump per ride (the one
+    absent at zero height, which adds exactly 0 to the profile) and ``params`` the rides'
+    vehicles, stacked — so that every road and load of a controller runs in one compiled,
+    vmapped simulation."""
+    roads = ROADS if roads is None else roads
+    step, hump = roads["step"], roads["watt"]
+    keys, comps = [], []
+    for name in roads:
+        for load in loads:
+            keys.append((name, load))
+            comps.append(Composite((
+                eqx.tree_at(lambda r: r.height, step, step.height * (name == "step")),
+                eqx.tree_at(lambda r: r.height, hump, hump.height * (name == "watt")))))
+    return keys, _stack(comps), _stack([P.load_case(load) for _, load in keys])
+
+
+def _rides(roads, batch, controller, config, speed, duration):
+    """The trajectories and `ride_outputs` of the batch (`ride_batch`) under `controller`."""
+    trajs = jax.vmap(lambda road, p: simulate(p, road, controller, config=config, speed=speed,
+                                              duration=duration))(roads, batch)
+    return trajs, jax.block_until_ready(jax.vmap(ride_outputs)(trajs, batch))
+
+
 def run(duration: float = 10.0, progress: Callable | None = None) -> dict:
     """Run the study; returns plain-Python rows and the trajectories needed for figures.
 
@@ -73,7 +99,7 @@ def run(duration: float = 10.0, progress: Callable | None = None) -> dict:
     seconds, out of how many."""
     nominal = P.Params()
     ctrls = controllers(nominal)
-    total = len(ROADS) * len(ctrls) + 2  # + the load change's two rides
+    total = len(ctrls) + 2  # + the load change's two rides
     done = []
     say = progress or (lambda message: None)
 
@@ -81,31 +107,29 @@ def run(duration: float = 10.0, progress: Callable | None = None) -> dict:
         done.append(what)
         say(f"{len(done)}/{total} {what} ({time.perf_counter() - t0:.3g} s)")
 
-    batch = _stack([P.load_case(name) for name in LOADS])
+    keys, roads, batch = ride_batch()
     speed = SPEED_KMH / 3.6
     rows, trajectories = [], {}
     # The limits of the paper's study: the peaks (the r.m.s. force is a random-road limit).
     peaks = {c.name: c.margin for c in CONSTRAINTS if not c.random_only}
-    for road_name, road in ROADS.items():
-        for label, (config, ctrl) in ctrls.items():
-            t0 = time.perf_counter()
-            trajs = jax.vmap(lambda p: simulate(p, road, ctrl, config=config, speed=speed,
-                                                duration=duration))(batch)
-            metrics = jax.block_until_ready(jax.vmap(ride_outputs)(trajs, batch))
-            tick(f"{road_name}, {label}, both loads", t0)
-            for i, load in enumerate(LOADS):
-                m = {k: float(v[i]) for k, v in metrics.items() if k != "status"}
-                rows.append({
-                    "road": road_name, "load": load, "controller": label, **m,
-                    "comfort_class": comfort.comfort_class(m["a_w"]),
-                    "status": status_message(trajs.status[i]),
-                    # A limit holds where its margin (ambujax.design.ride_outputs) is >= 0;
-                    # the force limit is on the commanded force, as the optimizer's.
-                    "stroke_ok": m[peaks["stroke"]] >= 0.0,
-                    "force_ok": m[peaks["peak_force"]] >= 0.0,
-                    "speed_ok": m[peaks["motor_speed"]] >= 0.0,
-                })
-                trajectories[(road_name, load, label)] = _index(trajs, i)
+    for label, (config, ctrl) in ctrls.items():
+        t0 = time.perf_counter()
+        trajs, metrics = _rides(roads, batch, ctrl, config, speed, duration)
+        tick(f"{label}, both roads and loads", t0)
+        for i, (road_name, load) in enumerate(keys):
+            m = {k: float(v[i]) for k, v in metrics.items() if k != "status"}
+            rows.append({
+                "road": road_name, "load": load, "controller": label, **m,
+                "comfort_class": comfort.comfort_class(m["a_w"]),
+                "status": status_message(trajs.status[i]),
+                # A limit holds where its margin (ambujax.design.ride_outputs) is >= 0;
+                # the force limit is on the commanded force, as the optimizer's.
+                "stroke_ok": m[peaks["stroke"]] >= 0.0,
+                "force_ok": m[peaks["peak_force"]] >= 0.0,
+                "speed_ok": m[peaks["motor_speed"]] >= 0.0,
+            })
+            trajectories[(road_name, load, label)] = _index(trajs, i)
+    rows.sort(key=lambda r: (list(ROADS).index(r["road"]), LOADS.index(r["load"])))
     for r in rows:
         base = next(b for b in rows if b["road"] == r["road"] and b["load"] == r["load"]
                     and b["controller"] == "non-isolated")

@@ -191,8 +191,8 @@ def test_reproduce_json(capsys, tmp_path):
                           str(tmp_path))
     assert code == 0
     # A status line per controller and road, and per load-change ride, as the study runs.
-    assert "ambujax reproduce:   1/12 step, non-isolated, both loads (" in err
-    assert "ambujax reproduce:   12/12 load change, MRAC, Γ = 0 (" in err
+    assert "ambujax reproduce:   1/7 non-isolated, both roads and loads (" in err
+    assert "ambujax reproduce:   7/7 load change, MRAC, Γ = 0 (" in err
     res = json.loads(out)
     assert set(res["scenarios"]) == {"step/nominal", "step/table5", "watt/nominal",
                                      "watt/table5"}
