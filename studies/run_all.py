@@ -47,6 +47,9 @@ SHORT_RUN = {"overwrite": True}
 --config studies/design.toml`` does, to its convergence test. It starts afresh each time: an
 earlier run in ``OUT/optimize`` is moved into ``OUT/optimize/previous-<UTC time>/`` (never
 deleted), so ``make demo`` can be run again."""
+WORDS = {"a_w": "a_w (the Wk-weighted r.m.s. acceleration at the pelvis)",
+         "vdv": "VDV", "a_w_head": "a_w at the head"}
+"""The objective's metrics in words."""
 _LINK = re.compile(r"(!\[[^\]]*\]\()([^)\s]+)(\))")
 
 
@@ -71,8 +74,10 @@ def summary_section(opt: dict) -> list[str]:
              f"The design problem (`studies/design.toml`): the air spring's volume and damping and "
              f"the controller `{opt['controller']}` tuned together over {len(names)} rides "
              f"({', '.join(names)}), every limit of the AVI motors kept "
-             f"{100 * required:g} % inside its rating. The objective is the patient's comfort "
-             "as a ratio to the non-isolated ambulance (lower is better): "
+             f"{100 * required:g} % inside its rating. The objective is the patient's "
+             f"{' + '.join(WORDS.get(k, k) for k in opt['objective_weights'])} as a ratio to "
+             "the non-isolated ambulance's on the same ride, averaged over the rides (lower is "
+             "better): "
              f"**{comp[best]['objective']:.4g}** for the optimized design, "
              f"{comp[paper]['objective']:.4g} for the paper's design.", "",
              f"- {CMP.limits_words('The optimized design', comp[best]['limits'], required)}",

@@ -163,15 +163,15 @@ class Settings:
     takes its defaults from it and `studies/sensitivity_report.py` runs it, so the two give the
     same objective and ranking of the same design.
 
-    - `duration`: simulated time of every ride (s). 4 s: the wheels meet the step or the hump
-      within the first second, and by 4 s their response has decayed: on
-      ``studies/designs/sof_mrac.toml`` the step's and the hump's VDV (an integral, not a
-      mean) and every peak constraint are the same at 4 s and 6 s to 4 figures. The objective
-      is 0.1518 at 4 s and 0.1539 at 6 s (+1.4 %), because a_w is an r.m.s. over the whole
-      ride and the random road rides 2 s longer; the same three parameters lead comfort, the
-      first two (elasticities 0.66 and 0.63 at 4 s) swapping places. The report's time grows
-      with the duration (about a minute at 4 s on two cores, compilation included), which
-      keeps the main job short.
+    - `duration`: simulated time of every ride (s): 8 s, the design problem's
+      (`ambujax.design.make_problem`, ``studies/design.toml``), so that the report's objective
+      and margins are those the design was optimized and judged on. Shorter rides change them:
+      on ``studies/designs/sof_mrac.toml`` the step's and the hump's peaks are the same at 4 s
+      and 6 s to 4 figures, but a_w and the r.m.s. force are means over the whole ride (the
+      composite objective 0.1518 at 4 s, 0.1539 at 6 s; the r.m.s. force of a 4 s ride of
+      class C breaks a limit that the 8 s ride keeps).
+    - `objective`: the objective differentiated (`ambujax.design.objective_weights`): ``"a_w"``,
+      the default design problem's (``studies/design.toml``).
     - `dt`: controller sample interval (s).
     - `scenarios`: the rides (`ambujax.design.Scenario`); the optimizer's six by default.
     - `top`: rows of every ranked table (and entries of the command line's printout).
@@ -186,7 +186,8 @@ class Settings:
     (`ambujax.design.make_problem`).
     """
 
-    duration: float = 4.0
+    duration: float = 8.0
+    objective: object = "a_w"
     dt: float = 1e-3
     scenarios: tuple = D.DEFAULT_SCENARIOS
     top: int = 10
@@ -601,6 +602,7 @@ def sensitivity(problem: Problem, z: dict | None = None, *, top: int = SETTINGS.
                     for n, k in zip(layout.names, layout.kinds) if k == "shadowed"}},
         settings={"design": space.describe(z), "scenarios": list(names_sc),
                   "weights": w.tolist(), "duration_s": problem.duration, "dt_s": problem.dt,
+                  "objective_weights": dict(problem.objective),
                   "fd": bool(fd), "fd_top": top, "fd_metrics": list(fd_metrics),
                   "fd_step": fd_step, "fd_rtol": FD_RTOL, "fd_noise": FD_NOISE,
                   "curvature": curvature},
@@ -761,14 +763,15 @@ def design_point(design: dict | None = None, controller: str | None = None):
 
 def problem_for_design(design: dict | None = None, scenarios=SETTINGS.scenarios, *,
                        duration=SETTINGS.duration, dt=SETTINGS.dt, remat=False,
-                       controller: str | None = None):
+                       controller: str | None = None, objective=SETTINGS.objective):
     """The default design space of `controller` around `design` (`design_point`: a physical
     parameter set by the design appears among the physical parameters) and a `Problem` on
-    `scenarios` with rides of `duration` at the sample interval `dt` (s; defaults: `SETTINGS`);
-    returns ``(problem, z)``.
+    `scenarios` with rides of `duration` at the sample interval `dt` (s) and `objective`
+    (defaults: `SETTINGS`); returns ``(problem, z)``.
     """
     space, z = design_point(design, controller)
-    problem = D.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat)
+    problem = D.make_problem(space, scenarios, duration=duration, dt=dt, remat=remat,
+                             objective=objective)
     return problem, z
 
 

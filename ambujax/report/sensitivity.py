@@ -133,7 +133,7 @@ def summary_text(sens: Sensitivity) -> list[str]:
     top = sens.ranked("objective", 1)
     lead = top[0] if top else None
     lines.append(
-        f"**Comfort.** The objective (comfort relative to the non-isolated ambulance, "
+        f"**Comfort.** The objective (comfort as a ratio to the non-isolated ambulance, "
         f"{_fmt(obj.value)}; lower is better) is most sensitive to "
         f"{_describe_top(sens, 'objective')}."
         + (f" A 1 % larger `{lead['name']}` {'raises' if lead['elasticity'] > 0 else 'lowers'} "
@@ -224,7 +224,12 @@ def settings_text(sens: Sensitivity, top: int = SETTINGS.top) -> str:
               f"noise of {_fmt(s['fd_noise'])})")
     else:
         fd = "no finite-difference check"
-    return (f"rides {_fmt(s['duration_s'])} s at dt {_fmt(1e3 * s['dt_s'])} ms; scenarios "
+    weights = s.get("objective_weights", {})
+    objective = ("objective " + " + ".join(f"{_fmt(w)} {k}" if w != 1 else k
+                                           for k, w in weights.items()) + " ratio; "
+                 if weights else "")
+    return (f"{objective}rides {_fmt(s['duration_s'])} s at dt {_fmt(1e3 * s['dt_s'])} ms; "
+            f"scenarios "
             f"{', '.join(s['scenarios'])} (weights {', '.join(_fmt(x) for x in s['weights'])}); "
             f"{fd}; curvature {s['curvature'] or 'not computed'}; {top} rows per table.")
 
@@ -249,7 +254,7 @@ _NOTES = [
 
 def _value_text(m: Metric) -> str:
     if m.name == "objective":
-        return (f"Objective {_fmt(m.value)} (comfort relative to the non-isolated ambulance, "
+        return (f"Objective {_fmt(m.value)} (comfort as a ratio to the non-isolated ambulance, "
                 "dimensionless; lower is better).")
     if m.margin is not None:
         return (f"Worst in {m.scenario}: {fmt.MARGIN} {fmt.margin_pct(m.margin)} "

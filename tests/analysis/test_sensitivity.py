@@ -57,7 +57,8 @@ def _metric(problem, space, z, sens, metric):
     """`metric` straight from `Problem.evaluate` (independent of the glue of
     ambujax.analysis.sensitivity)."""
     p = D.Problem(space=space, batch=problem.batch, reference=problem.reference,
-                  duration=problem.duration, dt=problem.dt, remat=problem.remat)
+                  duration=problem.duration, dt=problem.dt, remat=problem.remat,
+                  objective=problem.objective)
     obj, g, aux = _evaluate(p, z)
     if metric == "objective":
         return float(obj)
@@ -288,7 +289,8 @@ def test_markdown_and_json_reports(report, case):
     assert data["settings"]["duration_s"] == DURATION
     # Every output states its settings; margins follow the project's convention.
     line = SR.settings_text(sens, 8)
-    assert line.startswith(f"rides {DURATION:g} s at dt 1 ms; scenarios {NAMES[0]}, {NAMES[1]}")
+    assert line.startswith(f"objective a_w ratio; rides {DURATION:g} s at dt 1 ms; scenarios "
+                           f"{NAMES[0]}, {NAMES[1]}")
     assert line in md and data["settings"]["summary"] == line
     assert html.escape(line) in (out / "sensitivity.html").read_text()
     assert "g + 1" not in md
