@@ -64,6 +64,7 @@ def test_joining_leaving_and_moving_settle_to_the_static_deflection(factor):
             (mass[1] - mass[0]) * float(params.gravity)), rtol=1e-10)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_a_load_change_is_the_one_stretch_schedule():
     """`LoadChange` and the equivalent `LoadSchedule` give the same ride bit for bit."""
     change = S.LoadChange(time=0.3, mass=90.0, dx=0.5, dy=-0.2)

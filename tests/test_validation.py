@@ -123,7 +123,9 @@ def test_cli_reports_a_failed_ride_as_a_failure(capsys, tmp_path):
     # Its limits are not "held": no margins, limits_ok false.
     assert res["limits_ok"] is False
     assert all(v["margin_pct"] is None and v["value"] is None for v in res["limits"].values())
-    assert "the ride failed" in captured.err and len(captured.err.strip().splitlines()) == 1
+    # One line says the ride failed and why (status lines of the compile may come before it).
+    lines = captured.err.strip().splitlines()
+    assert "the ride failed" in lines[-1] and sum("failed" in x for x in lines) == 1
     written = json.loads((tmp_path / "metrics.json").read_text())
     assert written["status"] == res["status"] and written["a_w"] is None
     assert not (tmp_path / "trajectory.csv").exists()

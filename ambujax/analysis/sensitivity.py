@@ -250,7 +250,8 @@ def _scenario_metrics(problem: Problem, phys: P.Params, values: dict, batch, ref
     one = eqx.tree_at(lambda b: b.weight, one, jnp.ones_like(one.weight))
     sub = Problem(space=problem.space, batch=one,
                   reference={k: v[None] for k, v in reference.items()},
-                  duration=problem.duration, dt=problem.dt, remat=problem.remat)
+                  duration=problem.duration, dt=problem.dt, remat=problem.remat,
+                  objective=problem.objective)  # the margin stays 0: g + 1 is value / limit
     space = problem.space
     obj, g, aux = sub.evaluate_design(space.params_of(values, phys),
                                       space.controller_of(values, phys))

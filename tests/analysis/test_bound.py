@@ -31,6 +31,7 @@ def _design(problem):
     return problem.space.params(z), problem.space.controller(z)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_the_replayed_design_is_the_design(problem):
     """Started from a design, the bound's first point (knot = 1) is that design's ride in every
     scenario: the same objective, margins and metrics."""

@@ -22,6 +22,7 @@ def test_the_cases_cover_noise_mass_and_speed():
         10.0, 15.0, 20.0, 30.0, 40.0]
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_each_case_is_the_ride_it_names(monkeypatch):
     """Every case against an independent simulation of the same ride: the heavier compartment
     (mass and inertias x1.2, the controller unchanged), the noisy sensors, another speed; the a_w

@@ -30,6 +30,7 @@ def _aug(gamma=1e6, **kw):
                                      gamma_r=gamma, gamma_theta=gamma, **kw)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_without_adaptation_it_is_the_baseline_bit_for_bit():
     ctrl = _aug(0.0)
     a = aj.simulate(TABLE5, HUMP, ctrl, duration=3.0)

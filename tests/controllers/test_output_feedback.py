@@ -46,6 +46,7 @@ def _converges(params_extra, gain, what):
     assert 1.6 < errs[0] / errs[1] < 2.5, (what, errs)  # halving dt halves the error
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_stroke_rate_block_is_a_damper_in_parallel():
     c = 800.0  # N s/m per unit, on the diagonal of the stroke-rate block
     gain = np.zeros((4, 16))

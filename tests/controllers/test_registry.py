@@ -158,6 +158,7 @@ def test_user_controller_optimized_from_a_design_file(relsky, tmp_path):
         O.problem_from_config(O.load_config(cfg_path))
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_user_controller_swept_like_a_builtin(relsky):
     """A sweep over the user controller's tunables — one in its design space, one not — gives
     the built-in skyhook's results where its law is the skyhook's (c_rel = 0)."""

@@ -44,6 +44,7 @@ def test_the_draw_is_seeded_and_inside_its_ranges():
                 assert change[0] <= 0.0 and np.all(change[1:] == 0.0)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_the_batch_rides_are_the_cases_simulated_by_hand_and_the_objective_is_the_worst():
     """Two sampled cases beside one nominal scenario: each ride's a_w and peak stroke equal a
     direct `simulate` of the drawn case (payload levelled at point 0 of its schedule, the rate
