@@ -144,6 +144,7 @@ def test_ablations_switch_off_one_part_each():
     assert "no e-modification" not in parts  # sigma is 0 in this design
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_vmap_over_gains_and_loads_equals_loop():
     lams = jnp.array([2.0, 3.0, 5.0])
     masses = jnp.array([0.0, 78.0, 150.0])

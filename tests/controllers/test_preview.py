@@ -141,6 +141,7 @@ class _Reads(ambujax.Controller):
         return jnp.zeros(4), jnp.stack([meas.speed, meas.suspension[0]])
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_a_chassis_controller_reads_the_speed_and_the_deflection_with_their_noise():
     traj = _ride(_Reads(), speed=7.0, duration=0.5)
     rec = np.asarray(traj.controller_state)

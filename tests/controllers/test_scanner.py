@@ -184,6 +184,7 @@ def test_scan_gradients_match_central_differences():
     assert float(d) == pytest.approx(float(fd), rel=1e-4)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_the_registered_scanner_controller_vmaps_over_noise():
     spec = ambujax.controllers.get("sof_mrac_scan")
     ctrl = spec.make(ambujax.Params())

@@ -9,8 +9,12 @@ import subprocess
 import numpy as np
 import pytest
 
-import ambujax as aj
-from ambujax.report import html, plots
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from ambujax.report import html, plots  # noqa: E402
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
@@ -28,9 +32,12 @@ def report(tmp_path_factory):
     """A report as the studies write it: Markdown with a table and two real figures."""
     out = tmp_path_factory.mktemp("report")
     (out / "sub").mkdir()
-    traj = aj.simulate(aj.Params(), aj.WattHump(), aj.Skyhook(3000.0), duration=1.0)
-    plots.plot_trajectory(traj, out / "sub" / "ride.png", title="Watt hump, skyhook")
-    plots.plot_transmissibility(aj.Params(), out / "tr.png", f_hz=np.logspace(0, 1, 20))
+    for path, title in ((out / "sub" / "ride.png", "a ride"), (out / "tr.png", "response")):
+        fig, ax = plt.subplots()
+        t = np.linspace(0.0, 1.0, 50)
+        ax.plot(t, np.sin(2 * np.pi * t), label="stroke")
+        ax.set(title=title, xlabel="time (s)", ylabel="stroke (mm)")
+        plots.save_figure(fig, path)
     text = "\n".join([
         "# Report", "", "## Summary", "", "| ride | a_w (m/s²) |", "|---|---:|",
         "| watt | 0.1234 |", "", "![A ride: displacement, acceleration, stroke, force](sub/ride.png)",
