@@ -68,10 +68,12 @@ def run(out: Path, design: Path | None = None, num: int = 5) -> dict:
     lines = [
         "# The optimized design's neighbourhood: air-spring volume and damping", "",
         f"The design of `{design.name}` ({controller}) with its air spring's volume V0 and "
-        f"damping C_a each varied from a third to three times its value ({ds.sizes['air_spring.volume']} "
-        f"x {ds.sizes['air_spring.damping']} points), the controller's settings kept, on the "
+        f"damping C_a each varied from a third to three times its value "
+        f"({ds.sizes['air_spring.volume']} x {ds.sizes['air_spring.damping']} points), the "
+        f"controller's settings kept, on the "
         f"Watt hump at {SPEED_KMH:g} km/h, {DURATION:g} s rides. At the design: a_w "
-        f"{fmt.quantity(float(here['a_w']), 'm/s²')}, stroke {fmt.margin_pct(float(here['margin_stroke']))} "
+        f"{fmt.quantity(float(here['a_w']), 'm/s²')}, stroke "
+        f"{fmt.margin_pct(float(here['margin_stroke']))} "
         f"and peak force {fmt.margin_pct(float(here['margin_force']))} ({fmt.MARGIN}). "
         f"{int(ok.sum())} of {ok.size} points keep every limit on this ride.", "",
         "![a_w over the air spring's volume and damping around the optimized design; each "

@@ -204,6 +204,11 @@ def _differences(rows) -> str:
         "motion, coupled across axes, and a softer air spring that frees motor force.")
 
 
+def _unit(c) -> str:
+    """The SI unit of constraint `c`'s limit."""
+    return P.field_info(c.limit)["unit"]
+
+
 def markdown(result) -> str:
     rows = result["rows"]
     lines = [
@@ -214,7 +219,7 @@ def markdown(result) -> str:
         "the Table 5 load (78 kg specialist, CG 39.75 mm forward and 23.9 mm right) is unknown "
         "to it. Reductions are against the non-isolated ambulance on the same road and load. "
         "Limits: " + ", ".join(
-            f"{c.label} {fmt.quantity(float(P.get_path(P.Params(), c.limit)), P.field_info(c.limit)['unit'])}"
+            f"{c.label} {fmt.quantity(float(P.get_path(P.Params(), c.limit)), _unit(c))}"
             for c in CONSTRAINTS if not c.random_only) + ".",
         "",
         "| road | load | controller | a_w (m/s²) | a_w reduction | peak (m/s²) | peak reduction "

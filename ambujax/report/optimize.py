@@ -14,8 +14,8 @@ from . import fmt
 
 def scenario_table(problem: Problem, before: dict, after: dict, names) -> str:
     """Markdown table: the initial design against the optimized one, per scenario."""
-    lines = ["| scenario | design | a_w (m/s²) | a_w cut | VDV (m/s^1.75) | peak force command (N) "
-             "| max stroke (mm) | max motor speed (m/s) | r.m.s. force command (N) | limits |",
+    lines = ["| scenario | design | a_w (m/s²) | a_w cut | VDV (m/s^1.75) "
+             "| peak force command (N) | max stroke (mm) | max motor speed (m/s) | r.m.s. force command (N) | limits |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for i, name in enumerate(names):
         for label, res in (("initial", before), ("optimized", after)):
