@@ -66,6 +66,7 @@ def test_the_knot_schedule_is_linear_interpolation(problem):
     np.testing.assert_allclose(B._fit_knots(ff, 7, n) / bp.space.force_scale, u, atol=1e-9)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_the_bound_beats_the_design_inside_every_limit(problem):
     """A few iterations of the design optimizer on the schedule, from the replay of the default
     skyhook-like output feedback: the answer holds every limit with the margin and its objective

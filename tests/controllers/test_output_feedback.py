@@ -56,6 +56,7 @@ def test_stroke_rate_block_is_a_damper_in_parallel():
     _converges(extra, gain, "damper")
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_stroke_block_is_a_stiffer_air_spring():
     """A negative stroke gain K_a,i (V0/V0' − 1) per mount is the air spring of volume V0' > V0
     (K_a = γ F_s A_c / V0): softer."""

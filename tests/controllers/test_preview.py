@@ -66,6 +66,7 @@ def test_leak_high_passes_the_estimate():
         assert est[k] == pytest.approx(h * np.exp(-secs), rel=0.05)
 
 
+@pytest.mark.slow  # one of the suite's heaviest (pytest -m slow runs it)
 def test_preview_gain_and_speed_gradients_match_central_differences():
     """Reverse mode through the delay line (buffer writes and interpolated reads) against
     central differences, in float64: d a_w / d preview gain, and d a_w / d speed (the speed
