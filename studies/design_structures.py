@@ -40,7 +40,6 @@ import sys
 import time
 from pathlib import Path
 
-import equinox as eqx
 import numpy as np
 
 from ambujax import design as D
@@ -103,16 +102,9 @@ def _config(name: str, out: Path, quick: bool) -> dict:
 
 
 def _gamma_zero(problem, z):
-    """The evaluation (per-scenario diagnostics) of design `z` with every adaptation rate 0."""
-    space = problem.space
-    values = space.values(z)
-    for v in space.variables:
-        if v.name.split(".", 1)[1] in ("gamma_x", "gamma_r", "gamma_theta"):
-            values[v.name] = np.zeros(v.shape)
-    ctrl = space.controller_of(values)
-    _, _, aux = eqx.filter_jit(lambda p, c: problem.evaluate_design(p, c))(
-        space.params_of(values), ctrl)
-    return {k: np.asarray(v) for k, v in aux.items()}
+    """The evaluation (per-scenario diagnostics) of design `z` with every adaptation rate 0
+    (`ambujax.design.DesignSpace.without_adaptation`)."""
+    return D.check_design(problem, *problem.space.without_adaptation(z))["per_scenario"]
 
 
 def optimize_structure(name: str, out: Path, quick: bool = False):
