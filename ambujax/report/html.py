@@ -36,10 +36,7 @@ figure { margin: 1.2rem 0; text-align: center; }
 figure img { max-width: 100%; height: auto; border: 1px solid #e4e4e4; }
 figcaption { font-size: .85rem; color: #555; margin-top: .3rem; }
 code { background: #f3f3f3; padding: 0 .2rem; border-radius: 3px; }
-.summary { background: #f4f8ff; border-left: 4px solid #2b5797; padding: .4rem 1rem;
-           margin: 1rem 0; }
 .broken-images { background: #fde8e8; border: 1px solid #c33; padding: .5rem 1rem; }
-nav.toc ul { columns: 2; }
 """
 """The page's style sheet (inline: the page needs nothing beside itself)."""
 
@@ -100,8 +97,8 @@ def page(markdown_text: str, *, title: str, base: Path) -> str:
     read relative to the folder `base` and embedded; `title` is the page's title."""
     import markdown
 
-    body = markdown.markdown(markdown_text, extensions=["tables", "toc", "attr_list", "md_in_html"],
-                             output_format="html")
+    # tables: the reports' tables; toc: ids on the headings, so sections can be linked to.
+    body = markdown.markdown(markdown_text, extensions=["tables", "toc"], output_format="html")
     body = _embed(body, Path(base))
     return "\n".join([
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis import robustness as R
-from ..design import CONSTRAINT_NAMES, Problem, design_toml, final_check
+from ..design import CONSTRAINT_NAMES, Problem, design_toml
 from ..simulation import status_word
 from . import fmt
 
@@ -176,7 +176,6 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
     out = Path(out)
     space = problem.space
     z0, z = space.initial(), result.state.z
-    before = final_check(problem, z0) if before is None else before
     described = space.describe(z)
     io.atomic_write_text(out / "design.toml", design_toml(
         described, "ambujax optimized design (values inside their bounds; SI units)",
@@ -190,6 +189,7 @@ def write_results(problem: Problem, result, out, names, before: dict | None = No
     except ValueError:  # a controller that does not adapt
         adaptive = False
     checks = {label: check_design(problem, *pc) for label, pc in designs.items()}
+    before = checks["initial design"] if before is None else before
     required = float(problem.margin)
     limits = {label: CMP.worst_limits(problem, checks[label], pc[0], names)
               for label, pc in designs.items()}

@@ -350,7 +350,9 @@ def test_progress_bar_on_stderr(capsys):
     SW.sweep(CASE, {"motor.peak_force": [1488.0, 2000.0], "skyhook.gain": [1000.0, 3000.0]},
              chunk_size=2)
     err = capsys.readouterr().err
-    assert "4/4 points" in err and "points/s" in err and "ETA" in err
+    # Piped (capsys is no terminal): a plain line per chunk, no carriage returns.
+    assert "sweep: 2/4 points" in err and "sweep: 4/4 points" in err
+    assert "points/s" in err and "ETA" in err and "\r" not in err
 
 
 def test_heatmaps_grid_and_lhs(ds_2d, ds_lhs, tmp_path):

@@ -2,8 +2,6 @@
 `ambujax.design.check_design`) and the one way numbers and margins are written
 (`ambujax.report.fmt`)."""
 
-import math
-
 import numpy as np
 import pytest
 
@@ -89,4 +87,4 @@ def test_time_history_figure_says_what_it_shows(problem, tmp_path):
     ys = {round(float(line.get_ydata()[0]), 6) for line in stroke_ax.get_lines()
           if line.get_label() == "limit"}
     assert ys == {round(1e3 * float(space.base.motor.stroke_limit), 6)}
-    assert math.isclose(len(fig.get_axes()), 3 * 2)
+    assert len(fig.get_axes()) == 3 * 2  # three rows, two rides

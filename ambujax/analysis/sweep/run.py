@@ -6,9 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -23,6 +21,7 @@ from ... import params as P
 from ... import controllers as _controllers
 from ... import validation as _validation
 from ...design import ride_outputs
+from ...io.progress import Progress
 from ...simulation import STATUS_CODES, STATUS_OK, STATUS_WORDS, simulate, status_message
 
 
@@ -202,27 +201,6 @@ def _to_host(arr) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(arr, tiled=True))
 
 
-class _Progress:
-    """Points done / total, rate and time left: one updating line on a terminal, a line per
-    chunk otherwise."""
-
-    def __init__(self, stream):
-        self.stream = stream
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
-
-    def show(self, done, total, rate):
-        left = (total - done) / rate if rate > 0 else float("nan")
-        width = 24
-        bar = "#" * int(width * done / max(total, 1))
-        eta = f"{left:.0f} s" if math.isfinite(left) else "?"
-        line = f"sweep [{bar:<{width}}] {done}/{total} points  "
-        line += (f"{rate:.2f} points/s  ETA {eta}" if rate > 0 else "(loaded from checkpoints)")
-        if self.tty:
-            print("\r" + line, end="\n" if done >= total else "", file=self.stream, flush=True)
-        else:
-            print(line, file=self.stream, flush=True)
-
-
 # ------------------------------------------------------------------------------------------------
 # Checkpoints
 # ------------------------------------------------------------------------------------------------
@@ -400,8 +378,10 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     base_dev = jax.tree_util.tree_map(lambda a: _put(np.asarray(a), replicated), base)
 
+    bar = None
     if progress is True:
-        report = _Progress(sys.stderr)
+        bar = Progress(n, "sweep", unit="points", every=1)
+        report = None
     elif progress is False or progress is None:
         report = None
     else:
@@ -439,11 +419,15 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
                                                      "first_point": lo, "stop_point": hi})
         for k in names:
             results[k][lo:lo + c] = out[k]
-        if isinstance(report, _Progress):
+        if bar is not None:
             elapsed = 0.0 if t_compute is None else time.perf_counter() - t_compute
-            report.show(hi, n, computed_points / elapsed if elapsed > 0 else 0.0)
+            rate = computed_points / elapsed if elapsed > 0 else 0.0
+            bar.update(hi, f"{rate:.3g} points/s  ETA {(n - hi) / rate:.0f} s" if rate > 0
+                       else "loaded from checkpoints")
         elif report is not None:
             report(hi, n)
+    if bar is not None:
+        bar.close()
     results = {k: v[:n] for k, v in results.items()}
 
     dims, shape = layout["dims"], layout["shape"]
