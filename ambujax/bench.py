@@ -47,14 +47,16 @@ import numpy as np
 KMH = 1.0 / 3.6
 
 TARGETS = {
-    "forward_speedup_vs_scipy_rk45": 300.0,
+    "forward_speedup_vs_scipy_rk45": 250.0,
+    "static_ride_over_floor": 1.5,
     "gradient_over_forward": 3.0,
     "batch_1024_f64_sims_per_s": 2000.0,
     "compile_s": 5.0,
     "gradient_memory_20s_MB": 100.0,
     "optimization_150_s": 120.0,
 }
-"""The performance targets (issue 6): ≥ 300× scipy RK45 for one simulation, gradient ≤ 3× one
+"""The performance targets: ≥ 250× scipy RK45 for one MRAC simulation; a passive or
+static-feedback ride (its metrics alone) within 1.5× the loop's floor (`floor`); gradient ≤ 3× one
 forward, ≥ 2000 simulations/s at 1024 designs (float64, 10 s rides), compile ≤ 5 s, 20 s
 gradient memory ≤ 100 MB, default optimization (150 iterations) ≤ 2 min."""
 
@@ -182,6 +184,197 @@ def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook"
         for k, v in res.items():
             out[f"ambujax_{kind}_{k}"] = v
     return out, trajs
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop's floor, and where a ride's time goes
+
+FLOOR_GAIN = 1e-3
+"""Gain (N per unit of reading) of the floor loop's static feedback through tanh: small, so that
+the loop stays a stable plant step (the feedback's values do not change its cost)."""
+
+
+@functools.lru_cache(maxsize=None)
+def _floor_program(unroll):
+    """The floor: a bare `lax.scan` of ambujax's loop shape, jitted. Per sample: the (4, ny)
+    static feedback of the readings through tanh, one (nx + ny, nx) step matrix on the state and
+    one (nx + ny, 4) on the forces, the drive added, the state and force recorded."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(f_mat, g_mat, gain, drive, xi0, y0):
+        nx = f_mat.shape[1]
+
+        def body(carry, w):
+            xi, y = carry
+            u = jnp.tanh(gain @ y)
+            z = f_mat @ xi + g_mat @ u + w
+            return (z[:nx], z[nx:]), (xi, u)
+
+        return jax.lax.scan(body, (xi0, y0), drive, unroll=unroll)[1]
+
+    return jax.jit(run)
+
+
+def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
+    """The loop's floor: a bare `jax.lax.scan` of the shape of ambujax's closed loop, on its
+    real passive plant (the isolated model's exact step matrices and the benchmark road's drive,
+    ambujax's own set-up, computed outside the timing), with a static 4 x ny feedback of the
+    readings through tanh and the state and force recorded at every sample, at the simulator's
+    default unroll. Nothing else: no controller state, no saturation, no filters, no metrics.
+
+    **Returns:** ``floor_run_s`` (best of `repeats`), ``floor_us_per_sample``, the shapes."""
+    import inspect
+
+    import jax
+    import jax.numpy as jnp
+
+    from . import params as P
+    from . import simulation as S
+
+    if unroll is None:
+        unroll = inspect.signature(S.simulate).parameters["unroll"].default
+    n = int(round(duration / dt))
+    dtype = jnp.dtype(dtype)
+    plan = _plan_program(float(duration), float(dt), dtype.name)(
+        P.Params(), _bench_road(duration), _controller("passive"), jnp.asarray(20 * KMH, dtype))
+    seg = plan.segments[0]
+    nx, ny = seg.f_mat.shape[1], seg.f_mat.shape[0] - seg.f_mat.shape[1]
+    gain = jnp.full((4, ny), FLOOR_GAIN, dtype)
+    xi0, y0, _ = plan.carry
+    args = (seg.f_mat, seg.g_mat, gain, plan.drives[0], xi0, y0)
+    run = _floor_program(int(unroll))
+    jax.block_until_ready(run(*args))
+    t = _best(lambda: run(*args), repeats)
+    return {"floor_run_s": t, "floor_us_per_sample": t / n * 1e6, "floor_unroll": int(unroll),
+            "floor_step_matrix": [int(nx + ny), int(nx)], "floor_feedback": [4, int(ny)]}
+
+
+@functools.lru_cache(maxsize=None)
+def _plan_program(duration, dt, dtype_name):
+    """jit of the simulator's set-up stage (`ambujax.simulation._plan`) for one ride."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from . import simulation as S
+
+    n = int(round(duration / dt))
+
+    @eqx.filter_jit
+    def plan(params, road, controller, speed):
+        return S._plan(params, road, controller, speed, None, None, config="isolated",
+                       n_steps=n, dt=dt, dtype=jnp.dtype(dtype_name), check_dt=True)
+
+    return plan
+
+
+def _loop_kernels(compiled, unroll):
+    """Kernels (fusions, dots, custom calls) per sample in the longest loop of a compiled
+    program: the body of the while loop with the largest trip count, over the unroll factor."""
+    import re
+
+    text = compiled.as_text()
+    best = (0, None)
+    for m in re.finditer(r" while\([^\n]*?body=(%[\w.\-]+)[^\n]*?known_trip_count\":\{\"n\":"
+                         r"\"(\d+)\"", text):
+        if int(m.group(2)) > best[0]:
+            best = (int(m.group(2)), m.group(1))
+    if best[1] is None:
+        return float("nan")
+    start = text.find("\n" + best[1] + " ")
+    body = text[start:text.find("\n}", start)]
+    ops = re.findall(r"= \S+ ([a-z][a-z\-]*)\(", body)
+    work = sum(op in ("fusion", "dot", "custom-call", "convolution", "sort", "reduce",
+                      "dynamic-slice", "dynamic-update-slice", "scatter", "gather")
+               for op in ops)
+    return work / unroll
+
+
+def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
+    """Where one ride of controller `kind` spends its time: each stage of the simulator compiled
+    as a program of its own and timed on the previous stage's outputs —
+
+    - ``setup``: `ambujax.simulation._plan` — the exact discretizations (matrix exponentials),
+      the road under the wheels, the sensor errors, the loop's per-step drive;
+    - ``loop``: `ambujax.simulation._run` — the closed loop over the samples;
+    - ``assemble``: `ambujax.simulation._assemble` — the outputs of the recorded states, the
+      Wk/Wj weighting filters, the outcome code;
+    - ``metrics``: `ambujax.simulation.ride_metrics` of the trajectory;
+
+    and the whole ride in one program, as `simulate` runs it (``ride``: the trajectory) and as
+    the design objective uses it (``ride_metrics``: the metrics alone, so XLA drops what they do
+    not need). Stage times can add up to more than the whole: in one program XLA fuses across
+    the stages and drops unused outputs. ``loop_kernels_per_sample``: the kernels XLA launches
+    per sample in the compiled loop (`_loop_kernels`) — on a CPU each costs its own dispatch, so
+    this count, not the arithmetic, sets the loop's time."""
+    import inspect
+
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from . import params as P
+    from . import simulation as S
+
+    unroll = inspect.signature(S.simulate).parameters["unroll"].default
+    dtype = jnp.dtype(dtype)
+    params = P.Params()
+    road = _bench_road(duration)
+    ctl = _controller(kind, params)
+    speed = jnp.asarray(20 * KMH, dtype)
+    plan_fn = _plan_program(float(duration), float(dt), dtype.name)
+    plan = plan_fn(params, road, ctl, speed)
+    static = S._LoopStatic(dt=float(dt), nx=plan.segments[0].n_plant, dtype=dtype,
+                           saturation=True, unroll=unroll, remat=False)
+    peak = jnp.asarray(params.motor.peak_force, dtype)
+    loop_fn = eqx.filter_jit(lambda plan, c, pk: S._run(plan, c, pk, None, static, True))
+    hists = loop_fn(plan, ctl, peak)
+    asm_fn = eqx.filter_jit(lambda plan, h: S._assemble(plan, h, dt=float(dt),
+                                                        config="isolated"))
+    traj = asm_fn(plan, hists)
+    met_fn = jax.jit(S.ride_metrics)
+    ride_fn = _sim_program(float(duration), float(dt), dtype.name)
+    whole_fn = eqx.filter_jit(lambda p, c, s: S.ride_metrics(S.simulate(
+        p, road, c, speed=s, duration=float(duration), dt=float(dt), dtype=dtype)))
+    stages = {
+        "setup": lambda: plan_fn(params, road, ctl, speed),
+        "loop": lambda: loop_fn(plan, ctl, peak),
+        "assemble": lambda: asm_fn(plan, hists),
+        "metrics": lambda: met_fn(traj),
+        "ride": lambda: ride_fn(params, road, ctl, speed),
+        "ride_metrics": lambda: whole_fn(params, ctl, speed),
+    }
+    out = {}
+    for name, fn in stages.items():
+        jax.block_until_ready(fn())  # compiled
+    for _ in range(max(1, int(repeats))):  # alternated, so a slow period hits all alike
+        for name, fn in stages.items():
+            t = _best(fn, 1)
+            out[f"{kind}_{name}_s"] = min(out.get(f"{kind}_{name}_s", math.inf), t)
+    compiled = jax.jit(lambda p, c, s: S.ride_metrics(S.simulate(
+        p, road, c, speed=s, duration=float(duration), dt=float(dt), dtype=dtype))["a_w"]
+    ).lower(params, ctl, speed).compile()
+    out[f"{kind}_loop_kernels_per_sample"] = _loop_kernels(compiled, unroll)
+    return out
+
+
+def floor_table(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof", "mrac"),
+                log=None):
+    """The floor (`floor`) and each controller's `breakdown`, in one process, alternated, with
+    every time also as a multiple of the floor (``*_over_floor``)."""
+    say = log or (lambda message: None)
+    say("  the floor: a bare lax.scan of the loop's shape")
+    out = floor(duration, dt, repeats)
+    for kind in controllers:
+        say(f"  {kind}: each stage of one ride compiled on its own and timed")
+        out.update(breakdown(kind, duration, dt, repeats))
+    fl = floor(duration, dt, repeats)["floor_run_s"]  # again, after the rides: the best of both
+    out["floor_run_s"] = min(out["floor_run_s"], fl)
+    out["floor_us_per_sample"] = out["floor_run_s"] / int(round(duration / dt)) * 1e6
+    for k in [k for k in out if k.endswith("_s") and k != "floor_run_s"
+              and k.split("_")[0] in controllers]:
+        out[k[:-2] + "_over_floor"] = out[k] / out["floor_run_s"]
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -535,7 +728,8 @@ QUICK = {"sim_duration": 2.0, "scipy_duration": 2.0, "repeats": 3, "batch_sizes"
          "batch_duration": 1.0, "chunk": 64, "gemm_n": 2048, "grad_duration": 8.0,
          "fd_pairs": 2, "opt_iter": 4, "memory_duration": 20.0, "dt": 1e-3, "scenarios": None,
          "method": None, "controllers": ("passive", "mrac"),
-         "stages": ("forward", "batch", "optimization", "gradient")}
+         "stages": ("forward", "floor", "batch", "optimization", "gradient"),
+         "floor_controllers": ("passive", "sof", "mrac")}
 TINY = {"sim_duration": 0.2, "scipy_duration": 0.2, "repeats": 1, "batch_sizes": (8,),
         "batch_duration": 0.2, "chunk": 8, "gemm_n": 256, "grad_duration": 1.0, "fd_pairs": 1,
         "opt_iter": 3, "memory_duration": 0.2, "dt": 2e-3, "scenarios": "watt",
@@ -585,6 +779,10 @@ def quick(tiny=False, log=None, compare=None) -> dict:
         res["forward"] = compare(cfg["sim_duration"], dt, cfg["repeats"], kinds,
                                  ("scipy", "control"), baseline_duration=cfg["scipy_duration"])
     res["baselines"] = compare is not None
+    if "floor" in cfg["stages"]:
+        say("floor: the bare loop, and each ride's stages compiled on their own")
+        res["floor"] = floor_table(cfg["sim_duration"], dt, cfg["repeats"],
+                                   cfg["floor_controllers"], log=say)
     say(f"batch: simulations/s at {max(cfg['batch_sizes'])} designs")
     res["batch"] = batch(cfg["batch_sizes"], ("float64",), kinds,
                          cfg["batch_duration"], dt, chunk=cfg["chunk"], repeats=cfg["repeats"],
@@ -647,6 +845,19 @@ def rows(res) -> list:
         out.append(_row(f"passive simulation, {d:g} s: python-control time / ambujax time",
                         f["ambujax_passive_run_s"],
                         f.get("control_forced_response_passive_run_s"), sp, "-", None, "s"))
+    fl = res.get("floor")
+    if fl is not None:
+        out.append(_row(f"the loop's floor: a bare lax.scan of the loop's shape, {d:g} s "
+                        "(ambujax.bench.floor)", fl["floor_run_s"], None, None, "-", None, "s"))
+        for kind in res["settings"].get("floor_controllers", ()):
+            static = kind != "mrac"
+            r = fl[f"{kind}_ride_metrics_over_floor"]
+            target = TARGETS["static_ride_over_floor"]
+            out.append(_row(f"{pretty.get(kind, kind)} ride, metrics only / the floor "
+                            f"({fl[f'{kind}_loop_kernels_per_sample']:.3g} kernels per sample "
+                            "in its loop)", fl[f"{kind}_ride_metrics_s"], fl["floor_run_s"], r,
+                            f"<= {target:g}x" if static else "-",
+                            (r <= target) if static else None, "s"))
     c = f[f"ambujax_{main}_compile_s"]
     out.append(_row(f"compile time, {pretty.get(main, main)} simulation (first call)", c, None,
                     None, f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))

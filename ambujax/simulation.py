@@ -34,6 +34,7 @@ the vector cuts (`ambujax._ops.split`) have reverse-mode rules too. Reverse mode
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -558,6 +559,10 @@ _LOOP_ADJOINT = True
 tests)."""
 
 
+_GRAD_UNROLL = 2
+"""Unrolling of the loop when it is differentiated (`_plant_loop_fwd`)."""
+
+
 @eqx.filter_custom_vjp
 def _plant_loop(args, static):
     """`_loop` with a reverse-mode rule that takes the step matrices' gradients out of the loop.
@@ -576,8 +581,13 @@ def _plant_loop_fwd(perturbed, args, static):
     f_mat, g_mat, *rest = args
     diff, nondiff = eqx.partition(rest, eqx.is_inexact_array)
 
+    # The linearized loop (its forward pass and, transposed, the backward scan) is unrolled
+    # less than the forward-only loop: the backward body is several times larger, and its
+    # copies, not its speed, set the gradient's compile time.
+    lin_static = dataclasses.replace(static, unroll=min(static.unroll, _GRAD_UNROLL))
+
     def f(d):
-        return _loop(f_mat, g_mat, *eqx.combine(d, nondiff), static)
+        return _loop(f_mat, g_mat, *eqx.combine(d, nondiff), lin_static)
 
     # Linearized here, transposed in the backward pass: there the outputs that receive no
     # cotangent (typically the recorded controller states) are known and left out, so the
@@ -834,11 +844,29 @@ def traces() -> int:
     return eqx.debug.get_num_traces(_simulate)
 
 
-@eqx.filter_jit
-@eqx.debug.assert_max_traces(max_traces=None)
-def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
-              n_steps, dt,
-              saturation, dtype, unroll, remat, adjoint, check_dt):
+class _Plan(eqx.Module):
+    """The set-up of a ride: everything the loop needs, computed before it.
+
+    One entry of `segments`, `params`, `drives` per time-invariant stretch (one without a load
+    schedule); `state_maps[j]` carries the plant state into stretch ``j + 1``.
+    """
+
+    segments: list  # _Segment per stretch
+    params: list  # the Params of each stretch
+    state_maps: list  # (nx, nx) plant-state maps at the switches
+    r: jax.Array  # (N + 1, 4) road heights under the wheels at the samples (m)
+    meas_noise: jax.Array  # (N + 1, ny) sensor errors (and constant readings)
+    drives: list  # (k1 − k0, nx + ny) per-step additive terms of each stretch
+    carry: tuple  # the loop's initial (ξ_0, y_0, controller state)
+    valid: jax.Array  # the validation layer's rules hold for the (traced) values
+    fine_dt: jax.Array  # the dt rule holds
+    t: jax.Array  # (N + 1,) sample times (s)
+    bounds: tuple = eqx.field(static=True)  # first sample of each stretch, then N
+
+
+def _plan(params, road, controller, speed, load_change, noise, *, config, n_steps, dt, dtype,
+          check_dt) -> _Plan:
+    """The ride's set-up (`_Plan`): exact discretizations, road, sensor errors, loop inputs."""
     sched = None if load_change is None else (
         load_change.schedule() if isinstance(load_change, LoadChange) else load_change)
     chassis = _sensors.wants_chassis(controller)
@@ -860,7 +888,6 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
     if scan:  # the road scanner's readings, after the chassis sensors
         meas_noise = jnp.concatenate(
             [meas_noise, scanner.readings(road, speed, t, dt).astype(dtype)], axis=1)
-    peak = params.motor.peak_force
 
     def drive(seg, k0, k1):
         """Per-step additive terms of steps k0..k1-1 (road, constant force, sensor noise)."""
@@ -870,15 +897,6 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
              + meas_noise[k0 + 1:k1 + 1])
         return jnp.concatenate([w, y], axis=1) + seg.const[None, :]
 
-    static = _LoopStatic(dt=dt, nx=nx, dtype=jnp.dtype(dtype),
-                         saturation=saturation, unroll=unroll, remat=remat)
-
-    def run(seg, carry, w_all, k0, k1):
-        w_all = (w_all, None if feedforward is None else feedforward[k0:k1])
-        if adjoint:
-            return _plant_loop((seg.f_mat, seg.g_mat, controller, peak, carry, w_all), static)
-        return _loop(seg.f_mat, seg.g_mat, controller, peak, carry, w_all, static)
-
     # The rules of the validation layer, evaluated on the (traced) values: a ride that breaks
     # one is failed, not computed into numbers that read as comfort.
     valid = P.is_valid(p0) & ~jnp.any(_validation.SPEED.bad(speed, jnp))
@@ -886,23 +904,47 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
                _validation.dt_fits(dt, _validation.fastest_frequency(params, config)))
     xi0 = jnp.zeros(nx, dtype)
     y0 = seg1.sensors(xi0, jnp.zeros(4, dtype), r[0]) + seg1.sensor_offset + meas_noise[0]
-    carry = (xi0, y0, controller.init(dt))
     bounds = [0] + ([] if sched is None else sched.switch_samples(dt, n_steps)) + [n_steps]
-    segments = []
-    seg, p_seg = seg1, p0
-    for j, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:])):
+    segments, plist, maps = [seg1], [p0], []
+    for j in range(1, len(bounds) - 1):
+        seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype, chassis, scan)
+        maps.append(_state_map(plist[-1], p_next, config, seg.model.n_dof, dtype))
+        valid = valid & P.is_valid(p_next)
+        segments.append(seg)
+        plist.append(p_next)
+    drives = [drive(seg, k0, k1) for seg, k0, k1 in zip(segments, bounds[:-1], bounds[1:])]
+    return _Plan(segments=segments, params=plist, state_maps=maps, r=r, meas_noise=meas_noise,
+                 drives=drives, carry=(xi0, y0, controller.init(dt)), valid=valid,
+                 fine_dt=fine_dt, t=t, bounds=tuple(bounds))
+
+
+def _run(plan: _Plan, controller, peak, feedforward, static: _LoopStatic, adjoint: bool):
+    """The closed loop over every stretch of `plan`: the history of each (`_loop`)."""
+    carry, hists = plan.carry, []
+    bounds = plan.bounds
+    for j, (seg, k0, k1) in enumerate(zip(plan.segments, bounds[:-1], bounds[1:])):
         if j > 0:
-            seg, p_next = _stretch(params, sched, j, k_air, config, dt, dtype, chassis, scan)
             xi, _, cstate = carry
-            xi = _state_map(p_seg, p_next, config, seg.model.n_dof, dtype) @ xi
+            xi = plan.state_maps[j - 1] @ xi
             # The sensors at the switch already read the new plant (the mass is there).
-            u_prev = segments[-1][1][2][-1]
-            y = seg.sensors(xi, u_prev, r[k0]) + seg.sensor_offset + meas_noise[k0]
+            u_prev = hists[-1][2][-1]
+            y = seg.sensors(xi, u_prev, plan.r[k0]) + seg.sensor_offset + plan.meas_noise[k0]
             carry = (xi, y, cstate)
-            p_seg = p_next
-            valid = valid & P.is_valid(p_seg)
-        carry, hist = run(seg, carry, drive(seg, k0, k1), k0, k1)
-        segments.append((seg, hist, k0, k1))
+        w_all = (plan.drives[j], None if feedforward is None else feedforward[k0:k1])
+        if adjoint:
+            carry, hist = _plant_loop((seg.f_mat, seg.g_mat, controller, peak, carry, w_all),
+                                      static)
+        else:
+            carry, hist = _loop(seg.f_mat, seg.g_mat, controller, peak, carry, w_all, static)
+        hists.append(hist)
+    return hists
+
+
+def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
+    """The trajectory from the loop's histories: outputs, weighting filters, outcome."""
+    r = plan.r
+    segments = [(seg, h, a, b) for seg, h, a, b in
+                zip(plan.segments, hists, plan.bounds[:-1], plan.bounds[1:])]
 
     def cat(fn):
         return jnp.concatenate([fn(seg, h, a, b) for seg, h, a, b in segments])
@@ -925,11 +967,10 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
     xi_all = cat(lambda seg, h, a, b: h[0])
     u_cmd = cat(lambda seg, h, a, b: h[1])
     u = cat(lambda seg, h, a, b: h[2])
-    cstates = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs),
-                                     *[h[3] for _, h, _, _ in segments])
+    cstates = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[h[3] for h in hists])
     x = xi_all
     return Trajectory(
-        t=t[:-1],
+        t=plan.t[:-1],
         x=x,
         road=r[:-1],
         force_cmd=u_cmd,
@@ -946,10 +987,23 @@ def _simulate(params, road, controller, speed, load_change, noise, feedforward, 
         suspension=out("suspension"),
         tyre_force=out("tyre_force"),
         controller_state=cstates,
-        status=_status(x, u, valid, fine_dt),
+        status=_status(x, u, plan.valid, plan.fine_dt),
         dt=dt,
         config=config,
     )
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
+def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
+              n_steps, dt,
+              saturation, dtype, unroll, remat, adjoint, check_dt):
+    plan = _plan(params, road, controller, speed, load_change, noise, config=config,
+                 n_steps=n_steps, dt=dt, dtype=dtype, check_dt=check_dt)
+    static = _LoopStatic(dt=dt, nx=plan.segments[0].n_plant, dtype=jnp.dtype(dtype),
+                         saturation=saturation, unroll=unroll, remat=remat)
+    hists = _run(plan, controller, params.motor.peak_force, feedforward, static, adjoint)
+    return _assemble(plan, hists, dt=dt, config=config)
 
 
 METRICS = {

@@ -12,7 +12,13 @@ Measured in one process, side by side (ambujax in `ambujax.bench`, the baselines
   motor force held, the MRAC's law evaluated in numpy at each sample (`baselines.NumpyMRAC`);
 * **scipy RK45, passive** — one `solve_ivp` over the ride on the continuous passive plant;
 * **python-control** `forced_response`, passive — the LTI plant, the road sampled at 1 kHz;
-* **numpy loop** — ambujax's exact discrete recurrence (passive) stepped in a Python loop.
+* **numpy loop** — ambujax's exact discrete recurrence (passive) stepped in a Python loop;
+* **the loop's floor** — a bare `jax.lax.scan` of the loop's shape on ambujax's passive plant
+  (`ambujax.bench.floor`: the 44 x 20 and 44 x 4 step matrices, a 4 x 24 static feedback through
+  tanh, state and force recorded, the simulator's unroll), and each ride's time split into its
+  stages, each compiled on its own (`ambujax.bench.breakdown`: set-up, loop, assembly with the
+  filters, metrics), every time also as a multiple of the floor (``*_over_floor``), with the
+  kernels per sample in each compiled loop.
 
 Each baseline's pelvis acceleration (MRAC: and motor force) is compared with ambujax's
 (``*_max_rel_diff_*``: max |difference| / max |ambujax|). Ratios are baseline time / ambujax time.
@@ -52,6 +58,10 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True, scipy_duration=None
     which = ("scipy", "control", "numpy") if scipy_run else ("numpy",)
     out = baselines.compare_forward(duration, dt, repeats, controllers, which,
                                     baseline_duration=scipy_duration)
+    out.update(B.floor_table(duration, dt, repeats,
+                             controllers=("passive",) if tiny else ("passive", "sof", "mrac")))
+    for kind in controllers:
+        out[f"ambujax_{kind}_over_floor"] = out[f"ambujax_{kind}_run_s"] / out["floor_run_s"]
     out["machine"] = B.machine()
     out["versions"] = B.versions()
     if tiny:

@@ -613,3 +613,34 @@ def test_stiff_design_float32():
     assert int(t32.status) == S.STATUS_OK and t32.x.dtype == jnp.float32
     assert float(S.ride_metrics(t32)["a_w"]) == pytest.approx(
         float(S.ride_metrics(t64)["a_w"]), rel=2e-2)
+
+
+def test_stages_compose_to_the_ride():
+    # The simulator's stages (set-up, loop, assembly), called one after another as the
+    # benchmarks' breakdown compiles them, are the ride; with a load change, so the state map
+    # at the switch is part of it. A different controller in the loop gives another ride.
+    params = P.Params()
+    road = R.WattHump(start=0.1)
+    load = S.LoadChange.table5(0.25, params)
+    ctl = Skyhook(gain=3000.0)
+    dt, n = 1e-3, 400
+    ride = S.simulate(params, road, ctl, duration=n * dt, dt=dt, load_change=load)
+    static = S._LoopStatic(dt=dt, nx=20, dtype=jnp.dtype(jnp.float64), saturation=True,
+                           unroll=8, remat=False)
+
+    @eqx.filter_jit
+    def staged(params, road, ctl, load):
+        params, road, ctl, load = S._cast((params, road, ctl, load), jnp.float64)
+        plan = S._plan(params, road, ctl, jnp.asarray(20 / 3.6), load, None,
+                       config="isolated", n_steps=n, dt=dt, dtype=jnp.float64, check_dt=True)
+        assert len(plan.segments) == 2 and plan.bounds == (0, 250, 400)
+        hists = S._run(plan, ctl, params.motor.peak_force, None, static, True)
+        return S._assemble(plan, hists, dt=dt, config="isolated")
+
+    got = staged(params, road, ctl, load)
+    for name in ("x", "force", "pelvis_wk", "stroke"):
+        want = np.asarray(getattr(ride, name))
+        np.testing.assert_allclose(np.asarray(getattr(got, name)), want, rtol=0,
+                                   atol=1e-10 * np.max(np.abs(want)))
+    other = staged(params, road, Passive(), load)
+    assert not np.allclose(np.asarray(other.pelvis_wk), np.asarray(ride.pelvis_wk))
