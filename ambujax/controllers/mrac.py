@@ -193,16 +193,21 @@ def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
     ratio = jnp.abs(u) * inv_peak
     s = jnp.clip((ratio - 0.85) * (1.0 / 0.15), 0.0, 1.0)
     f = 1.0 - s * s * (3.0 - 2.0 * s)
-    # Products of the other three factors (no division: a factor may be 0).
-    eye = jnp.eye(4, dtype=bool)
-    others = jnp.prod(jnp.where(eye, 1.0, f[None, :]), axis=1)
-    freeze = jnp.prod(f)
+    # Products of the other three factors (no division: a factor may be 0), written out: four
+    # elements' products as element-wise operations fuse into their consumers, where a
+    # reduction is a kernel of its own.
+    f0, f1, f2, f3 = f[0], f[1], f[2], f[3]
+    f01, f23 = f0 * f1, f2 * f3
+    others = jnp.stack([f1 * f23, f0 * f23, f01 * f3, f01 * f2])
+    freeze = f01 * f23
     df = others * (-6.0 / 0.15) * s * (1.0 - s)  # ∂freeze/∂ratio_i (0 where s is 0 or 1)
     d_u = df * jnp.sign(u) * inv_peak
     d_peak = -jnp.sum(df * ratio) * inv_peak
     pe = _matvec(p_mat, err)
     epb = pe[3:]  # eᵀ P B with B = [0; I]
-    vpe = jnp.sum(err * pe)
+    # The quadratic forms straight from e (not from P e): the reductions are then siblings of
+    # P e, not its consumers, and need no kernel each after it.
+    vpe = jnp.sum(err[:, None] * p_mat * err[None, :])
     has = dz > 0
     inv_dz = 1.0 / jnp.where(has, dz, 1.0)
     q = (vpe - dz) * inv_dz
@@ -211,7 +216,8 @@ def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
     d_zone_vpe = jnp.where(ramp, inv_dz, 0.0)
     d_zone_dz = jnp.where(ramp, -vpe * inv_dz * inv_dz, 0.0)
     rate = dt * freeze * zone
-    sq = jnp.sum(epb ** 2)
+    pb = p_mat[3:]
+    sq = jnp.sum(err[:, None] * (pb.T @ pb) * err[None, :])  # ‖Bᵀ P e‖² (the product hoisted)
     pos = sq > 0
     norm = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
     unit = epb * jnp.where(pos, 1.0 / jnp.where(pos, norm, 1.0), 0.0)  # ∂‖Bᵀ P e‖/∂(Bᵀ P e)
@@ -411,8 +417,10 @@ class AdaptiveLaw(Controller):
         phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
         err = x - state.x_ref
 
-        tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
-        u = d.allocate(tau)
+        # The motors' share of τ = K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ, in one reduction over φ and τ's
+        # axes (τ itself is not needed).
+        u = jnp.sum(phi[:, None, None] * state.gains[:, None, :] * d.alloc[None, :, :],
+                    axis=(0, 2))
         u_bl = self.baseline_force(meas)
         if u_bl is not None:
             u = u + u_bl
