@@ -189,3 +189,27 @@ def test_bench_compare_tiny():
                   "speedup_gradient", "objective_after"])
     assert res["objective_rel_diff"] == 0.0
     assert res["gradient_max_rel_diff"] == 0.0
+
+
+@pytest.mark.slow
+def test_bench_processes_tiny():
+    """The one-process / two-device / two-process sweep benchmark: every variant runs in its
+    own child processes, the two processes join (two global devices, one local each), and all
+    variants give the one-device results. Slow (about a minute: five child processes, one
+    after another, each compiling its sweep)."""
+    res = _script("bench_processes").bench(tiny=True)
+    keys = [f"{v}_{k}" for v in ("a", "a1", "b", "c")
+            for k in ("first_s", "steady_s", "compile_s", "rides_per_s")]
+    keys += [f"{v}_over_a" for v in ("a1", "b", "c")] + ["b_over_a1", "c_over_a1"]
+    keys += [f"{v}_max_rel_diff" for v in ("a1", "b", "c")]
+    _finite(res, keys)
+    expect = {"a": (1, 1, 1, 0), "a1": (1, 1, 1, 1), "b": (2, 2, 1, 1), "c": (2, 1, 2, 1)}
+    for v, (devices, local, processes, micro) in expect.items():
+        got = tuple(res[f"{v}_{k}"] for k in ("devices", "local_devices", "process_count",
+                                             "micro_batch"))
+        assert got == (devices, local, processes, micro), (v, got)
+        assert res[f"{v}_chunk_size"] == res["points"] and res[f"{v}_n_failed"] == 0, v
+        assert res[f"{v}_traces"] == 1, v
+    for v in ("a1", "b", "c"):
+        assert res[f"{v}_max_rel_diff"] < 1e-12, v
+    assert "b_vmap_finished" not in res  # --vmap only

@@ -24,13 +24,13 @@ force, the normalized constraint margins and a status. The result is an `xarray.
   other tunables keep the values of the case's design, or else their declared defaults.
 
 Every axis value is a scalar. For an array-valued variable (``mrac.lam`` has shape (3,),
-``mrac.k_ff`` (3, 6 + 2N) with N preview lags) the scalar is **broadcast to every entry**; append an index to sweep one
-entry only, the others keeping their case values: ``"mrac.lam[1]"`` (pitch),
-``"mrac.k_ff[0,3]"``, ``"pole.omega[2]"``. Unknown names raise `ValueError` listing the valid
-kinds before anything is computed; so do non-physical values (a negative volume, a zero speed):
-every parameter value is checked with `ambujax.params.validate` on the case's vehicle (grid: each
-value of each axis; Latin hypercube: the two bounds of each axis). Values outside the
-optimizer's bounds are allowed.
+``mrac.k_ff`` (3, 6 + 2N) with N preview lags) the scalar is **broadcast to every entry**;
+append an index to sweep one entry only, the others keeping their case values:
+``"mrac.lam[1]"`` (pitch), ``"mrac.k_ff[0,3]"``, ``"pole.omega[2]"``. Unknown names raise
+`ValueError` listing the valid kinds before anything is computed; so do non-physical values (a
+negative volume, a zero speed): every parameter value is checked with `ambujax.params.validate`
+on the case's vehicle (grid: each value of each axis; Latin hypercube: the two bounds of each
+axis). Values outside the optimizer's bounds are allowed.
 
 **Methods.** ``"grid"``: the Cartesian product of the axes' values; the result's dimensions are
 named after the axes (in order) and carry their values as coordinates. ``"lhs"``: `samples`
@@ -45,11 +45,12 @@ metrics of `ambujax.ride_metrics` (``a_w``, ``a_w_head``, ``vdv``, ``mtvv``, ``c
 (largest |commanded| motor force, N), the margins ``margin_force`` = 1 − max_force_cmd /
 peak_force, ``margin_stroke`` = 1 − max_stroke / stroke_limit, ``margin_speed`` = 1 − max_speed /
 max_speed and ``margin_rms_force`` = 1 − rms_force / continuous_force (limits from the point's
-``params.motor``; the same constraints as `ambujax.analysis.optimize.Problem.evaluate`, unsmoothed; a
-margin ≥ 0 means the limit holds; the optimizer applies the r.m.s. one on random roads only, it is
-reported for every road), ``status`` (int: one of `ambujax.simulation.STATUS_CODES`; a run whose
-trajectory is fine but whose metrics are not finite is ``STATUS_NONFINITE``) and ``reason`` (its
-`ambujax.simulation.status_message`). Every metric and margin of a failed point is NaN (in the
+``params.motor``; the same constraints as `ambujax.analysis.optimize.Problem.evaluate`,
+unsmoothed; a margin ≥ 0 means the limit holds; the optimizer applies the r.m.s. one on random
+roads only, it is reported for every road), ``status`` (int: one of
+`ambujax.simulation.STATUS_CODES`; a run whose trajectory is fine but whose metrics are not
+finite is ``STATUS_NONFINITE``) and ``reason`` (its `ambujax.simulation.status_message`).
+Every metric and margin of a failed point is NaN (in the
 NetCDF and the CSV alike), never a number that reads as a result, and its ``reason`` says why;
 the other points are not affected.
 
@@ -70,14 +71,25 @@ device are evaluated one at a time, `jax.lax.map`, to avoid a deadlock of jaxlib
 CPU LAPACK kernels; see `sweep`'s `micro_batch`.) Try it on one machine with virtual CPU devices:
 ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` (set before JAX is imported).
 
-**Several hosts** (not exercised by the tests): call ``jax.distributed.initialize()`` first on
-every host, then run the *same* script with the same sweep on every host. ``jax.devices()`` then
-lists the devices of all hosts and the mesh spans them all; every host builds the same point table
-(it is deterministic, seeds included) and feeds only its local shard of each chunk
-(`jax.make_array_from_callback` asks each process for the shards of its own devices); the
-per-point results are gathered to every host (``multihost_utils.process_allgather``). Only
-process 0 writes checkpoints and files (`save` does nothing on the other processes), so
-`checkpoint_dir` must be on a file system all hosts see, for a resumed run to find the chunks.
+**Several processes** (hosts, or processes on one machine): in every process call
+``jax.distributed.initialize(...)`` *before importing ambujax* (importing it creates arrays,
+which starts JAX's backends; on the CPU the collectives go through gloo,
+``jax_cpu_collectives_implementation``), then run the *same* script with the same sweep in
+every process. ``jax.devices()`` then lists the devices of all processes and the mesh spans
+them all; every process builds the same point table (it is deterministic, seeds included) and
+feeds only its local shard of each chunk (`jax.make_array_from_callback` asks each process for
+the shards of its own devices); the per-point results are gathered to every process
+(``multihost_utils.process_allgather``). What may differ between hosts is decided by process 0
+and sent to the others (``multihost_utils.broadcast_one_to_all``): its chunk size (from its
+memory budget, or its checkpoint folder's manifest) is used by all; only process 0 reads and
+writes checkpoints and files (`save` does nothing on the other processes), telling the others
+for each chunk whether it loaded it, and its values, so that every process computes the same
+chunks. `checkpoint_dir` need only be visible to process 0 (the others check the folder rules
+on their own view of it, if any). ``tests/analysis/test_distributed.py`` runs a sweep as two
+processes joined over the loopback, one CPU device each, with different memory budgets and
+process 0 writing its checkpoints late, and checks both against the same sweep in one process
+(to 1e-12), the chunk size, the rerun loading every chunk on both, and that process 1 writes
+nothing; ``benchmarks/bench_processes.py`` times it.
 
 **Checkpoints and resume.** With `checkpoint_dir`, every completed chunk is written atomically
 as an NPZ archive (`ambujax.io.recorder.save_checkpoint`: no pickle), next to ``sweep.json``, the

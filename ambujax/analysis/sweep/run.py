@@ -201,11 +201,57 @@ def _to_host(arr) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(arr, tiled=True))
 
 
+def _spans_processes(devices) -> bool:
+    """Whether `devices` belong to several processes (a sweep run by all of them together)."""
+    return len({d.process_index for d in devices}) > 1
+
+
+def _from_writer(tree, spans: bool):
+    """`tree` (a pytree of numpy arrays of the same shapes on every process) as process 0
+    holds it, on every process (`multihost_utils.broadcast_one_to_all`), when the sweep
+    `spans` several processes; else `tree` itself. Every process must call it at the same
+    point of the sweep."""
+    if not spans:
+        return tree
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.broadcast_one_to_all(tree)
+
+
 # ------------------------------------------------------------------------------------------------
 # Checkpoints
 # ------------------------------------------------------------------------------------------------
 
 _MANIFEST = "sweep.json"
+
+
+def _load_chunk(path: Path, c: int, chash: str, i: int, spans: bool) -> dict | None:
+    """Chunk `i`'s outputs from its checkpoint `path`, or None (no file, or one that can't be
+    used: renamed aside, to be computed again).
+
+    A sweep that `spans` several processes: process 0 alone reads the file and sends every
+    process whether it loaded the chunk and its values (`_from_writer`), so that all of them
+    compute the same chunks (a process computing a chunk the others loaded would wait for them
+    for ever)."""
+    from ...io import recorder
+
+    out = None
+    if (_is_writer() or not spans) and path.exists():
+        try:
+            out, _ = recorder.load_checkpoint(path, _template(c),
+                                              expect_meta={"sweep_hash": chash, "chunk": i})
+        except ValueError as e:  # damaged, or not this sweep's chunk: compute it again
+            out = None
+            if _is_writer():
+                recorder.set_aside_damaged(path, e, "computing the chunk again")
+        else:
+            out = {k: np.asarray(v) for k, v in out.items()}
+    if not spans:
+        return out
+    zeros = {k: np.zeros(t.shape, t.dtype) for k, t in _template(c).items()}
+    got = _from_writer({"loaded": np.int32(out is not None),
+                        "out": zeros if out is None else out}, spans)
+    return {k: np.asarray(v) for k, v in got["out"].items()} if int(got["loaded"]) else None
 
 
 def _chunk_path(folder: Path, i: int) -> Path:
@@ -370,6 +416,9 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     folder = None if checkpoint_dir is None else Path(checkpoint_dir)
     if folder is not None:
         c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n, overwrite)
+    # Several processes: process 0's chunk size (its memory, its checkpoint folder) for all.
+    spans = _spans_processes(devices)
+    c = int(_from_writer(np.int32(c), spans))
     n_chunks = -(-n // c)
 
     micro = _micro_batch(micro_batch, devices, c)
@@ -394,18 +443,9 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     for i in range(n_chunks):
         lo, hi = i * c, min((i + 1) * c, n)
         path = None if folder is None else _chunk_path(folder, i)
-        out = None
-        if path is not None and path.exists():
-            try:
-                out, _ = recorder.load_checkpoint(path, _template(c),
-                                                  expect_meta={"sweep_hash": chash, "chunk": i})
-            except ValueError as e:  # damaged, or not this sweep's chunk: compute it again
-                out = None
-                if _is_writer():
-                    recorder.set_aside_damaged(path, e, "computing the chunk again")
-            else:
-                out = {k: np.asarray(v) for k, v in out.items()}
-                loaded += 1
+        out = None if path is None else _load_chunk(path, c, chash, i, spans)
+        if out is not None:
+            loaded += 1
         if out is None:
             idx = np.minimum(np.arange(lo, lo + c), n - 1)  # pad by repeating the last point
             x = {k: _put(v[idx], sharded) for k, v in pts.items()}
