@@ -66,7 +66,7 @@ def solve_continuous_lyapunov(a, q):
     eye = jnp.eye(n, dtype=dtype)
     # Row-major vec: vec(a X) = (a ⊗ I) vec(X), vec(X aᵀ) = (I ⊗ a) vec(X).
     op = jnp.kron(a.astype(dtype), eye) + jnp.kron(eye, a.astype(dtype))
-    x = jnp.linalg.solve(op, -q.astype(dtype).reshape(n * n))
+    x = solve(op, -q.astype(dtype).reshape(n * n))
     return x.reshape(n, n)
 
 
@@ -95,7 +95,7 @@ def _is_stable(a_cl):
 
 
 def _care_residual(a, b, q, r, x):
-    k = jnp.linalg.solve(r, b.T @ x)
+    k = solve(r, b.T @ x)
     return a.T @ x + x @ a - x @ b @ k + q
 
 
@@ -103,7 +103,7 @@ def _care_newton(a, b, q, r, k0, iterations):
     def body(_, k):
         a_k = a - b @ k
         x = _sym(lyapunov_p(a_k, q + k.T @ r @ k))
-        return jnp.linalg.solve(r, b.T @ x)
+        return solve(r, b.T @ x)
 
     k = jax.lax.fori_loop(0, iterations, body, k0)
     a_k = a - b @ k
@@ -116,7 +116,7 @@ def _care(a, b, q, r, k0, iterations):
     # Guard: a gain that never stabilized, or iterations that did not converge, give NaN rather
     # than a plausible-looking wrong answer.
     res = _care_residual(a, b, q, r, x)
-    k = jnp.linalg.solve(r, b.T @ x)
+    k = solve(r, b.T @ x)
     scale = (2 * jnp.linalg.norm(a.T @ x) + jnp.linalg.norm(x @ b @ k) + jnp.linalg.norm(q)
              + jnp.finfo(x.dtype).tiny)
     converged = jnp.linalg.norm(res) <= jnp.sqrt(jnp.finfo(x.dtype).eps) * scale
@@ -129,7 +129,7 @@ def _care_jvp(iterations, primals, tangents):
     a, b, q, r, k0 = primals
     da, db, dq, dr, _ = tangents  # the solution does not depend on the initial gain
     x = _care(a, b, q, r, k0, iterations)
-    k = jnp.linalg.solve(r, b.T @ x)
+    k = solve(r, b.T @ x)
     a_cl = a - b @ k
     rhs = da.T @ x + x @ da + dq - x @ db @ k - k.T @ db.T @ x + k.T @ dr @ k
     dx = _sym(lyapunov_p(a_cl, _sym(rhs)))
@@ -201,7 +201,7 @@ def solve_continuous_are(a, b, q, r, s=None, *, k0=None, iterations=40):
         s = jnp.asarray(s, dtype)
         if s.shape != (n, m):
             raise ValueError(f"solve_continuous_are: s has shape {s.shape}; it must be ({n}, {m}).")
-        r_inv_st = jnp.linalg.solve(r, s.T)  # (m, n)
+        r_inv_st = solve(r, s.T)  # (m, n)
         a = a - b @ r_inv_st
         q = _sym(q - s @ r_inv_st)
         k0 = k0 - r_inv_st  # same closed loop: A − B k0 = (A − B R⁻¹Sᵀ) − B (k0 − R⁻¹Sᵀ)
@@ -216,4 +216,100 @@ def lqr_gain(a, b, q, r, s=None, *, k0=None, iterations=40):
     bt_x = jnp.asarray(b, x.dtype).T @ x
     if s is not None:
         bt_x = bt_x + jnp.asarray(s, x.dtype).T
-    return jnp.linalg.solve(r, bt_x), x
+    return solve(r, bt_x), x
+
+
+# ----------------------------------------------------------------------------------------------
+# Small dense systems without LAPACK
+
+
+def _gauss_jordan(a, b):
+    """``a⁻¹ b`` by Gauss–Jordan elimination with partial pivoting, in element-wise operations
+    only (one `jax.lax.fori_loop` over the columns of `a`): `a` (n, n), `b` (n, k)."""
+    n = a.shape[0]
+    m = jnp.concatenate([a, b], axis=1)
+    rows = jnp.arange(n)
+
+    def column(j, m):
+        col = m[:, j]
+        # The pivot: the largest |entry| of column j among the rows not yet used.
+        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(col), -1.0))
+        row_j, row_p = m[j], m[p]
+        m = jnp.where((rows == j)[:, None], row_p[None, :],
+                      jnp.where((rows == p)[:, None], row_j[None, :], m))
+        pivot_row = m[j] / m[j, j]
+        m = m - m[:, j][:, None] * pivot_row[None, :]
+        return jnp.where((rows == j)[:, None], pivot_row[None, :], m)
+
+    return jax.lax.fori_loop(0, n, column, m)[:, n:]
+
+
+def solve(a, b):
+    """``x`` with ``a x = b`` for a small square `a` (n, n) and `b` (n,) or (n, k).
+
+    The same answer as `jnp.linalg.solve` (Gauss–Jordan elimination with partial pivoting, to
+    the rounding of LU), computed in element-wise XLA operations instead of LAPACK calls: under
+    `jax.vmap` it is one vectorized loop over the batch, where LAPACK's kernels run once per
+    batch element, on the thread of whichever device calls them, through a BLAS whose own
+    threads compete with the devices' (several CPU devices running batched LAPACK calls at once
+    can stall). Differentiable in both arguments, in forward and reverse mode and to any order
+    (`jax.lax.custom_linear_solve`: the derivative solves with `a` or ``aᵀ`` again). O(n³) per
+    right-hand-side block: meant for the model's n ≤ ~50."""
+    a = jnp.asarray(a)
+    b = jnp.asarray(b)
+    _check_square("solve: a", a)
+    dtype = jnp.result_type(a, b)
+    a, b = a.astype(dtype), b.astype(dtype)
+    vec = b.ndim == 1
+    rhs = b[:, None] if vec else b
+
+    def matvec(x):
+        return a @ x
+
+    x = jax.lax.custom_linear_solve(
+        matvec, rhs, solve=lambda _, r: _gauss_jordan(a, r),
+        transpose_solve=lambda _, r: _gauss_jordan(a.T, r))
+    return x[:, 0] if vec else x
+
+
+def inv(a):
+    """The inverse of a small square matrix (`solve` with the identity)."""
+    a = jnp.asarray(a)
+    return solve(a, jnp.eye(a.shape[0], dtype=a.dtype))
+
+
+def _count_above(m, k, sigma):
+    """How many eigenvalues of the symmetric-definite pencil ``k v = λ m v`` exceed `sigma`:
+    the negative pivots of ``σ m − k`` (Sylvester's law of inertia), by symmetric Gaussian
+    elimination without pivoting."""
+    n = m.shape[0]
+    rows = jnp.arange(n)
+
+    def step(j, carry):
+        s, count = carry
+        d = s[j, j]
+        count = count + (d < 0)
+        f = jnp.where(rows > j, s[:, j] / d, 0.0)
+        return s - f[:, None] * s[j][None, :], count
+
+    return jax.lax.fori_loop(0, n, step, (sigma * m - k, jnp.zeros((), jnp.int32)))[1]
+
+
+def largest_generalized_eigenvalue(m, k, iterations=80):
+    """The largest λ of ``k v = λ m v`` for symmetric `k` and symmetric positive definite `m`
+    (small, n ≤ ~50), without LAPACK: bisection on the inertia of ``σ m − k`` (`_count_above`)
+    between 0 and a bound of the spectrum (``‖m⁻¹ k‖_∞``; below 0 when no λ is positive, and
+    then the bisection returns about 0). `iterations` halvings of that interval: 80 leave the
+    interval at the rounding of the inertia count itself (relative 1e-14 or so). Under
+    `jax.vmap`, one vectorized loop over the batch. Not differentiable (a value for checks)."""
+    m, k = jax.lax.stop_gradient((jnp.asarray(m), jnp.asarray(k)))
+    hi = jnp.max(jnp.sum(jnp.abs(solve(m, k)), axis=1)) * (1.0 + 1e-12) + jnp.finfo(m.dtype).tiny
+
+    def bisect(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        above = _count_above(m, k, mid) > 0
+        return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, iterations, bisect, (jnp.zeros_like(hi), hi))
+    return 0.5 * (lo + hi)

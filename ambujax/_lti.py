@@ -75,6 +75,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from . import _linalg
+
 MAX_SQUARINGS = {"float64": 32, "float32": 16}
 """Most squarings `expm` performs (the length of its squaring scan), per dtype. Each squaring can
 double the relative rounding error of the result (for a stiff matrix the error is about
@@ -215,7 +217,7 @@ def expm(a, *, max_squarings: int | None = None):
         c = _PADE7
         uu = _dot(a1, c[7] * a6 + c[5] * a4 + c[3] * a2 + c[1] * eye)
         vv = c[6] * a6 + c[4] * a4 + c[2] * a2 + c[0] * eye
-    r = jnp.linalg.solve(vv - uu, vv + uu)
+    r = _linalg.solve(vv - uu, vv + uu)
 
     # 4. s squarings.
     def square(x, i):

@@ -538,8 +538,10 @@ def _designs(size, seed=0):
 
 
 @functools.lru_cache(maxsize=None)
-def _batch_program(kind, duration, dt, dtype_name):
-    """jit(vmap) of one design's ride -> (a_w, max stroke, status)."""
+def _batch_program(kind, duration, dt, dtype_name, n_devices=1):
+    """jit(vmap) of one design's ride -> (a_w, max stroke, status); with `n_devices` > 1, the
+    designs sharded over the first `n_devices` devices (`jax.shard_map`, each device vmapping
+    its own share, no communication)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -559,7 +561,12 @@ def _batch_program(kind, duration, dt, dtype_name):
         m = ride_metrics(traj)
         return m["a_w"], m["max_stroke"], traj.status
 
-    return jax.jit(jax.vmap(one)), dtype
+    if n_devices == 1:
+        return jax.jit(jax.vmap(one)), dtype
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_devices]), ("designs",))
+    spec = jax.sharding.PartitionSpec("designs")
+    return jax.jit(jax.shard_map(jax.vmap(one), mesh=mesh, in_specs=spec, out_specs=spec,
+                                 check_vma=False)), dtype
 
 
 def _cost_flops(compiled):
@@ -571,7 +578,7 @@ def _cost_flops(compiled):
 
 def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
           controllers=("passive", "mrac"), duration=10.0, dt=1e-3, chunk=64, repeats=3,
-          gemm_n=2048, flop_check=True, log=None):
+          gemm_n=2048, flop_check=True, log=None, devices=1):
     """Simulations per second for `sizes` distinct designs, and the roofline fraction.
 
     Batches up to `chunk` designs run as one vmapped call; larger ones as ``size / chunk`` calls
@@ -580,9 +587,18 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
     started). Sizes of at least 1024 are timed once, smaller ones best of `repeats`. FLOPs per
     call from XLA's cost analysis of the compiled program (``flop_check``: also compare the cost
     of a ride of half the length, which must be about half, to confirm the loop's trip count is
-    included). `log`, if given, is called with a line of text before each case.
+    included). `log`, if given, is called with a line of text before each case. `devices`: the
+    number of devices each chunk is sharded over (`_batch_program`; on a CPU, virtual devices:
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` before JAX is imported), each
+    device one thread.
     """
-    out = {"duration_s": duration, "dt_s": dt, "chunk": chunk}
+    import jax
+
+    if devices > jax.device_count():
+        raise ValueError(f"devices = {devices}, but JAX sees {jax.device_count()} device(s); on a "
+                         "CPU set XLA_FLAGS=--xla_force_host_platform_device_count="
+                         f"{devices} before JAX is imported.")
+    out = {"duration_s": duration, "dt_s": dt, "chunk": chunk, "devices": int(devices)}
     if log is not None:
         log(f"  dgemm and sgemm of {gemm_n} x {gemm_n} (the roofline's peak)")
     out.update(gemm(gemm_n))
@@ -593,7 +609,7 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
                     f"timing {', '.join(str(n) for n in sizes)} designs")
             try:
                 _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n,
-                            flop_check)
+                            flop_check, devices)
             except Exception as e:  # e.g. a controller that does not run in float32
                 msg = f"{type(e).__name__}: {str(e).splitlines()[0]}"
                 print(f"ambujax bench: batch {kind} {dname} failed: {msg}", file=sys.stderr)
@@ -601,16 +617,20 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
     return out
 
 
-def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, flop_check):
+def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, flop_check,
+                devices=1):
     """One controller and dtype of `batch` (results into `out`)."""
     import jax
     import jax.numpy as jnp
 
-    fn, dtype = _batch_program(kind, float(duration), float(dt), dname)
+    fn, dtype = _batch_program(kind, float(duration), float(dt), dname, int(devices))
     compiled = {}
     flops = {}
     for size in sorted(sizes):
         c = min(size, chunk)
+        if c % devices:  # (a single design on two devices, say)
+            out[f"skipped_{kind}_{dname}_{size}"] = f"not a multiple of {devices} devices"
+            continue
         if size % c:
             raise ValueError(f"batch size {size} must be a multiple of chunk {chunk}.")
         vol, damp, mass = (jnp.asarray(a, dtype) for a in _designs(size))
@@ -618,7 +638,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
         if c not in compiled:
             args = (vol[:c], damp[:c], mass[:c])
             t0 = time.perf_counter()
-            ckey = ("batch", kind, float(duration), float(dt), dname, c)
+            ckey = ("batch", kind, float(duration), float(dt), dname, c, int(devices))
             if ckey not in _COMPILED:
                 _COMPILED[ckey] = fn.lower(*args).compile()
             compiled[c] = _COMPILED[ckey]
@@ -646,7 +666,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
         out[f"GFLOPs_{key}"] = gf
         peak = out[f"{'dgemm' if dname == 'float64' else 'sgemm'}_{gemm_n}_GFLOPs"]
         out[f"roofline_fraction_{key}"] = gf / peak
-    if flop_check and 1 in compiled:
+    if flop_check and 1 in compiled and devices == 1:
         # Per call: the cost of a ride half as long must be about half.
         fn2, _ = _batch_program(kind, float(duration) / 2, float(dt), dname)
         vol, damp, mass = (jnp.asarray(a, dtype) for a in _designs(1))

@@ -34,6 +34,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import _linalg
 from . import params as P
 from ._checks import is_traced
 
@@ -222,13 +223,15 @@ class StateSpace(eqx.Module):
 def state_space(model: Model) -> StateSpace:
     """First-order form of `model` (states: positions then velocities)."""
     n = model.n_dof
-    minv_k = jnp.linalg.solve(model.mass, model.stiffness)
-    minv_c = jnp.linalg.solve(model.mass, model.damping)
+    # M⁻¹ [K, C, B_force, B_road] in one solve (`ambujax._linalg.solve`: no LAPACK call).
+    minv = _linalg.solve(model.mass, jnp.concatenate(
+        [model.stiffness, model.damping, model.b_force, model.b_road], axis=1))
+    minv_k, minv_c, minv_f, minv_r = jnp.split(minv, [n, 2 * n, 2 * n + 4], axis=1)
     dtype = minv_k.dtype
     a = jnp.block([[jnp.zeros((n, n), dtype), jnp.eye(n, dtype=dtype)], [-minv_k, -minv_c]])
     zn4 = jnp.zeros((n, 4), dtype)
-    b_u = jnp.concatenate([zn4, jnp.linalg.solve(model.mass, model.b_force)])
-    b_r = jnp.concatenate([zn4, jnp.linalg.solve(model.mass, model.b_road)])
+    b_u = jnp.concatenate([zn4, minv_f])
+    b_r = jnp.concatenate([zn4, minv_r])
     return StateSpace(a, b_u, b_r)
 
 
@@ -261,7 +264,7 @@ def velocity_output(model: Model, rows) -> Output:
 def acceleration_output(model: Model, rows) -> Output:
     """Acceleration of the coordinates combination `rows` (k, n): ``rows M⁻¹ (B_u u + B_r r −
     K q − C q̇)``, with the direct feedthrough of the motor forces."""
-    g_minv = jnp.linalg.solve(model.mass.T, rows.T).T  # rows M⁻¹ (M symmetric)
+    g_minv = _linalg.solve(model.mass.T, rows.T).T  # rows M⁻¹ (M symmetric)
     c = jnp.concatenate([-g_minv @ model.stiffness, -g_minv @ model.damping], axis=1)
     return Output(c, g_minv @ model.b_force, g_minv @ model.b_road)
 

@@ -47,6 +47,7 @@ from . import model as _model
 from . import params as P
 from . import sensors as _sensors
 from . import validation as _validation
+from . import _linalg
 from ._checks import FINITE, NONNEGATIVE, POSITIVE, check_range
 from ._checks import integer as _integer
 from ._lti import c2d
@@ -358,7 +359,7 @@ class _Segment(eqx.Module):
 
 def _acc_offset(model, rows, force):
     """Constant acceleration of `rows` caused by the constant generalized force `force`."""
-    return rows @ jnp.linalg.solve(model.mass, force)
+    return rows @ _linalg.solve(model.mass, force)
 
 
 def _segment(params, config, dt, dtype, k_air=None, force=None, chassis=False,
@@ -372,7 +373,7 @@ def _segment(params, config, dt, dtype, k_air=None, force=None, chassis=False,
     a, b_u, b_r, wk_out, wj_out = _augmented_system(model, ss, pelvis, head, dtype)
     nx = ss.a.shape[0]
     # The constant force as one more held input (always 1): plant velocities and filter inputs.
-    m_inv_f = jnp.linalg.solve(model.mass, force)
+    m_inv_f = _linalg.solve(model.mass, force)
     off_p = _acc_offset(model, model.patient_rows[:1], force)
     off_h = _acc_offset(model, model.patient_rows[1:], force)
     _, bk, _, _ = comfort.weighting_state_space("Wk", dtype=dtype)

@@ -62,6 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
+from . import _linalg
 from . import comfort
 from . import model as _model
 from . import params as P
@@ -95,14 +96,12 @@ FILTER_FREQUENCY = _filter_frequency()
 
 def fastest_frequency(params: P.Params, config: str = "isolated") -> jax.Array:
     """``f_max`` of the dt rule (Hz): the highest undamped natural frequency of the model
-    (``√eig(M⁻¹K)`` by a Cholesky factor of M, so that it works under `jax.jit` and `jax.vmap`)
-    or `FILTER_FREQUENCY`, whichever is higher. No gradient flows through it."""
+    (``√λ_max`` of ``K v = λ M v``, by `ambujax._linalg.largest_generalized_eigenvalue`: element-wise
+    operations only, so that it works under `jax.jit` and `jax.vmap` without LAPACK calls) or
+    `FILTER_FREQUENCY`, whichever is higher. No gradient flows through it."""
     model = _model.build_model(jax.lax.stop_gradient(params), config)
-    chol = jnp.linalg.cholesky(model.mass)
-    left = jax.scipy.linalg.solve_triangular(chol, model.stiffness, lower=True)
-    sym = jax.scipy.linalg.solve_triangular(chol, left.T, lower=True)
-    w2 = jnp.linalg.eigvalsh(0.5 * (sym + sym.T))
-    f_plant = jnp.sqrt(jnp.maximum(jnp.max(w2), 0.0)) / (2 * jnp.pi)
+    w2 = _linalg.largest_generalized_eigenvalue(model.mass, model.stiffness)
+    f_plant = jnp.sqrt(jnp.maximum(w2, 0.0)) / (2 * jnp.pi)
     return jnp.maximum(f_plant, FILTER_FREQUENCY)
 
 

@@ -19,15 +19,38 @@ single designs (``flops_chunk_over_64x_single_*``). Achieved GFLOP/s are compare
 machine's measured dgemm / sgemm GFLOP/s (a jitted 2048 x 2048 `jnp.dot`, same process): the
 roofline fraction.
 
+With ``--devices N`` each chunk is sharded over N devices (`jax.shard_map`; on a CPU, N virtual
+devices, each running its share on a thread of its own: the script asks for them in
+``XLA_FLAGS`` before JAX is imported).
+
 Run: ``python benchmarks/bench_batch.py [--sizes 1 64 1024 8192] [--duration S] [--chunk C]
-[--dtypes float64 float32] [--controllers passive mrac] [--json FILE]``.
+[--dtypes float64 float32] [--controllers passive mrac] [--devices N] [--json FILE]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
+
+
+def _devices_from_argv(argv):
+    """The ``--devices N`` of the command line, read before JAX is imported: on a CPU, N virtual
+    devices must be asked for in XLA_FLAGS before then."""
+    for i, a in enumerate(argv):
+        if a == "--devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if a.startswith("--devices="):
+            return int(a.split("=", 1)[1])
+    return 1
+
+
+_N_DEVICES = _devices_from_argv(sys.argv[1:])
+if _N_DEVICES > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS",
+                                                                                   ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               f" --xla_force_host_platform_device_count={_N_DEVICES}").strip()
 
 try:
     import ambujax  # noqa: F401
@@ -41,7 +64,8 @@ use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX se
 
 
 def bench(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
-          controllers=("passive", "mrac"), duration=10.0, chunk=64, repeats=3, tiny=False):
+          controllers=("passive", "mrac"), duration=10.0, chunk=64, repeats=3, tiny=False,
+          devices=1):
     """All figures as a dict (`tiny`: a smoke run, for tests)."""
     dt, gemm_n, flop_check = 1e-3, 2048, True
     if tiny:
@@ -50,7 +74,7 @@ def bench(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
             cfg["chunk"], cfg["dt"]
         repeats, gemm_n, dtypes, flop_check = 1, cfg["gemm_n"], ("float64",), False
     out = B.batch(sizes, dtypes, controllers, duration, dt, chunk=chunk, repeats=repeats,
-                  gemm_n=gemm_n, flop_check=flop_check)
+                  gemm_n=gemm_n, flop_check=flop_check, devices=devices)
     out["machine"] = B.machine()
     out["versions"] = B.versions()
     return out
@@ -64,11 +88,14 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--chunk", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--devices", type=int, default=1,
+                    help="shard each chunk over this many devices (on a CPU: virtual devices, "
+                         "one thread each; asked for in XLA_FLAGS by this script)")
     ap.add_argument("--tiny", action="store_true", help="smoke run (tests)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     res = bench(tuple(args.sizes), tuple(args.dtypes), tuple(args.controllers), args.duration,
-                args.chunk, args.repeats, args.tiny)
+                args.chunk, args.repeats, args.tiny, args.devices)
     return B.report(res, args.json)
 
 

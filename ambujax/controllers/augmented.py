@@ -49,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _linalg
 from .. import params as P
 from .._checks import NONNEGATIVE, check_range, is_traced
 from .design_model import DesignModel, design_model
@@ -166,7 +167,7 @@ class AugmentedMRAC(AdaptiveLaw):
 
 
 def _reference_accel(design: DesignModel, gain, k_ff):
-    m_inv = jnp.linalg.inv(design.mass)
+    m_inv = _linalg.inv(design.mass)
     k_bx, k_br = baseline_modal_gains(design, gain)
     kb = k_bx.T
     a21 = m_inv @ (kb[:, :3] - design.stiffness)

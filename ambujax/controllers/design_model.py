@@ -31,6 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .. import _linalg
 from .. import params as P
 
 
@@ -62,7 +63,7 @@ class DesignModel(eqx.Module):
 
     def state_space(self):
         """``(A, B, E)`` of ``x = [p, v]``: ``ẋ = A x + B τ + E v_b`` (nominal values)."""
-        m_inv = jnp.linalg.inv(self.mass)
+        m_inv = _linalg.inv(self.mass)
         z3 = jnp.zeros((3, 3), self.mass.dtype)
         i3 = jnp.eye(3, dtype=self.mass.dtype)
         a = jnp.block([[z3, i3], [-m_inv @ self.stiffness, -m_inv @ self.damping]])
@@ -106,7 +107,7 @@ def design_model(params: P.Params) -> DesignModel:
     """The compartment design model of `params` (its geometry, mass and air springs)."""
     s = geometric_matrix(params)
     sts = s.T @ s
-    s_pinv = jnp.linalg.solve(sts, s.T)
+    s_pinv = _linalg.solve(sts, s.T)
     k_a = P.air_spring_stiffness(params)
     c_a = jnp.broadcast_to(params.air_spring.damping, (4,))
     return DesignModel(

@@ -73,6 +73,7 @@ import numpy as np
 
 from .. import params as P
 from .._checks import FINITE, NONNEGATIVE, POSITIVE, check_range, integer, is_traced
+from .. import _linalg
 from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
 from .._ops import split
@@ -628,7 +629,7 @@ def lyapunov_function(ctrl: AdaptiveLaw, states: MRACState, true_design: DesignM
     states = eqx.tree_at(lambda s: s.gains, states,
                          used(jnp.concatenate([kx0, kr0, -th0]), states.gains))
     kx_s, kr_s, th_s = ctrl.ideal_gains(true_design)
-    lam = jnp.linalg.inv(true_design.mass)
+    lam = _linalg.inv(true_design.mass)
     gx = jnp.broadcast_to(ctrl.gamma_x, (6,))
     gr = jnp.broadcast_to(ctrl.gamma_r, (ctrl.n_r,))
 
