@@ -538,10 +538,12 @@ def _designs(size, seed=0):
 
 
 @functools.lru_cache(maxsize=None)
-def _batch_program(kind, duration, dt, dtype_name, n_devices=1):
-    """jit(vmap) of one design's ride -> (a_w, max stroke, status); with `n_devices` > 1, the
-    designs sharded over the first `n_devices` devices (`jax.shard_map`, each device vmapping
-    its own share, no communication)."""
+def _batch_program(kind, duration, dt, dtype_name, n_devices=1, layout="vmap"):
+    """jit of a batch of designs' rides -> (a_w, max stroke, status) per design: ``layout``
+    ``"vmap"`` (one vectorized program over the designs) or ``"map"`` (`jax.lax.map`: the
+    designs one after another, each as a single ride's program); with `n_devices` > 1, the
+    designs sharded over the first `n_devices` devices (`jax.shard_map`, each device running
+    its own share so, no communication)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -561,11 +563,18 @@ def _batch_program(kind, duration, dt, dtype_name, n_devices=1):
         m = ride_metrics(traj)
         return m["a_w"], m["max_stroke"], traj.status
 
+    if layout == "vmap":
+        many = jax.vmap(one)
+    elif layout == "map":
+        def many(vol, damp, mass):
+            return jax.lax.map(lambda d: one(*d), (vol, damp, mass))
+    else:
+        raise ValueError(f"layout = {layout!r} must be 'vmap' or 'map'.")
     if n_devices == 1:
-        return jax.jit(jax.vmap(one)), dtype
+        return jax.jit(many), dtype
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_devices]), ("designs",))
     spec = jax.sharding.PartitionSpec("designs")
-    return jax.jit(jax.shard_map(jax.vmap(one), mesh=mesh, in_specs=spec, out_specs=spec,
+    return jax.jit(jax.shard_map(many, mesh=mesh, in_specs=spec, out_specs=spec,
                                  check_vma=False)), dtype
 
 
@@ -578,7 +587,7 @@ def _cost_flops(compiled):
 
 def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
           controllers=("passive", "mrac"), duration=10.0, dt=1e-3, chunk=64, repeats=3,
-          gemm_n=2048, flop_check=True, log=None, devices=1):
+          gemm_n=2048, flop_check=True, log=None, devices=1, layout="vmap"):
     """Simulations per second for `sizes` distinct designs, and the roofline fraction.
 
     Batches up to `chunk` designs run as one vmapped call; larger ones as ``size / chunk`` calls
@@ -590,7 +599,8 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
     included). `log`, if given, is called with a line of text before each case. `devices`: the
     number of devices each chunk is sharded over (`_batch_program`; on a CPU, virtual devices:
     ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` before JAX is imported), each
-    device one thread.
+    device one thread. `layout`: how each device runs its designs (`_batch_program`: ``"vmap"``
+    or ``"map"``).
     """
     import jax
 
@@ -598,7 +608,8 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
         raise ValueError(f"devices = {devices}, but JAX sees {jax.device_count()} device(s); on a "
                          "CPU set XLA_FLAGS=--xla_force_host_platform_device_count="
                          f"{devices} before JAX is imported.")
-    out = {"duration_s": duration, "dt_s": dt, "chunk": chunk, "devices": int(devices)}
+    out = {"duration_s": duration, "dt_s": dt, "chunk": chunk, "devices": int(devices),
+           "layout": layout}
     if log is not None:
         log(f"  dgemm and sgemm of {gemm_n} x {gemm_n} (the roofline's peak)")
     out.update(gemm(gemm_n))
@@ -609,7 +620,7 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
                     f"timing {', '.join(str(n) for n in sizes)} designs")
             try:
                 _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n,
-                            flop_check, devices)
+                            flop_check, devices, layout)
             except Exception as e:  # e.g. a controller that does not run in float32
                 msg = f"{type(e).__name__}: {str(e).splitlines()[0]}"
                 print(f"ambujax bench: batch {kind} {dname} failed: {msg}", file=sys.stderr)
@@ -618,12 +629,12 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
 
 
 def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, flop_check,
-                devices=1):
+                devices=1, layout="vmap"):
     """One controller and dtype of `batch` (results into `out`)."""
     import jax
     import jax.numpy as jnp
 
-    fn, dtype = _batch_program(kind, float(duration), float(dt), dname, int(devices))
+    fn, dtype = _batch_program(kind, float(duration), float(dt), dname, int(devices), layout)
     compiled = {}
     flops = {}
     for size in sorted(sizes):
@@ -638,7 +649,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
         if c not in compiled:
             args = (vol[:c], damp[:c], mass[:c])
             t0 = time.perf_counter()
-            ckey = ("batch", kind, float(duration), float(dt), dname, c, int(devices))
+            ckey = ("batch", kind, float(duration), float(dt), dname, c, int(devices), layout)
             if ckey not in _COMPILED:
                 _COMPILED[ckey] = fn.lower(*args).compile()
             compiled[c] = _COMPILED[ckey]
@@ -666,7 +677,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
         out[f"GFLOPs_{key}"] = gf
         peak = out[f"{'dgemm' if dname == 'float64' else 'sgemm'}_{gemm_n}_GFLOPs"]
         out[f"roofline_fraction_{key}"] = gf / peak
-    if flop_check and 1 in compiled and devices == 1:
+    if flop_check and 1 in compiled and devices == 1 and layout == "vmap":
         # Per call: the cost of a ride half as long must be about half.
         fn2, _ = _batch_program(kind, float(duration) / 2, float(dt), dname)
         vol, damp, mass = (jnp.asarray(a, dtype) for a in _designs(1))

@@ -24,7 +24,9 @@ devices, each running its share on a thread of its own: the script asks for them
 ``XLA_FLAGS`` before JAX is imported).
 
 Run: ``python benchmarks/bench_batch.py [--sizes 1 64 1024 8192] [--duration S] [--chunk C]
-[--dtypes float64 float32] [--controllers passive mrac] [--devices N] [--json FILE]``.
+[--dtypes float64 float32] [--controllers passive mrac] [--devices N] [--layout vmap|map]
+[--json FILE]``. ``--layout map`` runs each device's designs one after another (`jax.lax.map`),
+each as a single ride's program, instead of one program vectorized over them.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ use_float64()  # ambujax's figures are float64 (import ambujax changes no JAX se
 
 def bench(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
           controllers=("passive", "mrac"), duration=10.0, chunk=64, repeats=3, tiny=False,
-          devices=1):
+          devices=1, layout="vmap"):
     """All figures as a dict (`tiny`: a smoke run, for tests)."""
     dt, gemm_n, flop_check = 1e-3, 2048, True
     if tiny:
@@ -74,7 +76,7 @@ def bench(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
             cfg["chunk"], cfg["dt"]
         repeats, gemm_n, dtypes, flop_check = 1, cfg["gemm_n"], ("float64",), False
     out = B.batch(sizes, dtypes, controllers, duration, dt, chunk=chunk, repeats=repeats,
-                  gemm_n=gemm_n, flop_check=flop_check, devices=devices)
+                  gemm_n=gemm_n, flop_check=flop_check, devices=devices, layout=layout)
     out["machine"] = B.machine()
     out["versions"] = B.versions()
     return out
@@ -91,11 +93,14 @@ def main(argv=None):
     ap.add_argument("--devices", type=int, default=1,
                     help="shard each chunk over this many devices (on a CPU: virtual devices, "
                          "one thread each; asked for in XLA_FLAGS by this script)")
+    ap.add_argument("--layout", choices=("vmap", "map"), default="vmap",
+                    help="each device's designs vectorized (vmap) or one after another "
+                         "(jax.lax.map)")
     ap.add_argument("--tiny", action="store_true", help="smoke run (tests)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     res = bench(tuple(args.sizes), tuple(args.dtypes), tuple(args.controllers), args.duration,
-                args.chunk, args.repeats, args.tiny, args.devices)
+                args.chunk, args.repeats, args.tiny, args.devices, args.layout)
     return B.report(res, args.json)
 
 

@@ -418,10 +418,8 @@ class AdaptiveLaw(Controller):
         phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
         err = x - state.x_ref
 
-        # The motors' share of τ = K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ, in one reduction over φ and τ's
-        # axes (τ itself is not needed).
-        u = jnp.sum(phi[:, None, None] * state.gains[:, None, :] * d.alloc[None, :, :],
-                    axis=(0, 2))
+        tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
+        u = d.allocate(tau)
         u_bl = self.baseline_force(meas)
         if u_bl is not None:
             u = u + u_bl
