@@ -613,28 +613,36 @@ def batch(sizes=(1, 64, 1024, 8192), dtypes=("float64", "float32"),
     if log is not None:
         log(f"  dgemm and sgemm of {gemm_n} x {gemm_n} (the roofline's peak)")
     out.update(gemm(gemm_n))
+    a_w = {}
     for kind in controllers:
         for dname in dtypes:
             if log is not None:
                 log(f"  {kind}, {dname}: compiling the {min(min(sizes), chunk)}-design program, "
                     f"timing {', '.join(str(n) for n in sizes)} designs")
             try:
-                _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n,
-                            flop_check, devices, layout)
+                a_w.update(_batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats,
+                                       gemm_n, flop_check, devices, layout))
             except Exception as e:  # e.g. a controller that does not run in float32
                 msg = f"{type(e).__name__}: {str(e).splitlines()[0]}"
                 print(f"ambujax bench: batch {kind} {dname} failed: {msg}", file=sys.stderr)
                 out[f"error_{kind}_{dname}"] = msg
+        for size in sizes:  # float32's accuracy: the same designs' a_w against float64's
+            pair = a_w.get((kind, "float32", size)), a_w.get((kind, "float64", size))
+            if pair[0] is not None and pair[1] is not None:
+                out[f"float32_vs_float64_max_rel_diff_a_w_{kind}_{size}"] = float(
+                    np.max(np.abs(pair[0] - pair[1]) / np.abs(pair[1])))
     return out
 
 
 def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, flop_check,
                 devices=1, layout="vmap"):
-    """One controller and dtype of `batch` (results into `out`)."""
+    """One controller and dtype of `batch` (results into `out`); returns each size's a_w
+    ({(kind, dtype, size): array})."""
     import jax
     import jax.numpy as jnp
 
     fn, dtype = _batch_program(kind, float(duration), float(dt), dname, int(devices), layout)
+    a_ws = {}
     compiled = {}
     flops = {}
     for size in sorted(sizes):
@@ -666,6 +674,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
         t = _best(run_all, 1 if size >= 1024 else repeats)
         res = run_all()
         a_w = np.concatenate([np.asarray(r[0]) for r in res])
+        a_ws[(kind, dname, size)] = a_w.astype(float)
         status = np.concatenate([np.asarray(r[2]) for r in res])
         out[f"sims_per_s_{key}"] = size / t
         out[f"time_s_{key}"] = t
@@ -686,6 +695,7 @@ def _batch_case(out, kind, dname, sizes, duration, dt, chunk, repeats, gemm_n, f
     if chunk in flops and 1 in flops:
         out[f"flops_chunk_over_{chunk}x_single_{kind}_{dname}"] = (
             flops[chunk] / (chunk * flops[1]))
+    return a_ws
 
 
 # ----------------------------------------------------------------------------------------------

@@ -891,12 +891,19 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
             [meas_noise, scanner.readings(road, speed, t, dt).astype(dtype)], axis=1)
 
     def drive(seg, k0, k1):
-        """Per-step additive terms of steps k0..k1-1 (road, constant force, sensor noise)."""
-        rk, rk1 = r[k0:k1], r[k0 + 1:k1 + 1]
-        w = rk @ seg.g_0.T + rk1 @ seg.g_1.T
-        y = (w @ seg.s_x.T + rk1 @ seg.sensors.d_r.T + seg.sensor_offset[None, :]
-             + meas_noise[k0 + 1:k1 + 1])
-        return jnp.concatenate([w, y], axis=1) + seg.const[None, :]
+        """Per-step additive terms of steps k0..k1-1 (road, constant force, sensor noise):
+        ``[w_k; S w_k + D_r r_{k+1} + offset + noise]`` with ``w_k = G_0 r_k + G_1 r_{k+1} +
+        const``, as one product of ``[r_k, r_{k+1}, 1]`` with their (nx + ny, 9) weights (the
+        small matrices are formed once, not inside the per-sample arithmetic)."""
+        n = k1 - k0
+        nx_ = seg.g_0.shape[0]
+        w0 = jnp.concatenate([seg.g_0, seg.s_x @ seg.g_0])
+        w1 = jnp.concatenate([seg.g_1, seg.s_x @ seg.g_1 + seg.sensors.d_r])
+        c = seg.const + jnp.concatenate([jnp.zeros(nx_, dtype), seg.sensor_offset])
+        weights = jnp.concatenate([w0, w1, c[:, None]], axis=1)
+        inputs = jnp.concatenate([r[k0:k1], r[k0 + 1:k1 + 1], jnp.ones((n, 1), dtype)], axis=1)
+        noise = jnp.concatenate([jnp.zeros((n, nx_), dtype), meas_noise[k0 + 1:k1 + 1]], axis=1)
+        return inputs @ weights.T + noise
 
     # The rules of the validation layer, evaluated on the (traced) values: a ride that breaks
     # one is failed, not computed into numbers that read as comfort.

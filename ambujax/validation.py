@@ -96,8 +96,9 @@ FILTER_FREQUENCY = _filter_frequency()
 
 def fastest_frequency(params: P.Params, config: str = "isolated") -> jax.Array:
     """``f_max`` of the dt rule (Hz): the highest undamped natural frequency of the model
-    (``√λ_max`` of ``K v = λ M v``, by `ambujax._linalg.largest_generalized_eigenvalue`: element-wise
-    operations only, so that it works under `jax.jit` and `jax.vmap` without LAPACK calls) or
+    (``√λ_max`` of ``K v = λ M v``, by `ambujax._linalg.largest_generalized_eigenvalue`:
+    element-wise operations only, so that it works under `jax.jit` and `jax.vmap` without
+    LAPACK calls) or
     `FILTER_FREQUENCY`, whichever is higher. No gradient flows through it."""
     model = _model.build_model(jax.lax.stop_gradient(params), config)
     w2 = _linalg.largest_generalized_eigenvalue(model.mass, model.stiffness)

@@ -55,9 +55,8 @@ def test_solve_derivatives_equal_finite_differences_and_vmap():
     np.testing.assert_allclose(np.asarray(hess), np.asarray(want), atol=1e-12)
     batch = jnp.stack([a, 2 * a, a.T])
     xs = jax.vmap(L.solve, (0, None))(batch, b)
-    np.testing.assert_allclose(np.asarray(xs), np.linalg.solve(np.asarray(batch),
-                                                               np.asarray(b)[None, :, None])[..., 0],
-                               rtol=1e-12)
+    want = np.linalg.solve(np.asarray(batch), np.asarray(b)[None, :, None])[..., 0]
+    np.testing.assert_allclose(np.asarray(xs), want, rtol=1e-12)
 
 
 def test_no_lapack_in_the_compiled_solvers():

@@ -174,11 +174,12 @@ def _choose_chunk(static, base, pts, n, chunk_size, memory_budget, devices) -> i
 def _micro_batch(micro_batch, devices, chunk) -> int | None:
     """Points per vmapped call on each device (None: all of the device's points at once).
 
-    Default: all, except on the CPU with several devices, where it is 1: jaxlib 0.10's CPU
-    LAPACK kernels split a batched factorization over XLA's intra-op thread pool and block a
-    pool thread waiting for the pieces, so that several device programs, each inside a batched
-    solve, can take every thread of the pool and wait for each other for ever (seen with 4
-    virtual devices on 2 cores). One point per call keeps every factorization unbatched."""
+    Default: all, except on the CPU with several devices, where it is 1. Two reasons: jaxlib
+    0.10's batched CPU LAPACK kernels, run by several device programs at once, can wait for each
+    other for ever (seen with 2 and 4 virtual devices on 2 cores) — the built-in controllers'
+    rides no longer call LAPACK (`ambujax._linalg.solve`), but a user's controller may; and on
+    a CPU a ride run alone is faster per design than the same rides vectorized
+    (`benchmarks/README.md`, issue 17)."""
     if micro_batch is not None:
         per_device = chunk // len(devices)
         return None if int(micro_batch) >= per_device else int(micro_batch)
@@ -356,9 +357,9 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
       ``progress(done, total)`` called after every chunk.
     - `devices`: the devices to shard each chunk over (default ``jax.devices()``).
     - `micro_batch`: points per vmapped call on each device; default all of them, except on the
-      CPU with several devices, where it is 1 (jaxlib 0.10's batched CPU LAPACK kernels can
-      deadlock when several device programs run them at once). Results are the same either
-      way, to rounding.
+      CPU with several devices, where it is 1 (batched CPU LAPACK kernels in a user's
+      controller can deadlock when several device programs run them at once, and a CPU runs
+      rides one at a time faster). Results are the same either way, to rounding.
 
     **Returns:** an `xarray.Dataset` (see the module docstring for its variables). Its attrs
     hold the definition (JSON), its hash, the chunk size, the number of chunks loaded from
