@@ -1,10 +1,16 @@
 """Differentiable linear algebra for controller design (pure JAX, small dense systems).
 
-Two solvers, both jit-, vmap- and grad-safe and written for the small state dimensions of the
-controller design models (n ≤ ~12):
+Solvers, all jit-, vmap- and grad-safe and written for the small dimensions of the vehicle
+model and the controller design models (n ≤ ~50):
 
+* `solve` / `inv`: a small dense linear system by Gauss–Jordan elimination with partial
+  pivoting, differentiated through `jax.lax.custom_linear_solve`, and
+  `largest_generalized_eigenvalue`: the largest λ of ``k v = λ m v``, by bisection on the
+  inertia of ``σ m − k`` (a value for checks: not differentiated). Both are element-wise XLA
+  operations, no LAPACK call: under `jax.vmap` each is one vectorized loop over the batch, and
+  several CPU devices can run them at once. A ride's set-up uses only these.
 * `solve_continuous_lyapunov` / `lyapunov_p`: the continuous Lyapunov equation, solved as the
-  Kronecker ("vec") linear system of size n² with `jax.numpy.linalg.solve`. Differentiation goes
+  Kronecker ("vec") linear system of size n² with `solve`. Differentiation goes
   straight through the linear solve.
 * `solve_continuous_are`: the stabilizing solution of the continuous algebraic Riccati equation,
   computed by Newton–Kleinman iterations (one Lyapunov solve each) and differentiated
@@ -42,8 +48,8 @@ def _check_square(name, x, n=None):
 def solve_continuous_lyapunov(a, q):
     """Solve ``a X + X aᵀ + q = 0`` for ``X``.
 
-    The n² x n² Kronecker system ``(a ⊗ I + I ⊗ a) vec(X) = −vec(q)`` is solved by LU
-    (`jnp.linalg.solve`), so the result is differentiable in `a` and `q`, and the function can be
+    The n² x n² Kronecker system ``(a ⊗ I + I ⊗ a) vec(X) = −vec(q)`` is solved by Gauss–Jordan
+    elimination (`solve`), so the result is differentiable in `a` and `q`, and the function can be
     jitted and vmapped (batch with `jax.vmap`; the arguments here are single matrices). The
     solution is unique when no two eigenvalues of `a` sum to zero (e.g. `a` Hurwitz); `q` need not
     be symmetric. Meant for small n (the cost is O(n⁶)).
