@@ -268,20 +268,22 @@ def _plan_program(duration, dt, dtype_name):
     return plan
 
 
-def _loop_kernels(compiled, unroll):
-    """Kernels (fusions, dots, custom calls) per sample in the longest loop of a compiled
-    program: the body of the while loop with the largest trip count, over the unroll factor."""
+def _loop_kernels(compiled, unroll, n_steps):
+    """Kernels (fusions, dots, custom calls) per sample in the simulator's loop of a compiled
+    program: the body of the while loop of ``n_steps // unroll`` trips (the first such), over
+    the unroll factor."""
     import re
 
     text = compiled.as_text()
-    best = (0, None)
+    body_name = None
     for m in re.finditer(r" while\([^\n]*?body=(%[\w.\-]+)[^\n]*?known_trip_count\":\{\"n\":"
                          r"\"(\d+)\"", text):
-        if int(m.group(2)) > best[0]:
-            best = (int(m.group(2)), m.group(1))
-    if best[1] is None:
+        if int(m.group(2)) == n_steps // unroll:
+            body_name = m.group(1)
+            break
+    if body_name is None:
         return float("nan")
-    start = text.find("\n" + best[1] + " ")
+    start = text.find("\n" + body_name + " ")
     body = text[start:text.find("\n}", start)]
     ops = re.findall(r"= \S+ ([a-z][a-z\-]*)\(", body)
     work = sum(op in ("fusion", "dot", "custom-call", "convolution", "sort", "reduce",
@@ -334,8 +336,9 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
     traj = asm_fn(plan, hists)
     met_fn = jax.jit(S.ride_metrics)
     ride_fn = _sim_program(float(duration), float(dt), dtype.name)
-    whole_fn = eqx.filter_jit(lambda p, c, s: S.ride_metrics(S.simulate(
-        p, road, c, speed=s, duration=float(duration), dt=float(dt), dtype=dtype)))
+    whole_fn = jax.jit(lambda p, c, s: S.ride_metrics(S.simulate(
+        p, road, c, speed=s, duration=float(duration), dt=float(dt), dtype=dtype))).lower(
+        params, ctl, speed).compile()
     stages = {
         "setup": lambda: plan_fn(params, road, ctl, speed),
         "loop": lambda: loop_fn(plan, ctl, peak),
@@ -351,10 +354,8 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
         for name, fn in stages.items():
             t = _best(fn, 1)
             out[f"{kind}_{name}_s"] = min(out.get(f"{kind}_{name}_s", math.inf), t)
-    compiled = jax.jit(lambda p, c, s: S.ride_metrics(S.simulate(
-        p, road, c, speed=s, duration=float(duration), dt=float(dt), dtype=dtype))["a_w"]
-    ).lower(params, ctl, speed).compile()
-    out[f"{kind}_loop_kernels_per_sample"] = _loop_kernels(compiled, unroll)
+    out[f"{kind}_loop_kernels_per_sample"] = _loop_kernels(whole_fn, unroll,
+                                                           int(round(duration / dt)))
     return out
 
 
