@@ -83,7 +83,8 @@ def test_largest_generalized_eigenvalue_is_scipys(config):
     want = scipy.linalg.eigh(k, m, eigvals_only=True).max()
     got = float(L.largest_generalized_eigenvalue(model.mass, model.stiffness))
     assert got == pytest.approx(want, rel=1e-12)
-    # Two equal largest eigenvalues, and a pencil whose eigenvalues are all below 0.
+    # Two equal largest eigenvalues, and a pencil whose eigenvalues are all below 0 (the
+    # bisection then ends at 2^-80 of its bound, ‖m⁻¹k‖∞ = 1: "about 0", as documented).
     assert float(L.largest_generalized_eigenvalue(np.eye(3), np.diag([2.0, 5.0, 5.0]))) == \
         pytest.approx(5.0, rel=1e-13)
     assert float(L.largest_generalized_eigenvalue(np.eye(2), -np.eye(2))) == \

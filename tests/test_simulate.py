@@ -638,6 +638,7 @@ def test_stages_compose_to_the_ride():
         return S._assemble(plan, hists, dt=dt, config="isolated")
 
     got = staged(params, road, ctl, load)
+    # Not bit for bit: XLA fuses the stages differently in the two programs (rounding, 1e-13).
     for name in ("x", "force", "pelvis_wk", "stroke"):
         want = np.asarray(getattr(ride, name))
         np.testing.assert_allclose(np.asarray(getattr(got, name)), want, rtol=0,
