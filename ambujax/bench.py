@@ -326,8 +326,8 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
     speed = jnp.asarray(20 * KMH, dtype)
     plan_fn = _plan_program(float(duration), float(dt), dtype.name)
     plan = plan_fn(params, road, ctl, speed)
-    static = S._LoopStatic(dt=float(dt), nx=plan.segments[0].n_plant, dtype=dtype,
-                           saturation=True, unroll=unroll, remat=False)
+    static = S._loop_static(plan, dt=float(dt), dtype=dtype, saturation=True, unroll=unroll,
+                            remat=False)
     peak = jnp.asarray(params.motor.peak_force, dtype)
     loop_fn = eqx.filter_jit(lambda plan, c, pk: S._run(plan, c, pk, None, static, True))
     hists = loop_fn(plan, ctl, peak)

@@ -225,6 +225,23 @@ def from_readings(y) -> Measurement:
     return Measurement(*parts, speed=speed[..., 0], **scan)
 
 
+def mount_readings(meas: Measurement):
+    """The 24 mount readings of `meas`, stacked in the order of `sensor_output` (the inverse of
+    `from_readings` on them)."""
+    return jnp.concatenate([getattr(meas, f) for f in _FIELDS], axis=-1)
+
+
+def readout(n_rows, dtype=float, **blocks):
+    """A (n_rows, 24) matrix on the mount readings from its column blocks: ``field=(n_rows, 4)``
+    for the `MOUNT_FIELDS` it reads (the others zero); for a `ambujax.controllers.FrontEnd`."""
+    unknown = set(blocks) - set(_FIELDS)
+    if unknown:
+        raise ValueError(f"readout: unknown sensor field(s) {sorted(unknown)}; the mount "
+                         f"sensors are {', '.join(_FIELDS)}.")
+    return jnp.concatenate([jnp.asarray(blocks[f], dtype) if f in blocks
+                            else jnp.zeros((n_rows, 4), dtype) for f in _FIELDS], axis=1)
+
+
 def measure(output: _model.Output, x, u_prev, r) -> Measurement:
     """Evaluate the sensors for plant state `x`, held motor force `u_prev` and road `r`."""
     return from_readings(output(x, u_prev, r))

@@ -17,6 +17,15 @@ matrix-vector product at 44 × 20 instead of 58 × 34.
 At every sample the controller sees only the sensors (`ambujax.sensors`), returns commanded
 motor forces, and the motors' smooth saturation is applied before the force is held.
 
+**Folded front ends.** A controller whose input first passes through fixed linear maps and
+linear filters (a static output feedback, the MRAC's modal transform, reference model and
+error) declares them as a `ambujax.controllers.FrontEnd`; the simulator stacks them under the
+plant's step matrix (`_fold`), so one product per sample gives the next plant state, the
+controller's next linear state and everything linear it reads, and only the controller's
+nonlinear part runs as its own operations (on a CPU each operation of the loop costs a dispatch,
+more than its arithmetic). The ride is the same as with the controller's `step` on the readings,
+to rounding.
+
 Everything is differentiable end to end: `jax.grad` of any metric of the trajectory with respect
 to any physical parameter, road parameter, speed or controller gain.
 
@@ -313,7 +322,7 @@ def simulate(
     load_change, noise = _cast((load_change, noise), dtype)
     feedforward = None if feedforward is None else jnp.asarray(feedforward, dtype)
     return _simulate(params, road, controller, speed, load_change, noise, feedforward,
-                     config=config,
+                     config=config, fold=bool(_FOLD_FRONT_END),
                      n_steps=n_steps, dt=dt, saturation=bool(saturation), dtype=dtype,
                      unroll=int(unroll), remat=bool(remat), adjoint=bool(_LOOP_ADJOINT),
                      check_dt=not allow_coarse_dt)
@@ -502,23 +511,37 @@ class _LoopStatic(eqx.Module):
     saturation: bool = eqx.field(static=True)
     unroll: int = eqx.field(static=True)
     remat: bool = eqx.field(static=True)
+    n_s: int | None = eqx.field(static=True, default=None)
+    """Length of the controller's folded linear state (`FrontEnd`); None: not folded."""
+
+
+def _loop_static(plan: "_Plan", *, dt, dtype, saturation, unroll, remat) -> _LoopStatic:
+    """The loop's static settings for the ride `plan`."""
+    return _LoopStatic(dt=dt, nx=plan.segments[0].n_plant, dtype=jnp.dtype(dtype),
+                       saturation=saturation, unroll=unroll, remat=remat,
+                       n_s=None if plan.front is None else plan.front.a.shape[0])
 
 
 def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
-    """The closed loop over one time-invariant stretch: ``z = F ξ + G u + w_k`` per sample.
+    """The closed loop over one time-invariant stretch: ``z = F ζ + G u + w_k`` per sample.
 
-    `carry` = (plant state ξ, sensor readings y, controller state); `w_all` = (w, f): w
-    (N, nx + 24) the per-step additive terms (road, constant force, sensor noise), f (N, 4) the
-    feedforward forces added to the command, or None. Returns the final carry and the history
-    (ξ_k, commanded force, applied force, controller record) stacked along axis 0.
+    `carry` = (ζ, o, controller state): ζ the step's input — the plant state ξ, and with a folded
+    front end (`static.n_s` not None; `ambujax.controllers.FrontEnd`) the controller's linear
+    state and features after it — and o what the controller reads: the sensor readings, or the
+    front end's outputs. `w_all` = (w, f): w (N, len(z)) the per-step additive terms (road,
+    constant force, sensor noise), f (N, 4) the feedforward forces added to the command, or
+    None. Returns the final carry and the history (ζ_k, commanded force, applied force,
+    controller record) stacked along axis 0; ξ_k is the first `nx` entries of ζ_k.
     """
     dt, nx, dtype = static.dt, static.nx, static.dtype
-    xi0, y0, cstate0 = carry
+    folded = static.n_s is not None
+    zeta0, o0, cstate0 = carry
+    n_in = zeta0.shape[0]
     # Leaves of the controller state that its step passes through unchanged (precomputed
     # matrices such as a discretized reference model) are constants of the loop: they are
     # closed over instead of carried, so the backward pass does not store them per step.
     c_leaves, c_def = jax.tree_util.tree_flatten(cstate0)
-    fixed = _invariant_leaves(controller, cstate0, y0, dt)
+    fixed = _invariant_leaves(controller, cstate0, o0, dt, folded=folded)
 
     def merge(varying):
         it = iter(varying)
@@ -530,10 +553,12 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
 
     def body(carry, inputs):
         w_k, f_k = inputs
-        xi, y, c_var = carry
+        zeta, o, c_var = carry
         cstate = merge(c_var)
-        meas = _sensors.from_readings(y)
-        u_cmd, cstate_new = controller.step(cstate, meas, dt)
+        if folded:
+            u_cmd, cstate_new = controller.step_front(cstate, o, dt)
+        else:
+            u_cmd, cstate_new = controller.step(cstate, _sensors.from_readings(o), dt)
         if jnp.shape(u_cmd) != (4,):
             raise ValueError(
                 f"{type(controller).__name__}.step returned a force of shape "
@@ -543,21 +568,28 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
         if f_k is not None:
             u_cmd = u_cmd + f_k
         u = _saturate(u_cmd, peak) if static.saturation else u_cmd
-        z = f_mat @ xi + g_mat @ u + w_k
-        xi_new, y_new = _split(z, (nx, z.shape[0] - nx))
-        return (xi_new, y_new, varying(cstate_new)), (xi, u_cmd, u,
-                                                      controller.record(cstate_new))
+        z = f_mat @ zeta + g_mat @ u + w_k
+        zeta_new, o_new = _split(z, (n_in, z.shape[0] - n_in))
+        # Folded, ζ_k holds the linear state after this sample's update (`_fold`).
+        shown = controller.with_linear_state(cstate_new, zeta[nx:]) if folded else cstate_new
+        return (zeta_new, o_new, varying(cstate_new)), (zeta, u_cmd, u,
+                                                        controller.record(shown))
 
     if static.remat:
         body = jax.checkpoint(body)
-    (xi, y, c_var), hist = jax.lax.scan(body, (xi0, y0, varying(cstate0)), w_all,
-                                        unroll=static.unroll)
-    return (xi, y, merge(c_var)), hist
+    (zeta, o, c_var), hist = jax.lax.scan(body, (zeta0, o0, varying(cstate0)), w_all,
+                                          unroll=static.unroll)
+    return (zeta, o, merge(c_var)), hist
 
 
 _LOOP_ADJOINT = True
 """Use the loop's own reverse-mode rule (`_plant_loop`); False: JAX's generic rule (benchmarks,
 tests)."""
+
+
+_FOLD_FRONT_END = True
+"""Fold a controller's `FrontEnd` into the plant's step (`_fold`); False: call its `step` with
+the readings, as for any controller (tests compare the two)."""
 
 
 _GRAD_UNROLL = 2
@@ -820,13 +852,16 @@ class SensorNoise(eqx.Module):
         return jnp.concatenate([out, extra], axis=1)
 
 
-def _invariant_leaves(controller, cstate, y, dt) -> list[bool]:
-    """For each leaf of the controller state: does `controller.step` return it unchanged?
-    Read off the traced step (an output variable that *is* its input variable)."""
+def _invariant_leaves(controller, cstate, y, dt, folded=False) -> list[bool]:
+    """For each leaf of the controller state: does `controller.step` (`step_front` when the
+    front end is `folded`; `y` its outputs) return it unchanged? Read off the traced step (an
+    output variable that *is* its input variable)."""
     leaves, treedef = jax.tree_util.tree_flatten(cstate)
 
     def step(c_leaves, readings):
         c = jax.tree_util.tree_unflatten(treedef, c_leaves)
+        if folded:
+            return jax.tree_util.tree_leaves(controller.step_front(c, readings, dt)[1])
         return jax.tree_util.tree_leaves(controller.step(c, _sensors.from_readings(readings),
                                                          dt)[1])
 
@@ -857,17 +892,71 @@ class _Plan(eqx.Module):
     state_maps: list  # (nx, nx) plant-state maps at the switches
     r: jax.Array  # (N + 1, 4) road heights under the wheels at the samples (m)
     meas_noise: jax.Array  # (N + 1, ny) sensor errors (and constant readings)
-    drives: list  # (k1 − k0, nx + ny) per-step additive terms of each stretch
-    carry: tuple  # the loop's initial (ξ_0, y_0, controller state)
+    drives: list  # (k1 − k0, len(z)) per-step additive terms of each stretch
+    steps: list  # (F, G) step matrices of each stretch (`_fold`: with the front end folded)
+    front: object  # the controller's `FrontEnd` (its readout padded to ny), or None
+    carry: tuple  # the loop's initial (ζ_0, o_0, controller state)
     valid: jax.Array  # the validation layer's rules hold for the (traced) values
     fine_dt: jax.Array  # the dt rule holds
     t: jax.Array  # (N + 1,) sample times (s)
     bounds: tuple = eqx.field(static=True)  # first sample of each stretch, then N
 
 
+def _front_end(controller, cstate, ny, dtype):
+    """The controller's `FrontEnd` with its readout padded to the ride's `ny` readings (zero
+    on the chassis and scanner readings), or None."""
+    fe = controller.front_end(cstate)
+    if fe is None:
+        return None
+    fe = _cast(fe, dtype)
+    r = fe.readout
+    if r.shape[1] != _sensors.N_MOUNT:
+        raise ValueError(f"{type(controller).__name__}.front_end: the readout has shape "
+                         f"{r.shape}; it reads the {_sensors.N_MOUNT} mount readings.")
+    pad = jnp.zeros((r.shape[0], ny - r.shape[1]), dtype)
+    return dataclasses.replace(fe, readout=jnp.concatenate([r, pad], axis=1))
+
+
+def _fold(f_mat, g_mat, fe, nx):
+    """The step matrices with the front end `fe` (`FrontEnd`) stacked under the plant's.
+
+    The folded loop carries ``ζ_k = [ξ_k; s_{k+1}]`` — the controller's linear state one sample
+    ahead, since ``s_{k+1} = A s_k + B R y_k`` is known as soon as the readings ``y_k`` are —
+    and steps it with the plant: ``s_{k+2} = A s_{k+1} + B R y_{k+1}`` and ``o_{k+1} = O_s
+    s_{k+1} + O_f R y_{k+1} + c`` with ``y_{k+1} = F_y ξ_k + G_y u_k + w_y``. Returns the step
+    matrices from ``(ζ_k, u_k)`` to ``[ζ_{k+1}; o_{k+1}]`` and the (len(z), nx + ny) map T of
+    the plant's additive terms ``[w_ξ; w_y]`` to theirs (the constant outputs: `_fold_const`).
+    """
+    rd, a, b, o_s, o_f = fe.readout, fe.a, fe.b, fe.out_s, fe.out_f
+    n_s, n_o = a.shape[0], o_s.shape[0]
+    dtype = f_mat.dtype
+    ny = rd.shape[1]
+    f_x, f_y = f_mat[:nx], f_mat[nx:]
+    g_x, g_y = g_mat[:nx], g_mat[nx:]
+    ins = jnp.concatenate([b @ rd, o_f @ rd])  # the linear state and the outputs from y
+    f_new = jnp.block([[f_x, jnp.zeros((nx, n_s), dtype)], [ins @ f_y, jnp.concatenate([a, o_s])]])
+    g_new = jnp.concatenate([g_x, ins @ g_y])
+    t = jnp.block([[jnp.eye(nx, dtype=dtype), jnp.zeros((nx, ny), dtype)],
+                   [jnp.zeros((n_s + n_o, nx), dtype), ins]])
+    return f_new, g_new, t
+
+
+def _fold_const(fe, nx):
+    """The constant part of the folded additive terms: the front end's constant outputs."""
+    return jnp.concatenate([jnp.zeros(nx + fe.a.shape[0], fe.out_c.dtype), fe.out_c])
+
+
+def _front_carry(fe, xi, s, y):
+    """The folded loop's ``(ζ, o)`` (`_fold`) at a sample with plant state `xi`, linear
+    state `s` and readings `y`."""
+    f = fe.readout @ y
+    return jnp.concatenate([xi, fe.a @ s + fe.b @ f]), fe.out_s @ s + fe.out_f @ f + fe.out_c
+
+
 def _plan(params, road, controller, speed, load_change, noise, *, config, n_steps, dt, dtype,
-          check_dt) -> _Plan:
-    """The ride's set-up (`_Plan`): exact discretizations, road, sensor errors, loop inputs."""
+          check_dt, fold=True) -> _Plan:
+    """The ride's set-up (`_Plan`): exact discretizations, road, sensor errors, loop inputs;
+    the controller's front end folded into the step matrices unless `fold` is False."""
     sched = None if load_change is None else (
         load_change.schedule() if isinstance(load_change, LoadChange) else load_change)
     chassis = _sensors.wants_chassis(controller)
@@ -890,11 +979,17 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         meas_noise = jnp.concatenate(
             [meas_noise, scanner.readings(road, speed, t, dt).astype(dtype)], axis=1)
 
-    def drive(seg, k0, k1):
+    cstate0 = controller.init(dt)
+    front = _front_end(controller, cstate0, seg1.s_x.shape[0], dtype) if fold else None
+    # The readings' errors are zero without noise, chassis sensors or a scanner: not added.
+    noisy = noise is not None or chassis or scan
+
+    def drive(seg, k0, k1, t_map=None):
         """Per-step additive terms of steps k0..k1-1 (road, constant force, sensor noise):
         ``[w_k; S w_k + D_r r_{k+1} + offset + noise]`` with ``w_k = G_0 r_k + G_1 r_{k+1} +
         const``, as one product of ``[r_k, r_{k+1}, 1]`` with their (nx + ny, 9) weights (the
-        small matrices are formed once, not inside the per-sample arithmetic)."""
+        small matrices are formed once, not inside the per-sample arithmetic); with a folded
+        front end, mapped by `t_map` (`_fold`) into the folded terms."""
         n = k1 - k0
         nx_ = seg.g_0.shape[0]
         w0 = jnp.concatenate([seg.g_0, seg.s_x @ seg.g_0])
@@ -902,8 +997,13 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         c = seg.const + jnp.concatenate([jnp.zeros(nx_, dtype), seg.sensor_offset])
         weights = jnp.concatenate([w0, w1, c[:, None]], axis=1)
         inputs = jnp.concatenate([r[k0:k1], r[k0 + 1:k1 + 1], jnp.ones((n, 1), dtype)], axis=1)
-        noise = jnp.concatenate([jnp.zeros((n, nx_), dtype), meas_noise[k0 + 1:k1 + 1]], axis=1)
-        return inputs @ weights.T + noise
+        errors = meas_noise[k0 + 1:k1 + 1]
+        if t_map is None:
+            noise = jnp.concatenate([jnp.zeros((n, nx_), dtype), errors], axis=1)
+            return inputs @ weights.T + noise
+        weights = (t_map @ weights).at[:, -1].add(_fold_const(front, nx_))
+        out = inputs @ weights.T
+        return out + errors @ t_map[:, nx_:].T if noisy else out
 
     # The rules of the validation layer, evaluated on the (traced) values: a ride that breaks
     # one is failed, not computed into numbers that read as comfort.
@@ -920,9 +1020,18 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         valid = valid & P.is_valid(p_next)
         segments.append(seg)
         plist.append(p_next)
-    drives = [drive(seg, k0, k1) for seg, k0, k1 in zip(segments, bounds[:-1], bounds[1:])]
+    if front is None:
+        steps = [(seg.f_mat, seg.g_mat) for seg in segments]
+        drives = [drive(seg, k0, k1) for seg, k0, k1 in zip(segments, bounds[:-1], bounds[1:])]
+        carry = (xi0, y0, cstate0)
+    else:
+        folds = [_fold(seg.f_mat, seg.g_mat, front, nx) for seg in segments]
+        steps = [(f, g) for f, g, _ in folds]
+        drives = [drive(seg, k0, k1, t_map) for seg, k0, k1, (_, _, t_map)
+                  in zip(segments, bounds[:-1], bounds[1:], folds)]
+        carry = (*_front_carry(front, xi0, controller.linear_state(cstate0), y0), cstate0)
     return _Plan(segments=segments, params=plist, state_maps=maps, r=r, meas_noise=meas_noise,
-                 drives=drives, carry=(xi0, y0, controller.init(dt)), valid=valid,
+                 drives=drives, steps=steps, front=front, carry=carry, valid=valid,
                  fine_dt=fine_dt, t=t, bounds=tuple(bounds))
 
 
@@ -932,18 +1041,22 @@ def _run(plan: _Plan, controller, peak, feedforward, static: _LoopStatic, adjoin
     bounds = plan.bounds
     for j, (seg, k0, k1) in enumerate(zip(plan.segments, bounds[:-1], bounds[1:])):
         if j > 0:
-            xi, _, cstate = carry
-            xi = plan.state_maps[j - 1] @ xi
+            zeta, _, cstate = carry
+            xi = plan.state_maps[j - 1] @ zeta[:static.nx]
             # The sensors at the switch already read the new plant (the mass is there).
             u_prev = hists[-1][2][-1]
             y = seg.sensors(xi, u_prev, plan.r[k0]) + seg.sensor_offset + plan.meas_noise[k0]
-            carry = (xi, y, cstate)
+            if plan.front is None:
+                carry = (xi, y, cstate)
+            else:  # the controller's linear state goes on, from the last sample's update
+                s = hists[-1][0][-1][static.nx:]
+                carry = (*_front_carry(plan.front, xi, s, y), cstate)
+        f_mat, g_mat = plan.steps[j]
         w_all = (plan.drives[j], None if feedforward is None else feedforward[k0:k1])
         if adjoint:
-            carry, hist = _plant_loop((seg.f_mat, seg.g_mat, controller, peak, carry, w_all),
-                                      static)
+            carry, hist = _plant_loop((f_mat, g_mat, controller, peak, carry, w_all), static)
         else:
-            carry, hist = _loop(seg.f_mat, seg.g_mat, controller, peak, carry, w_all, static)
+            carry, hist = _loop(f_mat, g_mat, controller, peak, carry, w_all, static)
         hists.append(hist)
     return hists
 
@@ -951,6 +1064,8 @@ def _run(plan: _Plan, controller, peak, feedforward, static: _LoopStatic, adjoin
 def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
     """The trajectory from the loop's histories: outputs, weighting filters, outcome."""
     r = plan.r
+    nx = plan.segments[0].n_plant
+    hists = [(h[0][:, :nx], *h[1:]) for h in hists]  # ξ_k: the first nx entries of ζ_k
     segments = [(seg, h, a, b) for seg, h, a, b in
                 zip(plan.segments, hists, plan.bounds[:-1], plan.bounds[1:])]
 
@@ -1004,12 +1119,12 @@ def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
 @eqx.filter_jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
-              n_steps, dt,
+              fold, n_steps, dt,
               saturation, dtype, unroll, remat, adjoint, check_dt):
     plan = _plan(params, road, controller, speed, load_change, noise, config=config,
-                 n_steps=n_steps, dt=dt, dtype=dtype, check_dt=check_dt)
-    static = _LoopStatic(dt=dt, nx=plan.segments[0].n_plant, dtype=jnp.dtype(dtype),
-                         saturation=saturation, unroll=unroll, remat=remat)
+                 n_steps=n_steps, dt=dt, dtype=dtype, check_dt=check_dt, fold=fold)
+    static = _loop_static(plan, dt=dt, dtype=dtype, saturation=saturation, unroll=unroll,
+                          remat=remat)
     hists = _run(plan, controller, params.motor.peak_force, feedforward, static, adjoint)
     return _assemble(plan, hists, dt=dt, config=config)
 

@@ -9,6 +9,7 @@ one import line here (or, from outside the package, one `register` call).
 """
 
 from .base import Controller as Controller
+from .base import FrontEnd as FrontEnd
 from .registry import ControllerSpec as ControllerSpec
 from .registry import Tunable as Tunable
 from .registry import get as get

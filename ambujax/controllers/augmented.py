@@ -157,8 +157,8 @@ class AugmentedMRAC(AdaptiveLaw):
     def baseline_gains(self):
         return baseline_modal_gains(self.design, self.baseline.gain)
 
-    def baseline_force(self, meas):
-        return self.baseline.step((), meas, None)[0]
+    def baseline_readout(self):
+        return self.baseline.readout()
 
     def initial_gains(self):
         """Zero: the matching gains of the nominal compartment (the baseline alone)."""

@@ -77,7 +77,8 @@ from .. import _linalg
 from .._linalg import lyapunov_p as _lyapunov_p
 from .._lti import c2d
 from .._ops import split
-from .base import Controller
+from .. import sensors as _sensors
+from .base import Controller, FrontEnd
 from .design_model import DesignModel, _matvec, design_model
 from .registry import ControllerSpec, Tunable, register
 
@@ -186,7 +187,11 @@ def _adapt_bwd(res, g):
 _adapt.defvjp(_adapt_fwd, _adapt_bwd)
 
 
-def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
+_QUADRATIC = np.asarray([[1.0] * 6 + [0.0] * 3, [0.0] * 6 + [1.0] * 3])
+"""Which terms of ``[e; Bᵀ P e] ⊙ [P e; Bᵀ P e]`` make ``eᵀ P e`` and ``‖Bᵀ P e‖²`` (`_rate`)."""
+
+
+def _rate_parts(u, err, pe, peak, dz, sigma, dt):
     """`_rate` and the partial derivatives its reverse-mode rule needs."""
     # Reciprocals of loop constants (hoisted out of the loop by XLA): a product fuses with its
     # neighbours where a division, an expensive operation, stays an operation of its own.
@@ -204,11 +209,12 @@ def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
     df = others * (-6.0 / 0.15) * s * (1.0 - s)  # ∂freeze/∂ratio_i (0 where s is 0 or 1)
     d_u = df * jnp.sign(u) * inv_peak
     d_peak = -jnp.sum(df * ratio) * inv_peak
-    pe = _matvec(p_mat, err)
     epb = pe[3:]  # eᵀ P B with B = [0; I]
-    # The quadratic forms straight from e (not from P e): the reductions are then siblings of
-    # P e, not its consumers, and need no kernel each after it.
-    vpe = jnp.sum(err[:, None] * p_mat * err[None, :])
+    # Both quadratic forms in one reduction (each reduction is a kernel of its own).
+    quad = jnp.sum(jnp.asarray(_QUADRATIC, pe.dtype) * (jnp.concatenate([err, epb])
+                                                       * jnp.concatenate([pe, epb]))[None, :],
+                   axis=1)
+    vpe, sq = quad[0], quad[1]
     has = dz > 0
     inv_dz = 1.0 / jnp.where(has, dz, 1.0)
     q = (vpe - dz) * inv_dz
@@ -217,42 +223,40 @@ def _rate_parts(u, err, p_mat, peak, dz, sigma, dt):
     d_zone_vpe = jnp.where(ramp, inv_dz, 0.0)
     d_zone_dz = jnp.where(ramp, -vpe * inv_dz * inv_dz, 0.0)
     rate = dt * freeze * zone
-    pb = p_mat[3:]
-    sq = jnp.sum(err[:, None] * (pb.T @ pb) * err[None, :])  # ‖Bᵀ P e‖² (the product hoisted)
     pos = sq > 0
     norm = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
     unit = epb * jnp.where(pos, 1.0 / jnp.where(pos, norm, 1.0), 0.0)  # ∂‖Bᵀ P e‖/∂(Bᵀ P e)
     leak = sigma * norm
-    res = (err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma, p_mat)
+    res = (err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma)
     return (freeze, epb, rate, leak), res
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(6,))
-def _rate(u, err, p_mat, peak, dz, sigma, dt):
+def _rate(u, err, pe, peak, dz, sigma, dt):
     """Freeze factor, ``Bᵀ P e``, adaptation step and leakage of one sample.
 
-    `u` (4,) commanded motor forces (N), `err` (6,) tracking error, `p_mat` (6, 6) P, `peak` the
-    designer's peak force (N), `dz` the squared dead zone, `sigma` the e-modification gain, `dt`
-    the sample interval (s, static). The freeze factor is ``Π_i s(|u_i| / peak)`` (module
-    docstring), the step ``dt · freeze · zone`` with the dead zone's smooth ramp, the leakage
-    ``σ ‖Bᵀ P e‖``. Its reverse-mode rule (`_rate_bwd`) is written out: the forward pass keeps the
-    few partial derivatives it computes anyway, and the backward pass is a handful of products
-    instead of a rematerialized chain of scalar functions.
+    `u` (4,) commanded motor forces (N), `err` (6,) tracking error e, `pe` (6,) its product
+    ``P e`` (from the front end: `AdaptiveLaw.front_end`), `peak` the designer's peak force (N),
+    `dz` the squared dead zone, `sigma` the e-modification gain, `dt` the sample interval (s,
+    static). The freeze factor is ``Π_i s(|u_i| / peak)`` (module docstring), the step ``dt ·
+    freeze · zone`` with the dead zone's smooth ramp on ``eᵀ P e``, the leakage ``σ ‖Bᵀ P e‖``.
+    Its reverse-mode rule (`_rate_bwd`) is written out: the forward pass keeps the few partial
+    derivatives it computes anyway, and the backward pass is a handful of products instead of a
+    rematerialized chain of scalar functions.
     """
-    return _rate_parts(u, err, p_mat, peak, dz, sigma, dt)[0]
+    return _rate_parts(u, err, pe, peak, dz, sigma, dt)[0]
 
 
 def _rate_bwd(dt, res, g):
-    err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma, p_mat = res
+    err, pe, d_u, d_peak, freeze, zone, d_zone_vpe, d_zone_dz, norm, unit, sigma = res
     g_freeze, g_epb, g_rate, g_leak = g
     g_freeze = g_freeze + g_rate * dt * zone
     g_zone = g_rate * dt * freeze
     g_vpe = g_zone * d_zone_vpe
     g_pe = (jnp.concatenate([jnp.zeros(3, pe.dtype), g_epb + g_leak * sigma * unit])
             + g_vpe * err)
-    g_err = g_vpe * pe + _matvec(p_mat.T, g_pe)
-    return (g_freeze * d_u, g_err, g_pe[:, None] * err[None, :], g_freeze * d_peak,
-            g_zone * d_zone_dz, g_leak * norm)
+    return (g_freeze * d_u, g_vpe * pe, g_pe, g_freeze * d_peak, g_zone * d_zone_dz,
+            g_leak * norm)
 
 
 _rate.defvjp(_rate_parts, _rate_bwd)
@@ -287,9 +291,9 @@ class AdaptiveLaw(Controller):
 
     A subclass says what its reference model is (`reference_accel`: the acceleration row of
     ``ẋ_r``) and what fixed baseline acts beside the adaptive part (`baseline_gains` as the design
-    model sees it, `baseline_force` as the motors receive it; none for the plain MRAC). From
+    model sees it, `baseline_readout` as the motors receive it; none for the plain MRAC). From
     those the matching gains, the Lyapunov matrix, the projection box and the one-sample update
-    are the same: ``τ_ad = K̂ᵀ φ`` with ``φ = [x; r; 1]``, ``u = baseline_force + allocate(τ_ad)``
+    are the same: ``τ_ad = K̂ᵀ φ`` with ``φ = [x; r; 1]``, ``u = u_bl + allocate(τ_ad)``
     and the laws of the module docstring.
     """
 
@@ -327,8 +331,9 @@ class AdaptiveLaw(Controller):
         dtype = self.q.dtype
         return jnp.zeros((6, 3), dtype), jnp.zeros((self.n_r, 3), dtype)
 
-    def baseline_force(self, meas):
-        """The baseline's (4,) motor forces for the measurement `meas`, or None (no baseline)."""
+    def baseline_readout(self):
+        """The baseline's (4, 24) map from the mount readings to the motor forces
+        (`ambujax.sensors.readout`), or None (no baseline)."""
         return None
 
     def initial_gains(self):
@@ -341,9 +346,6 @@ class AdaptiveLaw(Controller):
         dtype = self.q.dtype
         return jnp.zeros((0, 0), dtype), jnp.zeros((0, 2), dtype)
 
-    def _next_lag(self, lag, meas, phi_l, g_l):
-        """The preview bank's next state (none here)."""
-        return lag
 
     # -- the reference model and the ideal (matching) gains ------------------------------
 
@@ -403,38 +405,80 @@ class AdaptiveLaw(Controller):
         return MRACState(x_ref=state.x_ref, gains=state.gains, error=state.error, x=state.x,
                          freeze=state.freeze, lag=state.lag, discrete=None)
 
-    def step(self, state: MRACState, meas, dt):
-        d = self.design
-        ref, gains0, half, gam, p_mat, phi_l, g_l = state.discrete
-        # The four measured corner signals to the design model's axes, in one product. The
-        # step's small products are multiply-and-sums (`design_model._matvec`: XLA:CPU fuses
-        # them, where each dot is an operation of its own; about a quarter of a 10 s ride's
-        # forward time on a 2-core CPU).
-        corners = jnp.stack([meas.stroke, meas.comp_velocity, meas.body_velocity,
-                             meas.body_acceleration])
-        p_rel, v, v_b, a_b = (m[0] for m in split(d.to_modal(corners), (1, 1, 1, 1)))
-        x = jnp.concatenate([p_rel, v])
-        r = jnp.concatenate([v_b, a_b, state.lag])
-        phi = jnp.concatenate([x, r, jnp.ones((1,), x.dtype)])  # regressor of all the gains
-        err = x - state.x_ref
+    def front_end(self, state: MRACState) -> FrontEnd:
+        """The law's linear part (`ambujax.controllers.FrontEnd`).
 
+        Features ``f = [x, v_b, a_b, front, u_bl]``: the design-model state ``x = [p, v]`` and
+        the body's velocity and acceleration at the rectangle centre (the four corner readings
+        to heave, pitch and roll), with a preview bank the heave- and roll-like front body
+        velocities, with a baseline its motor forces. Linear state ``s = [x_r, ℓ]``: the
+        reference model and the preview bank, both discretized exactly (`init`). Outputs
+        ``o = [φ, e, P e, u_bl]``: the regressor ``φ = [x; r; 1]`` with ``r = [v_b, a_b, ℓ]``,
+        the tracking error ``e = x − x_r``, its product with the Lyapunov matrix and the
+        baseline's forces."""
+        ref, _, _, _, p_mat, phi_l, g_l = state.discrete
+        dtype = ref.dtype
+        sp = self.design.s_pinv
+        n_l = phi_l.shape[0]
+        n_r = self.n_r
+        rows = [_sensors.readout(3, dtype, stroke=sp), _sensors.readout(3, dtype, comp_velocity=sp),
+                _sensors.readout(3, dtype, body_velocity=sp),
+                _sensors.readout(3, dtype, body_acceleration=sp)]
+        if n_l:  # the heave- and roll-like front body velocities
+            front = jnp.asarray([[0.5, 0.5, 0.0, 0.0], [0.5, -0.5, 0.0, 0.0]], dtype)
+            rows.append(_sensors.readout(2, dtype, body_velocity=front))
+        bl = self.baseline_readout()
+        if bl is not None:
+            rows.append(jnp.asarray(bl, dtype))
+        readout = jnp.concatenate(rows)
+        n_f, n_s = readout.shape[0], 6 + n_l
+        # The reference model's update from [x_r, v_b, r], r = [v_b, a_b, ℓ].
+        a = jnp.zeros((n_s, n_s), dtype).at[:6, :6].set(ref[:, :6])
+        a = a.at[:6, 6:].set(ref[:, 15:15 + n_l]).at[6:, 6:].set(phi_l)
+        b = jnp.zeros((n_s, n_f), dtype).at[:6, 6:9].set(ref[:, 6:9] + ref[:, 9:12])
+        b = b.at[:6, 9:12].set(ref[:, 12:15])
+        if n_l:
+            b = b.at[6:, 12:14].set(g_l)
+        m = 7 + n_r  # φ = [x (6), r (n_r), 1]
+        n_bl = 0 if bl is None else 4
+        n_o = m + 12 + n_bl
+        i6 = jnp.eye(6, dtype=dtype)
+        out_f = jnp.zeros((n_o, n_f), dtype).at[:12, :12].set(jnp.eye(12, dtype=dtype))
+        out_f = out_f.at[m:m + 6, :6].set(i6).at[m + 6:m + 12, :6].set(p_mat)
+        out_s = jnp.zeros((n_o, n_s), dtype).at[12:12 + n_l, 6:].set(jnp.eye(n_l, dtype=dtype))
+        out_s = out_s.at[m:m + 6, :6].set(-i6).at[m + 6:m + 12, :6].set(-p_mat)
+        if n_bl:
+            out_f = out_f.at[m + 12:, n_f - 4:].set(jnp.eye(4, dtype=dtype))
+        out_c = jnp.zeros(n_o, dtype).at[m - 1].set(1.0)
+        return FrontEnd(readout=readout, a=a, b=b, out_s=out_s, out_f=out_f, out_c=out_c)
+
+    def linear_state(self, state: MRACState):
+        return jnp.concatenate([state.x_ref, state.lag])
+
+    def with_linear_state(self, state: MRACState, s):
+        return dataclasses.replace(state, x_ref=s[:6], lag=s[6:])
+
+    def step_front(self, state: MRACState, out, dt):
+        d = self.design
+        _, gains0, half, gam, _, _, _ = state.discrete
+        m = state.gains.shape[0]
+        phi, err, pe, u_bl = split(out, (m, 6, 6, out.shape[0] - m - 12))
         tau = jnp.sum(phi[:, None] * state.gains, axis=0)  # K̂_xᵀ x + K̂_rᵀ r − Θ̂ᵀ Φ
         u = d.allocate(tau)
-        u_bl = self.baseline_force(meas)
-        if u_bl is not None:
+        if u_bl.shape[0]:
             u = u + u_bl
 
         # Adaptation (forward Euler at the controller rate), frozen near saturation.
-        freeze, epb, rate, leak = _rate(u, err, p_mat, d.peak_force, self.dead_zone ** 2,
+        freeze, epb, rate, leak = _rate(u, err, pe, d.peak_force, self.dead_zone ** 2,
                                         self.sigma, dt)
         # All three laws and the box projection about the initial estimates, in one update.
         gains = _adapt(state.gains, phi, epb, rate, leak, gam, gains0, half)
-
-        x_ref = _matvec(ref, jnp.concatenate([state.x_ref, v_b, r]))
-        lag = self._next_lag(state.lag, meas, phi_l, g_l)
-        new = MRACState(x_ref=x_ref, gains=gains, error=err, x=x, freeze=freeze, lag=lag,
-                        discrete=state.discrete)
+        new = MRACState(x_ref=state.x_ref, gains=gains, error=err, x=phi[:6], freeze=freeze,
+                        lag=state.lag, discrete=state.discrete)
         return u, new
+
+    def step(self, state: MRACState, meas, dt):
+        return self.step_via_front_end(state, meas, dt)
 
 
 RATES = ("gamma_x", "gamma_r", "gamma_theta")
@@ -601,13 +645,6 @@ class MRAC(AdaptiveLaw):
         phi_l, g_l, _, _ = c2d(jnp.kron(eye2, chain), jnp.kron(eye2, b_chain),
                                jnp.zeros((2 * n, 0), dtype), dt)
         return phi_l, g_l
-
-    def _next_lag(self, lag, meas, phi_l, g_l):
-        if not self.n_preview:
-            return lag
-        vb = meas.body_velocity
-        front = jnp.stack([0.5 * (vb[0] + vb[1]), 0.5 * (vb[0] - vb[1])])
-        return phi_l @ lag + g_l @ front
 
 
 def lyapunov_function(ctrl: AdaptiveLaw, states: MRACState, true_design: DesignModel):

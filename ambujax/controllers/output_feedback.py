@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import FINITE, is_traced
-from .base import Controller
-from .design_model import _matvec
+from .. import sensors as _sensors
+from .base import StaticFeedback
 from .registry import ControllerSpec, Tunable, register
 
 SIGNALS = ("stroke", "stroke_rate", "comp_velocity", "body_velocity")
@@ -60,7 +60,7 @@ def _gain(x):
                          "numbers (N/m on the stroke columns, N s/m on the others).") from None
 
 
-class OutputFeedback(Controller):
+class OutputFeedback(StaticFeedback):
     """Static output feedback ``F = −K y`` of the sixteen mount readings (module docstring)."""
 
     gain: jax.Array = eqx.field(converter=_gain)
@@ -81,12 +81,10 @@ class OutputFeedback(Controller):
                     f"({len(bad)} entr{'y' if len(bad) == 1 else 'ies'} in all); every gain "
                     f"must be a finite number ({UNITS[j // 4]} in column {j}).")
 
-    def init(self, dt):
-        return ()
-
-    def step(self, state, meas, dt):
-        y = jnp.concatenate([getattr(meas, s) for s in SIGNALS])
-        return -_matvec(self.gain, y), state
+    def readout(self):
+        """``−K`` on the mount readings it feeds back (`SIGNALS`), zero on the accelerations."""
+        return _sensors.readout(4, self.gain.dtype, **{
+            name: -self.gain[:, 4 * i:4 * i + 4] for i, name in enumerate(SIGNALS)})
 
 
 def _gain_units(shape):

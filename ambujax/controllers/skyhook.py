@@ -7,7 +7,8 @@ import jax
 import jax.numpy as jnp
 
 from .._checks import NONNEGATIVE, check_range
-from .base import Controller
+from .. import sensors as _sensors
+from .base import StaticFeedback
 from .registry import ControllerSpec, Tunable, register
 
 
@@ -23,7 +24,7 @@ DEFAULT_GAIN = 3000.0
 """Default skyhook damping per AVI unit (N s/m)."""
 
 
-class Skyhook(Controller):
+class Skyhook(StaticFeedback):
     """Each motor pushes against the compartment's absolute vertical velocity at its mount, as a
     damper to an inertial "sky" would: ``F_i = −c_sky v_i`` (the classical skyhook of Karnopp).
 
@@ -43,11 +44,10 @@ class Skyhook(Controller):
         check_range("Skyhook.gain", self.gain, NONNEGATIVE, "N s/m",
                     "It is a damper's coefficient.")  # tracers: skipped
 
-    def init(self, dt):
-        return ()
-
-    def step(self, state, meas, dt):
-        return -self.gain * meas.comp_velocity, state
+    def readout(self):
+        """``−c_sky`` on each mount's compartment velocity."""
+        gain = jnp.broadcast_to(self.gain, (4,))
+        return _sensors.readout(4, gain.dtype, comp_velocity=-jnp.diag(gain))
 
 
 SPEC = register(ControllerSpec(

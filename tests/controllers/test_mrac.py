@@ -293,12 +293,11 @@ def test_projected_update_has_the_reverse_mode_rule_of_its_formula():
     np.testing.assert_allclose(second(_adapt), second(plain), rtol=1e-10, atol=1e-14)
 
 
-def _rate_formula(u, err, p_mat, peak, dz, sigma, dt):
+def _rate_formula(u, err, pe, peak, dz, sigma, dt):
     """The freeze / dead-zone / leakage chain of `_rate`, written plainly for autodiff."""
     s = jnp.clip((jnp.abs(u) / peak - 0.85) / 0.15, 0.0, 1.0)
     f = 1.0 - s * s * (3.0 - 2.0 * s)
     freeze = jnp.prod(f)
-    pe = p_mat @ err
     vpe = err @ pe
     zone = jnp.where(dz > 0, jnp.clip((vpe - dz) / jnp.where(dz > 0, dz, 1.0), 0.0, 1.0), 1.0)
     return freeze, pe[3:], dt * freeze * zone, sigma * jnp.linalg.norm(pe[3:])
@@ -322,7 +321,7 @@ def test_adaptation_rate_has_the_reverse_mode_rule_of_its_formula(dead_zone):
     vpe = float(err @ p_mat @ err)
     # dz chosen so that the ramp (dz < eᵀPe < 2 dz) is active when the dead zone is on.
     dz = jnp.asarray(0.0 if dead_zone == 0.0 else vpe / 1.5)
-    args = (u, err, p_mat, jnp.asarray(peak), dz, jnp.asarray(0.3))
+    args = (u, err, p_mat @ err, jnp.asarray(peak), dz, jnp.asarray(0.3))
     dt = 1e-3
     out = _rate(*args, dt)
     ref = _rate_formula(*args, dt)
@@ -349,7 +348,7 @@ def test_adaptation_rate_has_the_reverse_mode_rule_of_its_formula(dead_zone):
                 cts)[:2]))(args[1])
 
     # Second order: the rounding of both first-order rules is differentiated once more (through
-    # P e, the squared norm and the smoothstep), hence 1e-9 instead of the first order's 1e-11.
+    # the squared norm and the smoothstep), hence 1e-9 instead of the first order's 1e-11.
     np.testing.assert_allclose(second(_rate), second(_rate_formula), rtol=1e-9, atol=1e-14)
 
 def test_bad_preview_settings():

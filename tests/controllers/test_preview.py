@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import ambujax
+import ambujax.simulation as S
 from ambujax import sensors
 from ambujax.controllers import OutputFeedback, Preview, WithPreview
 from ambujax.controllers import output_feedback as OF
@@ -46,7 +47,13 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
     np.testing.assert_array_equal(rear[800:], road_hat[:-800])
     np.testing.assert_allclose(rear, road[:, 2:], atol=2e-5)
     assert road[:, 2:].max() > 0.09  # and the rear wheels' too
-    alone = _ride(base)
+    # The base controller's step on its own, not folded into the plant's step (folding regroups
+    # the arithmetic: `tests/test_front_end.py` compares the two to rounding).
+    old, S._FOLD_FRONT_END = S._FOLD_FRONT_END, False
+    try:
+        alone = _ride(base)
+    finally:
+        S._FOLD_FRONT_END = old
     np.testing.assert_array_equal(np.asarray(alone.x), np.asarray(traj.x))
     np.testing.assert_array_equal(np.asarray(alone.force), np.asarray(traj.force))
 

@@ -61,7 +61,14 @@ def test_an_ideal_scanner_reads_the_road_ahead_and_the_taps_read_the_same_places
     k_scan = int(np.argmax(newest[:, 0] > 0.05))
     k_front = int(np.argmax(road[:, 0] > 0.05))
     assert k_front - k_scan == AHEAD
-    alone = _ride(_sof())
+    # The base controller's step on its own, not folded into the plant's step (folding regroups
+    # the arithmetic: `tests/test_front_end.py` compares the two to rounding).
+    import ambujax.simulation as S
+    old, S._FOLD_FRONT_END = S._FOLD_FRONT_END, False
+    try:
+        alone = _ride(_sof())
+    finally:
+        S._FOLD_FRONT_END = old
     np.testing.assert_array_equal(np.asarray(alone.x), np.asarray(traj.x))
 
 
