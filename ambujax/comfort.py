@@ -414,15 +414,28 @@ def running_rms(a, dt, tau=1.0) -> jax.Array:
     """
     a = jnp.asarray(a)
     m = _window_samples(dt, tau)
-    sq = a * a
-    window = (m,) + (1,) * (a.ndim - 1)
-    padding = ((m - 1, 0),) + ((0, 0),) * (a.ndim - 1)
-    # A NumPy (always concrete) zero lets JAX recognise the windowed *sum*, whose reverse-mode
-    # rule exists; a traced init value (jnp.zeros under jit) would fall back to a generic
-    # reduce_window that cannot be transposed.
-    zero = np.zeros((), sq.dtype)
-    total = jax.lax.reduce_window(sq, zero, jax.lax.add, window, (1,) * a.ndim, padding)
-    return _safe_root(total / m, 0.5)
+    return _safe_root(_window_sums(a * a, m) / m, 0.5)
+
+
+def _window_sums(x, m):
+    """``Σ_{j=k−m+1}^{k} x_j`` for every k (zeros before the first sample), along axis 0.
+
+    In blocks of m samples: with ``P`` the running sums inside each block and ``T`` the blocks'
+    totals, the window that ends at position i of block b is ``P_b(i) + (T_{b−1} − P_{b−1}(i))``
+    — O(N) work where a sliding window is O(N m). The cancellation in ``T − P`` costs an
+    absolute error of about one unit of rounding of the previous block's sum (not of the whole
+    record's, as one running sum would): a quiet window right after a loud one is exact to the
+    loud one's rounding, not to its own. Tiny negative results of that rounding are clipped to
+    0; NaN stays NaN."""
+    n = x.shape[0]
+    nb = -(-n // m)
+    rest = x.shape[1:]
+    pad = ((0, nb * m - n),) + ((0, 0),) * len(rest)
+    p = jnp.cumsum(jnp.pad(x, pad).reshape((nb, m) + rest), axis=1)
+    zero = jnp.zeros((1,) + p.shape[1:], x.dtype)
+    before = jnp.concatenate([zero, p[:-1]])  # the previous block's running sums
+    total = p + (before[:, -1:] - before)
+    return jnp.maximum(total.reshape((nb * m,) + rest)[:n], 0.0)
 
 
 def mtvv(a, dt, tau=1.0) -> jax.Array:

@@ -259,6 +259,33 @@ def test_running_rms_start_of_record():
     np.testing.assert_allclose(r, c * np.sqrt(np.minimum(k + 1, m) / m), rtol=1e-12)
 
 
+@pytest.mark.parametrize("n, m", [(50, 7), (49, 7), (5, 7), (2000, 100)])
+def test_running_rms_is_the_sliding_window(n, m):
+    """Against the window summed directly, sample by sample (numpy): a window that divides the
+    record and one that does not, one longer than the record; a record loud at first and 1e-6
+    as loud later (the blocked sums' cancellation costs the quiet windows an absolute error of
+    the loud windows' rounding, about 1e-11 of their r.m.s. of ~1, not a relative one); the
+    reverse-mode gradient of the MTVV against the direct sum's; a NaN stays NaN."""
+    rng = np.random.default_rng(n + m)
+    a = rng.standard_normal(n) * np.where(np.arange(n) < n // 2, 1.0, 1e-6)
+    dt = 1e-3
+    sq = a * a
+    want = np.sqrt(np.array([sq[max(0, k - m + 1):k + 1].sum() for k in range(n)]) / m)
+    got = np.asarray(comfort.running_rms(a, dt, m * dt))
+    late = np.arange(n) >= n // 2 + m - 1  # windows of the quiet part only
+    np.testing.assert_allclose(got[~late], want[~late], rtol=1e-12)
+    np.testing.assert_allclose(got[late], want[late], rtol=0, atol=1e-10)
+
+    def direct(x):
+        s2 = jnp.stack([jnp.sum(x[max(0, k - m + 1):k + 1] ** 2) for k in range(n)])
+        return jnp.max(jnp.sqrt(s2 / m))
+
+    g = jax.grad(lambda x: comfort.mtvv(x, dt, m * dt))(jnp.asarray(a))
+    np.testing.assert_allclose(g, jax.grad(direct)(jnp.asarray(a)), rtol=1e-9, atol=1e-12)
+    bad = np.asarray(comfort.running_rms(np.where(np.arange(n) == n // 3, np.nan, a), dt, m * dt))
+    assert np.isnan(bad[n // 3]) and not np.isnan(bad[: n // 3]).any()
+
+
 def test_running_rms_trailing_axes_and_bad_window():
     a = np.random.default_rng(1).standard_normal((200, 3))
     r = comfort.running_rms(a, DT, 0.05)
