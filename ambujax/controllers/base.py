@@ -72,12 +72,14 @@ class Controller(eqx.Module):
         `FrontEnd` computes, whether the simulator folds its front end or not."""
         from ..sensors import mount_readings
 
+        from .design_model import _matvec  # multiply-and-sums: they fuse, where dots do not
+
         fe = self.front_end(state)
-        f = fe.readout @ mount_readings(meas)
+        f = _matvec(fe.readout, mount_readings(meas))
         s = self.linear_state(state)
-        out = fe.out_s @ s + fe.out_f @ f + fe.out_c
+        out = _matvec(fe.out_s, s) + _matvec(fe.out_f, f) + fe.out_c
         force, new = self.step_front(state, out, dt)
-        return force, self.with_linear_state(new, fe.a @ s + fe.b @ f)
+        return force, self.with_linear_state(new, _matvec(fe.a, s) + _matvec(fe.b, f))
 
 
 class FrontEnd(eqx.Module):
