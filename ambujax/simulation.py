@@ -1061,35 +1061,59 @@ def _run(plan: _Plan, controller, peak, feedforward, static: _LoopStatic, adjoin
     return hists
 
 
+_OUTPUTS = ("pelvis_acc", "head_acc", "comp_rot_acc", "stroke", "stroke_rate", "patient_disp",
+            "suspension", "tyre_force")
+"""The trajectory's outputs of the plant (`_Segment.outputs`), in the order of `_output_rows`."""
+
+
+def _output_rows(seg: _Segment):
+    """Every output of the assembly as rows on ``[ξ_k, u_k, r_k, r_{k+1}]``, stacked: the
+    outputs of `_OUTPUTS`, the weighted outputs' plant feedthrough (`_Segment.weighted`) and
+    the filters' drive (`_Segment.filter_drive`). Returns the (rows, nx + 12) matrix, the
+    constant offsets and each block's size, in order."""
+    dtype = seg.f_mat.dtype
+
+    def row(o):
+        return jnp.concatenate([o.c, o.d_u, o.d_r, jnp.zeros((o.c.shape[0], 4), dtype)], axis=1)
+
+    mats, offs, sizes = [], [], []
+    for name in _OUTPUTS:
+        o, off = seg.outputs[name]
+        mats.append(row(o))
+        offs.append(jnp.broadcast_to(jnp.asarray(off, dtype), (o.c.shape[0],)))
+    for name in ("pelvis_wk", "head_wj"):
+        o = seg.weighted[name]
+        mats.append(row(o))
+        offs.append(jnp.zeros(o.c.shape[0], dtype))
+    mats.append(jnp.concatenate([seg.filt_x, seg.filt_u, seg.filt_r0, seg.filt_r1], axis=1))
+    offs.append(seg.filt_c)
+    sizes = tuple(m.shape[0] for m in mats)
+    return jnp.concatenate(mats), jnp.concatenate(offs), sizes
+
+
 def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
-    """The trajectory from the loop's histories: outputs, weighting filters, outcome."""
+    """The trajectory from the loop's histories: outputs, weighting filters, outcome.
+
+    Every output is linear in the recorded ``[ξ_k, u_k, r_k, r_{k+1}]``: one product per
+    stretch with the stacked rows of `_output_rows` gives them all (the plant's outputs, the
+    weighted outputs' feedthrough and the filters' drive), instead of three or four small
+    products per output."""
     r = plan.r
     nx = plan.segments[0].n_plant
     hists = [(h[0][:, :nx], *h[1:]) for h in hists]  # ξ_k: the first nx entries of ζ_k
-    segments = [(seg, h, a, b) for seg, h, a, b in
-                zip(plan.segments, hists, plan.bounds[:-1], plan.bounds[1:])]
-
-    def cat(fn):
-        return jnp.concatenate([fn(seg, h, a, b) for seg, h, a, b in segments])
-
-    def out(name):
-        def f(seg, h, a, b):
-            o, off = seg.outputs[name]
-            return o(h[0], h[2], r[a:b]) + jnp.reshape(off, (1, -1))
-        return cat(f)
-
+    parts = []
+    for seg, h, a, b in zip(plan.segments, hists, plan.bounds[:-1], plan.bounds[1:]):
+        rows, offs, sizes = _output_rows(seg)
+        inputs = jnp.concatenate([h[0], h[2], r[a:b], r[a + 1:b + 1]], axis=1)
+        parts.append(inputs @ rows.T + offs[None, :])
+    cols = _split(jnp.concatenate(parts), sizes, axis=1)
+    out = dict(zip(_OUTPUTS + ("pelvis_wk", "head_wj", "drive"), cols))
     # The weighting filters, driven by the recorded plant trajectory (exact; see the docstring).
-    filtered = _filter_outputs(
-        cat(lambda seg, h, a, b: seg.filter_drive(h[0], h[2], r[a:b], r[a + 1:b + 1])), dt)
+    filtered = _filter_outputs(out["drive"], dt)
 
-    def wout(name):
-        i = _FILTERS.index({"pelvis_wk": "Wk", "head_wj": "Wj"}[name])
-        feed = cat(lambda seg, h, a, b: seg.weighted[name](h[0], h[2], r[a:b]))[:, 0]
-        return filtered[:, i] + feed
-
-    xi_all = cat(lambda seg, h, a, b: h[0])
-    u_cmd = cat(lambda seg, h, a, b: h[1])
-    u = cat(lambda seg, h, a, b: h[2])
+    xi_all = jnp.concatenate([h[0] for h in hists])
+    u_cmd = jnp.concatenate([h[1] for h in hists])
+    u = jnp.concatenate([h[2] for h in hists])
     cstates = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[h[3] for h in hists])
     x = xi_all
     return Trajectory(
@@ -1098,17 +1122,17 @@ def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
         road=r[:-1],
         force_cmd=u_cmd,
         force=u,
-        pelvis_acc=out("pelvis_acc")[:, 0],
-        head_acc=out("head_acc")[:, 0],
-        pelvis_wk=wout("pelvis_wk"),
-        head_wj=wout("head_wj"),
-        comp_rot_acc=out("comp_rot_acc"),
-        stroke=out("stroke"),
-        stroke_rate=out("stroke_rate"),
-        patient_disp=out("patient_disp"),
+        pelvis_acc=out["pelvis_acc"][:, 0],
+        head_acc=out["head_acc"][:, 0],
+        pelvis_wk=filtered[:, _FILTERS.index("Wk")] + out["pelvis_wk"][:, 0],
+        head_wj=filtered[:, _FILTERS.index("Wj")] + out["head_wj"][:, 0],
+        comp_rot_acc=out["comp_rot_acc"],
+        stroke=out["stroke"],
+        stroke_rate=out["stroke_rate"],
+        patient_disp=out["patient_disp"],
         body_disp=x[:, 4],
-        suspension=out("suspension"),
-        tyre_force=out("tyre_force"),
+        suspension=out["suspension"],
+        tyre_force=out["tyre_force"],
         controller_state=cstates,
         status=_status(x, u, plan.valid, plan.fine_dt),
         dt=dt,
