@@ -572,14 +572,17 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
         zeta_new, o_new = _split(z, (n_in, z.shape[0] - n_in))
         # Folded, ζ_k holds the linear state after this sample's update (`_fold`).
         shown = controller.with_linear_state(cstate_new, zeta[nx:]) if folded else cstate_new
-        return (zeta_new, o_new, varying(cstate_new)), (zeta, u_cmd, u,
-                                                        controller.record(shown))
+        # The applied force is not recorded: it follows from the commanded one after the loop.
+        # Inside, the saturated force then has one use (the step's product) and its tanh and
+        # select fuse into one operation; recorded, each would be an operation of its own.
+        return (zeta_new, o_new, varying(cstate_new)), (zeta, u_cmd, controller.record(shown))
 
     if static.remat:
         body = jax.checkpoint(body)
-    (zeta, o, c_var), hist = jax.lax.scan(body, (zeta0, o0, varying(cstate0)), w_all,
-                                          unroll=static.unroll)
-    return (zeta, o, merge(c_var)), hist
+    (zeta, o, c_var), (zeta_h, u_cmd_h, rec_h) = jax.lax.scan(
+        body, (zeta0, o0, varying(cstate0)), w_all, unroll=static.unroll)
+    u_h = jax.vmap(lambda c: _saturate(c, peak))(u_cmd_h) if static.saturation else u_cmd_h
+    return (zeta, o, merge(c_var)), (zeta_h, u_cmd_h, u_h, rec_h)
 
 
 _LOOP_ADJOINT = True
