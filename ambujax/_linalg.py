@@ -231,23 +231,28 @@ def lqr_gain(a, b, q, r, s=None, *, k0=None, iterations=40):
 
 def _gauss_jordan(a, b):
     """``a⁻¹ b`` by Gauss–Jordan elimination with partial pivoting, in element-wise operations
-    only (one `jax.lax.fori_loop` over the columns of `a`): `a` (n, n), `b` (n, k)."""
+    only (one `jax.lax.fori_loop` over the columns of `a`): `a` (n, n), `b` (n, k).
+
+    The rows are not swapped: column j is eliminated with the largest |entry| among the rows
+    not yet used as pivots, that row is scaled and marked, and the solution's rows are read in
+    pivot order at the end (one gather). Each step is then one pass over the matrix (a swap
+    would add selects on dynamic rows to every element of it, and a copy)."""
     n = a.shape[0]
     m = jnp.concatenate([a, b], axis=1)
     rows = jnp.arange(n)
 
-    def column(j, m):
+    def column(j, carry):
+        m, used, order = carry
         col = m[:, j]
-        # The pivot: the largest |entry| of column j among the rows not yet used.
-        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(col), -1.0))
-        row_j, row_p = m[j], m[p]
-        m = jnp.where((rows == j)[:, None], row_p[None, :],
-                      jnp.where((rows == p)[:, None], row_j[None, :], m))
-        pivot_row = m[j] / m[j, j]
-        m = m - m[:, j][:, None] * pivot_row[None, :]
-        return jnp.where((rows == j)[:, None], pivot_row[None, :], m)
+        p = jnp.argmax(jnp.where(used, -1.0, jnp.abs(col)))
+        row_p = m[p] * (1.0 / m[p, j])
+        is_p = rows == p
+        m = jnp.where(is_p[:, None], row_p[None, :], m - col[:, None] * row_p[None, :])
+        return m, used | is_p, order.at[j].set(p.astype(order.dtype))
 
-    return jax.lax.fori_loop(0, n, column, m)[:, n:]
+    start = (m, jnp.zeros(n, bool), jnp.zeros(n, rows.dtype))
+    m, _, order = jax.lax.fori_loop(0, n, column, start)
+    return m[order, n:]
 
 
 def solve(a, b):
