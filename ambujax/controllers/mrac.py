@@ -79,7 +79,7 @@ from .._lti import c2d
 from .._ops import split
 from .. import sensors as _sensors
 from .base import Controller, FrontEnd
-from .design_model import DesignModel, _matvec, design_model
+from .design_model import DesignModel, design_model
 from .registry import ControllerSpec, Tunable, register
 
 
