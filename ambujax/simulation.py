@@ -1002,6 +1002,8 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         inputs = jnp.concatenate([r[k0:k1], r[k0 + 1:k1 + 1], jnp.ones((n, 1), dtype)], axis=1)
         errors = meas_noise[k0 + 1:k1 + 1]
         if t_map is None:
+            if not noisy:
+                return inputs @ weights.T
             noise = jnp.concatenate([jnp.zeros((n, nx_), dtype), errors], axis=1)
             return inputs @ weights.T + noise
         weights = (t_map @ weights).at[:, -1].add(_fold_const(front, nx_))
