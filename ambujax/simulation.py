@@ -359,11 +359,16 @@ class _Segment(eqx.Module):
     def n_plant(self):
         return self.model.n_states
 
+    @property
+    def filter_rows(self):
+        """(nf, nx + 12) the filters' drive from ``[ξ_k, u_k, r_k, r_{k+1}]`` (`filter_drive`)."""
+        return jnp.concatenate([self.filt_x, self.filt_u, self.filt_r0, self.filt_r1], axis=1)
+
     def filter_drive(self, x, u, r0, r1):
         """Input of the filters' recurrence ``ξ_{k+1} = Φ_f ξ_k + d_k`` over a stretch of
         samples (time along axis 0)."""
-        return (x @ self.filt_x.T + u @ self.filt_u.T + r0 @ self.filt_r0.T
-                + r1 @ self.filt_r1.T + self.filt_c[None, :])
+        return (jnp.concatenate([x, u, r0, r1], axis=-1) @ self.filter_rows.T
+                + self.filt_c[None, :])
 
 
 def _acc_offset(model, rows, force):
@@ -1034,7 +1039,8 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         steps = [(f, g) for f, g, _ in folds]
         drives = [drive(seg, k0, k1, t_map) for seg, k0, k1, (_, _, t_map)
                   in zip(segments, bounds[:-1], bounds[1:], folds)]
-        carry = (*_front_carry(front, xi0, controller.linear_state(cstate0), y0), cstate0)
+        s0 = jnp.asarray(controller.linear_state(cstate0), dtype)  # an empty default is float64
+        carry = (*_front_carry(front, xi0, s0, y0), cstate0)
     return _Plan(segments=segments, params=plist, state_maps=maps, r=r, meas_noise=meas_noise,
                  drives=drives, steps=steps, front=front, carry=carry, valid=valid,
                  fine_dt=fine_dt, t=t, bounds=tuple(bounds))
@@ -1090,7 +1096,7 @@ def _output_rows(seg: _Segment):
         o = seg.weighted[name]
         mats.append(row(o))
         offs.append(jnp.zeros(o.c.shape[0], dtype))
-    mats.append(jnp.concatenate([seg.filt_x, seg.filt_u, seg.filt_r0, seg.filt_r1], axis=1))
+    mats.append(seg.filter_rows)
     offs.append(seg.filt_c)
     sizes = tuple(m.shape[0] for m in mats)
     return jnp.concatenate(mats), jnp.concatenate(offs), sizes

@@ -81,6 +81,15 @@ def test_folded_ride_is_the_ride(name):
         _close(folded.controller_state, plain.controller_state, 10 * rtol)
 
 
+@pytest.mark.parametrize("name", ["sof", "mrac"])
+def test_a_float32_ride_stays_float32(name):
+    """Folding brings the controller's matrices and linear state into the loop: they are cast
+    to the ride's dtype (a float64 leftover would promote the whole loop)."""
+    ride = S.simulate(PARAMS, ROAD, CONTROLLERS[name](), duration=0.1, dtype=jnp.float32)
+    for field in ("x", "force", "force_cmd", "pelvis_wk", "stroke"):
+        assert getattr(ride, field).dtype == jnp.float32, field
+
+
 def test_folded_gradient_is_the_gradient():
     """Reverse mode through the folded loop (its step matrices now hold the controller's
     matrices too, so their cotangents reach the controller's settings through the folding)."""

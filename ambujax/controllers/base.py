@@ -60,8 +60,7 @@ class Controller(eqx.Module):
 
     def linear_state(self, state):
         """The (n_s,) linear state of the front end held in `state` (empty by default)."""
-        return jnp.zeros((0,), jax.tree_util.tree_leaves(state)[0].dtype
-                         if jax.tree_util.tree_leaves(state) else float)
+        return jnp.zeros((0,))
 
     def with_linear_state(self, state, s):
         """`state` with the front end's linear state `s` (n_s,) put in (default: unchanged)."""
