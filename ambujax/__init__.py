@@ -69,5 +69,6 @@ from .simulation import simulate as simulate  # noqa: E402
 from .simulation import LoadChange as LoadChange  # noqa: E402
 from .simulation import LoadSchedule as LoadSchedule  # noqa: E402
 from .simulation import SensorNoise as SensorNoise  # noqa: E402
+from ._xla import compiler_options as compiler_options  # noqa: E402
 
 __version__ = "0.1.0"

@@ -44,6 +44,8 @@ import time
 
 import numpy as np
 
+from . import _xla
+
 KMH = 1.0 / 3.6
 
 TARGETS = {
@@ -130,7 +132,7 @@ def _sim_program(duration, dt, dtype_name):
 
     dtype = jnp.dtype(dtype_name)
 
-    @eqx.filter_jit
+    @_xla.jit
     def run(params, road, controller, speed):
         return S.simulate(params, road, controller, speed=speed, duration=duration, dt=dt,
                           dtype=dtype)
@@ -195,35 +197,35 @@ the loop stays a stable plant step (the feedback's values do not change its cost
 
 
 @functools.lru_cache(maxsize=None)
-def _floor_program(unroll):
+def _floor_program(unroll, stacked=True):
     """The floor: a bare `lax.scan` of ambujax's loop shape, jitted. Per sample: the (4, ny)
-    static feedback of the readings through tanh, one (nx + ny, nx) step matrix on the state and
-    one (nx + ny, 4) on the forces, the drive added, the state and force recorded."""
+    static feedback of the readings through tanh, the step on the state and the forces — one
+    (nx + ny, nx + 4) product of ``[ξ; u]`` (`stacked`), or an (nx + ny, nx) product on the
+    state plus an (nx + ny, 4) one on the forces — the drive added, the state and force
+    recorded."""
     import jax
     import jax.numpy as jnp
 
     def run(f_mat, g_mat, gain, drive, xi0, y0):
         nx = f_mat.shape[1]
+        fg_mat = jnp.concatenate([f_mat, g_mat], axis=1)
 
         def body(carry, w):
             xi, y = carry
             u = jnp.tanh(gain @ y)
-            z = f_mat @ xi + g_mat @ u + w
+            if stacked:
+                z = fg_mat @ jnp.concatenate([xi, u]) + w
+            else:
+                z = f_mat @ xi + g_mat @ u + w
             return (z[:nx], z[nx:]), (xi, u)
 
         return jax.lax.scan(body, (xi0, y0), drive, unroll=unroll)[1]
 
-    return jax.jit(run)
+    return _xla.jit(run)
 
 
-def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
-    """The loop's floor: a bare `jax.lax.scan` of the shape of ambujax's closed loop, on its
-    real passive plant (the isolated model's exact step matrices and the benchmark road's drive,
-    ambujax's own set-up, computed outside the timing), with a static 4 x ny feedback of the
-    readings through tanh and the state and force recorded at every sample, at the simulator's
-    default unroll. Nothing else: no controller state, no saturation, no filters, no metrics.
-
-    **Returns:** ``floor_run_s`` (best of `repeats`), ``floor_us_per_sample``, the shapes."""
+def _floor_stages(duration, dt, dtype):
+    """The floor's two programs, compiled and ready to time (name -> thunk), and its shapes."""
     import inspect
 
     import jax
@@ -232,9 +234,7 @@ def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
     from . import params as P
     from . import simulation as S
 
-    if unroll is None:
-        unroll = inspect.signature(S.simulate).parameters["unroll"].default
-    n = int(round(duration / dt))
+    unroll = inspect.signature(S.simulate).parameters["unroll"].default
     dtype = jnp.dtype(dtype)
     plan = _plan_program(float(duration), float(dt), dtype.name)(
         P.Params(), _bench_road(duration), _controller("passive"), jnp.asarray(20 * KMH, dtype))
@@ -243,11 +243,46 @@ def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
     gain = jnp.full((4, ny), FLOOR_GAIN, dtype)
     xi0, y0, _ = plan.carry
     args = (seg.f_mat, seg.g_mat, gain, plan.drives[0], xi0, y0)
-    run = _floor_program(int(unroll))
-    jax.block_until_ready(run(*args))
-    t = _best(lambda: run(*args), repeats)
-    return {"floor_run_s": t, "floor_us_per_sample": t / n * 1e6, "floor_unroll": int(unroll),
-            "floor_step_matrix": [int(nx + ny), int(nx)], "floor_feedback": [4, int(ny)]}
+    stages = {}
+    for stacked, key in ((True, "floor_one_product_run_s"), (False, "floor_two_products_run_s")):
+        run = _floor_program(int(unroll), stacked)
+        jax.block_until_ready(run(*args))
+        stages[key] = functools.partial(run, *args)
+    info = {"floor_unroll": int(unroll), "floor_step_matrix": [int(nx + ny), int(nx)],
+            "floor_feedback": [4, int(ny)]}
+    return stages, info
+
+
+def _floor_figures(times, n):
+    t = min(times["floor_one_product_run_s"], times["floor_two_products_run_s"])
+    return {"floor_run_s": t, "floor_us_per_sample": t / n * 1e6}
+
+
+def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
+    """The loop's floor: a bare `jax.lax.scan` of the shape of ambujax's closed loop, on its
+    real passive plant (the isolated model's exact step matrices and the benchmark road's drive,
+    ambujax's own set-up, computed outside the timing), with a static 4 x ny feedback of the
+    readings through tanh and the state and force recorded at every sample, at the simulator's
+    default unroll. Nothing else: no controller state, no saturation, no filters, no metrics.
+    The step is timed written both ways (`_floor_program`: one stacked product, two products),
+    and the floor is the faster.
+
+    **Returns:** ``floor_run_s`` (best of `repeats`, the faster form),
+    ``floor_one_product_run_s``, ``floor_two_products_run_s``, ``floor_us_per_sample``, the
+    shapes."""
+    stages, info = _floor_stages(duration, dt, dtype)
+    out = _time_alternated(stages, repeats)
+    return {**_floor_figures(out, int(round(duration / dt))), **out, **info}
+
+
+def _time_alternated(stages, repeats):
+    """Best time of each thunk of `stages` over `repeats` rounds, the thunks alternated within
+    each round, so that a slow period of the machine hits all alike."""
+    out = {name: math.inf for name in stages}
+    for _ in range(max(1, int(repeats))):
+        for name, fn in stages.items():
+            out[name] = min(out[name], _best(fn, 1))
+    return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -260,12 +295,18 @@ def _plan_program(duration, dt, dtype_name):
 
     n = int(round(duration / dt))
 
-    @eqx.filter_jit
+    @_xla.jit
     def plan(params, road, controller, speed):
         return S._plan(params, road, controller, speed, None, None, config="isolated",
                        n_steps=n, dt=dt, dtype=jnp.dtype(dtype_name), check_dt=True)
 
     return plan
+
+
+def _xla_program(compiled):
+    """JAX's compiled program inside an `equinox` one (`ambujax._xla.jit(...).lower(...)
+    .compile()`), for its text and its analyses."""
+    return getattr(compiled, "compiled", compiled)
 
 
 def _loop_kernels(compiled, unroll, n_steps):
@@ -274,7 +315,7 @@ def _loop_kernels(compiled, unroll, n_steps):
     the unroll factor."""
     import re
 
-    text = compiled.as_text()
+    text = _xla_program(compiled).as_text()
     body_name = None
     for m in re.finditer(r" while\([^\n]*?body=(%[\w.\-]+)[^\n]*?known_trip_count\":\{\"n\":"
                          r"\"(\d+)\"", text):
@@ -292,9 +333,10 @@ def _loop_kernels(compiled, unroll, n_steps):
     return work / unroll
 
 
-def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
-    """Where one ride of controller `kind` spends its time: each stage of the simulator compiled
-    as a program of its own and timed on the previous stage's outputs —
+def _breakdown_stages(kind, duration=10.0, dt=1e-3, dtype="float64"):
+    """The stages of one ride of controller `kind`, compiled and ready to time (name -> thunk),
+    and the loop's kernels per sample. Each stage of the simulator is compiled as a program of
+    its own and timed on the previous stage's outputs —
 
     - ``setup``: `ambujax.simulation._plan` — the exact discretizations (matrix exponentials),
       the road under the wheels, the sensor errors, the loop's per-step drive;
@@ -326,17 +368,17 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
     speed = jnp.asarray(20 * KMH, dtype)
     plan_fn = _plan_program(float(duration), float(dt), dtype.name)
     plan = plan_fn(params, road, ctl, speed)
-    static = S._loop_static(plan, dt=float(dt), dtype=dtype, saturation=True, unroll=unroll,
-                            remat=False)
+    static = S._loop_static(plan, ctl, dt=float(dt), dtype=dtype, saturation=True,
+                            unroll=unroll, remat=False)
     peak = jnp.asarray(params.motor.peak_force, dtype)
-    loop_fn = eqx.filter_jit(lambda plan, c, pk: S._run(plan, c, pk, None, static, True))
+    loop_fn = _xla.jit(lambda plan, c, pk: S._run(plan, c, pk, None, static, True))
     hists = loop_fn(plan, ctl, peak)
-    asm_fn = eqx.filter_jit(lambda plan, h: S._assemble(plan, h, dt=float(dt),
-                                                        config="isolated"))
+    asm_fn = _xla.jit(lambda plan, h: S._assemble(plan, h, dt=float(dt),
+                                                 config="isolated"))
     traj = asm_fn(plan, hists)
-    met_fn = jax.jit(S.ride_metrics)
+    met_fn = _xla.jit(S.ride_metrics)
     ride_fn = _sim_program(float(duration), float(dt), dtype.name)
-    whole_fn = jax.jit(lambda p, c, s: S.ride_metrics(S.simulate(
+    whole_fn = _xla.jit(lambda p, c, s: S.ride_metrics(S.simulate(
         p, road, c, speed=s, duration=float(duration), dt=float(dt), dtype=dtype))).lower(
         params, ctl, speed).compile()
     stages = {
@@ -347,33 +389,39 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
         "ride": lambda: ride_fn(params, road, ctl, speed),
         "ride_metrics": lambda: whole_fn(params, ctl, speed),
     }
-    out = {}
-    for name, fn in stages.items():
+    for fn in stages.values():
         jax.block_until_ready(fn())  # compiled
-    for _ in range(max(1, int(repeats))):  # alternated, so a slow period hits all alike
-        for name, fn in stages.items():
-            t = _best(fn, 1)
-            out[f"{kind}_{name}_s"] = min(out.get(f"{kind}_{name}_s", math.inf), t)
-    out[f"{kind}_loop_kernels_per_sample"] = _loop_kernels(whole_fn, unroll,
-                                                           int(round(duration / dt)))
-    return out
+    kernels = _loop_kernels(whole_fn, unroll, int(round(duration / dt)))
+    return {f"{kind}_{name}_s": fn for name, fn in stages.items()}, {
+        f"{kind}_loop_kernels_per_sample": kernels}
+
+
+def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
+    """Where one ride of controller `kind` spends its time (`_breakdown_stages`): each stage's
+    best time over `repeats` rounds, the stages alternated, and the loop's kernels per
+    sample."""
+    stages, info = _breakdown_stages(kind, duration, dt, dtype)
+    return {**_time_alternated(stages, repeats), **info}
 
 
 def floor_table(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof", "mrac"),
                 log=None):
-    """The floor (`floor`) and each controller's `breakdown`, in one process, alternated, with
-    every time also as a multiple of the floor (``*_over_floor``)."""
+    """The floor (`floor`) and each controller's `breakdown`, in one process: every program
+    compiled first, then `repeats` rounds that time each once, all alternated (the best of the
+    rounds is kept), with every time also as a multiple of the floor (``*_over_floor``)."""
     say = log or (lambda message: None)
     say("  the floor: a bare lax.scan of the loop's shape")
-    out = floor(duration, dt, repeats)
+    stages, out = _floor_stages(duration, dt, "float64")
     for kind in controllers:
-        say(f"  {kind}: each stage of one ride compiled on its own and timed")
-        out.update(breakdown(kind, duration, dt, repeats))
-    fl = floor(duration, dt, repeats)["floor_run_s"]  # again, after the rides: the best of both
-    out["floor_run_s"] = min(out["floor_run_s"], fl)
-    out["floor_us_per_sample"] = out["floor_run_s"] / int(round(duration / dt)) * 1e6
-    for k in [k for k in out if k.endswith("_s") and k != "floor_run_s"
-              and k.split("_")[0] in controllers]:
+        say(f"  {kind}: each stage of one ride compiled on its own")
+        more, info = _breakdown_stages(kind, duration, dt)
+        stages.update(more)
+        out.update(info)
+    say(f"  timing them all, alternated, {max(1, int(repeats))} rounds")
+    times = _time_alternated(stages, repeats)
+    out.update(times)
+    out.update(_floor_figures(times, int(round(duration / dt))))
+    for k in [k for k in times if k.split("_")[0] in controllers]:
         out[k[:-2] + "_over_floor"] = out[k] / out["floor_run_s"]
     return out
 
@@ -413,8 +461,8 @@ def _objective_programs(problem):
         return hit[1]
 
     _, unravel = ravel_pytree(problem.space.initial())
-    fwd = jax.jit(lambda v: problem.evaluate(unravel(v))[0])
-    grad = jax.jit(jax.grad(lambda v: problem.evaluate(unravel(v))[0]))
+    fwd = _xla.jit(lambda v: problem.evaluate(unravel(v))[0])
+    grad = _xla.jit(jax.grad(lambda v: problem.evaluate(unravel(v))[0]))
     _OBJECTIVE_PROGRAMS[id(problem)] = (problem, (fwd, grad))
     return fwd, grad
 
@@ -440,8 +488,8 @@ def gradient_memory_mb(duration=20.0, dt=1e-3, remat=True):
         one = D.Problem(space=space, batch=sc, reference={k: jnp.ones(1) for k in D.COMFORT},
                         duration=float(duration), dt=float(dt), remat=bool(remat))
         zz = one.space.initial()
-        _COMPILED[key] = jax.jit(jax.grad(lambda q: one.evaluate(q)[0])).lower(zz).compile()
-    mem = _COMPILED[key].memory_analysis()
+        _COMPILED[key] = _xla.jit(jax.grad(lambda q: one.evaluate(q)[0])).lower(zz).compile()
+    mem = _xla_program(_COMPILED[key]).memory_analysis()
     if mem is None:
         return float("nan")
     total = mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes
@@ -522,7 +570,7 @@ def gemm(n=2048, repeats=5):
     for name, dt in (("dgemm", jnp.float64), ("sgemm", jnp.float32)):
         a = jnp.asarray(rng.standard_normal((n, n)), dt)
         b = jnp.asarray(rng.standard_normal((n, n)), dt)
-        f = jax.jit(jnp.dot)
+        f = _xla.jit(jnp.dot)
         jax.block_until_ready(f(a, b))
         t = _best(lambda: f(a, b), repeats)
         out[f"{name}_{n}_GFLOPs"] = 2.0 * n ** 3 / t / 1e9
@@ -572,15 +620,15 @@ def _batch_program(kind, duration, dt, dtype_name, n_devices=1, layout="vmap"):
     else:
         raise ValueError(f"layout = {layout!r} must be 'vmap' or 'map'.")
     if n_devices == 1:
-        return jax.jit(many), dtype
+        return _xla.jit(many), dtype
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_devices]), ("designs",))
     spec = jax.sharding.PartitionSpec("designs")
-    return jax.jit(jax.shard_map(many, mesh=mesh, in_specs=spec, out_specs=spec,
+    return _xla.jit(jax.shard_map(many, mesh=mesh, in_specs=spec, out_specs=spec,
                                  check_vma=False)), dtype
 
 
 def _cost_flops(compiled):
-    ca = compiled.cost_analysis()
+    ca = _xla_program(compiled).cost_analysis()
     if isinstance(ca, (list, tuple)):
         ca = ca[0] if ca else {}
     return float(ca.get("flops", float("nan"))) if ca else float("nan")

@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _xla
 from ._checks import (FINITE, NONNEGATIVE, POSITIVE, Range, concrete_call, fmt, is_traced,
                       message)
 
@@ -601,7 +602,7 @@ def validate(params: Params) -> Params:
     return params
 
 
-@jax.jit
+@_xla.jit
 def _broken(params):
     return jnp.stack([jnp.any(bad) for bad, _ in _violations(params)])
 

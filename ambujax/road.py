@@ -57,6 +57,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from . import _checks as C
+from . import _xla
 
 __all__ = [
     "Road",
@@ -725,7 +726,7 @@ class ISO8608(Road):
         return z_grid[i0] * (1 - frac) + z_grid[i1] * frac
 
 
-@eqx.filter_jit
+@_xla.jit
 def _iso8608_grid(road: ISO8608) -> tuple[Array, Array]:
     return road._grid()
 

@@ -57,6 +57,7 @@ from . import params as P
 from . import sensors as _sensors
 from . import validation as _validation
 from . import _linalg
+from . import _xla
 from ._checks import FINITE, NONNEGATIVE, POSITIVE, check_range
 from ._checks import integer as _integer
 from ._lti import c2d
@@ -518,13 +519,20 @@ class _LoopStatic(eqx.Module):
     remat: bool = eqx.field(static=True)
     n_s: int | None = eqx.field(static=True, default=None)
     """Length of the controller's folded linear state (`FrontEnd`); None: not folded."""
+    stacked: bool = eqx.field(static=True, default=True)
+    """The step as one product, ``[F G] [ζ; u]``, instead of ``F ζ + G u``. On a CPU one
+    product per sample is the faster loop, but the worse one to differentiate in a vmapped
+    batch, so the differentiated loop (`_plant_loop_fwd`) takes the two products."""
 
 
-def _loop_static(plan: "_Plan", *, dt, dtype, saturation, unroll, remat) -> _LoopStatic:
-    """The loop's static settings for the ride `plan`."""
+def _loop_static(plan: "_Plan", controller, *, dt, dtype, saturation, unroll,
+                 remat) -> _LoopStatic:
+    """The loop's static settings for the ride `plan` under `controller` (the motors off: the
+    force is a constant zero, its product folds away, and the step stays ``F ζ``)."""
     return _LoopStatic(dt=dt, nx=plan.segments[0].n_plant, dtype=jnp.dtype(dtype),
                        saturation=saturation, unroll=unroll, remat=remat,
-                       n_s=None if plan.front is None else plan.front.a.shape[0])
+                       n_s=None if plan.front is None else plan.front.a.shape[0],
+                       stacked=not isinstance(controller, Passive))
 
 
 def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
@@ -556,6 +564,9 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
     def varying(cstate):
         return [c for c, f in zip(jax.tree_util.tree_leaves(cstate), fixed) if not f]
 
+    if static.stacked:
+        fg_mat = jnp.concatenate([f_mat, g_mat], axis=1)
+
     def body(carry, inputs):
         w_k, f_k = inputs
         zeta, o, c_var = carry
@@ -573,7 +584,10 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
         if f_k is not None:
             u_cmd = u_cmd + f_k
         u = _saturate(u_cmd, peak) if static.saturation else u_cmd
-        z = f_mat @ zeta + g_mat @ u + w_k
+        if static.stacked:
+            z = fg_mat @ jnp.concatenate([zeta, u]) + w_k
+        else:
+            z = f_mat @ zeta + g_mat @ u + w_k
         zeta_new, o_new = _split(z, (n_in, z.shape[0] - n_in))
         # Folded, ζ_k holds the linear state after this sample's update (`_fold`).
         shown = controller.with_linear_state(cstate_new, zeta[nx:]) if folded else cstate_new
@@ -625,7 +639,8 @@ def _plant_loop_fwd(perturbed, args, static):
     # The linearized loop (its forward pass and, transposed, the backward scan) is unrolled
     # less than the forward-only loop: the backward body is several times larger, and its
     # copies, not its speed, set the gradient's compile time.
-    lin_static = dataclasses.replace(static, unroll=min(static.unroll, _GRAD_UNROLL))
+    lin_static = dataclasses.replace(static, unroll=min(static.unroll, _GRAD_UNROLL),
+                                     stacked=False)
 
     def f(d):
         return _loop(f_mat, g_mat, *eqx.combine(d, nondiff), lin_static)
@@ -1151,15 +1166,15 @@ def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
     )
 
 
-@eqx.filter_jit
+@_xla.jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
               fold, n_steps, dt,
               saturation, dtype, unroll, remat, adjoint, check_dt):
     plan = _plan(params, road, controller, speed, load_change, noise, config=config,
                  n_steps=n_steps, dt=dt, dtype=dtype, check_dt=check_dt, fold=fold)
-    static = _loop_static(plan, dt=dt, dtype=dtype, saturation=saturation, unroll=unroll,
-                          remat=remat)
+    static = _loop_static(plan, controller, dt=dt, dtype=dtype, saturation=saturation,
+                          unroll=unroll, remat=remat)
     hists = _run(plan, controller, params.motor.peak_force, feedforward, static, adjoint)
     return _assemble(plan, hists, dt=dt, config=config)
 

@@ -63,6 +63,7 @@ import numpy as np
 import scipy.linalg
 
 from . import _linalg
+from . import _xla
 from . import comfort
 from . import model as _model
 from . import params as P
@@ -106,7 +107,7 @@ def fastest_frequency(params: P.Params, config: str = "isolated") -> jax.Array:
     return jnp.maximum(f_plant, FILTER_FREQUENCY)
 
 
-@functools.partial(jax.jit, static_argnums=1)
+@_xla.jit
 def _mass_stiffness(params, config):
     model = _model.build_model(params, config)
     return model.mass, model.stiffness

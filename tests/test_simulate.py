@@ -632,8 +632,8 @@ def test_stages_compose_to_the_ride():
         plan = S._plan(params, road, ctl, jnp.asarray(20 / 3.6), load, None,
                        config="isolated", n_steps=n, dt=dt, dtype=jnp.float64, check_dt=True)
         assert len(plan.segments) == 2 and plan.bounds == (0, 250, 400)
-        static = S._loop_static(plan, dt=dt, dtype=jnp.float64, saturation=True, unroll=8,
-                                remat=False)
+        static = S._loop_static(plan, ctl, dt=dt, dtype=jnp.float64, saturation=True,
+                                unroll=8, remat=False)
         hists = S._run(plan, ctl, params.motor.peak_force, None, static, True)
         return S._assemble(plan, hists, dt=dt, config="isolated")
 

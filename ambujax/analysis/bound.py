@@ -51,6 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _xla
 from .. import params as P
 from ..controllers import Passive
 from ..design import Problem
@@ -187,7 +188,7 @@ def information_start(problem: Problem, preview: float) -> np.ndarray:
     return np.asarray(starts)
 
 
-@eqx.filter_jit
+@_xla.jit
 def _commands(problem: Problem, params, controller):
     return problem.rides(params, controller).force_cmd
 

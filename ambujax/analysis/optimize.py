@@ -70,6 +70,7 @@ import numpy as np
 import optax
 
 from .. import _checks as C
+from .. import _xla
 from .. import io
 from .. import params as P
 from ..io import recorder
@@ -223,7 +224,7 @@ def _lagr(problem, z, lam, mu):
     return obj + _lagrangian(g, lam, mu), (obj, g, aux)
 
 
-@eqx.filter_jit
+@_xla.jit
 def _evaluate_step(problem, state: ALState):
     """Augmented Lagrangian, objective, constraints, diagnostics and gradient at `state.z`;
     `finite` is False when anything is not finite or a scenario failed. Compiled once per
@@ -237,7 +238,7 @@ def _evaluate_step(problem, state: ALState):
     return lval, obj, g, aux, grad, finite
 
 
-@eqx.filter_jit
+@_xla.jit
 def _advance(problem, state: ALState, lval, grad, g, settings: ALSettings):
     """One inner step (L-BFGS or Adam), and every `inner` iterations the multiplier and penalty
     update."""

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _xla
 from .. import params as P
 from ..controllers import Passive
 from ..design import CONSTRAINTS, DEFAULT_SCENARIOS, Scenario, constraint, scenario_batch
@@ -99,7 +100,7 @@ def _run(params, controller, group, duration, dt):
         out["reduction_a_w_pct"] = 100.0 * (1.0 - out["a_w"] / ref["a_w"])
         return out
 
-    fn = jax.jit(lambda xs: jax.lax.map(lambda x: one(*x), xs))
+    fn = _xla.jit(lambda xs: jax.lax.map(lambda x: one(*x), xs))
     out = fn((batch.road, batch.speed, batch.payload_mass, batch.payload_dx, batch.payload_dy,
               factor, scale))
     return {k: np.asarray(v) for k, v in out.items()}

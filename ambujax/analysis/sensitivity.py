@@ -93,6 +93,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from .. import _xla
 from .. import design as D
 from .. import params as P
 from ..design import Problem, design_space, read_design, resolve
@@ -267,11 +268,12 @@ def _all_scenarios(problem, theta, unravel):
 
 _JACOBIAN_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 """The Jacobian is one large program that runs once per report: compiled with LLVM's
-optimizations off it compiles about 40 % faster and runs about twice as long, which is the
-shorter total on CPU (measured on the project's 2-core machine)."""
+optimizations off (on top of `ambujax._xla.COMPILER_OPTIONS`) it compiles about 40 % faster and
+runs about twice as long, which is the shorter total on CPU (measured on the project's 2-core
+machine, before those options)."""
 
 
-@functools.partial(eqx.filter_jit, compiler_options=_JACOBIAN_COMPILER_OPTIONS)
+@_xla.jit(options=_JACOBIAN_COMPILER_OPTIONS)
 def _jacobian(problem: Problem, phys: P.Params, values: dict):
     """Per-scenario quantities (S, 7), their Jacobian (S, 7, N) with respect to the flat
     vector of (phys, values), and the status (S,). One compiled function."""
@@ -293,14 +295,14 @@ _FD_CHUNK = 4
 """Finite-difference points per compiled call (a fixed shape: one compilation)."""
 
 
-@eqx.filter_jit
+@_xla.jit
 def _evaluate_points(problem: Problem, phys: P.Params, values: dict, thetas):
     """Per-scenario quantities (C, S, 7) and status (C, S) at `_FD_CHUNK` flat points."""
     _, unravel = ravel_pytree((phys, values))
     return jax.vmap(lambda th: _all_scenarios(problem, th, unravel))(thetas)
 
 
-@functools.partial(eqx.filter_jit, compiler_options=_JACOBIAN_COMPILER_OPTIONS)
+@_xla.jit(options=_JACOBIAN_COMPILER_OPTIONS)
 def _objective_hvp(problem: Problem, phys: P.Params, values: dict, tangents):
     """Exact ``(∇²J) t`` of the objective for each row of `tangents` (k, N)."""
     theta, unravel = ravel_pytree((phys, values))

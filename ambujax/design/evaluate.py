@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _checks as C
+from .. import _xla
 from .. import params as P
 from .. import validation as _validation
 from ..controllers import Passive
@@ -312,7 +313,7 @@ def check_margin(name: str, value) -> float:
                     "It is the fraction of each limit a design must keep free (0.01: 1 %).")
 
 
-@eqx.filter_jit
+@_xla.jit
 def _reference_rides(problem: "Problem"):
     """The statuses and metrics of the non-isolated rides of `problem`'s scenarios; one
     compiled program per problem structure (a later problem of the same structure reuses
@@ -373,10 +374,10 @@ def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, 
                    uncertainty=uncertainty)
 
 
-_FORWARD = eqx.filter_jit(lambda problem, z: problem.evaluate(z))
+_FORWARD = _xla.jit(lambda problem, z: problem.evaluate(z))
 
 
-@eqx.filter_jit
+@_xla.jit
 def _forward_design(problem: Problem, params: P.Params, controller):
     trajs = problem.rides(params, controller)
     return (*problem.assess(params, trajs), trajs)

@@ -15,6 +15,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from .. import _xla
 from .. import params as P
 from ..design import CONSTRAINTS, Problem
 from ..simulation import status_word
@@ -126,8 +127,8 @@ def comfort_table(problem: Problem, checks: dict, names) -> str:
     return "\n".join(lines)
 
 
-_RIDES = eqx.filter_jit(lambda problem, params, controller, config:
-                        problem.rides(params, controller, config))
+_RIDES = _xla.jit(lambda problem, params, controller, config:
+                  problem.rides(params, controller, config))
 
 
 def rides(problem: Problem, params: P.Params, controller, config: str = "isolated"):

@@ -32,8 +32,11 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
     """With ideal sensors and a long leak the estimate from the front axle's chassis sensors is
     the road the simulator drives under the front wheels (the wheel's equation of motion and the
     integral of its velocity, no road knowledge); the lead-0 tap, at a speed where the wheelbase
-    is 800 whole samples, is that estimate 800 samples earlier, bit for bit, and so the rear
-    wheels' road (so is the lead-0 tap: the gradient test feeds it). With its zero gain the ride is the base controller's, bit for bit."""
+    is 800 whole samples, is that estimate 800 samples earlier (to rounding: the buffered and
+    the recorded estimate are computed in different kernels; a delay one sample off differs by
+    ten orders of magnitude more), and so the rear wheels' road (so is the lead-0 tap: the
+    gradient test feeds it). With its zero gain the ride is the base controller's, to rounding
+    (the two programs are fused apart)."""
     p = ambujax.Params()
     base = _sof()
     ctrl = WithPreview(base, Preview.from_params(p, leak=1e4))
@@ -44,7 +47,10 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
     assert road[:, :2].max() > 0.09  # the hump (0.1 m) is under the front wheels in the ride
     # The estimate at sample k is read with the sensors at k (the road at k).
     np.testing.assert_allclose(road_hat, road[:, :2], atol=2e-5)
-    np.testing.assert_array_equal(rear[800:], road_hat[:-800])
+    tol = 1e-13 * float(np.max(np.abs(road_hat)))
+    np.testing.assert_allclose(rear[800:], road_hat[:-800], rtol=0, atol=tol)
+    for off in (799, 801):
+        assert np.max(np.abs(rear[off:] - road_hat[:-off])) > 1e6 * tol
     np.testing.assert_allclose(rear, road[:, 2:], atol=2e-5)
     assert road[:, 2:].max() > 0.09  # and the rear wheels' too
     # The base controller's step on its own, not folded into the plant's step (folding regroups
@@ -54,8 +60,9 @@ def test_road_estimate_is_the_road_and_the_delay_is_exact_at_the_sample_level():
         alone = _ride(base)
     finally:
         S._FOLD_FRONT_END = old
-    np.testing.assert_array_equal(np.asarray(alone.x), np.asarray(traj.x))
-    np.testing.assert_array_equal(np.asarray(alone.force), np.asarray(traj.force))
+    for name in ("x", "force"):  # each signal to 1e-12 of its own peak
+        a, b = np.asarray(getattr(alone, name)), np.asarray(getattr(traj, name))
+        assert np.all(np.abs(b - a) <= 1e-12 * np.max(np.abs(a), axis=0)), name
 
 
 def test_leak_high_passes_the_estimate():

@@ -46,8 +46,8 @@ def test_an_ideal_scanner_reads_the_road_ahead_and_the_taps_read_the_same_places
     road the front wheels meet `AHEAD` samples later, and the delay line read one wheelbase
     back (+ the look-ahead) is that entry 1000 samples earlier, bit for bit, and the road under
     the rear wheels now: the taps' delays grow by distance / v, so each tap reads the place on
-    the road it read without the scanner. With zero gain the ride is the base controller's,
-    bit for bit."""
+    the road it read without the scanner. With zero gain the ride is the base controller's, to
+    rounding (the two programs are fused apart)."""
     ctrl = _scan_preview(RoadScanner(distance=DISTANCE))
     traj = _ride(ctrl)
     road = np.asarray(traj.road)
@@ -69,7 +69,9 @@ def test_an_ideal_scanner_reads_the_road_ahead_and_the_taps_read_the_same_places
         alone = _ride(_sof())
     finally:
         S._FOLD_FRONT_END = old
-    np.testing.assert_array_equal(np.asarray(alone.x), np.asarray(traj.x))
+    x_alone, x = np.asarray(alone.x), np.asarray(traj.x)
+    # Each state to 1e-12 of its own peak.
+    assert np.all(np.abs(x - x_alone) <= 1e-12 * np.max(np.abs(x_alone), axis=0))
 
 
 def test_a_front_lead_reads_the_road_the_front_wheels_meet_later():

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import _checks as C
+from ... import _xla
 from ... import params as P
 from ... import controllers as _controllers
 from ... import validation as _validation
@@ -97,7 +98,7 @@ def chunk_traces() -> int:
 
 
 
-@eqx.filter_jit
+@_xla.jit
 @eqx.debug.assert_max_traces(max_traces=None)
 def _chunk(static: _Static, mesh, micro_batch, base: _Base, x: dict) -> dict:
     """The outputs of a chunk of points `x` (name -> (c,)), sharded over `mesh`.
