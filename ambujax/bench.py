@@ -197,12 +197,13 @@ the loop stays a stable plant step (the feedback's values do not change its cost
 
 
 @functools.lru_cache(maxsize=None)
-def _floor_program(unroll, stacked=True):
+def _floor_program(unroll, stacked=True, options=True):
     """The floor: a bare `lax.scan` of ambujax's loop shape, jitted. Per sample: the (4, ny)
     static feedback of the readings through tanh, the step on the state and the forces — one
     (nx + ny, nx + 4) product of ``[ξ; u]`` (`stacked`), or an (nx + ny, nx) product on the
     state plus an (nx + ny, 4) one on the forces — the drive added, the state and force
-    recorded."""
+    recorded. `options`: compiled with ambujax's compiler options (`ambujax._xla`), or with
+    XLA's defaults."""
     import jax
     import jax.numpy as jnp
 
@@ -221,7 +222,7 @@ def _floor_program(unroll, stacked=True):
 
         return jax.lax.scan(body, (xi0, y0), drive, unroll=unroll)[1]
 
-    return _xla.jit(run)
+    return _xla.jit(run) if options else jax.jit(run)
 
 
 def _floor_stages(duration, dt, dtype):
@@ -244,17 +245,18 @@ def _floor_stages(duration, dt, dtype):
     xi0, y0, _ = plan.carry
     args = (seg.f_mat, seg.g_mat, gain, plan.drives[0], xi0, y0)
     stages = {}
-    for stacked, key in ((True, "floor_one_product_run_s"), (False, "floor_two_products_run_s")):
-        run = _floor_program(int(unroll), stacked)
-        jax.block_until_ready(run(*args))
-        stages[key] = functools.partial(run, *args)
+    for stacked, form in ((True, "one_product"), (False, "two_products")):
+        for options, suffix in ((True, ""), (False, "_xla_defaults")):
+            run = _floor_program(int(unroll), stacked, options)
+            jax.block_until_ready(run(*args))
+            stages[f"floor_{form}{suffix}_run_s"] = functools.partial(run, *args)
     info = {"floor_unroll": int(unroll), "floor_step_matrix": [int(nx + ny), int(nx)],
             "floor_feedback": [4, int(ny)]}
     return stages, info
 
 
 def _floor_figures(times, n):
-    t = min(times["floor_one_product_run_s"], times["floor_two_products_run_s"])
+    t = min(v for k, v in times.items() if k.startswith("floor_"))
     return {"floor_run_s": t, "floor_us_per_sample": t / n * 1e6}
 
 
@@ -265,10 +267,11 @@ def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
     readings through tanh and the state and force recorded at every sample, at the simulator's
     default unroll. Nothing else: no controller state, no saturation, no filters, no metrics.
     The step is timed written both ways (`_floor_program`: one stacked product, two products),
-    and the floor is the faster.
+    each compiled with ambujax's compiler options and with XLA's defaults, and the floor is the
+    fastest of the four.
 
-    **Returns:** ``floor_run_s`` (best of `repeats`, the faster form),
-    ``floor_one_product_run_s``, ``floor_two_products_run_s``, ``floor_us_per_sample``, the
+    **Returns:** ``floor_run_s`` (best of `repeats`, the fastest variant), each variant's
+    ``floor_{one_product,two_products}[_xla_defaults]_run_s``, ``floor_us_per_sample``, the
     shapes."""
     stages, info = _floor_stages(duration, dt, dtype)
     out = _time_alternated(stages, repeats)
@@ -277,11 +280,12 @@ def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
 
 def _time_alternated(stages, repeats):
     """Best time of each thunk of `stages` over `repeats` rounds, the thunks alternated within
-    each round, so that a slow period of the machine hits all alike."""
+    each round, so that a slow period of the machine hits all alike. Each turn is two calls in a
+    row, the better kept: a program's first call after another's runs on that one's caches."""
     out = {name: math.inf for name in stages}
     for _ in range(max(1, int(repeats))):
         for name, fn in stages.items():
-            out[name] = min(out[name], _best(fn, 1))
+            out[name] = min(out[name], _best(fn, 2))
     return out
 
 

@@ -179,14 +179,26 @@ def test_bench_quick_tiny_fills_in_the_baselines():
     assert "baselines: scipy" in B.table(res)
 
 
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
+def test_bench_options_tiny():
+    """benchmarks/bench_options.py: ambujax's compiler options on and off, the same programs;
+    the rides and the floor agree to rounding either way."""
+    res = _script("bench_options").bench(tiny=True)
+    _finite(res, ["mrac_ride_metrics_run_with_over_without", "floor_with_options_s",
+                  "sof_ride_metrics_compile_without_options_s"])
+    for name in ("passive_ride_metrics", "sof_ride_metrics", "mrac_ride_metrics", "floor"):
+        assert res[f"{name}_max_rel_diff"] < 1e-12, name
+
+
 @pytest.mark.slow
 def test_bench_compare_tiny():
     """The interleaved before/after benchmark, with one checkout as both versions: it runs,
     and the two copies give the same objective and gradient. Slow (about 60 s: two copies of
     the package compile their own programs)."""
-    res = _script("bench_compare").bench(ROOT, ROOT, tiny=True)
+    res = _script("bench_compare").bench(ROOT, ROOT, tiny=True, rides=True)
     _finite(res, ["before_forward_s", "after_gradient_s", "after_ratio_gradient_over_forward",
-                  "speedup_gradient", "objective_after"])
+                  "speedup_gradient", "objective_after", "before_mrac_metrics_s",
+                  "after_sof_trajectory_s", "ride_after_over_before_passive_metrics"])
     assert res["objective_rel_diff"] == 0.0
     assert res["gradient_max_rel_diff"] == 0.0
 
