@@ -823,7 +823,7 @@ QUICK = {"sim_duration": 2.0, "scipy_duration": 2.0, "repeats": 3, "batch_sizes"
          "fd_pairs": 2, "opt_iter": 4, "memory_duration": 20.0, "dt": 1e-3, "scenarios": None,
          "method": None, "controllers": ("passive", "mrac"),
          "stages": ("forward", "floor", "batch", "optimization", "gradient"),
-         "floor_controllers": ("passive", "sof", "mrac")}
+         "floor_controllers": ("passive", "sof", "mrac"), "floor_duration": 10.0}
 TINY = {"sim_duration": 0.2, "scipy_duration": 0.2, "repeats": 1, "batch_sizes": (8,),
         "batch_duration": 0.2, "chunk": 8, "gemm_n": 256, "grad_duration": 1.0, "fd_pairs": 1,
         "opt_iter": 3, "memory_duration": 0.2, "dt": 2e-3, "scenarios": "watt",
@@ -875,7 +875,8 @@ def quick(tiny=False, log=None, compare=None) -> dict:
     res["baselines"] = compare is not None
     if "floor" in cfg["stages"]:
         say("floor: the bare loop, and each ride's stages compiled on their own")
-        res["floor"] = floor_table(cfg["sim_duration"], dt, cfg["repeats"],
+        res["floor"] = floor_table(cfg.get("floor_duration", cfg["sim_duration"]), dt,
+                                   cfg["repeats"],
                                    cfg["floor_controllers"], log=say)
     say(f"batch: simulations/s at {max(cfg['batch_sizes'])} designs")
     res["batch"] = batch(cfg["batch_sizes"], ("float64",), kinds,
@@ -941,7 +942,8 @@ def rows(res) -> list:
                         f.get("control_forced_response_passive_run_s"), sp, "-", None, "s"))
     fl = res.get("floor")
     if fl is not None:
-        out.append(_row(f"the loop's floor: a bare lax.scan of the loop's shape, {d:g} s "
+        d_fl = res["settings"].get("floor_duration", d)
+        out.append(_row(f"the loop's floor: a bare lax.scan of the loop's shape, {d_fl:g} s "
                         "(ambujax.bench.floor)", fl["floor_run_s"], None, None, "-", None, "s"))
         for kind in res["settings"].get("floor_controllers", ()):
             static = kind != "mrac"
@@ -956,8 +958,9 @@ def rows(res) -> list:
     out.append(_row(f"compile time, {pretty.get(main, main)} simulation (first call)", c, None,
                     None, f"<= {TARGETS['compile_s']:g} s", c <= TARGETS["compile_s"], "s"))
     if g is not None:
-        out.append(_row("compile time, design-objective gradient (first call)",
-                        g["gradient_compile_s"], None, None, "-", None, "s"))
+        gc = g["gradient_compile_s"]
+        out.append(_row("compile time, design-objective gradient (first call)", gc, None, None,
+                        f"<= {TARGETS['compile_s']:g} s", gc <= TARGETS["compile_s"], "s"))
     bd = b["duration_s"]
     for kind in kinds:
         for key in [k for k in b if k.startswith(f"sims_per_s_{kind}_float64_")]:
