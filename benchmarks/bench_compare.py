@@ -17,8 +17,8 @@ With ``--rides``, one 10 s ride of the passive, SOF and MRAC controllers of each
 (`ambujax._xla`; none for a checkout older than them), timed in the same rounds.
 
 Run: ``python benchmarks/bench_compare.py BEFORE AFTER [--rounds R] [--repeats N]
-[--duration S] [--rides] [--ride-duration S] [--json FILE]`` with BEFORE and AFTER the roots of two checkouts (e.g. a
-``git worktree`` of the previous commit and this one).
+[--duration S] [--rides] [--ride-duration S] [--json FILE]`` with BEFORE and AFTER the roots of
+two checkouts (e.g. a ``git worktree`` of the previous commit and this one).
 """
 
 from __future__ import annotations
