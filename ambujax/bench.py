@@ -225,8 +225,10 @@ def _floor_program(unroll, stacked=True, options=True):
     return _xla.jit(run) if options else jax.jit(run)
 
 
-def _floor_stages(duration, dt, dtype):
-    """The floor's two programs, compiled and ready to time (name -> thunk), and its shapes."""
+def _floor_stages(duration, dt, dtype, unroll=None):
+    """The floor's four programs (`_floor_program`: one or two products, ambujax's options or
+    XLA's defaults), compiled and ready to time (name -> thunk), and its shapes; `unroll`: the
+    simulator's default if None."""
     import inspect
 
     import jax
@@ -235,7 +237,8 @@ def _floor_stages(duration, dt, dtype):
     from . import params as P
     from . import simulation as S
 
-    unroll = inspect.signature(S.simulate).parameters["unroll"].default
+    if unroll is None:
+        unroll = inspect.signature(S.simulate).parameters["unroll"].default
     dtype = jnp.dtype(dtype)
     plan = _plan_program(float(duration), float(dt), dtype.name)(
         P.Params(), _bench_road(duration), _controller("passive"), jnp.asarray(20 * KMH, dtype))
@@ -273,7 +276,7 @@ def floor(duration=10.0, dt=1e-3, repeats=5, unroll=None, dtype="float64"):
     **Returns:** ``floor_run_s`` (best of `repeats`, the fastest variant), each variant's
     ``floor_{one_product,two_products}[_xla_defaults]_run_s``, ``floor_us_per_sample``, the
     shapes."""
-    stages, info = _floor_stages(duration, dt, dtype)
+    stages, info = _floor_stages(duration, dt, dtype, unroll)
     out = _time_alternated(stages, repeats)
     return {**_floor_figures(out, int(round(duration / dt))), **out, **info}
 
@@ -411,8 +414,8 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
 def floor_table(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof", "mrac"),
                 log=None):
     """The floor (`floor`) and each controller's `breakdown`, in one process: every program
-    compiled first, then `repeats` rounds that time each once, all alternated (the best of the
-    rounds is kept), with every time also as a multiple of the floor (``*_over_floor``)."""
+    compiled first, then `repeats` rounds that time each in turn (`_time_alternated`; the best
+    of the rounds is kept), with every time also as a multiple of the floor (``*_over_floor``)."""
     say = log or (lambda message: None)
     say("  the floor: a bare lax.scan of the loop's shape")
     stages, out = _floor_stages(duration, dt, "float64")

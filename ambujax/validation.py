@@ -53,7 +53,6 @@ coarser dt; ``allow_coarse_dt=True`` runs it with a `CoarseSampleWarning`.
 
 from __future__ import annotations
 
-import functools
 import math
 import warnings
 

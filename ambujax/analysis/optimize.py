@@ -63,7 +63,6 @@ import time
 from pathlib import Path
 from typing import Callable, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np

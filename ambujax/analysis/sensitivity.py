@@ -83,7 +83,6 @@ atomically.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import time
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import equinox as eqx
 import numpy as np
 
 from .. import _xla
