@@ -20,7 +20,10 @@ def test_unknown_option_is_left_out(monkeypatch):
     monkeypatch.setitem(_xla.COMPILER_OPTIONS, "xla_no_such_option_in_any_xla", True)
     opts = _xla.compiler_options()
     assert "xla_no_such_option_in_any_xla" not in opts
-    assert opts["xla_cpu_use_fusion_emitters"] is False
+    # Every other option is kept exactly where this XLA knows it (jaxlib 0.10 knows them all).
+    for name, value in _xla.COMPILER_OPTIONS.items():
+        if name != "xla_no_such_option_in_any_xla":
+            assert (opts.get(name, "absent") == value) == _xla._known(name, value), name
     assert ambujax.compiler_options() == opts
     f = _xla.jit(lambda x: 2.0 * x)
     assert float(f(jnp.asarray(3.0))) == 6.0
