@@ -243,8 +243,10 @@ def _floor_stages(duration, dt, dtype, unroll=None):
     if unroll is None:
         unroll = inspect.signature(S.simulate).parameters["unroll"].default
     dtype = jnp.dtype(dtype)
-    plan = _plan_program(float(duration), float(dt), dtype.name)(
-        P.Params(), _bench_road(duration), _controller("passive"), jnp.asarray(20 * KMH, dtype))
+    # The drive of a controller that reads the sensors (a passive ride's has the plant state's
+    # rows alone), its front end not folded in: the plant's and the readings' rows.
+    plan = _plan_program(float(duration), float(dt), dtype.name, fold=False)(
+        P.Params(), _bench_road(duration), _controller("sof"), jnp.asarray(20 * KMH, dtype))
     seg = plan.segments[0]
     nx, ny = seg.f_mat.shape[1], seg.f_mat.shape[0] - seg.f_mat.shape[1]
     gain = jnp.full((4, ny), FLOOR_GAIN, dtype)
@@ -296,8 +298,9 @@ def _time_alternated(stages, repeats):
 
 
 @functools.lru_cache(maxsize=None)
-def _plan_program(duration, dt, dtype_name):
-    """jit of the simulator's set-up stage (`ambujax.simulation._plan`) for one ride."""
+def _plan_program(duration, dt, dtype_name, fold=True):
+    """jit of the simulator's set-up stage (`ambujax.simulation._plan`) for one ride (`fold`:
+    a controller's front end folded into the step matrices, as `simulate` does)."""
     import equinox as eqx
     import jax.numpy as jnp
 
@@ -308,7 +311,8 @@ def _plan_program(duration, dt, dtype_name):
     @_xla.jit
     def plan(params, road, controller, speed):
         return S._plan(params, road, controller, speed, None, None, config="isolated",
-                       n_steps=n, dt=dt, dtype=jnp.dtype(dtype_name), check_dt=True)
+                       n_steps=n, dt=dt, dtype=jnp.dtype(dtype_name), check_dt=True,
+                       fold=fold)
 
     return plan
 

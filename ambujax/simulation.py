@@ -10,12 +10,13 @@ part of the same exact discretization — the plant followed by the filters is o
 system, discretized as a whole — so the weighted accelerations are exact functions of the
 continuous trajectory, not of a resampled signal. They do not feed back, so they are not stepped
 inside the loop: the loop carries only the plant, and after it the filters' states follow from the
-recorded plant trajectory by the same exact recurrence, regrouped into blocks of samples
+recorded plant trajectory by the same exact recurrence, regrouped into nested blocks of samples
 (`_filter_outputs`: its constants depend only on the sample interval). This keeps the loop's
 matrix-vector product at 44 × 20 instead of 58 × 34.
 
 At every sample the controller sees only the sensors (`ambujax.sensors`), returns commanded
-motor forces, and the motors' smooth saturation is applied before the force is held.
+motor forces, and the motors' smooth saturation is applied before the force is held. A passive
+ride reads no sensors, so its loop steps the plant state alone (20 × 20, `_reads_sensors`).
 
 **Folded front ends.** A controller whose input first passes through fixed linear maps and
 linear filters (a static output feedback, the MRAC's modal transform, reference model and
@@ -433,42 +434,23 @@ _FILTERS = ("Wk", "Wj")
 """The weighting filters appended to the plant, in order: Wk on the pelvis, Wj on the head."""
 
 
-_FILTER_BLOCK = 64
-"""Samples per block of `_filter_outputs` (fastest of 32 … 256 on a 2-core CPU)."""
+_FILTER_BLOCKS = (8, 8)
+"""Block lengths of `_filter_outputs`, innermost first: samples per block, then blocks per
+block of the next level (see `_filter_blocks`)."""
 
 
-@functools.lru_cache(maxsize=16)
-def _filter_blocks(dt: float, block: int = _FILTER_BLOCK):
-    """Host-side (float64) constants of the blocked filter recurrence, for one sample interval.
+def _block_matrices(phi, c, block):
+    """For ``ξ_{k+1} = Φ ξ_k + d_k`` read as ``y_k = C ξ_k`` (host-side, float64), the constants
+    of one level of blocking with L = `block` samples per block and ``h_m = C Φ^m``:
 
-    ``Φ_f`` is the exact one-step transition of the Wk and Wj filters (block diagonal: the same
-    block the augmented discretization computes) and ``C`` maps their states to the two weighted
-    outputs. With ``L = block`` samples per block and ``h_m = C Φ_f^m``, returns
-
-    - ``local`` (L nf, L · 2): outputs inside a block from the block's own drive
+    - ``local`` (L nf, L n_out): outputs inside a block from the block's own drive
       (``y_m = Σ_{i<m} h_{m−1−i} d_i``, a lower-triangular block-Toeplitz matrix);
     - ``inject`` (L nf, nf): the state at the next block's start from the block's drive
-      (``Σ_i Φ_f^{L−1−i} d_i``);
-    - ``jump`` (nf, nf): ``Φ_f^L``;
-    - ``free`` (nf, L · 2): outputs inside a block from the state at its start (``C Φ_f^m``).
+      (``Σ_i Φ^{L−1−i} d_i``);
+    - ``jump`` (nf, nf): ``Φ^L``, the state's transition from one block's start to the next;
+    - ``free`` (nf, L n_out): outputs inside a block from the state at its start (``C Φ^m``).
     """
-    from scipy.linalg import expm  # host-side constants: no tracing, no compilation
-
-    blocks = []
-    with jax.ensure_compile_time_eval():
-        for name in _FILTERS:
-            a, _, c, _ = (np.asarray(m) for m in comfort.weighting_state_space(name))
-            blocks.append((expm(a * dt), c))
-    nf = sum(phi.shape[0] for phi, _ in blocks)
-    phi = np.zeros((nf, nf))
-    c = np.zeros((len(blocks), nf))
-    i = 0
-    for j, (p_j, c_j) in enumerate(blocks):
-        k = p_j.shape[0]
-        phi[i:i + k, i:i + k] = p_j
-        c[j, i:i + k] = c_j[0]
-        i += k
-    n_out = c.shape[0]
+    nf, n_out = phi.shape[0], c.shape[0]
     powers = [np.eye(nf)]
     for _ in range(block):
         powers.append(powers[-1] @ phi)
@@ -482,30 +464,82 @@ def _filter_blocks(dt: float, block: int = _FILTER_BLOCK):
             powers[block], free.reshape(nf, block * n_out))
 
 
-def _filter_outputs(drive, dt):
-    """The weighted outputs' filter part ``C ξ_k`` for k = 0 … N − 1, from the filters' drive
-    ``d_k`` (N, nf) of ``ξ_{k+1} = Φ_f ξ_k + d_k`` with ``ξ_0 = 0``, in the dtype of `drive`.
+@functools.lru_cache(maxsize=16)
+def _filter_blocks(dt: float, blocks: tuple[int, ...] = _FILTER_BLOCKS):
+    """Host-side (float64) constants of the blocked filter recurrence, for one sample interval:
+    one `_block_matrices` tuple per level of `blocks`.
 
-    Exact (it is the recurrence, regrouped): the samples are taken in blocks of L; inside a
-    block the response to the block's own drive is one matrix product with a constant
-    block-Toeplitz matrix, and only the states at the blocks' starts are stepped in sequence
-    (N / L steps of ``ξ ← Φ_f^L ξ + …``). Returns (N, 2): Wk at the pelvis, Wj at the head.
+    ``Φ_f`` is the exact one-step transition of the Wk and Wj filters (block diagonal: the same
+    block the augmented discretization computes) and ``C`` maps their states to the two weighted
+    outputs. The first level blocks the samples with that recurrence and those outputs; each
+    further level blocks the previous level's blocks, with the previous ``jump`` as its
+    transition and the state itself as its output (``C = I``): the states at the previous
+    level's block starts are a recurrence of the same form, driven by its ``inject`` terms.
     """
+    from scipy.linalg import expm  # host-side constants: no tracing, no compilation
+
+    parts = []
+    with jax.ensure_compile_time_eval():
+        for name in _FILTERS:
+            a, _, c, _ = (np.asarray(m) for m in comfort.weighting_state_space(name))
+            parts.append((expm(a * dt), c))
+    nf = sum(p.shape[0] for p, _ in parts)
+    phi = np.zeros((nf, nf))
+    c = np.zeros((len(parts), nf))
+    i = 0
+    for j, (p_j, c_j) in enumerate(parts):
+        k = p_j.shape[0]
+        phi[i:i + k, i:i + k] = p_j
+        c[j, i:i + k] = c_j[0]
+        i += k
+    levels = []
+    for block in blocks:
+        levels.append(_block_matrices(phi, c, block))
+        phi, c = levels[-1][2], np.eye(nf)
+    return tuple(levels)
+
+
+def _blocked_recurrence(drive, levels):
+    """``y_k = C ξ_k`` for k = 0 … N − 1 of ``ξ_{k+1} = Φ ξ_k + d_k``, ``ξ_0 = 0``, from the
+    drive (N, nf) and the `_filter_blocks` levels (their first's ``C`` and ``Φ``).
+
+    Exact (the recurrence, regrouped): the samples are taken in blocks of L; inside a block the
+    response to the block's own drive is one product with the constant block-Toeplitz
+    ``local``, and the response to the state at the block's start one product with ``free``.
+    The states at the blocks' starts are the same kind of recurrence, one per block, driven by
+    the blocks' ``inject`` terms: the next level blocks it again, and the last one steps it in
+    a scan. Nested levels keep every block short, so the Toeplitz products stay small (their
+    cost grows with L), while the scan still takes only N / (L₁ L₂ …) steps.
+    """
+    (local, inject, jump, free), rest = levels[0], levels[1:]
     n, nf = drive.shape
-    dtype = drive.dtype
-    local, inject, jump, free = (jnp.asarray(m, dtype) for m in _filter_blocks(float(dt)))
     block = local.shape[0] // nf
     n_out = local.shape[1] // block
     n_blocks = -(-n // block)
-    d = jnp.concatenate([drive, jnp.zeros((n_blocks * block - n, nf), dtype)])
+    d = jnp.concatenate([drive, jnp.zeros((n_blocks * block - n, nf), drive.dtype)])
     d = d.reshape(n_blocks, block * nf)
+    e = d @ inject
+    if rest:
+        starts = _blocked_recurrence(e, rest)
+    else:
+        def step(xi, e_b):
+            return jump @ xi + e_b, xi
 
-    def step(xi, e):
-        return jump @ xi + e, xi
-
-    _, starts = jax.lax.scan(step, jnp.zeros(nf, dtype), d @ inject, unroll=8)
+        _, starts = jax.lax.scan(step, jnp.zeros(nf, drive.dtype), e, unroll=8)
     y = d @ local + starts @ free
     return y.reshape(n_blocks * block, n_out)[:n]
+
+
+def _filter_outputs(drive, dt, blocks: tuple[int, ...] | None = None):
+    """The weighted outputs' filter part ``C ξ_k`` for k = 0 … N − 1, from the filters' drive
+    ``d_k`` (N, nf) of ``ξ_{k+1} = Φ_f ξ_k + d_k`` with ``ξ_0 = 0``, in the dtype of `drive`:
+    the blocked recurrence (`_blocked_recurrence`) with the block lengths `blocks` (default
+    `_FILTER_BLOCKS`). Returns (N, 2): Wk at the pelvis, Wj at the head.
+    """
+    blocks = _FILTER_BLOCKS if blocks is None else tuple(blocks)
+    levels = [tuple(jnp.asarray(m, drive.dtype) for m in level)
+              for level in _filter_blocks(float(dt), blocks)]
+    return _blocked_recurrence(drive, levels)
 
 
 class _LoopStatic(eqx.Module):
@@ -523,16 +557,29 @@ class _LoopStatic(eqx.Module):
     """The step as one product, ``[F G] [ζ; u]``, instead of ``F ζ + G u``. On a CPU one
     product per sample is the faster loop, but the worse one to differentiate in a vmapped
     batch, so the differentiated loop (`_plant_loop_fwd`) takes the two products."""
+    reads: bool = eqx.field(static=True, default=True)
+    """The controller reads the sensors (`_reads_sensors`). False: the step matrices and the
+    drive have the plant state's rows only (`_plan`) and the readings stay those of the
+    start."""
+
+
+def _reads_sensors(controller) -> bool:
+    """Whether `controller` reads the sensors: all but `Passive`, whose ride steps the plant
+    state alone (its readings' rows, more than half the step's product and of its drive, would
+    have no reader)."""
+    return not isinstance(controller, Passive)
 
 
 def _loop_static(plan: "_Plan", controller, *, dt, dtype, saturation, unroll,
                  remat) -> _LoopStatic:
     """The loop's static settings for the ride `plan` under `controller` (the motors off: the
-    force is a constant zero, its product folds away, and the step stays ``F ζ``)."""
+    force is a constant zero, its product folds away, the step stays ``F ζ`` and forms the
+    plant state alone: nothing reads the readings)."""
+    passive = not _reads_sensors(controller)
     return _LoopStatic(dt=dt, nx=plan.segments[0].n_plant, dtype=jnp.dtype(dtype),
                        saturation=saturation, unroll=unroll, remat=remat,
                        n_s=None if plan.front is None else plan.front.a.shape[0],
-                       stacked=not isinstance(controller, Passive))
+                       stacked=not passive, reads=not passive)
 
 
 def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
@@ -588,7 +635,7 @@ def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
             z = fg_mat @ jnp.concatenate([zeta, u]) + w_k
         else:
             z = f_mat @ zeta + g_mat @ u + w_k
-        zeta_new, o_new = _split(z, (n_in, z.shape[0] - n_in))
+        zeta_new, o_new = _split(z, (n_in, z.shape[0] - n_in)) if static.reads else (z, o)
         # Folded, ζ_k holds the linear state after this sample's update (`_fold`).
         shown = controller.with_linear_state(cstate_new, zeta[nx:]) if folded else cstate_new
         # The applied force is not recorded: it follows from the commanded one after the loop.
@@ -916,7 +963,8 @@ class _Plan(eqx.Module):
     r: jax.Array  # (N + 1, 4) road heights under the wheels at the samples (m)
     meas_noise: jax.Array  # (N + 1, ny) sensor errors (and constant readings)
     drives: list  # (k1 − k0, len(z)) per-step additive terms of each stretch
-    steps: list  # (F, G) step matrices of each stretch (`_fold`: with the front end folded)
+    steps: list  # (F, G) step matrices of each stretch (`_fold`: with the front end folded;
+    # the plant state's rows alone for a controller that reads no sensors, `_reads_sensors`)
     front: object  # the controller's `FrontEnd` (its readout padded to ny), or None
     carry: tuple  # the loop's initial (ζ_0, o_0, controller state)
     valid: jax.Array  # the validation layer's rules hold for the (traced) values
@@ -1006,23 +1054,27 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
     front = _front_end(controller, cstate0, seg1.s_x.shape[0], dtype) if fold else None
     # The readings' errors are zero without noise, chassis sensors or a scanner: not added.
     noisy = noise is not None or chassis or scan
+    reads = _reads_sensors(controller)
 
     def drive(seg, k0, k1, t_map=None):
         """Per-step additive terms of steps k0..k1-1 (road, constant force, sensor noise):
         ``[w_k; S w_k + D_r r_{k+1} + offset + noise]`` with ``w_k = G_0 r_k + G_1 r_{k+1} +
         const``, as one product of ``[r_k, r_{k+1}, 1]`` with their (nx + ny, 9) weights (the
         small matrices are formed once, not inside the per-sample arithmetic); with a folded
-        front end, mapped by `t_map` (`_fold`) into the folded terms."""
+        front end, mapped by `t_map` (`_fold`) into the folded terms; for a controller that
+        reads no sensors (`_reads_sensors`), ``w_k`` alone."""
         n = k1 - k0
         nx_ = seg.g_0.shape[0]
         w0 = jnp.concatenate([seg.g_0, seg.s_x @ seg.g_0])
         w1 = jnp.concatenate([seg.g_1, seg.s_x @ seg.g_1 + seg.sensors.d_r])
         c = seg.const + jnp.concatenate([jnp.zeros(nx_, dtype), seg.sensor_offset])
         weights = jnp.concatenate([w0, w1, c[:, None]], axis=1)
+        if not reads:
+            weights = weights[:nx_]
         inputs = jnp.concatenate([r[k0:k1], r[k0 + 1:k1 + 1], jnp.ones((n, 1), dtype)], axis=1)
         errors = meas_noise[k0 + 1:k1 + 1]
         if t_map is None:
-            if not noisy:
+            if not noisy or not reads:  # the errors are those of readings nothing reads
                 return inputs @ weights.T
             noise = jnp.concatenate([jnp.zeros((n, nx_), dtype), errors], axis=1)
             return inputs @ weights.T + noise
@@ -1046,7 +1098,8 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         segments.append(seg)
         plist.append(p_next)
     if front is None:
-        steps = [(seg.f_mat, seg.g_mat) for seg in segments]
+        steps = [(seg.f_mat, seg.g_mat) if reads else (seg.f_mat[:nx], seg.g_mat[:nx])
+                 for seg in segments]
         drives = [drive(seg, k0, k1) for seg, k0, k1 in zip(segments, bounds[:-1], bounds[1:])]
         carry = (xi0, y0, cstate0)
     else:
@@ -1087,53 +1140,69 @@ def _run(plan: _Plan, controller, peak, feedforward, static: _LoopStatic, adjoin
     return hists
 
 
-_OUTPUTS = ("pelvis_acc", "head_acc", "comp_rot_acc", "stroke", "stroke_rate", "patient_disp",
+_OUTPUTS = ("pelvis_acc", "stroke", "stroke_rate", "head_acc", "comp_rot_acc", "patient_disp",
             "suspension", "tyre_force")
-"""The trajectory's outputs of the plant (`_Segment.outputs`), in the order of `_output_rows`."""
+"""The trajectory's outputs of the plant (`_Segment.outputs`), in the order of `_output_rows`:
+first those `ride_metrics` reads (`_METRIC_OUTPUTS` of them), then the rest."""
+
+_METRIC_OUTPUTS = 3
+"""How many of `_OUTPUTS`, from the first, `ride_metrics` reads: they and the weighting filters'
+rows form one product, the rest another, which a program of the metrics alone leaves out."""
 
 
 def _output_rows(seg: _Segment):
-    """Every output of the assembly as rows on ``[ξ_k, u_k, r_k, r_{k+1}]``, stacked: the
-    outputs of `_OUTPUTS`, the weighted outputs' plant feedthrough (`_Segment.weighted`) and
-    the filters' drive (`_Segment.filter_drive`). Returns the (rows, nx + 12) matrix, the
-    constant offsets and each block's size, in order."""
+    """Every output of the assembly as rows on ``[ξ_k, u_k, r_k, r_{k+1}]``, stacked in two
+    groups: the outputs the metrics read (the first `_METRIC_OUTPUTS` of `_OUTPUTS`), the
+    weighted outputs' plant feedthrough (`_Segment.weighted`) and the filters' drive
+    (`_Segment.filter_drive`); then the other outputs. Returns per group the (rows, nx + 12)
+    matrix, the constant offsets and each block's size, in order."""
     dtype = seg.f_mat.dtype
 
     def row(o):
         return jnp.concatenate([o.c, o.d_u, o.d_r, jnp.zeros((o.c.shape[0], 4), dtype)], axis=1)
 
-    mats, offs, sizes = [], [], []
-    for name in _OUTPUTS:
-        o, off = seg.outputs[name]
-        mats.append(row(o))
-        offs.append(jnp.broadcast_to(jnp.asarray(off, dtype), (o.c.shape[0],)))
+    def plant(names):
+        mats, offs = [], []
+        for name in names:
+            o, off = seg.outputs[name]
+            mats.append(row(o))
+            offs.append(jnp.broadcast_to(jnp.asarray(off, dtype), (o.c.shape[0],)))
+        return mats, offs
+
+    mats, offs = plant(_OUTPUTS[:_METRIC_OUTPUTS])
     for name in ("pelvis_wk", "head_wj"):
         o = seg.weighted[name]
         mats.append(row(o))
         offs.append(jnp.zeros(o.c.shape[0], dtype))
     mats.append(seg.filter_rows)
     offs.append(seg.filt_c)
-    sizes = tuple(m.shape[0] for m in mats)
-    return jnp.concatenate(mats), jnp.concatenate(offs), sizes
+    more_mats, more_offs = plant(_OUTPUTS[_METRIC_OUTPUTS:])
+    return tuple((jnp.concatenate(m), jnp.concatenate(o), tuple(x.shape[0] for x in m))
+                 for m, o in ((mats, offs), (more_mats, more_offs)))
 
 
 def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
     """The trajectory from the loop's histories: outputs, weighting filters, outcome.
 
-    Every output is linear in the recorded ``[ξ_k, u_k, r_k, r_{k+1}]``: one product per
-    stretch with the stacked rows of `_output_rows` gives them all (the plant's outputs, the
-    weighted outputs' feedthrough and the filters' drive), instead of three or four small
-    products per output."""
+    Every output is linear in the recorded ``[ξ_k, u_k, r_k, r_{k+1}]``: per stretch, one
+    product with the stacked rows of `_output_rows` gives those the metrics read (the plant's
+    outputs, the weighted outputs' feedthrough and the filters' drive), another the other
+    outputs, instead of three or four small products per output."""
     r = plan.r
     nx = plan.segments[0].n_plant
     hists = [(h[0][:, :nx], *h[1:]) for h in hists]  # ξ_k: the first nx entries of ζ_k
-    parts = []
+    names = (_OUTPUTS[:_METRIC_OUTPUTS] + ("pelvis_wk", "head_wj", "drive"),
+             _OUTPUTS[_METRIC_OUTPUTS:])
+    parts, sizes = ([], []), None
     for seg, h, a, b in zip(plan.segments, hists, plan.bounds[:-1], plan.bounds[1:]):
-        rows, offs, sizes = _output_rows(seg)
         inputs = jnp.concatenate([h[0], h[2], r[a:b], r[a + 1:b + 1]], axis=1)
-        parts.append(inputs @ rows.T + offs[None, :])
-    cols = _split(jnp.concatenate(parts), sizes, axis=1)
-    out = dict(zip(_OUTPUTS + ("pelvis_wk", "head_wj", "drive"), cols))
+        groups = _output_rows(seg)
+        sizes = [g[2] for g in groups]
+        for part, (rows, offs, _) in zip(parts, groups):
+            part.append(inputs @ rows.T + offs[None, :])
+    out = {}
+    for group, part, size in zip(names, parts, sizes):
+        out.update(zip(group, _split(jnp.concatenate(part), size, axis=1)))
     # The weighting filters, driven by the recorded plant trajectory (exact; see the docstring).
     filtered = _filter_outputs(out["drive"], dt)
 

@@ -160,6 +160,59 @@ def test_weighted_acceleration_matches_continuous_filter_reference():
     assert np.max(np.abs(blocked - step)) <= 1e-12 * np.max(np.abs(step))
 
 
+@pytest.mark.parametrize("blocks,n", [((64,), 1237), ((8,), 1237), ((8, 8), 1237),
+                                      ((16, 8), 1000), ((4, 4, 4), 1237), ((8, 8), 5)])
+def test_blocked_filter_recurrence_is_the_recurrence(blocks, n):
+    """`_filter_outputs` with one, two or three levels of blocks (`_blocked_recurrence`) gives
+    the Wk/Wj filters' recurrence ``ξ_{k+1} = Φ_f ξ_k + d_k``, ``y_k = C ξ_k`` stepped one
+    sample at a time, for lengths that fill no block exactly and one shorter than a block."""
+    from scipy.linalg import expm
+
+    from ambujax import comfort
+
+    dt = 1e-3
+    phis, cs = [], []
+    for name in S._FILTERS:
+        a, _, c, _ = (np.asarray(v) for v in comfort.weighting_state_space(name))
+        phis.append(expm(a * dt))
+        cs.append(c[0])
+    nf = sum(len(c) for c in cs)
+    phi, c_mat = np.zeros((nf, nf)), np.zeros((2, nf))
+    i = 0
+    for j, (p_j, c_j) in enumerate(zip(phis, cs)):
+        k = len(c_j)
+        phi[i:i + k, i:i + k], c_mat[j, i:i + k] = p_j, c_j
+        i += k
+    drive = np.random.default_rng(n).standard_normal((n, nf))
+    xi, want = np.zeros(nf), np.empty((n, 2))
+    for k in range(n):
+        want[k] = c_mat @ xi
+        xi = phi @ xi + drive[k]
+    got = np.asarray(S._filter_outputs(jnp.asarray(drive), dt, blocks))
+    assert got.shape == (n, 2)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.max(np.abs(want)))
+
+
+def test_passive_ride_steps_the_plant_state_alone():
+    """A passive ride's loop forms the plant state only (`simulation._reads_sensors`): it is
+    the ride of a controller that reads every sensor and commands nothing (a skyhook of gain
+    0, whose loop steps the readings too), and sensor errors, read by nothing, change
+    nothing."""
+    p = P.Params()
+    road = R.WattHump(start=HUMP_START)
+    kw = dict(speed=SPEED, duration=1.5)
+    passive = S.simulate(p, road, Passive(), **kw)
+    reading = S.simulate(p, road, Skyhook(0.0), **kw)
+    noisy = S.simulate(p, road, Passive(), noise=S.SensorNoise(
+        std=(1e-4, 1e-3, 1e-3, 1e-3, 1e-2, 1e-2), seed=4), **kw)
+    for name in ("x", "pelvis_wk", "head_wj", "stroke", "tyre_force"):
+        want = np.asarray(getattr(reading, name))
+        for got in (passive, noisy):
+            np.testing.assert_allclose(np.asarray(getattr(got, name)), want, rtol=0,
+                                       atol=1e-12 * np.max(np.abs(want)), err_msg=name)
+    assert np.max(np.abs(np.asarray(passive.x))) > 0
+
+
 def test_skyhook_matches_sampled_data_reference():
     p = P.Params()
     gain, dt = 3000.0, 1e-3
