@@ -263,6 +263,79 @@ def _floor_stages(duration, dt, dtype, unroll=None):
     return stages, info
 
 
+BOUND_LEVELS = ("drive", "outputs", "metrics")
+"""The floor's loop with, in turn, more of the work a passive ride's metrics need around it
+(`_bound_program`)."""
+
+
+@functools.lru_cache(maxsize=None)
+def _bound_program(level, unroll, sizes):
+    """The floor's loop (`_floor_program`) inside the least a ride with ambujax's metrics does
+    around any loop of that shape, to `level` (`BOUND_LEVELS`): ``drive``, the per-step
+    additive terms formed from the road (one (N, 9) x (9, nx + ny) product, as the simulator
+    forms them); ``outputs``, with the outputs the metrics read (the first group of
+    `ambujax.simulation._output_rows`, of block sizes `sizes`) and their peaks; ``metrics``,
+    with the Wk/Wj weighting filters and the ISO 2631-1 metrics too (`ride_metrics`' a_w,
+    a_w_head, VDV, MTVV). No set-up (the step matrices, road heights and weights are given),
+    no controller, no outcome checks: a bound that a passive or static-feedback ride can only
+    approach, not a ride."""
+    import jax.numpy as jnp
+
+    from . import comfort
+    from . import simulation as S
+
+    loop = _floor_program(unroll, True, True)
+
+    def run(f_mat, g_mat, gain, weights, r, rows, offs, xi0, y0, dt):
+        n = r.shape[0] - 1
+        inputs = jnp.concatenate([r[:-1], r[1:], jnp.ones((n, 1), r.dtype)], axis=1)
+        xi, u = loop(f_mat, g_mat, gain, inputs @ weights.T, xi0, y0)
+        if level == "drive":
+            return xi, u
+        out = jnp.concatenate([xi, u, r[:-1], r[1:]], axis=1) @ rows.T + offs[None, :]
+        peaks = jnp.max(jnp.abs(out[:, :sum(sizes[:-3])]), axis=0)
+        if level == "outputs":
+            return peaks, jnp.max(jnp.abs(out[:, sum(sizes[:-3]):]), axis=0)
+        fb = sum(sizes[:-1])
+        filtered = S._filter_outputs(out[:, fb:], dt)
+        a_w, a_h = filtered[:, 0] + out[:, fb - 2], filtered[:, 1] + out[:, fb - 1]
+        return (peaks, comfort.rms(a_w), comfort.rms(a_h), comfort.vdv(a_w, dt),
+                comfort.mtvv(a_w, dt), jnp.max(jnp.abs(u)))
+
+    return _xla.jit(run)  # dt, a Python float, is static under equinox's jit
+
+
+def _bound_stages(duration, dt, dtype, unroll=None):
+    """`_bound_program` at each of `BOUND_LEVELS` on the floor's plant, road and feedback,
+    compiled and ready to time (``bound_<level>_s`` -> thunk)."""
+    import inspect
+
+    import jax
+    import jax.numpy as jnp
+
+    from . import params as P
+    from . import simulation as S
+
+    if unroll is None:
+        unroll = inspect.signature(S.simulate).parameters["unroll"].default
+    dtype = jnp.dtype(dtype)
+    plan = _plan_program(float(duration), float(dt), dtype.name, fold=False)(
+        P.Params(), _bench_road(duration), _controller("sof"), jnp.asarray(20 * KMH, dtype))
+    seg = plan.segments[0]
+    ny = seg.f_mat.shape[0] - seg.f_mat.shape[1]
+    rows, offs, sizes = S._output_rows(seg)[0]
+    xi0, y0, _ = plan.carry
+    args = (seg.f_mat, seg.g_mat, jnp.full((4, ny), FLOOR_GAIN, dtype), S._drive_weights(seg),
+            plan.r, rows, offs, xi0, y0)
+    stages = {}
+    for level in BOUND_LEVELS:
+        run = functools.partial(_bound_program(level, int(unroll), tuple(sizes)), *args,
+                                dt=float(dt))
+        jax.block_until_ready(run())
+        stages[f"bound_{level}_s"] = run
+    return stages
+
+
 def _floor_figures(times, n):
     t = min(v for k, v in times.items() if k.startswith("floor_"))
     return {"floor_run_s": t, "floor_us_per_sample": t / n * 1e6}
@@ -445,12 +518,14 @@ def breakdown(kind, duration=10.0, dt=1e-3, repeats=5, dtype="float64"):
 
 def floor_table(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof", "mrac"),
                 log=None):
-    """The floor (`floor`) and each controller's `breakdown`, in one process: every program
+    """The floor (`floor`), the floor with a ride's least work around it (`_bound_program`,
+    ``bound_<level>_s``) and each controller's `breakdown`, in one process: every program
     compiled first, then `repeats` rounds that time each in turn (`_time_alternated`; the best
     of the rounds is kept), with every time also as a multiple of the floor (``*_over_floor``)."""
     say = log or (lambda message: None)
-    say("  the floor: a bare lax.scan of the loop's shape")
+    say("  the floor: a bare lax.scan of the loop's shape, and with a ride's work around it")
     stages, out = _floor_stages(duration, dt, "float64")
+    stages.update(_bound_stages(duration, dt, "float64"))
     for kind in controllers:
         say(f"  {kind}: each stage of one ride compiled on its own")
         more, info = _breakdown_stages(kind, duration, dt)
@@ -460,7 +535,7 @@ def floor_table(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof"
     times = _time_alternated(stages, repeats)
     out.update(times)
     out.update(_floor_figures(times, int(round(duration / dt))))
-    for k in [k for k in times if k.split("_")[0] in controllers]:
+    for k in [k for k in times if k.split("_")[0] in (*controllers, "bound")]:
         out[k[:-2] + "_over_floor"] = out[k] / out["floor_run_s"]
     return out
 

@@ -1024,6 +1024,18 @@ def _front_carry(fe, xi, s, y):
     return jnp.concatenate([xi, fe.a @ s + fe.b @ f]), fe.out_s @ s + fe.out_f @ f + fe.out_c
 
 
+def _drive_weights(seg: _Segment, reads: bool = True):
+    """The (nx + ny, 9) weights of ``[r_k, r_{k+1}, 1]`` in the loop's per-step additive term
+    ``[w_k; S w_k + D_r r_{k+1} + offset]``, ``w_k = G_0 r_k + G_1 r_{k+1} + const``; the
+    plant state's (nx, 9) rows alone unless the controller `reads` the sensors."""
+    nx = seg.g_0.shape[0]
+    w0 = jnp.concatenate([seg.g_0, seg.s_x @ seg.g_0])
+    w1 = jnp.concatenate([seg.g_1, seg.s_x @ seg.g_1 + seg.sensors.d_r])
+    c = seg.const + jnp.concatenate([jnp.zeros(nx, seg.const.dtype), seg.sensor_offset])
+    weights = jnp.concatenate([w0, w1, c[:, None]], axis=1)
+    return weights if reads else weights[:nx]
+
+
 def _plan(params, road, controller, speed, load_change, noise, *, config, n_steps, dt, dtype,
           check_dt, fold=True) -> _Plan:
     """The ride's set-up (`_Plan`): exact discretizations, road, sensor errors, loop inputs;
@@ -1065,12 +1077,7 @@ def _plan(params, road, controller, speed, load_change, noise, *, config, n_step
         reads no sensors (`_reads_sensors`), ``w_k`` alone."""
         n = k1 - k0
         nx_ = seg.g_0.shape[0]
-        w0 = jnp.concatenate([seg.g_0, seg.s_x @ seg.g_0])
-        w1 = jnp.concatenate([seg.g_1, seg.s_x @ seg.g_1 + seg.sensors.d_r])
-        c = seg.const + jnp.concatenate([jnp.zeros(nx_, dtype), seg.sensor_offset])
-        weights = jnp.concatenate([w0, w1, c[:, None]], axis=1)
-        if not reads:
-            weights = weights[:nx_]
+        weights = _drive_weights(seg, reads)
         inputs = jnp.concatenate([r[k0:k1], r[k0 + 1:k1 + 1], jnp.ones((n, 1), dtype)], axis=1)
         errors = meas_noise[k0 + 1:k1 + 1]
         if t_map is None:

@@ -103,6 +103,7 @@ def test_bench_simulate_tiny():
                 "scipy_rk45_mrac_run_s", "control_forced_response_passive_run_s",
                 "ratio_scipy_rk45_over_ambujax_mrac", "ratio_scipy_rk45_over_ambujax_passive",
                 "ratio_control_over_ambujax_passive", "ratio_numpy_loop_over_ambujax_passive"])
+    _finite(r, [f"bound_{level}_over_floor" for level in B.BOUND_LEVELS])
     # One trace per controller (0 when an earlier test compiled the same program already).
     assert r["ambujax_passive_traces"] <= 1 and r["ambujax_mrac_traces"] <= 1
     # The baselines compute the same answer (an honest comparison).
@@ -111,6 +112,34 @@ def test_bench_simulate_tiny():
     assert r["scipy_rk45_passive_max_rel_diff_pelvis_acc"] < 1e-3
     assert r["scipy_rk45_mrac_max_rel_diff_pelvis_acc"] < 1e-3
     assert r["scipy_rk45_mrac_max_rel_diff_force"] < 1e-3
+
+
+@pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
+def test_floor_bound_does_the_rides_work():
+    """The floor's bound (`_bound_program`) forms the simulator's own drive: its loop records
+    what the floor records on the set-up's drive; and its metrics are those of the floor's
+    ride, checked on the Wk a_w from the recorded loop by the simulator's filters."""
+    from ambujax import Params, comfort
+
+    dur, dt = B.TINY["sim_duration"], B.TINY["dt"]
+    stages = B._bound_stages(dur, dt, "float64")
+    floor, _ = B._floor_stages(dur, dt, "float64")
+    xi, u = stages["bound_drive_s"]()
+    want_xi, want_u = floor["floor_one_product_run_s"]()
+    np.testing.assert_allclose(np.asarray(xi), np.asarray(want_xi), rtol=0,
+                               atol=1e-12 * float(np.max(np.abs(want_xi))))
+    metrics = stages["bound_metrics_s"]()
+    assert all(np.all(np.isfinite(np.asarray(m))) for m in metrics)
+    plan = B._plan_program(dur, dt, "float64", fold=False)(
+        Params(),
+        B._bench_road(dur), B._controller("sof"), jnp.asarray(20 * B.KMH))
+    seg = plan.segments[0]
+    rows, offs, sizes = S._output_rows(seg)[0]
+    r = plan.r
+    out = np.concatenate([xi, u, r[:-1], r[1:]], axis=1) @ np.asarray(rows).T + np.asarray(offs)
+    fb = sum(sizes[:-1])
+    a_w = np.asarray(S._filter_outputs(jnp.asarray(out[:, fb:]), dt))[:, 0] + out[:, fb - 2]
+    assert float(metrics[1]) == pytest.approx(float(comfort.rms(a_w)), rel=1e-10)
 
 
 @pytest.mark.benchmark  # a benchmark's smoke run: pytest -m benchmark
