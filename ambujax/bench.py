@@ -228,13 +228,13 @@ def _floor_program(unroll, stacked=True, options=True):
     return _xla.jit(run) if options else jax.jit(run)
 
 
-def _floor_stages(duration, dt, dtype, unroll=None):
-    """The floor's four programs (`_floor_program`: one or two products, ambujax's options or
-    XLA's defaults), compiled and ready to time (name -> thunk), and its shapes; `unroll`: the
-    simulator's default if None."""
+def _floor_plan(duration, dt, dtype, unroll=None):
+    """The floor's ride: the set-up (`_plan_program`) of the benchmark's road under a controller
+    that reads the sensors (a passive ride's drive has the plant state's rows alone), its front
+    end not folded in, so that the step matrices and the drive have the plant's and the
+    readings' rows; the unroll (the simulator's default if None) and the floor's feedback."""
     import inspect
 
-    import jax
     import jax.numpy as jnp
 
     from . import params as P
@@ -243,13 +243,22 @@ def _floor_stages(duration, dt, dtype, unroll=None):
     if unroll is None:
         unroll = inspect.signature(S.simulate).parameters["unroll"].default
     dtype = jnp.dtype(dtype)
-    # The drive of a controller that reads the sensors (a passive ride's has the plant state's
-    # rows alone), its front end not folded in: the plant's and the readings' rows.
     plan = _plan_program(float(duration), float(dt), dtype.name, fold=False)(
         P.Params(), _bench_road(duration), _controller("sof"), jnp.asarray(20 * KMH, dtype))
+    f_mat = plan.segments[0].f_mat
+    ny = f_mat.shape[0] - f_mat.shape[1]
+    return plan, int(unroll), jnp.full((4, ny), FLOOR_GAIN, dtype)
+
+
+def _floor_stages(duration, dt, dtype, unroll=None):
+    """The floor's four programs (`_floor_program`: one or two products, ambujax's options or
+    XLA's defaults), compiled and ready to time (name -> thunk), and its shapes; `unroll`: the
+    simulator's default if None."""
+    import jax
+
+    plan, unroll, gain = _floor_plan(duration, dt, dtype, unroll)
     seg = plan.segments[0]
     nx, ny = seg.f_mat.shape[1], seg.f_mat.shape[0] - seg.f_mat.shape[1]
-    gain = jnp.full((4, ny), FLOOR_GAIN, dtype)
     xi0, y0, _ = plan.carry
     args = (seg.f_mat, seg.g_mat, gain, plan.drives[0], xi0, y0)
     stages = {}
@@ -264,7 +273,7 @@ def _floor_stages(duration, dt, dtype, unroll=None):
 
 
 BOUND_LEVELS = ("drive", "outputs", "metrics")
-"""The floor's loop with, in turn, more of the work a passive ride's metrics need around it
+"""The floor's loop with, in turn, more of the work a ride's metrics need around it
 (`_bound_program`)."""
 
 
@@ -308,25 +317,15 @@ def _bound_program(level, unroll, sizes):
 def _bound_stages(duration, dt, dtype, unroll=None):
     """`_bound_program` at each of `BOUND_LEVELS` on the floor's plant, road and feedback,
     compiled and ready to time (``bound_<level>_s`` -> thunk)."""
-    import inspect
-
     import jax
-    import jax.numpy as jnp
 
-    from . import params as P
     from . import simulation as S
 
-    if unroll is None:
-        unroll = inspect.signature(S.simulate).parameters["unroll"].default
-    dtype = jnp.dtype(dtype)
-    plan = _plan_program(float(duration), float(dt), dtype.name, fold=False)(
-        P.Params(), _bench_road(duration), _controller("sof"), jnp.asarray(20 * KMH, dtype))
+    plan, unroll, gain = _floor_plan(duration, dt, dtype, unroll)
     seg = plan.segments[0]
-    ny = seg.f_mat.shape[0] - seg.f_mat.shape[1]
     rows, offs, sizes = S._output_rows(seg)[0]
     xi0, y0, _ = plan.carry
-    args = (seg.f_mat, seg.g_mat, jnp.full((4, ny), FLOOR_GAIN, dtype), S._drive_weights(seg),
-            plan.r, rows, offs, xi0, y0)
+    args = (seg.f_mat, seg.g_mat, gain, S._drive_weights(seg), plan.r, rows, offs, xi0, y0)
     stages = {}
     for level in BOUND_LEVELS:
         run = functools.partial(_bound_program(level, int(unroll), tuple(sizes)), *args,
