@@ -191,6 +191,36 @@ def forward(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "skyhook"
     return out, trajs
 
 
+def save_choices(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof", "mrac")):
+    """A ride's metrics the two ways a caller gets them from `simulate`, timed alternated
+    (`_time_alternated`): the trajectory, then `ride_metrics` of it (two calls, the metrics
+    evaluated eagerly, ``<kind>_trajectory_then_metrics_s``), and ``save="metrics"`` (one
+    program of the metrics alone, ``<kind>_save_metrics_s``); with their ratio and the largest
+    relative difference of the metrics."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import params as P
+    from . import simulation as S
+
+    params, road = P.Params(), _bench_road(duration)
+    speed = jnp.asarray(20 * KMH)
+    kw = dict(speed=speed, duration=float(duration), dt=float(dt))
+    stages, out = {}, {}
+    for kind in controllers:
+        ctl = _controller(kind, params)
+        both = (lambda c=ctl: S.ride_metrics(S.simulate(params, road, c, **kw)),
+                lambda c=ctl: S.simulate(params, road, c, save="metrics", **kw))
+        a, b = (jax.block_until_ready(f()) for f in both)  # compiled
+        out[f"{kind}_save_metrics_max_rel_diff"] = max(_rel_diff(b[k], a[k]) for k in a)
+        stages[f"{kind}_trajectory_then_metrics_s"], stages[f"{kind}_save_metrics_s"] = both
+    out.update(_time_alternated(stages, repeats))
+    for kind in controllers:
+        out[f"{kind}_save_metrics_speedup"] = (out[f"{kind}_trajectory_then_metrics_s"]
+                                               / out[f"{kind}_save_metrics_s"])
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 # The loop's floor, and where a ride's time goes
 

@@ -60,6 +60,7 @@ from . import validation as _validation
 from . import _linalg
 from . import _xla
 from ._checks import FINITE, NONNEGATIVE, POSITIVE, check_range
+from ._checks import choice as _choice
 from ._checks import integer as _integer
 from ._lti import c2d
 from ._ops import split as _split
@@ -250,6 +251,10 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(f, tree)
 
 
+SAVE = ("trajectory", "metrics")
+"""What `simulate` can return (its `save`): the whole `Trajectory`, or its `ride_metrics`."""
+
+
 def simulate(
     params: P.Params,
     road: Road,
@@ -267,7 +272,8 @@ def simulate(
     remat: bool = False,
     allow_coarse_dt: bool = False,
     feedforward=None,
-) -> Trajectory:
+    save: str = "trajectory",
+) -> "Trajectory | dict":
     """Simulate the ambulance over `road` under `controller`.
 
     **Arguments:**
@@ -294,6 +300,10 @@ def simulate(
     - `feedforward`: an (N, 4) array of forces (N), added to the controller's command at each
       sample (before the saturation): an open-loop force schedule, e.g. the non-causal bound
       of `ambujax.analysis.bound`. Dynamic and differentiable; None: no feedforward.
+    - `save`: what comes back (`SAVE`): ``"trajectory"``, every signal at every sample; or
+      ``"metrics"``, the ride's `ride_metrics` alone, computed in the same compiled program,
+      which then forms only what they read (no trajectory arrays, no recorded controller
+      state, none of the outputs the metrics do not use): the faster way to score a ride.
 
     Every argument is checked before anything is compiled (`ambujax.validation.check_ride`):
     a bad value raises `ValueError` (or `TypeError`) naming it. Parameters that are traced
@@ -301,10 +311,12 @@ def simulate(
     a ride whose parameters break a rule, or break the dt rule, comes back failed
     (`STATUS_INVALID`, `STATUS_COARSE_DT`).
 
-    **Returns:** a `Trajectory` of ``N = round(duration / dt)`` samples. Check its `status`:
-    `ride_metrics` of a failed ride are NaN.
+    **Returns:** a `Trajectory` of ``N = round(duration / dt)`` samples (check its `status`:
+    `ride_metrics` of a failed ride are NaN); with ``save="metrics"``, the dict of
+    `ride_metrics` (NaN for a failed ride).
     """
     controller = Passive() if controller is None else controller
+    save = _choice("save", save, SAVE)
     # Everything is checked on concrete values before anything is compiled (the validation layer).
     duration, dt = _validation.check_ride(params, road, controller, config=config, speed=speed,
                                           duration=duration, dt=dt, load_change=load_change,
@@ -327,7 +339,7 @@ def simulate(
                      config=config, fold=bool(_FOLD_FRONT_END),
                      n_steps=n_steps, dt=dt, saturation=bool(saturation), dtype=dtype,
                      unroll=int(unroll), remat=bool(remat), adjoint=bool(_LOOP_ADJOINT),
-                     check_dt=not allow_coarse_dt)
+                     check_dt=not allow_coarse_dt, metrics=save == "metrics")
 
 
 
@@ -1246,13 +1258,14 @@ def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
 @eqx.debug.assert_max_traces(max_traces=None)
 def _simulate(params, road, controller, speed, load_change, noise, feedforward, *, config,
               fold, n_steps, dt,
-              saturation, dtype, unroll, remat, adjoint, check_dt):
+              saturation, dtype, unroll, remat, adjoint, check_dt, metrics=False):
     plan = _plan(params, road, controller, speed, load_change, noise, config=config,
                  n_steps=n_steps, dt=dt, dtype=dtype, check_dt=check_dt, fold=fold)
     static = _loop_static(plan, controller, dt=dt, dtype=dtype, saturation=saturation,
                           unroll=unroll, remat=remat)
     hists = _run(plan, controller, params.motor.peak_force, feedforward, static, adjoint)
-    return _assemble(plan, hists, dt=dt, config=config)
+    traj = _assemble(plan, hists, dt=dt, config=config)
+    return ride_metrics(traj) if metrics else traj
 
 
 METRICS = {

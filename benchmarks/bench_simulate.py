@@ -4,7 +4,7 @@ Measured in one process, side by side (ambujax in `ambujax.bench`, the baselines
 `baselines.py` beside this script):
 
 * **ambujax** — `ambujax.simulate` jit-compiled (exact ZOH/FOH discretization, the Wk/Wj filters
-  as extra states, every output of the trajectory) for the passive, skyhook and MRAC loops:
+  on the recorded ride, every output of the trajectory) for the passive, skyhook and MRAC loops:
   compile time (first call) and steady run time (best of N calls after compilation) reported
   separately, and the number of traces (must be 1 per controller);
 * **scipy RK45, MRAC** — the same sampled-data loop in numpy: the plant's continuous state space
@@ -18,7 +18,10 @@ Measured in one process, side by side (ambujax in `ambujax.bench`, the baselines
   tanh, state and force recorded, the simulator's unroll), and each ride's time split into its
   stages, each compiled on its own (`ambujax.bench.breakdown`: set-up, loop, assembly with the
   filters, metrics), every time also as a multiple of the floor (``*_over_floor``), with the
-  kernels per sample in each compiled loop.
+  kernels per sample in each compiled loop; and **the floor's bound** (``bound_*``: the floor's
+  loop with the least work around it that a ride's metrics need, `ambujax.bench._bound_program`);
+* **a ride's metrics, two ways** (`ambujax.bench.save_choices`): the trajectory and then
+  `ride_metrics` of it, against ``simulate(..., save="metrics")``, alternated.
 
 Each baseline's pelvis acceleration (MRAC: and motor force) is compared with ambujax's
 (``*_max_rel_diff_*``: max |difference| / max |ambujax|). Ratios are baseline time / ambujax time.
@@ -62,6 +65,8 @@ def bench(duration=10.0, dt=1e-3, repeats=5, scipy_run=True, scipy_duration=None
                              controllers=("passive",) if tiny else ("passive", "sof", "mrac")))
     for kind in controllers:
         out[f"ambujax_{kind}_over_floor"] = out[f"ambujax_{kind}_run_s"] / out["floor_run_s"]
+    out.update(B.save_choices(duration, dt, repeats,
+                              controllers=("passive",) if tiny else ("passive", "sof", "mrac")))
     out["machine"] = B.machine()
     out["versions"] = B.versions()
     if tiny:

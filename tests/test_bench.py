@@ -103,7 +103,9 @@ def test_bench_simulate_tiny():
                 "scipy_rk45_mrac_run_s", "control_forced_response_passive_run_s",
                 "ratio_scipy_rk45_over_ambujax_mrac", "ratio_scipy_rk45_over_ambujax_passive",
                 "ratio_control_over_ambujax_passive", "ratio_numpy_loop_over_ambujax_passive"])
-    _finite(r, [f"bound_{level}_over_floor" for level in B.BOUND_LEVELS])
+    _finite(r, [f"bound_{level}_over_floor" for level in B.BOUND_LEVELS]
+            + ["passive_save_metrics_speedup"])
+    assert r["passive_save_metrics_max_rel_diff"] < 1e-12
     # One trace per controller (0 when an earlier test compiled the same program already).
     assert r["ambujax_passive_traces"] <= 1 and r["ambujax_mrac_traces"] <= 1
     # The baselines compute the same answer (an honest comparison).

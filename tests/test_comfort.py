@@ -276,8 +276,8 @@ def test_running_rms_is_the_sliding_window(n, m):
     np.testing.assert_allclose(got[~late], want[~late], rtol=1e-12)
     np.testing.assert_allclose(got[late], want[late], rtol=0, atol=1e-10)
 
-    def direct(x):
-        s2 = jnp.stack([jnp.sum(x[max(0, k - m + 1):k + 1] ** 2) for k in range(n)])
+    def direct(x):  # every window summed on its own: a full convolution with m ones
+        s2 = jnp.convolve(x * x, jnp.ones(m, x.dtype))[:n]
         return jnp.max(jnp.sqrt(s2 / m))
 
     g = jax.grad(lambda x: comfort.mtvv(x, dt, m * dt))(jnp.asarray(a))

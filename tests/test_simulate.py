@@ -213,6 +213,33 @@ def test_passive_ride_steps_the_plant_state_alone():
     assert np.max(np.abs(np.asarray(passive.x))) > 0
 
 
+def test_save_metrics_is_the_metrics_of_the_trajectory():
+    """``simulate(..., save="metrics")`` is `ride_metrics` of the ride's trajectory, under jit
+    and grad too (one program that forms only what the metrics read); a failed ride's metrics
+    are NaN there as well; a `save` it does not know is refused, naming the choices."""
+    p = P.Params()
+    road = R.WattHump(start=HUMP_START)
+    kw = dict(speed=SPEED, duration=1.0)
+    want = S.ride_metrics(S.simulate(p, road, Skyhook(3000.0), **kw))
+    got = S.simulate(p, road, Skyhook(3000.0), save="metrics", **kw)
+    assert set(got) == set(S.METRICS)
+    for k in S.METRICS:
+        assert float(got[k]) == pytest.approx(float(want[k]), rel=1e-12, abs=1e-300), k
+
+    def a_w(volume, save):
+        q = eqx.tree_at(lambda q: q.air_spring.volume, p, volume)
+        out = S.simulate(q, road, Skyhook(3000.0), save=save, **kw)
+        return (out if save == "metrics" else S.ride_metrics(out))["a_w"]
+
+    v0 = jnp.asarray(p.air_spring.volume)
+    g = {save: float(jax.jit(jax.grad(a_w), static_argnums=1)(v0, save)) for save in S.SAVE}
+    assert g["metrics"] == pytest.approx(g["trajectory"], rel=1e-10) and g["metrics"] != 0
+    failed = jax.jit(lambda v: a_w(v, "metrics"))(jnp.asarray(-1e-3))  # traced: not refused
+    assert np.isnan(float(failed))
+    with pytest.raises(ValueError, match=r"save = 'metric' is not one of 'trajectory'"):
+        S.simulate(p, road, save="metric", **kw)
+
+
 def test_skyhook_matches_sampled_data_reference():
     p = P.Params()
     gain, dt = 3000.0, 1e-3
