@@ -196,7 +196,10 @@ def save_choices(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof
     (`_time_alternated`): the trajectory, then `ride_metrics` of it (two calls, the metrics
     evaluated eagerly, ``<kind>_trajectory_then_metrics_s``), and ``save="metrics"`` (one
     program of the metrics alone, ``<kind>_save_metrics_s``); with their ratio and the largest
-    relative difference of the metrics."""
+    relative difference of the metrics. Beside them the same program inside the caller's own
+    jit (``<kind>_jitted_metrics_s``: the arguments checked once, when traced), so that
+    ``<kind>_call_overhead_s`` is what a call of the public function adds: the checks of
+    every argument's values and the casts."""
     import jax
     import jax.numpy as jnp
 
@@ -214,10 +217,16 @@ def save_choices(duration=10.0, dt=1e-3, repeats=5, controllers=("passive", "sof
         a, b = (jax.block_until_ready(f()) for f in both)  # compiled
         out[f"{kind}_save_metrics_max_rel_diff"] = max(_rel_diff(b[k], a[k]) for k in a)
         stages[f"{kind}_trajectory_then_metrics_s"], stages[f"{kind}_save_metrics_s"] = both
+        jitted = _xla.jit(lambda p, c, s: S.simulate(p, road, c, speed=s, save="metrics",
+                                                     duration=float(duration), dt=float(dt)))
+        jax.block_until_ready(jitted(params, ctl, speed))
+        stages[f"{kind}_jitted_metrics_s"] = functools.partial(jitted, params, ctl, speed)
     out.update(_time_alternated(stages, repeats))
     for kind in controllers:
         out[f"{kind}_save_metrics_speedup"] = (out[f"{kind}_trajectory_then_metrics_s"]
                                                / out[f"{kind}_save_metrics_s"])
+        out[f"{kind}_call_overhead_s"] = (out[f"{kind}_save_metrics_s"]
+                                          - out[f"{kind}_jitted_metrics_s"])
     return out
 
 

@@ -244,7 +244,11 @@ def _augmented_system(model, ss, pelvis: _model.Output, head: _model.Output, dty
 
 
 def _cast(tree, dtype):
+    dtype = jnp.dtype(dtype)
+
     def f(x):
+        if isinstance(x, jax.Array) and x.dtype == dtype and not jax.typeof(x).weak_type:
+            return x  # already cast: no conversion to dispatch (per leaf, on every call)
         if eqx.is_inexact_array(x) or isinstance(x, float):
             return jnp.asarray(x, dtype)
         return x
