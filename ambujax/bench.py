@@ -1098,6 +1098,11 @@ def rows(res) -> list:
         d_fl = res["settings"].get("floor_duration", d)
         out.append(_row(f"the loop's floor: a bare lax.scan of the loop's shape, {d_fl:g} s "
                         "(ambujax.bench.floor)", fl["floor_run_s"], None, None, "-", None, "s"))
+        if "bound_metrics_s" in fl:
+            out.append(_row("the floor's bound: its loop with the least work a ride's metrics "
+                            "need around it (drive, outputs, filters; ambujax.bench."
+                            "_bound_program) / the floor", fl["bound_metrics_s"],
+                            fl["floor_run_s"], fl["bound_metrics_over_floor"], "-", None, "s"))
         for kind in res["settings"].get("floor_controllers", ()):
             static = kind != "mrac"
             r = fl[f"{kind}_ride_metrics_over_floor"]
