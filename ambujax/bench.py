@@ -362,7 +362,7 @@ def _bound_stages(duration, dt, dtype, unroll=None):
 
     plan, unroll, gain = _floor_plan(duration, dt, dtype, unroll)
     seg = plan.segments[0]
-    rows, offs, sizes = S._output_rows(seg)[0]
+    rows, offs, sizes, _ = S._output_rows(seg)[0]
     xi0, y0, _ = plan.carry
     args = (seg.f_mat, seg.g_mat, gain, S._drive_weights(seg), plan.r, rows, offs, xi0, y0)
     stages = {}

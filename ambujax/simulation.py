@@ -591,11 +591,11 @@ def _loop_static(plan: "_Plan", controller, *, dt, dtype, saturation, unroll,
     """The loop's static settings for the ride `plan` under `controller` (the motors off: the
     force is a constant zero, its product folds away, the step stays ``F ζ`` and forms the
     plant state alone: nothing reads the readings)."""
-    passive = not _reads_sensors(controller)
     return _LoopStatic(dt=dt, nx=plan.segments[0].n_plant, dtype=jnp.dtype(dtype),
                        saturation=saturation, unroll=unroll, remat=remat,
                        n_s=None if plan.front is None else plan.front.a.shape[0],
-                       stacked=not passive, reads=not passive)
+                       stacked=not isinstance(controller, Passive),
+                       reads=_reads_sensors(controller))
 
 
 def _loop(f_mat, g_mat, controller, peak, carry, w_all, static: _LoopStatic):
@@ -1178,7 +1178,7 @@ def _output_rows(seg: _Segment):
     groups: the outputs the metrics read (the first `_METRIC_OUTPUTS` of `_OUTPUTS`), the
     weighted outputs' plant feedthrough (`_Segment.weighted`) and the filters' drive
     (`_Segment.filter_drive`); then the other outputs. Returns per group the (rows, nx + 12)
-    matrix, the constant offsets and each block's size, in order."""
+    matrix, the constant offsets, each block's size and each block's name, in order."""
     dtype = seg.f_mat.dtype
 
     def row(o):
@@ -1200,8 +1200,10 @@ def _output_rows(seg: _Segment):
     mats.append(seg.filter_rows)
     offs.append(seg.filt_c)
     more_mats, more_offs = plant(_OUTPUTS[_METRIC_OUTPUTS:])
-    return tuple((jnp.concatenate(m), jnp.concatenate(o), tuple(x.shape[0] for x in m))
-                 for m, o in ((mats, offs), (more_mats, more_offs)))
+    names = (_OUTPUTS[:_METRIC_OUTPUTS] + ("pelvis_wk", "head_wj", "drive"),
+             _OUTPUTS[_METRIC_OUTPUTS:])
+    return tuple((jnp.concatenate(m), jnp.concatenate(o), tuple(x.shape[0] for x in m), n)
+                 for m, o, n in zip((mats, more_mats), (offs, more_offs), names))
 
 
 def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
@@ -1214,18 +1216,15 @@ def _assemble(plan: _Plan, hists, *, dt, config) -> Trajectory:
     r = plan.r
     nx = plan.segments[0].n_plant
     hists = [(h[0][:, :nx], *h[1:]) for h in hists]  # ξ_k: the first nx entries of ζ_k
-    names = (_OUTPUTS[:_METRIC_OUTPUTS] + ("pelvis_wk", "head_wj", "drive"),
-             _OUTPUTS[_METRIC_OUTPUTS:])
-    parts, sizes = ([], []), None
+    parts, groups = ([], []), ()
     for seg, h, a, b in zip(plan.segments, hists, plan.bounds[:-1], plan.bounds[1:]):
         inputs = jnp.concatenate([h[0], h[2], r[a:b], r[a + 1:b + 1]], axis=1)
         groups = _output_rows(seg)
-        sizes = [g[2] for g in groups]
-        for part, (rows, offs, _) in zip(parts, groups):
+        for part, (rows, offs, _, _) in zip(parts, groups):
             part.append(inputs @ rows.T + offs[None, :])
     out = {}
-    for group, part, size in zip(names, parts, sizes):
-        out.update(zip(group, _split(jnp.concatenate(part), size, axis=1)))
+    for part, (_, _, sizes, names) in zip(parts, groups):
+        out.update(zip(names, _split(jnp.concatenate(part), sizes, axis=1)))
     # The weighting filters, driven by the recorded plant trajectory (exact; see the docstring).
     filtered = _filter_outputs(out["drive"], dt)
 

@@ -136,7 +136,7 @@ def test_floor_bound_does_the_rides_work():
         Params(),
         B._bench_road(dur), B._controller("sof"), jnp.asarray(20 * B.KMH))
     seg = plan.segments[0]
-    rows, offs, sizes = S._output_rows(seg)[0]
+    rows, offs, sizes, _ = S._output_rows(seg)[0]
     r = plan.r
     out = np.concatenate([xi, u, r[:-1], r[1:]], axis=1) @ np.asarray(rows).T + np.asarray(offs)
     fb = sum(sizes[:-1])

@@ -220,11 +220,18 @@ def test_save_metrics_is_the_metrics_of_the_trajectory():
     p = P.Params()
     road = R.WattHump(start=HUMP_START)
     kw = dict(speed=SPEED, duration=1.0)
-    want = S.ride_metrics(S.simulate(p, road, Skyhook(3000.0), **kw))
+    traj = S.simulate(p, road, Skyhook(3000.0), **kw)
+    want = S.ride_metrics(traj)
     got = S.simulate(p, road, Skyhook(3000.0), save="metrics", **kw)
     assert set(got) == set(S.METRICS)
     for k in S.METRICS:
         assert float(got[k]) == pytest.approx(float(want[k]), rel=1e-12, abs=1e-300), k
+    # The metrics read none of the outputs the assembly forms in its second product
+    # (`_METRIC_OUTPUTS`), which a program of the metrics alone then leaves out.
+    others = S._OUTPUTS[S._METRIC_OUTPUTS:]
+    blind = eqx.tree_at(lambda t: [getattr(t, n) for n in others], traj,
+                        [jnp.full_like(getattr(traj, n), jnp.nan) for n in others])
+    assert all(float(v) == float(want[k]) for k, v in S.ride_metrics(blind).items())
 
     def a_w(volume, save):
         q = eqx.tree_at(lambda q: q.air_spring.volume, p, volume)
