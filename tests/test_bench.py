@@ -128,13 +128,13 @@ def test_floor_bound_does_the_rides_work():
     floor, _ = B._floor_stages(dur, dt, "float64")
     xi, u = stages["bound_drive_s"]()
     want_xi, want_u = floor["floor_one_product_run_s"]()
-    np.testing.assert_allclose(np.asarray(xi), np.asarray(want_xi), rtol=0,
-                               atol=1e-12 * float(np.max(np.abs(want_xi))))
+    for got, want in ((xi, want_xi), (u, want_u)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=0,
+                                   atol=1e-12 * float(np.max(np.abs(want))))
     metrics = stages["bound_metrics_s"]()
     assert all(np.all(np.isfinite(np.asarray(m))) for m in metrics)
     plan = B._plan_program(dur, dt, "float64", fold=False)(
-        Params(),
-        B._bench_road(dur), B._controller("sof"), jnp.asarray(20 * B.KMH))
+        Params(), B._bench_road(dur), B._controller("sof"), jnp.asarray(20 * B.KMH))
     seg = plan.segments[0]
     rows, offs, sizes, _ = S._output_rows(seg)[0]
     r = plan.r

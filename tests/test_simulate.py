@@ -138,26 +138,31 @@ def test_weighted_acceleration_matches_continuous_filter_reference():
     r1 = np.concatenate([r[1:], np.asarray(S.wheel_inputs(
         R.WattHump(start=HUMP_START), SPEED, p.geometry.wheelbase, np.array([DURATION])))])
     drive = np.asarray(seg.filter_drive(tr.x, tr.force, r, r1))
-    phi_f = np.zeros((drive.shape[1],) * 2)
-    i = 0
-    from scipy.linalg import expm
-
-    cs = []
-    for name in S._FILTERS:
-        aa, _, cc, _ = (np.asarray(v) for v in comfort.weighting_state_space(name))
-        k = aa.shape[0]
-        phi_f[i:i + k, i:i + k] = expm(aa * 1e-3)
-        c_row = np.zeros(drive.shape[1])
-        c_row[i:i + k] = cc[0]
-        cs.append(c_row)
-        i += k
-    xi = np.zeros(drive.shape[1])
-    step = np.empty((len(drive), 2))
-    for k in range(len(drive)):
-        step[k] = [c @ xi for c in cs]
-        xi = phi_f @ xi + drive[k]
+    step = _stepped_filters(drive, 1e-3)
     blocked = np.asarray(S._filter_outputs(jnp.asarray(drive), 1e-3))
     assert np.max(np.abs(blocked - step)) <= 1e-12 * np.max(np.abs(step))
+
+
+def _stepped_filters(drive, dt):
+    """The Wk/Wj filters' outputs ``y_k = C ξ_k`` of ``ξ_{k+1} = Φ_f ξ_k + d_k``, ``ξ_0 = 0``,
+    stepped one sample at a time in numpy (``Φ_f`` by scipy's expm, block diagonal)."""
+    from scipy.linalg import expm
+
+    from ambujax import comfort
+
+    nf = drive.shape[1]
+    phi, c_mat = np.zeros((nf, nf)), np.zeros((len(S._FILTERS), nf))
+    i = 0
+    for j, name in enumerate(S._FILTERS):
+        a, _, c, _ = (np.asarray(v) for v in comfort.weighting_state_space(name))
+        k = a.shape[0]
+        phi[i:i + k, i:i + k], c_mat[j, i:i + k] = expm(a * dt), c[0]
+        i += k
+    xi, out = np.zeros(nf), np.empty((len(drive), len(S._FILTERS)))
+    for k in range(len(drive)):
+        out[k] = c_mat @ xi
+        xi = phi @ xi + drive[k]
+    return out
 
 
 @pytest.mark.parametrize("blocks,n", [((64,), 1237), ((8,), 1237), ((8, 8), 1237),
@@ -166,28 +171,12 @@ def test_blocked_filter_recurrence_is_the_recurrence(blocks, n):
     """`_filter_outputs` with one, two or three levels of blocks (`_blocked_recurrence`) gives
     the Wk/Wj filters' recurrence ``ξ_{k+1} = Φ_f ξ_k + d_k``, ``y_k = C ξ_k`` stepped one
     sample at a time, for lengths that fill no block exactly and one shorter than a block."""
-    from scipy.linalg import expm
-
     from ambujax import comfort
 
     dt = 1e-3
-    phis, cs = [], []
-    for name in S._FILTERS:
-        a, _, c, _ = (np.asarray(v) for v in comfort.weighting_state_space(name))
-        phis.append(expm(a * dt))
-        cs.append(c[0])
-    nf = sum(len(c) for c in cs)
-    phi, c_mat = np.zeros((nf, nf)), np.zeros((2, nf))
-    i = 0
-    for j, (p_j, c_j) in enumerate(zip(phis, cs)):
-        k = len(c_j)
-        phi[i:i + k, i:i + k], c_mat[j, i:i + k] = p_j, c_j
-        i += k
+    nf = sum(comfort.weighting_state_space(name)[0].shape[0] for name in S._FILTERS)
     drive = np.random.default_rng(n).standard_normal((n, nf))
-    xi, want = np.zeros(nf), np.empty((n, 2))
-    for k in range(n):
-        want[k] = c_mat @ xi
-        xi = phi @ xi + drive[k]
+    want = _stepped_filters(drive, dt)
     got = np.asarray(S._filter_outputs(jnp.asarray(drive), dt, blocks))
     assert got.shape == (n, 2)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.max(np.abs(want)))
