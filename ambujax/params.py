@@ -453,7 +453,8 @@ def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
 def field_info(name: str) -> dict:
     """The metadata of the `Params` field at path `name` (e.g. ``"air_spring.volume"``):
     ``{"range": Range, "unit": str, "label": str, "magnitude": float | None, "set_by": str |
-    None}`` (see `_field`). `ValueError` if `name` is not a field."""
+    None, "default": float}`` (see `_field`; ``default`` is the paper's value as declared).
+    `ValueError` if `name` is not a field."""
     parts = name.split(".") if isinstance(name, str) else []
     cls = Params
     for i, part in enumerate(parts):
@@ -463,8 +464,8 @@ def field_info(name: str) -> dict:
         if f is None:
             break
         if i == len(parts) - 1 and "range" in f.metadata:
-            return {k: f.metadata[k] for k in ("range", "unit", "label", "magnitude",
-                                               "set_by")}
+            return {**{k: f.metadata[k] for k in ("range", "unit", "label", "magnitude",
+                                                  "set_by")}, "default": f.default}
         cls = (f.default_factory if isinstance(f.default_factory, type)
                else type(f.default) if f.default is not dataclasses.MISSING else None)
     raise ValueError(f"{name!r} is not a parameter of ambujax.Params; the parameters are "

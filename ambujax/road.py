@@ -18,16 +18,22 @@ are static fields.
 - `Road.profile(s)` returns an array of shape `s.shape + (2,)`: index 0 is the left track, index 1
   the right track.
 - Heights are measured from the level road on which the vehicle is in static equilibrium: the road
-  is flat (height 0) wherever a feature does not define it. The one exception is
-  [`SampledProfile`][], which holds its first and last values (see there).
+  is flat (height 0) wherever a feature does not define it.
+- **Every road enters from flat ground.** The vehicle starts at rest and in equilibrium with its
+  front axle at `s = 0` and its rear axle at `s = −wheelbase`, so every road is flat (height 0)
+  for `s ≤ 0` and continuous there: steps and humps begin at `start ≥ 0`, a random road is
+  faded in over its run-in ([`RUN_IN`][], a half-cosine), and a sampled or measured profile is
+  taken relative to its first point ahead of the vehicle ([`SampledProfile`][]). No ride begins
+  with a jump in wheel heights.
 - Wheel quantities are ordered FL, FR, RL, RR (front left = left track under the front axle).
 
 **Roads provided.**
 
 - [`Step`][]: a full-width (ideal or ramped) step.
 - [`WattHump`][]: the UK round-top (Watt) speed hump, a circular arc.
-- [`ISO8608`][]: a random road with an ISO 8608 displacement PSD, realized as a seeded sum of
-  sinusoids and evaluated by an inverse FFT plus linear interpolation.
+- [`ISO8608`][]: a random road with an ISO 8608 displacement PSD over the standard's band, the
+  two wheel tracks coherent as on an isotropic surface, realized as a seeded sum of sinusoids
+  and evaluated by an inverse FFT plus linear interpolation.
 - [`SampledProfile`][]: a measured or precomputed profile (e.g. from [`load_profile_csv`][]).
 
 [`wheel_inputs`][] turns a road, a speed and a wheelbase into the `(len(t), 4)` wheel inputs the
@@ -58,6 +64,7 @@ from jax.typing import ArrayLike
 
 from . import _checks as C
 from . import _xla
+from . import params as P
 
 __all__ = [
     "Road",
@@ -66,10 +73,15 @@ __all__ = [
     "ISO8608",
     "SampledProfile",
     "ISO8608_N0",
+    "ISO8608_BAND",
     "ISO8608_CLASS_LEVELS",
+    "RUN_IN",
     "iso8608_class_level",
+    "isotropic_coherence",
+    "run_in_window",
     "load_profile_csv",
     "wheel_inputs",
+    "with_track",
     "parse_road",
 ]
 
@@ -92,6 +104,30 @@ def _concrete(x):
 
 
 _fmt = C.fmt
+
+_ON_FLAT = ("(The vehicle starts at rest on flat ground with its front axle at s = 0 m and its "
+            "rear axle behind it: a road feature begins at s >= 0.)")
+
+RUN_IN = 20.0
+"""Default run-in of a random road (m): the distance over which [`ISO8608`][] fades its heights in
+from the flat ground the vehicle starts on (a half-cosine, [`run_in_window`][]). 20 m is the
+distance a driver covers in 0.65 s at 110 km/h and in 1.2 s at 60 km/h: longer than the body's
+bounce period (about 0.8 s), so the fade itself excites the vehicle less than the road does, and
+short against a ride of several seconds. The run-in is part of the ride and of its metrics: there
+is no settling time, for any road."""
+
+
+def run_in_window(u: ArrayLike, run_in: ArrayLike) -> Array:
+    """The half-cosine fade-in `w(u)`: 0 for `u ≤ 0`, `(1 − cos(π u / run_in)) / 2` for
+    `0 < u < run_in`, 1 for `u ≥ run_in`.
+
+    Continuous with a continuous slope at both ends, so a profile multiplied by it starts from
+    height 0 and slope 0. Differentiable with respect to `u` and `run_in` (m, `> 0`).
+    """
+    u = _as_float(u)
+    run_in = _as_float(run_in)
+    r = jnp.clip(u / run_in, 0.0, 1.0)
+    return 0.5 - 0.5 * jnp.cos(jnp.pi * r)
 
 
 def _check(owner: str, name: str, value, rule: C.Range, unit: str, fix: str = "") -> None:
@@ -148,7 +184,8 @@ class Step(Road):
     **Arguments:**
 
     - `height`: step height (m). Negative values (a step down) are allowed. Default 0.05 m.
-    - `start`: distance at which the step begins (m). Default 1.0 m.
+    - `start`: distance at which the step begins (m), `≥ 0` (`> 0` for an ideal step): the
+      vehicle starts on flat ground. Default 1.0 m.
     - `ramp`: length of the linear ramp (m), `≥ 0`; 0 gives an ideal step. Default 0.
     """
 
@@ -158,8 +195,13 @@ class Step(Road):
 
     def __check_init__(self):
         _check("Step", "height", self.height, C.FINITE, "m")
-        _check("Step", "start", self.start, C.FINITE, "m")
+        _check("Step", "start", self.start, C.NONNEGATIVE, "m", _ON_FLAT)
         _check("Step", "ramp", self.ramp, C.NONNEGATIVE, "m", "(0 gives an ideal step.)")
+        start, ramp = _concrete(self.start), _concrete(self.ramp)
+        if start is not None and ramp is not None and np.any((start == 0) & (ramp == 0)):
+            raise ValueError(
+                "Step.start = 0 m with ramp = 0 m would put the front wheels on top of an ideal "
+                "step at t = 0 (a jump in wheel heights); give start > 0 m or a ramp > 0 m.")
 
     def profile(self, s: ArrayLike) -> Array:
         s = _as_float(s)
@@ -198,7 +240,8 @@ class WattHump(Road):
     - `length`: hump length along the road (m), `> 0`. Default 3.7 m.
     - `height`: crest height (m), `0 ≤ height ≤ length/2` (a circular segment through both ends
       cannot be higher than a half circle). Default 0.1 m.
-    - `start`: distance at which the hump begins (m). Default 1.0 m.
+    - `start`: distance at which the hump begins (m), `≥ 0`: the vehicle starts on flat ground.
+      Default 1.0 m.
     """
 
     length: Array = eqx.field(default=3.7, converter=_as_float)
@@ -207,7 +250,7 @@ class WattHump(Road):
 
     def __check_init__(self):
         _check("WattHump", "length", self.length, C.POSITIVE, "m")
-        _check("WattHump", "start", self.start, C.FINITE, "m")
+        _check("WattHump", "start", self.start, C.NONNEGATIVE, "m", _ON_FLAT)
         _check("WattHump", "height", self.height, C.NONNEGATIVE, "m")
         length = _concrete(self.length)
         height = _concrete(self.height)
@@ -228,7 +271,7 @@ class WattHump(Road):
         half = self.length / 2
         u = x - half
         curvature = 2 * self.height / (half**2 + self.height**2)
-        inside = (x >= 0) & (x <= self.length)
+        inside = (x > 0) & (x < self.length)  # open: exactly 0 at both ends, not rounding
         arg = 1 - (curvature * u) ** 2
         # Double where: outside the support arg may be negative; feed sqrt a harmless value there
         # so that neither the value nor the gradient of the discarded branch is NaN.
@@ -244,14 +287,17 @@ class WattHump(Road):
 
 
 class SampledProfile(Road):
-    """A road given by samples, linearly interpolated.
+    """A road given by samples, linearly interpolated, entered from flat ground.
 
-    Between samples the heights are linearly interpolated (per track). Outside the sampled range
-    the first value is held for `s < x[0]` and the last value for `s > x[-1]`. Holding (rather than
-    dropping to zero) never invents a step that is not in the data: a measured profile is
-    generally not at height 0 at its ends, and a jump to 0 would be an artificial step input.
-    If a simulation starts from rest at zero road height, give a profile that starts at 0 (or
-    subtract its first value) so that there is no initial offset.
+    Between samples the heights are linearly interpolated (per track), and the last value is
+    held beyond `x[-1]`. The ridden road is the profile **relative to its first point ahead of
+    the vehicle**, `s0 = max(x[0], 0)`: `z(s) − z(s0)` per track for `s ≥ s0`, and flat (0) for
+    `s < s0`, where the vehicle stands at rest (samples at `x < 0` lie behind its start and are
+    not ridden). So a measured profile, which is generally not at height 0 where it begins,
+    never starts a ride with a step of its initial height, and its shape is kept as measured:
+    the constant offset of each track that is taken away moves the vehicle as a rigid body (a
+    cross slope) and deflects no spring. A profile that starts in mid-slope still starts with a
+    kink (a change of slope, not of height) at `s0`.
 
     Both `x` and `z` are dynamic leaves: the profile is differentiable with respect to the sample
     heights (and positions) and with respect to `s`.
@@ -300,10 +346,11 @@ class SampledProfile(Road):
 
     def profile(self, s: ArrayLike) -> Array:
         s = _as_float(s)
-        # jnp.interp holds fp[0] to the left and fp[-1] to the right: the documented policy.
-        left = jnp.interp(s, self.x, self.z[:, 0])
-        right = jnp.interp(s, self.x, self.z[:, 1])
-        return jnp.stack([left, right], axis=-1)
+        s0 = jnp.maximum(self.x[0], 0.0)
+        # jnp.interp holds fp[-1] to the right: the documented policy.
+        z = jnp.stack([jnp.interp(s, self.x, self.z[:, i]) for i in range(2)], axis=-1)
+        z0 = jnp.stack([jnp.interp(s0, self.x, self.z[:, i]) for i in range(2)], axis=-1)
+        return jnp.where((s >= s0)[..., None], z - z0.reshape((1,) * s.ndim + (2,)), 0.0)
 
 
 _CSV_HEADER_3 = ["x", "z_left", "z_right"]
@@ -336,8 +383,9 @@ def load_profile_csv(path: Union[str, os.PathLike]) -> SampledProfile:
     The first non-blank line (lines starting with `#` are comments and are skipped anywhere) must
     be the header `x,z_left,z_right` or `x,z` (case and surrounding spaces ignored); every
     following line holds one sample: the position `x` (m, strictly increasing) and the heights
-    (m) of the left and right tracks, or one height used for both tracks. Outside the sampled
-    range the profile holds its end values (see [`SampledProfile`][]).
+    (m) of the left and right tracks, or one height used for both tracks. The ridden road is
+    the profile relative to its first point ahead of the vehicle, flat before it, and holds its
+    last value beyond its end (see [`SampledProfile`][]).
 
     **Arguments:**
 
@@ -480,7 +528,66 @@ def iso8608_class_level(road_class: str) -> float:
     return ISO8608_CLASS_LEVELS[key]
 
 
-_COHERENCE_MODELS = ("independent", "identical")
+ISO8608_BAND = (0.011, 2.83)
+"""The spatial-frequency band of ISO 8608's classification, 0.011–2.83 cycles/m (wavelengths of
+91 m down to 0.35 m): the default band of [`ISO8608`][]. Waves longer than 91 m are grades the
+vehicle follows as a rigid body; waves shorter than 0.35 m are about as short as a tyre's contact
+patch (0.15–0.25 m for this vehicle's tyres), which envelops them, so a point contact is an
+adequate tyre model inside the band."""
+
+_TRACK = P.field_info("geometry.c1")["default"] + P.field_info("geometry.d1")["default"]
+"""The default vehicle's track (m), c1 + d1 of `ambujax.params.Geometry`: the default wheel-path
+separation of a random road."""
+
+_COHERENCE_MODELS = ("isotropic", "independent", "identical")
+_QUADRATURE = 32  # points of the trapezoid rule for K_nu (relative error below 1e-9 for w ≤ 3)
+
+
+def _log_isotropic_coherence(n: Array, track: Array, waviness: Array) -> Array:
+    """`log γ(n)` of [`isotropic_coherence`][], with `γ = 1` (log 0) where `n·track = 0`."""
+    nu = waviness / 2
+    x = 2 * jnp.pi * n * track
+    positive = x > 0
+    xs = jnp.where(positive, x, 1.0)  # double where: no log(0) on the discarded branch
+    # exp(x) K_nu(x) = ∫_0^∞ exp(−x (cosh t − 1)) cosh(nu t) dt, cut where the integrand has fallen
+    # by e^-60, by the trapezoid rule: the integrand is entire and decays doubly exponentially,
+    # so the rule converges geometrically in the number of points.
+    t_max = jnp.arccosh(1 + 60 / xs)
+    nodes = jnp.linspace(0.0, 1.0, _QUADRATURE).reshape((1,) * xs.ndim + (_QUADRATURE,))
+    t = t_max[..., None] * nodes
+    f = jnp.exp(-xs[..., None] * (jnp.cosh(t) - 1)) * jnp.cosh(nu * t)
+    h = t_max / (_QUADRATURE - 1)
+    scaled_k = h * (f.sum(-1) - 0.5 * (f[..., 0] + f[..., -1]))
+    log_g = ((1 - nu) * jnp.log(2.0) - jax.scipy.special.gammaln(nu) + nu * jnp.log(xs)
+             + jnp.log(scaled_k) - xs)
+    return jnp.where(positive, jnp.minimum(log_g, 0.0), 0.0)
+
+
+def isotropic_coherence(n: ArrayLike, track: ArrayLike, waviness: ArrayLike = 2.0) -> Array:
+    """The coherence of two parallel wheel tracks `track` apart on an isotropic road surface.
+
+    A homogeneous, isotropic random surface whose profile along any line has the one-sided PSD
+    `G(n) ∝ n^(−w)` has the cross-spectrum `G_LR(n) = γ(n)·G(n)` between two parallel lines a
+    distance `B` apart, with the real coherence function
+
+    `γ(n) = (2^(1−ν) / Γ(ν)) · x^ν · K_ν(x)`,  `x = 2π n B`,  `ν = w / 2`
+
+    (`K_ν` the modified Bessel function of the second kind; for ISO 8608's `w = 2`,
+    `γ = x·K_1(x)`). This is the isotropic model of Dodds & Robson, "The description of road
+    surface roughness", J. Sound Vib. 31 (1973) 175–183, in the closed form given by Bogsjö,
+    "Coherence of road roughness in left and right wheel-path", Vehicle System Dynamics 46 suppl.
+    (2008) 599–609. `γ → 1` for wavelengths much longer than the track (the road tilts as a
+    whole), and decays exponentially for wavelengths shorter than it; at `B = 1.43 m` it is 0.99 at
+    0.011 cycles/m, 0.65 at 0.1 and 0.03 at 0.5. The magnitude-squared coherence that
+    `scipy.signal.coherence` estimates is `γ²`.
+
+    **Arguments:** `n` spatial frequencies (cycles/m, `≥ 0`), `track` the separation `B` (m),
+    `waviness` the PSD exponent `w` (`> 0`). Differentiable in all three.
+
+    **Returns:** `γ(n)`, dimensionless, in `(0, 1]` (1 at `n·B = 0`).
+    """
+    n, track, waviness = (_as_float(v) for v in (n, track, waviness))
+    return jnp.exp(_log_isotropic_coherence(n, track, waviness))
 
 
 class ISO8608(Road):
@@ -493,28 +600,37 @@ class ISO8608(Road):
     with `G_d(n0)` in m³ (m² per cycle/m) and waviness `w` (2 in ISO 8608). "One-sided" means
     that the variance of the profile is the integral of `G_d` over positive frequencies only.
 
-    **Realization.** The profile is periodic with period `length = L` and is the sum of sinusoids
-    at the harmonics `n_k = k / L`, `Δn = 1/L`:
+    **Realization.** The stationary profile is periodic with period `length = L` and is the sum of
+    sinusoids at the harmonics `n_k = k / L`, `Δn = 1/L`:
 
     `z(s) = Σ_k A_k cos(2π n_k s + φ_k)`,  `A_k = sqrt(2 · G_d(n_k) · Δn)`,
 
-    over all harmonics with `n_min ≤ n_k ≤ n_max` (inclusive; default `n_min = 1/L`, the first
-    harmonic; the constant term is never included), with phases `φ_k` uniform on `[0, 2π)` drawn
-    from `jax.random` with the integer `seed`. Each sinusoid has variance `A_k² / 2`, so the
-    profile variance is exactly `Σ_k G_d(n_k) Δn` (the Riemann sum of the PSD over the band), and
-    a periodogram over whole periods recovers `G_d(n_k)` exactly at every harmonic.
+    over all harmonics with `n_min ≤ n_k ≤ n_max` (inclusive; by default ISO 8608's band
+    [`ISO8608_BAND`][], 0.011–2.83 cycles/m; `n_min = None` means `1/L`, the first harmonic; the
+    constant term is never included), with phases `φ_k` uniform on `[0, 2π)` drawn from
+    `jax.random` with the integer `seed`. Each sinusoid has variance `A_k² / 2`, so the profile
+    variance is exactly `Σ_k G_d(n_k) Δn` (the Riemann sum of the PSD over the band), and a
+    periodogram over whole periods of [`ISO8608.grid`][] recovers `G_d(n_k)` exactly at every
+    harmonic.
+
+    **Entering the road.** The ridden road is the stationary profile faded in from flat ground:
+    `profile(s) = w(s)·z(s)` with the half-cosine [`run_in_window`][] over `run_in` metres
+    (default [`RUN_IN`][], 20 m), applied at the grid points, and 0 for `s ≤ 0`. Without it the vehicle, at rest and in
+    equilibrium at height 0, would meet at `t = 0` the sum of all the road's waves under each
+    wheel: a step of several centimetres (on class C, 1.5 cm r.m.s. per wheel over the standard
+    band, 7 cm over a band down to 1/2048 cycles/m) that no road has. Spectral properties hold
+    for the stationary part `s ≥ run_in`.
 
     **Evaluation.** `profile(s)` evaluates the sum with an inverse real FFT onto `n_points`
     equally spaced points over one period (spacing `Δx = L / n_points`; exact there), then
-    interpolates linearly between grid points with periodic wrap-around (so any `s`, including
-    negative `s`, is valid). Linear interpolation passes a component at `n` with amplitude gain of
-    about `sinc²(n·Δx)`: for the defaults (`Δx` = 3.1 cm) ≥ 0.987 up to 2 cycles/m, 0.72 at
-    10 cycles/m; increase `n_points` if the short waves matter. Harmonics must lie below the
-    grid's Nyquist frequency, `n_max < n_points / (2L)`.
+    interpolates linearly between grid points with periodic wrap-around for `s > L`. Linear
+    interpolation passes a component at `n` with amplitude gain of about `sinc²(n·Δx)`: for the
+    defaults (`Δx` = 3.1 cm) ≥ 0.975 up to 2.83 cycles/m. Harmonics must lie below the grid's
+    Nyquist frequency, `n_max < n_points / (2L)`.
 
-    **Cost and caching.** Each call to `profile` draws up to `2·(n_points/2 + 1)` random numbers
-    and performs one inverse FFT of `n_points` points (5-10 ms for the default 2¹⁶ points on
-    one CPU core), plus O(1) work per query point. Evaluate whole time vectors at once
+    **Cost and caching.** Each call to `profile` draws up to `3·(n_points/2 + 1)` random numbers,
+    evaluates the track coherence at every harmonic and performs one inverse FFT of `n_points`
+    points, plus O(1) work per query point. Evaluate whole time vectors at once
     ([`wheel_inputs`][] does), not point by point inside a `lax.scan`. To compute the grid once,
     use [`ISO8608.realize`][] (a [`SampledProfile`][] over one period) or [`ISO8608.grid`][];
     these no longer carry gradients with respect to `g_d_n0` if computed outside the
@@ -522,17 +638,25 @@ class ISO8608(Road):
 
     **Two tracks.** `coherence` selects the relation between the left and right tracks; each
     track always has the target PSD exactly (the amplitudes `A_k` are deterministic, only phases
-    are random), and the left track for a given `seed` is the same in all three models:
+    are random), and the left track for a given `seed` is the same in every model:
 
-    - `"independent"`: independent phases (coherence 0).
+    - `"isotropic"` (default): the coherence of an isotropic road surface between wheel paths
+      `track` apart, [`isotropic_coherence`][] (Dodds & Robson 1973): the long waves that carry
+      most of the variance are common to both tracks, as on measured roads, and waves shorter
+      than the track are nearly independent.
+    - `"independent"`: independent phases (coherence 0 at every wavelength; the tracks of a
+      class D road at 50 km/h then differ by up to about 30 cm over the wide band, a tilt no road
+      has).
     - `"identical"`: the right track equals the left track (coherence 1).
-    - a number `κ ≥ 0` (m): magnitude-squared coherence `γ²(n) = |G_LR|² / (G_LL G_RR) =
-      exp(−κ n)` (the quantity `scipy.signal.coherence` estimates). It is realized by mixing a
-      common phase with an independent phase perturbation: `φ_R,k = φ_L,k + σ_k ξ_k` with
-      `ξ_k ~ N(0, 1)` and `σ_k² = κ n_k`, so that `E[exp(i(φ_L − φ_R))] = exp(−σ_k²/2)` and
-      `γ² = exp(−κ n)`. Unlike mixing two independent tracks linearly, this keeps the right
-      track's amplitudes, and hence its PSD, exact in every realization. `κ` is dynamic and
-      differentiable (the gradient is set to 0 at `κ = 0`, where it is infinite).
+    - a number `κ ≥ 0` (m): magnitude-squared coherence `γ²(n) = exp(−κ n)`, an exponential fit
+      of the kind used for measured roads.
+
+    The isotropic and exponential models are realized by perturbing the phases: `φ_R,k = φ_L,k +
+    σ_k ξ_k`, `ξ_k ~ N(0, 1)`, so that `E[exp(i(φ_L − φ_R))] = exp(−σ_k²/2) = γ(n_k)` (the
+    coherence function, `σ_k² = −2 ln γ(n_k)`). Unlike mixing two independent tracks linearly,
+    this keeps the right track's amplitudes, and hence its PSD, exact in every realization. `κ`
+    and `track` are dynamic and differentiable (the gradient is set to 0 where `σ = 0`, where it
+    is infinite).
 
     **Arguments:**
 
@@ -547,11 +671,15 @@ class ISO8608(Road):
     - `length`: period `L` of the profile (m), `> 0`. Default 2048 m. Dynamic; the profile is
       differentiable with respect to it except where a harmonic crosses a band limit.
     - `n_points`: number of grid points per period (static, even, ≥ 4). Default 2¹⁶.
-    - `n_min`: lowest spatial frequency included (cycles/m), `> 0`; default `None` = `1/L`.
+    - `n_min`: lowest spatial frequency included (cycles/m), `> 0`, or `None` for `1/L`.
+      Default 0.011 ([`ISO8608_BAND`][]).
     - `n_max`: highest spatial frequency included (cycles/m), `> n_min` and
-      `< n_points / (2L)`. Default 10 cycles/m.
+      `< n_points / (2L)`. Default 2.83 ([`ISO8608_BAND`][]).
     - `waviness`: exponent `w` (dimensionless, `> 0`). Default 2.
-    - `coherence`: `"independent"` (default), `"identical"`, or `κ ≥ 0` in m (see above).
+    - `coherence`: `"isotropic"` (default), `"independent"`, `"identical"`, or `κ ≥ 0` in m.
+    - `track`: the separation of the two wheel paths (m), `> 0`, for the isotropic model. Default
+      the default vehicle's track, 1.426 m; give your vehicle's (`params.geometry.track`).
+    - `run_in`: the fade-in distance (m), `> 0`. Default [`RUN_IN`][].
 
     The dynamic fields are scalars; build many roads with `jax.vmap` (e.g. over `seed` or
     `g_d_n0`) rather than passing arrays of values.
@@ -564,6 +692,8 @@ class ISO8608(Road):
     n_max: Array
     waviness: Array
     kappa: Array | None
+    track: Array
+    run_in: Array
     n_points: int = eqx.field(static=True)
     coherence_model: str = eqx.field(static=True)
 
@@ -574,10 +704,12 @@ class ISO8608(Road):
         seed: ArrayLike = 0,
         length: ArrayLike = 2048.0,
         n_points: int = 2**16,
-        n_min: ArrayLike | None = None,
-        n_max: ArrayLike = 10.0,
+        n_min: ArrayLike | None = ISO8608_BAND[0],
+        n_max: ArrayLike = ISO8608_BAND[1],
         waviness: ArrayLike = 2.0,
-        coherence: str | ArrayLike = "independent",
+        coherence: str | ArrayLike = "isotropic",
+        track: ArrayLike = _TRACK,
+        run_in: ArrayLike = RUN_IN,
     ):
         if g_d_n0 is None:
             if road_class is None:
@@ -597,11 +729,13 @@ class ISO8608(Road):
         self.n_min = None if n_min is None else _as_float(n_min)
         self.n_max = _as_float(n_max)
         self.waviness = _as_float(waviness)
+        self.track = _as_float(track)
+        self.run_in = _as_float(run_in)
         if isinstance(coherence, str):
             if coherence not in _COHERENCE_MODELS:
                 raise ValueError(
-                    f"ISO8608.coherence must be 'independent', 'identical' or a number kappa >= 0 "
-                    f"(m) for a coherence exp(-kappa*n) (got {coherence!r})."
+                    f"ISO8608.coherence must be 'isotropic', 'independent', 'identical' or a "
+                    f"number kappa >= 0 (m) for a coherence exp(-kappa*n) (got {coherence!r})."
                 )
             self.coherence_model = coherence
             self.kappa = None
@@ -614,6 +748,11 @@ class ISO8608(Road):
         _check("ISO8608", "length", self.length, C.POSITIVE, "m")
         _check("ISO8608", "n_max", self.n_max, C.POSITIVE, "cycles/m")
         _check("ISO8608", "waviness", self.waviness, C.POSITIVE, "-", "(ISO 8608: 2.)")
+        _check("ISO8608", "track", self.track, C.POSITIVE, "m",
+               "(the separation of the wheel paths: the vehicle's track.)")
+        _check("ISO8608", "run_in", self.run_in, C.POSITIVE, "m",
+               f"(the distance over which the road fades in from flat ground; default {RUN_IN:g} "
+               "m.)")
         if self.n_min is not None:
             _check("ISO8608", "n_min", self.n_min, C.POSITIVE, "cycles/m")
         if self.kappa is not None:
@@ -626,7 +765,7 @@ class ISO8608(Road):
         if n_min is not None and n_max is not None and not np.all(n_max > n_min):
             raise ValueError(
                 f"ISO8608.n_max must be > n_min = {_fmt(np.asarray(n_min))} cycles/m "
-                f"(got n_max = {_fmt(n_max)}); n_min defaults to 1/length."
+                f"(got n_max = {_fmt(n_max)}); n_min = None means 1/length."
             )
         if length is not None and n_max is not None:
             nyquist = self.n_points / (2 * length)
@@ -640,7 +779,8 @@ class ISO8608(Road):
 
     @property
     def coherence(self) -> str | Array:
-        """The track-coherence setting: `"independent"`, `"identical"` or `κ` (m)."""
+        """The track-coherence setting: `"isotropic"`, `"independent"`, `"identical"` or `κ`
+        (m)."""
         return self.kappa if self.coherence_model == "exponential" else self.coherence_model
 
     def psd(self, n: ArrayLike) -> Array:
@@ -651,8 +791,18 @@ class ISO8608(Road):
         n = _as_float(n)
         return self.g_d_n0 * (n / ISO8608_N0) ** (-self.waviness)
 
+    def track_coherence(self, n: ArrayLike) -> Array:
+        """The model's coherence function `γ(n)` between the tracks (real, dimensionless; the
+        magnitude-squared coherence is `γ²`) at `n` (cycles/m)."""
+        n = _as_float(n)
+        if self.coherence_model == "isotropic":
+            return isotropic_coherence(n, self.track, self.waviness)
+        if self.coherence_model == "exponential":
+            return jnp.exp(-0.5 * self.kappa * n)
+        return jnp.full(n.shape, 1.0 if self.coherence_model == "identical" else 0.0, n.dtype)
+
     def grid(self) -> tuple[Array, Array]:
-        """The profile on its grid over one period.
+        """The stationary profile (without the run-in) on its grid over one period.
 
         Compiled once per grid size and coherence model (`equinox.filter_jit`; inside an outer
         `jax.jit` it is simply inlined), so that eager use is fast too.
@@ -687,8 +837,11 @@ class ISO8608(Road):
             phase_right = 2 * jnp.pi * jax.random.uniform(key_right, k.shape, draw)
             phase_right = phase_right.astype(dtype)
         else:
-            var = self.kappa * freq
-            positive = var > 0
+            if self.coherence_model == "isotropic":
+                var = -2 * _log_isotropic_coherence(safe_freq, self.track, self.waviness)
+            else:
+                var = self.kappa * freq  # −2 ln γ with γ = exp(−κ n / 2)
+            positive = mask & (var > 0)
             sigma = jnp.where(positive, jnp.sqrt(jnp.where(positive, var, 1.0)), 0.0)
             xi = jax.random.normal(key_mix, k.shape, draw).astype(dtype)
             phase_right = phase_left + sigma * xi
@@ -701,16 +854,16 @@ class ISO8608(Road):
         return x, z
 
     def realize(self) -> SampledProfile:
-        """The profile over one period `[0, L]` as a [`SampledProfile`][] (computed once).
+        """The ridden profile over one period `[0, L]` as a [`SampledProfile`][] (computed once).
 
-        The grid of [`ISO8608.grid`][] closed by its periodic end point `x = L`; it equals
-        `profile(s)` on `0 ≤ s ≤ L`. Outside one period it follows `SampledProfile`'s policy (end
-        values held), not the periodic continuation.
+        The grid of [`ISO8608.grid`][] closed by its periodic end point `x = L`, faded in over
+        the run-in; it equals `profile(s)` on `0 ≤ s ≤ L`. Beyond one period it follows
+        `SampledProfile`'s policy (the end value held), not the periodic continuation.
         """
         x, z = self.grid()
         x = jnp.concatenate([x, self.length[None]])
         z = jnp.concatenate([z, z[:1]], axis=0)
-        return SampledProfile(x, z)
+        return SampledProfile(x, z * run_in_window(x, self.run_in)[:, None])
 
     def profile(self, s: ArrayLike) -> Array:
         s = _as_float(s)
@@ -723,12 +876,29 @@ class ISO8608(Road):
         # so that large |s| cannot overflow the index type.
         i0 = jnp.mod(base, n).astype(jnp.int32)
         i1 = jnp.mod(i0 + 1, n)
-        return z_grid[i0] * (1 - frac) + z_grid[i1] * frac
+        # The run-in applied at the grid points (their unwrapped positions), then interpolated:
+        # the same piecewise-linear road as `realize`, 0 at and before s = 0.
+        dx = self.length / n
+        w0 = run_in_window(base * dx, self.run_in)[..., None]
+        w1 = run_in_window((base + 1) * dx, self.run_in)[..., None]
+        return z_grid[i0] * w0 * (1 - frac) + z_grid[i1] * w1 * frac
 
 
 @_xla.jit
 def _iso8608_grid(road: ISO8608) -> tuple[Array, Array]:
     return road._grid()
+
+
+def with_track(road: Road, track: ArrayLike) -> Road:
+    """`road` with the wheel-path separation of every [`ISO8608`][] in it (also inside a
+    [`Composite`][]) set to `track` (m, `> 0`): the random road as a vehicle of that track meets
+    it (`params.geometry.track`). Other roads are returned unchanged."""
+    if isinstance(road, ISO8608):
+        _check("with_track", "track", track, C.POSITIVE, "m")
+        return eqx.tree_at(lambda r: r.track, road, _as_float(track))
+    if isinstance(road, Composite):
+        return Composite(tuple(with_track(r, track) for r in road.roads))
+    return road
 
 
 # ---------------------------------------------------------------------------------------------

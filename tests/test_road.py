@@ -14,14 +14,19 @@ import scipy.signal
 
 from ambujax.road import (
     ISO8608,
+    RUN_IN,
+    Composite,
     Road,
     SampledProfile,
     Step,
     WattHump,
     iso8608_class_level,
+    isotropic_coherence,
     load_profile_csv,
     parse_road,
+    run_in_window,
     wheel_inputs,
+    with_track,
 )
 
 # ISO 8608 values (the standard), written here independently of the module.
@@ -43,7 +48,7 @@ def central_difference(f, x, rel=1e-6):
 # -------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("length,height,start", [(3.7, 0.1, 1.0), (4.0, 0.075, -2.0)])
+@pytest.mark.parametrize("length,height,start", [(3.7, 0.1, 1.0), (4.0, 0.075, 0.0)])
 def test_watt_hump_shape(length, height, start):
     hump = WattHump(length=length, height=height, start=start)
     z = np.asarray(hump.profile(jnp.array([start + length / 2, start, start + length])))
@@ -126,17 +131,15 @@ def test_class_levels_are_the_iso_geometric_means():
 
 
 def _grid_samples(road):
-    """The road sampled through profile() at its grid points over one period."""
-    dx = float(road.length) / road.n_points
-    s = np.arange(road.n_points) * dx
-    return s, np.asarray(road.profile(s))
+    """The stationary road (no run-in) at its grid points over one period."""
+    x, z = road.grid()
+    return np.asarray(x), np.asarray(z)
 
 
 def test_iso8608_psd_matches_class_c_welch():
     seeds = jnp.arange(8)
     length, n_points = 2048.0, 2**16
-    s = jnp.arange(n_points) * (length / n_points)
-    z = jax.vmap(lambda seed: ISO8608("C", seed=seed).profile(s))(seeds)  # (8, N, 2)
+    z = jax.vmap(lambda seed: ISO8608("C", seed=seed).grid()[1])(seeds)  # (8, N, 2)
     z = np.asarray(z)
     fs = n_points / length  # samples per m
     estimates = []
@@ -157,8 +160,8 @@ def test_iso8608_variance_and_exact_harmonic_amplitudes():
     length, n_points, n_max = 2048.0, 2**16, 10.0
     k = np.arange(1, int(n_max * length) + 1)
     target_var = np.sum(iso_psd(k / length) / length)  # sum G_d(n_k) dn
-    for coherence in ("independent", "identical", 1.5):
-        road = ISO8608("C", seed=4, coherence=coherence)
+    for coherence in ("isotropic", "independent", "identical", 1.5):
+        road = ISO8608("C", seed=4, coherence=coherence, n_min=None, n_max=n_max)
         _, z = _grid_samples(road)
         np.testing.assert_allclose(np.var(z, axis=0), target_var, rtol=1e-9)
         # Periodogram over one whole period: one-sided G_d at each harmonic, exactly.
@@ -188,9 +191,10 @@ def test_iso8608_seeds_and_reproducibility():
     a_again = np.asarray(jax.jit(lambda r: r.profile(s))(ISO8608("C", seed=0)))
     np.testing.assert_allclose(a, a_again, rtol=0, atol=1e-15)
     assert np.sqrt(np.mean((a - b) ** 2)) > 0.5 * np.std(a)
-    # Periodic: negative s wraps onto the same road.
+    # Periodic beyond the run-in: one period on, the same road.
     road = ISO8608("C", seed=0, length=512.0, n_points=2**14)
-    np.testing.assert_allclose(road.profile(s - 512.0), road.profile(s), atol=1e-12)
+    ahead = s[s >= float(road.run_in)]
+    np.testing.assert_allclose(road.profile(ahead + 512.0), road.profile(ahead), atol=1e-12)
 
 
 def test_iso8608_track_models():
@@ -199,11 +203,13 @@ def test_iso8608_track_models():
     np.testing.assert_array_equal(identical[:, 0], identical[:, 1])
     # With n_min = 0.1 cycles/m about a thousand harmonics carry the variance, so the sample
     # correlation of independent tracks is ~N(0, 0.03): 0.15 is a 5-sigma bound.
-    independent = np.asarray(ISO8608("C", seed=3, n_min=0.1).profile(s))
+    independent = np.asarray(
+        ISO8608("C", seed=3, n_min=0.1, coherence="independent").profile(s))
     assert abs(np.corrcoef(independent[:, 0], independent[:, 1])[0, 1]) < 0.15
     # The left track does not depend on the coherence model.
-    left = np.asarray(ISO8608("C", seed=3, coherence=2.0).profile(s))[:, 0]
-    np.testing.assert_allclose(left, identical[:, 0], atol=1e-15)
+    for coherence in (2.0, "isotropic", "independent"):
+        left = np.asarray(ISO8608("C", seed=3, coherence=coherence).profile(s))[:, 0]
+        np.testing.assert_allclose(left, identical[:, 0], atol=1e-15)
 
 
 def test_iso8608_coherence_model():
@@ -225,7 +231,7 @@ def test_iso8608_coherence_model():
         # differs. Reading kappa as an amplitude coherence instead would miss by up to 0.25.
         assert abs(msc[band].mean() - expected) < 0.05, (lo, hi, msc[band].mean(), expected)
     s = s[: 2**16]
-    independent = np.asarray(ISO8608("C", seed=0).profile(s))
+    independent = np.asarray(ISO8608("C", seed=0, coherence="independent").profile(s))
     f, msc0 = scipy.signal.coherence(independent[:, 0], independent[:, 1], fs=32.0, nperseg=4096)
     band = (f > 0.05) & (f < 2.0)
     assert msc0[band].mean() < 0.1
@@ -271,15 +277,8 @@ def test_wheel_inputs_order_fl_fr_rl_rr():
     speed, wheelbase = 2.0, 3.0
     t = np.linspace(0.0, 4.0, 9)
     w = np.asarray(wheel_inputs(road, speed, wheelbase, t))
-    expected = np.stack(
-        [
-            0.01 * speed * t,
-            0.03 * speed * t,
-            0.01 * (speed * t - wheelbase),
-            0.03 * (speed * t - wheelbase),
-        ],
-        axis=-1,
-    )
+    rear = np.maximum(speed * t - wheelbase, 0.0)  # the rear axle starts on the flat behind s = 0
+    expected = np.stack([0.01 * speed * t, 0.03 * speed * t, 0.01 * rear, 0.03 * rear], axis=-1)
     np.testing.assert_allclose(w, expected, atol=1e-14)
 
 
@@ -303,8 +302,17 @@ def test_wheel_inputs_validation():
 def test_sampled_profile_interpolation_and_hold():
     road = SampledProfile([0.0, 1.0, 3.0], [[0.02, 0.1], [0.2, 0.1], [0.0, -0.1]])
     z = np.asarray(road.profile(np.array([-5.0, 0.5, 2.0, 3.0, 10.0])))
-    expected = [[0.02, 0.1], [0.11, 0.1], [0.1, 0.0], [0.0, -0.1], [0.0, -0.1]]
+    # Relative to the first sample (0.02, 0.1), flat before it, the last value held after.
+    expected = [[0.0, 0.0], [0.09, 0.0], [0.08, -0.1], [-0.02, -0.2], [-0.02, -0.2]]
     np.testing.assert_allclose(z, expected, atol=1e-15)
+    # Samples behind the start (x < 0) are not ridden: the road is taken relative to s = 0.
+    behind = SampledProfile([-2.0, 2.0, 4.0], [[0.1, 0.0], [0.3, 0.2], [0.3, 0.2]])
+    np.testing.assert_allclose(behind.profile(np.array([-1.0, 0.0, 1.0, 2.0, 9.0])),
+                               [[0, 0], [0, 0], [0.05, 0.05], [0.1, 0.1], [0.1, 0.1]], atol=1e-15)
+    # A profile beginning ahead of the start: flat up to its first point, then relative to it.
+    ahead = SampledProfile([5.0, 6.0], [[0.4, -0.3], [0.5, -0.3]])
+    np.testing.assert_allclose(ahead.profile(np.array([0.0, 4.9, 5.0, 5.5, 7.0])),
+                               [[0, 0], [0, 0], [0, 0], [0.05, 0], [0.1, 0]], atol=1e-15)
     one_track = SampledProfile([0.0, 2.0], [0.0, 0.2])
     np.testing.assert_allclose(one_track.profile(1.0), [0.1, 0.1])
     with pytest.raises(ValueError, match="strictly increasing"):
@@ -324,9 +332,10 @@ def test_csv_round_trip(tmp_path):
     road = load_profile_csv(path)
     np.testing.assert_array_equal(np.asarray(road.x), x)
     np.testing.assert_array_equal(np.asarray(road.z), z)
-    np.testing.assert_allclose(road.profile(0.5), 0.5 * (z[0] + z[1]), atol=1e-15)
-    np.testing.assert_allclose(road.profile(-1.0), z[0])  # holds the first value
-    np.testing.assert_allclose(road.profile(99.0), z[-1])  # holds the last value
+    # Ridden relative to its first point: flat behind it, the last value held after the end.
+    np.testing.assert_allclose(road.profile(0.5), 0.5 * (z[1] - z[0]), atol=1e-15)
+    np.testing.assert_allclose(road.profile(-1.0), [0.0, 0.0])
+    np.testing.assert_allclose(road.profile(99.0), z[-1] - z[0], atol=1e-15)
     two = tmp_path / "two.csv"
     two.write_text("# measured\n x , z \n0,0\n1,0.02\n\n2,0.01\n")
     road2 = load_profile_csv(str(two))
@@ -421,8 +430,17 @@ def test_parse_road():
         (lambda: WattHump(length=0.0),
          r"WattHump\.length = 0\.0 is out of range; it must be > 0 m"),
         (lambda: WattHump(length=1.0, height=0.6), r"WattHump\.height must be <= length/2 = 0\.5"),
-        (lambda: WattHump(start=float("inf")),
-         r"WattHump\.start = inf is not finite; it must be a finite number \(m\)"),
+        (lambda: WattHump(start=float("inf")), r"WattHump\.start = inf is not finite"),
+        (lambda: WattHump(start=-2.0),
+         r"WattHump\.start = -2\.0 is out of range; it must be >= 0 m\. \(The vehicle starts "
+         r"at rest on flat ground"),
+        (lambda: Step(start=-0.5), r"Step\.start = -0\.5 is out of range; it must be >= 0 m"),
+        (lambda: Step(start=0.0), r"Step\.start = 0 m with ramp = 0 m would put the front "
+                                  r"wheels on top of an ideal step.*give start > 0 m or a ramp"),
+        (lambda: ISO8608(track=0.0), r"ISO8608\.track = 0\.0 is out of range; it must be > 0 m"),
+        (lambda: ISO8608(run_in=-1.0),
+         r"ISO8608\.run_in = -1\.0 is out of range; it must be > 0 m\. \(the distance over "
+         r"which the road fades in"),
         (lambda: Step(ramp=-0.1),
          r"Step\.ramp = -0\.1 is out of range; it must be >= 0 m\. \(0 gives an ideal step\.\)"),
         (lambda: Step(height=float("nan")), r"Step\.height = nan is not finite"),
@@ -432,14 +450,14 @@ def test_parse_road():
          r"ISO8608\.length = -5\.0 is out of range; it must be > 0 m"),
         (lambda: ISO8608(n_min=2.0, n_max=1.0), r"ISO8608\.n_max must be > n_min = 2\.0"),
         (
-            lambda: ISO8608(length=8192.0),
+            lambda: ISO8608(length=8192.0, n_max=10.0),
             r"ISO8608\.n_max = 10\.0 cycles/m must be below the .*Nyquist .* n_points >= 262144",
         ),
         (lambda: ISO8608(waviness=0.0),
          r"ISO8608\.waviness = 0\.0 is out of range; it must be > 0\. \(ISO 8608: 2\.\)"),
         (
             lambda: ISO8608(coherence="partial"),
-            r"ISO8608\.coherence must be 'independent', 'identical' or a number",
+            r"ISO8608\.coherence must be 'isotropic', 'independent', 'identical' or a number",
         ),
         (lambda: ISO8608(coherence=-1.0),
          r"ISO8608\.coherence = -1\.0 is out of range; it must be >= 0 m"),
@@ -493,7 +511,10 @@ def test_grad_matches_central_differences(name, fun, x0):
     grad = float(value_and_grad(x0)[1])
     # Small step: the objectives are piecewise smooth (hump ends, interpolation nodes) and the
     # step must not straddle a kink; float64 keeps the rounding error far below 1e-6.
-    fd = central_difference(lambda x: float(value_and_grad(x)[0]), x0, rel=1e-8)
+    # kappa moves no kink (only the right track's phases), so its objective is smooth and a
+    # larger step keeps the difference's rounding error (~1e-16 * 300 / h) small.
+    rel = 1e-5 if name == "ISO kappa" else 1e-8
+    fd = central_difference(lambda x: float(value_and_grad(x)[0]), x0, rel=rel)
     assert np.isfinite(grad) and grad != 0.0, name
     assert grad == pytest.approx(fd, rel=1e-6), name
 
@@ -567,3 +588,165 @@ def test_iso8608_realization_does_not_depend_on_field_dtype():
     z32 = np.asarray(single.profile(s.astype(np.float32)))
     assert z32.dtype == np.float32
     np.testing.assert_allclose(z32, z64, atol=1e-4 * np.std(z64))
+
+
+# -------------------------------------------------------------------------------------------
+# Entering the road from flat ground (every road family)
+# -------------------------------------------------------------------------------------------
+
+
+def _road_subclasses(cls=Road):
+    for sub in cls.__subclasses__():
+        yield sub
+        yield from _road_subclasses(sub)
+
+
+def _entry_roads(tmp_path):
+    """At least one instance of every road family, with the settings most likely to start a
+    ride with a jump: features at s = 0, profiles that do not start at height 0."""
+    csv = tmp_path / "offset.csv"
+    csv.write_text("x,z_left,z_right\n-3,0.30,-0.20\n0,0.25,-0.10\n4,0.27,-0.12\n")
+    roads = [Step(start=1e-3), Step(start=0.0, ramp=0.5), Step(height=-0.08, start=0.3),
+             WattHump(start=0.0), WattHump(),
+             SampledProfile([-3.0, 2.0, 9.0], [[0.3, -0.2], [0.1, 0.0], [0.2, 0.1]]),
+             SampledProfile([2.0, 9.0], [[0.3, -0.2], [0.2, 0.1]]),
+             load_profile_csv(csv)]
+    roads += [ISO8608(c, seed=seed, coherence=coh)
+              for c in "AH" for seed in (0, 14)
+              for coh in ("isotropic", "independent", "identical", 3.0)]
+    roads += [ISO8608("C", seed=16).realize(), ISO8608("D", seed=3, run_in=5.0),
+              ISO8608("D", seed=3, n_min=None, n_max=10.0)]
+    roads.append(Composite(tuple(roads[:3]) + (ISO8608("D", seed=16),)))
+    return roads
+
+
+def test_every_road_family_enters_from_flat_ground(tmp_path):
+    roads = _entry_roads(tmp_path)
+    families = {type(r) for r in roads}
+    missing = set(_road_subclasses()) - families
+    assert not missing, f"add an instance of {missing} to _entry_roads"
+    behind = np.linspace(-8.0, 0.0, 161)  # where the vehicle stands at t = 0, axles included
+    eps = np.array([1e-6, 1e-5, 1e-4])  # the first millimetres of the ride
+    for road in roads:
+        np.testing.assert_array_equal(np.asarray(road.profile(behind)), 0.0, err_msg=repr(road))
+        start = np.asarray(wheel_inputs(road, 22.2, 4.36, jnp.zeros(1)))
+        np.testing.assert_array_equal(start, 0.0, err_msg=repr(road))
+        # Continuous at s = 0: within a slope of 1 (a 45° ramp) of flat over the first mm.
+        z = np.abs(np.asarray(road.profile(eps)))
+        assert np.all(z <= eps[:, None]), (road, z)
+
+
+def test_run_in_window_is_a_smooth_half_cosine():
+    run_in = 20.0
+    u = np.array([-5.0, 0.0, 5.0, 10.0, 15.0, 20.0, 40.0])
+    expected = [0.0, 0.0, (1 - np.cos(np.pi / 4)) / 2, 0.5, (1 - np.cos(3 * np.pi / 4)) / 2, 1.0,
+                1.0]
+    np.testing.assert_allclose(np.asarray(run_in_window(u, run_in)), expected, atol=1e-15)
+    # Zero slope at both ends (derivative pi/(2 L) sin(pi u / L)).
+    slope = jax.vmap(jax.grad(lambda x: run_in_window(x, run_in)))(jnp.array([1e-9, 10.0,
+                                                                                20.0 - 1e-9]))
+    np.testing.assert_allclose(slope, [0.0, np.pi / (2 * run_in), 0.0], atol=1e-9)
+
+
+def test_iso8608_stationary_after_the_run_in():
+    road = ISO8608("C", seed=5)
+    x, z = (np.asarray(a) for a in road.grid())
+    s = np.linspace(0.0, 300.0, 6001)
+    ridden = np.asarray(road.profile(s))
+    stationary = np.stack([np.interp(s, x, z[:, i]) for i in range(2)], axis=-1)
+    after = s >= RUN_IN
+    np.testing.assert_allclose(ridden[after], stationary[after], atol=1e-15)
+    assert np.all(np.abs(ridden[~after]) <= np.abs(stationary[~after]) + 1e-15)
+
+
+def test_iso8608_default_band_is_the_standards():
+    road = ISO8608("C", seed=2)
+    assert (float(road.n_min), float(road.n_max)) == (0.011, 2.83)  # ISO 8608, cycles/m
+    _, z = _grid_samples(road)
+    spec = np.abs(np.fft.rfft(z, axis=0))
+    n = np.arange(spec.shape[0]) / float(road.length)
+    inband = (n >= 0.011) & (n <= 2.83)
+    assert spec[~inband].max() < 1e-10 * spec[inband].min()
+    # The variance is the PSD's integral over the band (class C: G0 n0^2 (1/0.011 - 1/2.83)).
+    expected = CLASS_C * N0**2 * (1 / 0.011 - 1 / 2.83)
+    np.testing.assert_allclose(np.var(z, axis=0), expected, rtol=2e-3)
+
+
+def test_isotropic_coherence_against_the_bessel_function():
+    import scipy.special
+
+    n = np.geomspace(1e-3, 3.0, 200)
+    for track, w in ((1.426, 2.0), (1.8, 2.0), (1.426, 1.5), (1.426, 3.0)):
+        nu, x = w / 2, 2 * np.pi * n * track
+        expected = 2 ** (1 - nu) / scipy.special.gamma(nu) * x**nu * scipy.special.kv(nu, x)
+        np.testing.assert_allclose(np.asarray(isotropic_coherence(n, track, w)), expected,
+                                   rtol=1e-8, atol=1e-14)
+    assert float(isotropic_coherence(0.0, 1.426)) == 1.0
+    # Differentiable in the track and the waviness (central differences, float64).
+    for fun, x0 in ((lambda b: isotropic_coherence(0.1, b), 1.426),
+                    (lambda w: isotropic_coherence(0.3, 1.426, w), 2.0)):
+        assert float(jax.grad(fun)(x0)) == pytest.approx(
+            central_difference(lambda v: float(fun(v)), x0), rel=1e-6)
+
+
+def test_iso8608_realized_coherence_is_isotropic():
+    # Long realizations (16 km each), as in test_iso8608_coherence_model, averaged over four
+    # seeds: one realization's per-harmonic phase perturbations are a finite random sample, and
+    # its band means scatter by ~0.03 about the model (observed errors of the mean of four
+    # <= 0.022). Reading gamma as the magnitude-squared coherence would miss by up to 0.16.
+    length, n_points, track = 16384.0, 2**19, 1.426
+    estimates = []
+    for seed in range(4):
+        road = ISO8608("C", seed=seed, length=length, n_points=n_points, track=track)
+        _, z = _grid_samples(road)
+        f, msc = scipy.signal.coherence(z[:, 0], z[:, 1], fs=n_points / length, nperseg=4096)
+        estimates.append(msc)
+    msc = np.mean(estimates, axis=0)
+    expected = np.asarray(road.track_coherence(f)) ** 2  # the model's magnitude-squared coherence
+    edges = np.array([0.02, 0.04, 0.08, 0.12, 0.18, 0.3, 0.5, 2.0])
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        band = (f >= lo) & (f < hi)
+        assert abs(msc[band].mean() - expected[band].mean()) < 0.04, (lo, hi)
+    # Long waves common to both tracks, short ones nearly independent.
+    assert expected[(f > 0.015) & (f < 0.03)].min() > 0.9
+    assert msc[(f > 0.6) & (f < 2.0)].mean() < 0.05
+    # A wider track is less coherent.
+    wide = ISO8608("C", seed=1, track=3.0)
+    assert np.all(np.asarray(wide.track_coherence(f[1:])) < expected[1:] ** 0.5 + 1e-12)
+
+
+def test_iso8608_tracks_left_right_within_a_vehicles_tilt():
+    # Class D at 50 km/h over an 8 s ride, 20 seeds: the isotropic tracks differ by at most
+    # 8 cm (3.2° across the 1.43 m track); independent tracks by up to tens of cm.
+    t = np.arange(0.0, 8.0, 1e-3)
+    worst = {}
+    for coherence in ("isotropic", "independent"):
+        diffs = []
+        for seed in range(20):
+            w = np.asarray(wheel_inputs(ISO8608("D", seed=seed, coherence=coherence), 50 / 3.6,
+                                        4.36375, t))
+            diffs.append(max(np.abs(w[:, 0] - w[:, 1]).max(), np.abs(w[:, 2] - w[:, 3]).max()))
+        worst[coherence] = max(diffs)
+    assert worst["isotropic"] <= 0.08, worst
+    assert worst["independent"] > 1.5 * worst["isotropic"], worst
+
+
+def test_with_track_sets_every_random_road():
+    road = Composite((WattHump(), ISO8608("C", seed=1)))
+    moved = with_track(road, 1.9)
+    assert float(moved.roads[1].track) == 1.9 and moved.roads[0] is road.roads[0]
+    assert with_track(WattHump(), 1.9) == WattHump()
+    with pytest.raises(ValueError, match=r"with_track\.track = -1\.0 is out of range"):
+        with_track(ISO8608("C"), -1.0)
+
+
+def test_grad_through_track_and_run_in():
+    for field, x0 in (("track", 1.426), ("run_in", 20.0)):
+        def fun(v, field=field):
+            return _objective(ISO8608("C", seed=7, **{field: v}), 16.6789)
+
+        value_and_grad = jax.jit(jax.value_and_grad(fun))
+        grad = float(value_and_grad(x0)[1])
+        fd = central_difference(lambda x: float(value_and_grad(x)[0]), x0, rel=1e-5)
+        assert np.isfinite(grad) and grad != 0.0, field
+        assert grad == pytest.approx(fd, rel=1e-5), field

@@ -721,3 +721,27 @@ def test_stages_compose_to_the_ride():
                                    atol=1e-10 * np.max(np.abs(want)))
     other = staged(params, road, Passive(), load)
     assert not np.allclose(np.asarray(other.pelvis_wk), np.asarray(ride.pelvis_wk))
+
+
+def test_random_road_rides_start_without_a_transient():
+    # The vehicle starts at rest and in equilibrium on flat ground and the random road fades in
+    # (ambujax.road.RUN_IN): no ride's largest pelvis acceleration falls in its first 0.5 s. A
+    # road whose heights jumped at t = 0 (the sum of its waves under each wheel) gave first-0.5 s
+    # peaks of up to 9x the rest of the ride.
+    params = P.Params()
+
+    @jax.jit
+    def peaks(g_d_n0, seed, speed):
+        tr = S.simulate(params, R.ISO8608(g_d_n0=g_d_n0, seed=seed), config="nonisolated",
+                        speed=speed, duration=3.0)
+        acc = jnp.abs(tr.pelvis_acc)
+        n0 = int(round(0.5 / tr.dt))
+        return acc[:n0].max(), acc[n0:].max()
+
+    cases = [(cls, seed, kmh) for cls in "ACE" for seed in (3, 14) for kmh in (30.0, 110.0)]
+    first, rest = jax.vmap(peaks)(
+        jnp.array([R.iso8608_class_level(c) for c, _, _ in cases]),
+        jnp.array([s for _, s, _ in cases]), jnp.array([k / 3.6 for _, _, k in cases]))
+    first, rest = np.asarray(first), np.asarray(rest)
+    assert np.all(rest > 0)
+    assert np.all(first <= rest), [c for c, f, r in zip(cases, first, rest) if f > r]

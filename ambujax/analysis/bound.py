@@ -39,9 +39,9 @@ on the schedule is free, knowing the rest of the feature — so this too is an u
 the comfort of every controller that looks at most `d` ahead of the front wheels, wheelbase
 preview to the rear axle included (the rear wheels' road is then known from the front axle's
 passage). ``preview=0`` bounds every controller that measures the road at its own front axle
-at the earliest; a larger `d`, a look-ahead road sensor. On a random road the road is not flat
-from the first sample, the mask is empty and the bound is the non-causal one: the
-information structure of a stochastic road is not a start time.
+at the earliest; a larger `d`, a look-ahead road sensor. A random road, faded in from
+`s = 0`, leaves the flat within the first samples, so the mask is (all but) empty and the bound
+is the non-causal one: the information structure of a stochastic road is not a start time.
 """
 
 from __future__ import annotations
@@ -171,8 +171,8 @@ FLAT = 1e-9
 def information_start(problem: Problem, preview: float) -> np.ndarray:
     """Per scenario, the first sample at which a controller looking `preview` metres ahead of
     its front axle could know the road is not flat: the first sample with a road height above
-    `FLAT` under either front wheel ``preview / speed`` later (0 on a road that is not flat from
-    the start, such as a random road). Concrete: computed from the scenario batch's roads."""
+    `FLAT` under either front wheel ``preview / speed`` later (within the first samples on a
+    random road, which rises from `s = 0`). Concrete: computed from the scenario batch's roads."""
     from ..road import wheel_inputs
 
     batch, n, dt = problem.batch, problem.n_steps, problem.dt

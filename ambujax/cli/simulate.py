@@ -80,7 +80,7 @@ def run(args) -> int:
         raise ValueError(f"--join-at {args.join_at:g} s must lie inside the ride (before "
                          f"--duration {args.duration:g} s).")
     check_out_folder(args.out)
-    road = R.parse_road(args.road)
+    road = R.with_track(R.parse_road(args.road), params.geometry.track)
     speed_kmh = args.speed_kmh
     if speed_kmh is None:
         speed_kmh = 60.0 if args.road.startswith("iso8608") else 20.0

@@ -45,8 +45,8 @@ LEAD = 1.0
 class Scenario:
     """One ride: road (``"step"``, ``"watt"``, ``"iso8608:C[:seed]"``), speed (km/h), load
     (``"nominal"``, ``"table5"``), weight in the objective, and `lead_m`: the flat road (m)
-    before the step or the hump (the vehicle starts levelled and at rest; a random road starts
-    at once and ignores it)."""
+    before the step or the hump (the vehicle starts levelled and at rest; a random road ignores
+    it and fades in from flat ground over its run-in, `ambujax.road.RUN_IN`)."""
 
     road: str
     speed_kmh: float
@@ -115,7 +115,7 @@ def scenario_batch(scenarios=DEFAULT_SCENARIOS, params: P.Params | None = None) 
         lead = float(sc.lead_m)
         roads.append(Composite((Step(height=h_step, start=lead),
                                 WattHump(height=h_hump, start=lead),
-                                ISO8608(g_d_n0=level, seed=seed))))
+                                ISO8608(g_d_n0=level, seed=seed, track=params.geometry.track))))
         c = P.load_case(sc.load, params).compartment
         if c.payload_mass.shape != (1,):
             raise ValueError("scenario loads must have one payload slot.")

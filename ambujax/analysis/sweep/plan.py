@@ -321,7 +321,7 @@ def _base(case: Case, params: P.Params | None, design: dict) -> _Base:
         if resolve(name, case.controller)[0] == "param":
             params = P.set_path(params, name, jnp.asarray(v, float))
     P.validate(P.load_case(case.load, params))
-    road = R.parse_road(case.road)
+    road = R.with_track(R.parse_road(case.road), params.geometry.track)
     f = jnp.result_type(float)
 
     def cast(x):
