@@ -644,9 +644,9 @@ class ISO8608(Road):
       `track` apart, [`isotropic_coherence`][] (Dodds & Robson 1973): the long waves that carry
       most of the variance are common to both tracks, as on measured roads, and waves shorter
       than the track are nearly independent.
-    - `"independent"`: independent phases (coherence 0 at every wavelength; the tracks of a
-      class D road at 50 km/h then differ by up to about 30 cm over the wide band, a tilt no road
-      has).
+    - `"independent"`: independent phases (coherence 0 at every wavelength, even for waves of
+      tens of metres, which measured roads share between their tracks: the tracks of a class D
+      road then differ by about twice as much as isotropic ones).
     - `"identical"`: the right track equals the left track (coherence 1).
     - a number `κ ≥ 0` (m): magnitude-squared coherence `γ²(n) = exp(−κ n)`, an exponential fit
       of the kind used for measured roads.

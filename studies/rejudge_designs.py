@@ -77,7 +77,9 @@ def main(argv=None) -> int:
                   f"rms {ride['rms_force_N']:6.1f} N  worst margin {ride['worst_margin']:+.3f}")
         sys.stdout.flush()
     if args.out is not None:
-        io.write_json(args.out, {"config": str(args.config), "designs": results})
+        config = args.config.resolve()
+        shown = config.relative_to(Path.cwd()) if config.is_relative_to(Path.cwd()) else config
+        io.write_json(args.out, {"config": str(shown), "designs": results})
     return 0
 
 
