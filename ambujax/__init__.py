@@ -77,6 +77,7 @@ from .road import WattHump as WattHump  # noqa: E402
 from .road import load_profile_csv as load_profile_csv  # noqa: E402
 from .simulation import Trajectory as Trajectory  # noqa: E402
 from .simulation import ride_metrics as ride_metrics  # noqa: E402
+from .simulation import ride_status as ride_status  # noqa: E402
 from .simulation import simulate as simulate  # noqa: E402
 from .simulation import LoadChange as LoadChange  # noqa: E402
 from .simulation import LoadSchedule as LoadSchedule  # noqa: E402

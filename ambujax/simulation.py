@@ -113,8 +113,9 @@ class Trajectory(eqx.Module):
     status: jax.Array
     """Outcome code (int32 scalar; one per element of a vmapped batch): `STATUS_OK`,
     `STATUS_NONFINITE` (a NaN or inf appeared), `STATUS_DIVERGED` (a displacement exceeded
-    `DIVERGENCE_LIMIT`: an unstable closed loop), `STATUS_INVALID` or `STATUS_COARSE_DT` (traced
-    parameters broke a rule of the validation layer). See `status_message`, `status_word`."""
+    `DIVERGENCE_LIMIT`: an unstable closed loop), `STATUS_UNEXCITED` (nothing moved: the ride
+    has nothing to measure), `STATUS_INVALID` or `STATUS_COARSE_DT` (traced parameters broke a
+    rule of the validation layer). See `status_message`, `status_word`."""
     dt: float = eqx.field(static=True)
     """Sample interval (s)."""
     config: str = eqx.field(static=True)
@@ -125,6 +126,7 @@ STATUS_NONFINITE = 1
 STATUS_DIVERGED = 2
 STATUS_INVALID = 3
 STATUS_COARSE_DT = 4
+STATUS_UNEXCITED = 5
 DIVERGENCE_LIMIT = 10.0
 """Displacement (m) beyond which a run is reported as diverged: far outside any stroke or
 suspension travel, where the linear model has no meaning."""
@@ -136,11 +138,16 @@ _STATUS_MESSAGES = {
                      "of ambujax.params.validate; validate the concrete values to see which"),
     STATUS_COARSE_DT: ("dt too coarse for the fastest mode of these parameters (the dt rule of "
                        "ambujax.validation; known only inside jit/vmap/grad)"),
+    STATUS_UNEXCITED: ("nothing to measure: the vehicle stayed at rest for the whole ride (no "
+                       "road feature, load change or sensor noise reached it: a feature beyond "
+                       "the ride's distance, a flat profile); lengthen the ride or move the "
+                       "feature closer"),
 }
 STATUS_CODES = tuple(_STATUS_MESSAGES)
 """Every outcome code a `Trajectory.status` can hold."""
 STATUS_WORDS = {STATUS_OK: "ok", STATUS_NONFINITE: "nonfinite", STATUS_DIVERGED: "diverged",
-                STATUS_INVALID: "invalid", STATUS_COARSE_DT: "coarse_dt"}
+                STATUS_INVALID: "invalid", STATUS_COARSE_DT: "coarse_dt",
+                STATUS_UNEXCITED: "unexcited"}
 """One word per outcome code (JSON ``status`` fields, NetCDF ``flag_meanings``)."""
 
 
@@ -151,17 +158,21 @@ def status_message(code) -> str:
 
 def status_word(code) -> str:
     """The one-word name of a `Trajectory.status` code (host-side): ``"ok"``, ``"nonfinite"``,
-    ``"diverged"``, ``"invalid"`` or ``"coarse_dt"``."""
+    ``"diverged"``, ``"unexcited"``, ``"invalid"`` or ``"coarse_dt"``."""
     return STATUS_WORDS.get(int(code), f"unknown_{int(code)}")
 
 
 def _status(x, force, valid, fine_dt):
     """The outcome code: the first of invalid parameters, a dt too coarse, non-finite values,
-    divergence that applies, else ok."""
+    divergence that applies, a vehicle that never left its rest state (every state exactly 0 at
+    every sample: the plant starts at rest in equilibrium, and only an input moves it), else
+    ok."""
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(force))
     n = x.shape[1] // 2
     bounded = jnp.max(jnp.abs(jnp.where(jnp.isfinite(x[:, :n]), x[:, :n], 0.0))) <= DIVERGENCE_LIMIT
-    code = jnp.where(finite, jnp.where(bounded, STATUS_OK, STATUS_DIVERGED), STATUS_NONFINITE)
+    moved = jnp.any(x != 0)
+    code = jnp.where(bounded, jnp.where(moved, STATUS_OK, STATUS_UNEXCITED), STATUS_DIVERGED)
+    code = jnp.where(finite, code, STATUS_NONFINITE)
     code = jnp.where(fine_dt, code, STATUS_COARSE_DT)
     return jnp.where(valid, code, STATUS_INVALID).astype(jnp.int32)
 
@@ -1288,18 +1299,11 @@ METRICS = {
 units, read by the command line, sweeps, sensitivity reports and the design reports."""
 
 
-def ride_metrics(traj: Trajectory) -> dict:
-    """Comfort and hardware metrics of a trajectory, as a dict of scalar arrays (differentiable).
-
-    Keys and units: `METRICS` — the ISO 2631-1 comfort metrics of the patient (``a_w`` at the
-    pelvis, Wk; ``a_w_head``, Wj; ``vdv``; ``mtvv`` with τ = 1 s; ``crest_factor``), the largest
-    unweighted pelvis acceleration and the hardware's peaks: stroke, applied and commanded motor
-    force, motor speed, and the largest r.m.s. motor force over the four motors. Every metric of
-    a failed ride (``traj.status != STATUS_OK``) is NaN; `status_message` says why it failed.
-    """
+def _metric_values(traj: Trajectory) -> dict:
+    """The formulas of `ride_metrics`, whatever the ride's status."""
     dt = traj.dt
     a = traj.pelvis_wk
-    metrics = {
+    return {
         "a_w": comfort.rms(a),
         "a_w_head": comfort.rms(traj.head_wj),
         "vdv": comfort.vdv(a, dt),
@@ -1312,7 +1316,36 @@ def ride_metrics(traj: Trajectory) -> dict:
         "rms_force": jnp.max(jnp.sqrt(jnp.mean(traj.force ** 2, axis=0))),
         "max_force_cmd": jnp.max(jnp.abs(traj.force_cmd)),
     }
+
+
+def _status_of(traj: Trajectory, values: dict):
+    """`ride_status` from the metric values `_metric_values` gave."""
+    finite = jnp.all(jnp.stack([jnp.isfinite(v) for v in values.values()]))
+    return jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
+                     traj.status).astype(jnp.int32)
+
+
+def ride_status(traj: Trajectory) -> jax.Array:
+    """The outcome of a ride as every pipeline reports it (int32 code, `status_message`): the
+    trajectory's `Trajectory.status`, or `STATUS_NONFINITE` where the trajectory is fine but one
+    of its `ride_metrics` cannot be formed. `ride_metrics`, the design problem's limits
+    (`ambujax.design.ride_outputs`), sweeps and the command line all read it, so no two of them
+    can disagree about one ride. Works under `jit`/`vmap` (one code per ride)."""
+    return _status_of(traj, _metric_values(traj))
+
+
+def ride_metrics(traj: Trajectory) -> dict:
+    """Comfort and hardware metrics of a trajectory, as a dict of scalar arrays (differentiable).
+
+    Keys and units: `METRICS` — the ISO 2631-1 comfort metrics of the patient (``a_w`` at the
+    pelvis, Wk; ``a_w_head``, Wj; ``vdv``; ``mtvv`` with τ = 1 s; ``crest_factor``), the largest
+    unweighted pelvis acceleration and the hardware's peaks: stroke, applied and commanded motor
+    force, motor speed, and the largest r.m.s. motor force over the four motors. Every metric of
+    a failed ride (`ride_status` not `STATUS_OK`: among others a ride that never moved,
+    `STATUS_UNEXCITED`) is NaN; `status_message` says why it failed.
+    """
+    values = _metric_values(traj)
     # A failed ride has no comfort: NaN, never a number that reads as one (a NaN trajectory
     # would otherwise give a_w = 0 through the roots' zero branch).
-    ok = traj.status == STATUS_OK
-    return {k: jnp.where(ok, v, jnp.nan) for k, v in metrics.items()}
+    ok = _status_of(traj, values) == STATUS_OK
+    return {k: jnp.where(ok, v, jnp.nan) for k, v in values.items()}

@@ -116,3 +116,76 @@ def test_skyhook_failures_are_flagged_never_silent(designs):
           f"flag reasons {sorted({S.status_word(c) for c in status[flagged]})}")
     assert silent.sum() == 0
     assert ok.sum() > 0 and flagged.sum() > 0  # the range holds both (the test can fail)
+
+
+def _road_batch(rng, n):
+    """`n` roads of one structure (a step, a Watt hump, an ISO 8608 road and a sampled profile,
+    each with per-ride numbers, zero where absent): features placed up to 30 m ahead, so that
+    slow rides never reach some of them, and flat or offset profiles."""
+    from ambujax import road as R
+
+    kind = rng.integers(0, 5, n)  # 0 step, 1 hump, 2 random road, 3 flat profile, 4 nothing
+    start = rng.uniform(0.1, 30.0, n)
+    roads = []
+    for i in range(n):
+        offset = rng.uniform(-0.1, 0.1, 2)
+        roads.append(R.Composite((
+            R.Step(height=0.05 if kind[i] == 0 else 0.0, start=float(start[i])),
+            R.WattHump(height=0.1 if kind[i] == 1 else 0.0, start=float(start[i])),
+            R.ISO8608(g_d_n0=256e-6 if kind[i] == 2 else 0.0, seed=int(i),
+                      n_points=2**13, length=512.0),
+            R.SampledProfile([0.0, 40.0], [offset, offset]))))  # flat after its first point
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *roads), kind
+
+
+def _agree(status, outputs):
+    """Per ride: True where the ride's status, its metrics and its limits tell one story — ok
+    with every metric and margin finite, or failed with every one of them NaN."""
+    values = np.stack([np.asarray(v) for k, v in outputs.items() if k != "status"], axis=1)
+    ok = status == S.STATUS_OK
+    return np.where(ok, np.all(np.isfinite(values), axis=1), np.all(np.isnan(values), axis=1))
+
+
+def _fuzz_rides(n, seed):
+    from ambujax import design as D
+
+    rng = np.random.default_rng(seed)
+    roads, kind = _road_batch(rng, n)
+    speeds = jnp.asarray(np.exp(rng.uniform(np.log(0.1), np.log(30.0), n)))
+    gains = jnp.asarray(np.exp(rng.uniform(np.log(1.0), np.log(1e4), n)))
+    base = P.Params()
+
+    def ride(road, speed, gain):
+        tr = aj.simulate(base, road, aj.Skyhook(gain), speed=speed, duration=DURATION)
+        out = D.ride_outputs(tr, base)
+        return tr.status, aj.ride_status(tr), out
+
+    batched = jax.jit(jax.vmap(ride))(roads, speeds, gains)
+    concrete = [ride(jax.tree_util.tree_map(lambda x: x[i], roads), float(speeds[i]),
+                     float(gains[i])) for i in range(min(n, 6))]
+    return kind, np.asarray(speeds), batched, concrete
+
+
+def _check_fuzz(n, seed):
+    kind, speeds, (traj_status, status, outputs), concrete = _fuzz_rides(n, seed)
+    traj_status, status = np.asarray(traj_status), np.asarray(status)
+    out_status = np.asarray(outputs["status"])
+    np.testing.assert_array_equal(out_status, status)  # one status for every pipeline
+    agree = _agree(status, outputs)
+    assert agree.all(), f"{(~agree).sum()} rides tell two stories: {np.flatnonzero(~agree)}"
+    # Rides with nothing on the road ahead never move: flagged, not ridden.
+    nothing = kind >= 3
+    assert np.all(status[nothing] == S.STATUS_UNEXCITED)
+    assert np.any(status == S.STATUS_OK) and np.any(status == S.STATUS_UNEXCITED)
+    for i, (ts, st, out) in enumerate(concrete):  # eager, concrete values: the same verdicts
+        assert int(st) == status[i] and int(out["status"]) == status[i]
+        assert _agree(np.asarray([int(st)]), {k: np.asarray([v]) for k, v in out.items()})[0]
+
+
+def test_fuzz_status_metrics_and_limits_agree():
+    _check_fuzz(24, seed=20261225)
+
+
+@pytest.mark.slow
+def test_fuzz_status_metrics_and_limits_agree_200_rides():
+    _check_fuzz(200, seed=35)

@@ -121,7 +121,7 @@ def run(duration: float = 10.0, progress: Callable | None = None) -> dict:
             rows.append({
                 "road": road_name, "load": load, "controller": label, **m,
                 "comfort_class": comfort.comfort_class(m["a_w"]),
-                "status": status_message(trajs.status[i]),
+                "status": status_message(metrics["status"][i]),
                 # A limit holds where its margin (ambujax.design.ride_outputs) is >= 0;
                 # the force limit is on the commanded force, as the optimizer's.
                 "stroke_ok": m[peaks["stroke"]] >= 0.0,

@@ -96,10 +96,14 @@ def run(args) -> int:
                           duration=args.duration, dt=args.dt, load_change=change,
                           allow_coarse_dt=args.allow_coarse_dt)
         metrics = {k: float(v) for k, v in S.ride_metrics(traj).items()}
-        ok = int(traj.status) == S.STATUS_OK
-        limits = D.ride_limits(D.ride_outputs(traj, params), params,
-                               random=args.road.startswith("iso8608"))
-    limits_ok = ok and all(v["margin"] >= 0 for v in limits.values() if v["applies"])
+        status = int(S.ride_status(traj))  # the one status every pipeline reports
+        ok = status == S.STATUS_OK
+        # The non-isolated ambulance has no AVI units: it has no motor limits to hold.
+        limits = ({} if args.model == "nonisolated" else
+                  D.ride_limits(D.ride_outputs(traj, params), params,
+                                random=args.road.startswith("iso8608")))
+    limits_ok = (None if not limits else
+                 ok and all(v["margin"] >= 0 for v in limits.values() if v["applies"]))
     result = {
         "a_w": metrics["a_w"],
         "vdv": metrics["vdv"],
@@ -118,8 +122,8 @@ def run(args) -> int:
         "units": {k: S.METRICS[k][0] for k in ("a_w", "vdv", "mtvv", "peak_acc", "max_stroke",
                                                 "max_force", "a_w_head", "max_speed",
                                                 "rms_force")},
-        "status": S.status_word(traj.status),
-        "reason": S.status_message(traj.status),
+        "status": S.status_word(status),
+        "reason": S.status_message(status),
         "model": args.model,
         "controller": args.controller,
         "road": args.road,
@@ -161,9 +165,11 @@ def run(args) -> int:
     return 0
 
 
-def _limits_text(limits: dict, limits_ok: bool) -> str:
+def _limits_text(limits: dict, limits_ok: bool | None) -> str:
     """The limits table of the text output: each limit's value, rating and margin
     (1 − value / limit, positive inside), violations marked."""
+    if not limits:
+        return "  limits: none (the non-isolated ambulance has no AVI units)"
     lines = ["  limits (margin = 1 - value / limit):"]
     for v in limits.values():
         mark = "" if not v["applies"] else ("  OVER THE LIMIT" if v["margin"] < 0 else "")

@@ -49,7 +49,7 @@ from .. import _xla
 from .. import params as P
 from .. import validation as _validation
 from ..controllers import Passive
-from ..simulation import (STATUS_NONFINITE, STATUS_OK, SensorNoise, ride_metrics, simulate,
+from ..simulation import (STATUS_OK, SensorNoise, ride_metrics, ride_status, simulate,
                           status_message)
 from .scenarios import DEFAULT_SCENARIOS, Scenario, ScenarioBatch, scenario_batch
 from .space import DesignSpace, design_space
@@ -142,17 +142,13 @@ def smooth_max(x, tau=SMOOTH_TAU):
 
 def ride_outputs(traj, params: P.Params) -> dict:
     """The scalar outputs of one ride on the vehicle `params`: every metric of `ride_metrics`,
-    every constraint's margin ``1 − value / limit`` and ``status`` (`STATUS_NONFINITE` when the
-    trajectory is fine but a metric is not finite). Every metric and margin of a failed ride is
+    every constraint's margin ``1 − value / limit`` and ``status``, the ride's `ride_status`
+    (the one definition every pipeline reads). Every metric and margin of a failed ride is
     NaN."""
     out = dict(ride_metrics(traj))
     for c in CONSTRAINTS:
         out[c.margin] = 1.0 - out[c.metric] / P.get_path(params, c.limit)
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out.values()]))
-    status = jnp.where((traj.status == STATUS_OK) & ~finite, STATUS_NONFINITE,
-                       traj.status).astype(jnp.int32)
-    out = {k: jnp.where(status == STATUS_OK, v, jnp.nan) for k, v in out.items()}
-    out["status"] = status
+    out["status"] = ride_status(traj)
     return out
 
 
@@ -298,7 +294,7 @@ class Problem(eqx.Module):
         g_true = jnp.concatenate([true - 1.0, rest], axis=1)
         aux = {"comfort": comfort, "g_true": g_true, "g_design": g_true + self.margin,
                "smooth_gap": smooth - true,
-               "status": trajs.status,
+               "status": jax.vmap(ride_status)(trajs),
                **{k: metrics[k] for k in ("a_w", "vdv", "a_w_head", "max_force",
                                           "max_force_cmd", "max_stroke", "max_speed",
                                           "rms_force")},
@@ -319,7 +315,7 @@ def _reference_rides(problem: "Problem"):
     compiled program per problem structure (a later problem of the same structure reuses
     it)."""
     trajs = problem.simulate_batch(problem.space.initial(), config="nonisolated")
-    return trajs.status, jax.vmap(ride_metrics)(trajs)
+    return jax.vmap(ride_status)(trajs), jax.vmap(ride_metrics)(trajs)
 
 
 def make_problem(space: DesignSpace | None = None, scenarios=DEFAULT_SCENARIOS, *,

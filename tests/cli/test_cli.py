@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ambujax import cli
+from ambujax.cli import EXIT_FAILED_RIDE
 
 
 def _run(capsys, *argv):
@@ -66,6 +67,29 @@ def test_simulate_nonisolated_has_no_stroke_and_load_changes_result(capsys):
     _, out, _ = _run(capsys, "simulate", "--model", "nonisolated", "--road", "step",
                      "--duration", "3", "--json", "--load", "table5")
     assert json.loads(out)["a_w"] != nominal["a_w"]
+    # No AVI units, no motor limits: none reported as held.
+    assert nominal["limits"] == {} and nominal["limits_ok"] is None
+    _, text, _ = _run(capsys, "simulate", "--model", "nonisolated", "--road", "step",
+                      "--duration", "3")
+    assert "limits: none (the non-isolated ambulance has no AVI units)" in text
+    assert "limits held" not in text
+
+
+def test_simulate_a_ride_that_meets_nothing_says_so(capsys, tmp_path):
+    """A profile that stays flat (relative to its first point) moves nothing: the ride fails
+    with its reason and no number reads as a result; the JSON's status, metrics and limits
+    agree."""
+    flat = tmp_path / "flat.csv"
+    flat.write_text("x,z_left,z_right\n0,0.02,0.03\n50,0.02,0.03\n")
+    code, out, err = _run(capsys, "simulate", "--road", str(flat), "--duration", "2", "--json")
+    assert code == EXIT_FAILED_RIDE
+    res = json.loads(out)
+    assert res["status"] == "unexcited" and "nothing to measure" in res["reason"]
+    assert res["a_w"] is None and res["comfort_class"] is None and res["limits_ok"] is False
+    assert all(v["margin_pct"] is None for v in res["limits"].values())
+    code, _, err = _run(capsys, "simulate", "--road", str(flat), "--duration", "2")
+    assert code == EXIT_FAILED_RIDE
+    assert "the ride failed (unexcited): nothing to measure" in err
 
 
 def test_simulate_out_writes_csv_and_png(capsys, tmp_path):

@@ -48,8 +48,9 @@ max_speed and ``margin_rms_force`` = 1 − rms_force / continuous_force (limits 
 ``params.motor``; the same constraints as `ambujax.analysis.optimize.Problem.evaluate`,
 unsmoothed; a margin ≥ 0 means the limit holds; the optimizer applies the r.m.s. one on random
 roads only, it is reported for every road), ``status`` (int: one of
-`ambujax.simulation.STATUS_CODES`; a run whose trajectory is fine but whose metrics are not
-finite is ``STATUS_NONFINITE``) and ``reason`` (its `ambujax.simulation.status_message`).
+`ambujax.simulation.STATUS_CODES`, the point's `ambujax.simulation.ride_status`: a point
+whose vehicle never moves, such as a feature beyond the ride's distance, is
+``STATUS_UNEXCITED``) and ``reason`` (its `ambujax.simulation.status_message`).
 Every metric and margin of a failed point is NaN (in the
 NetCDF and the CSV alike), never a number that reads as a result, and its ``reason`` says why;
 the other points are not affected.
