@@ -31,6 +31,7 @@ import functools
 import io
 import math
 import re
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -123,6 +124,25 @@ def run_cli(*argv: str, files: dict | None = None):
     return call
 
 
+def read_only(call):
+    """`call` with every folder read-only: no file can be created (`tempfile.mkstemp` refused
+    as the operating system refuses it; the permission bits alone would not stop root). The
+    files of the case are written first."""
+    from unittest import mock
+
+    def wrapped(tmp):
+        real = tempfile.mkstemp
+
+        def refuse(*args, dir=None, **kwargs):
+            if dir is not None and Path(dir).resolve().is_relative_to(Path(tmp).resolve()):
+                raise PermissionError(13, "Permission denied")
+            return real(*args, dir=dir, **kwargs)
+
+        with mock.patch("tempfile.mkstemp", refuse):
+            return call(tmp)
+    return wrapped
+
+
 def opt_toml(text: str):
     """An ``ambujax optimize`` design file: `load_config`, then `problem_from_config`."""
     return lambda tmp: O.problem_from_config(O.load_config(_write(tmp, "design.toml", text)))
@@ -172,6 +192,14 @@ def _full_design(**values) -> str:
         x = values.get(v.name.replace(".", "__"), v.initial)
         lines += [f'[variables."{v.name}"]', f"value = {_toml_value(x)}", ""]
     return "\n".join(lines)
+
+
+def _with_fields(*lines: str) -> str:
+    """`_full_design` with `lines` added to the air-spring volume's table."""
+    head = '[variables."air_spring.volume"]\n'
+    text = _full_design()
+    assert head in text
+    return text.replace(head, head + "".join(f"{line}\n" for line in lines), 1)
 
 
 def gap(reason: str):
@@ -538,7 +566,28 @@ CASES = [
          r"design file .*nowhere\.toml does not exist", "api-design-read_design-missing-file"),
     case(lambda tmp: D.read_design(_write(tmp, "design.toml", _full_design(
             air_spring__damping=NAN))), ValueError,
-         r"variable 'air_spring\.damping' = nan is not finite", "api-design-read_design-nan"),
+         r"variable 'air_spring\.damping' value = nan is not finite", "api-design-read_design-nan"),
+    case(lambda tmp: D.read_design(_write(tmp, "design.toml",
+                                          'controlller = "mrac"\n' + _full_design())), ValueError,
+         r"design file .*design\.toml: unknown key\(s\) 'controlller' in the file; allowed: "
+         r"controller, variables", "api-design-read_design-unknown-top-level-key"),
+    case(lambda tmp: D.read_design(_write(tmp, "design.toml", _with_fields("lowr = 0.002"))),
+         ValueError, r"design file .*design\.toml: unknown key\(s\) 'lowr' in variable "
+         r"'air_spring\.volume'; allowed: value, unit, lower, upper, scale",
+         "api-design-read_design-unknown-field"),
+    case(lambda tmp: D.read_design(_write(tmp, "design.toml",
+                                          _with_fields("lower = 0.03", "upper = 0.002"))),
+         ValueError, r"variable 'air_spring\.volume' has lower = 0\.03 > upper = 0\.002",
+         "api-design-read_design-lower-above-upper"),
+    case(lambda tmp: D.read_design(_write(tmp, "design.toml",
+                                          _with_fields("lower = 0.01", "upper = 0.03"))),
+         ValueError, r"variable 'air_spring\.volume' value 0\.00724994 lies outside its bounds "
+         r"\[0\.01, 0\.03\]", "api-design-read_design-value-outside-bounds"),
+    case(lambda tmp: D.read_design(_write(tmp, "design.toml", "controller = \n")), ValueError,
+         r"design file .*design\.toml is not valid TOML", "api-design-read_design-toml-syntax"),
+    case(lambda tmp: D.read_design(_write(tmp, "design.json", '{"controller": "mrac", "des')),
+         ValueError, r"design file .*design\.json is not valid JSON \(truncated\?\)",
+         "api-design-read_design-json-truncated"),
 
     # -- Python API: sweeps (Case, Axis, sweep) -----------------------------------------------
     case(lambda tmp: SW.Case(speed=0.0), ValueError, r"Case\.speed = 0\.0 is out of range; it must be in \(0, 100\] m/s",
@@ -668,6 +717,16 @@ CASES = [
                                   'upper = 50000.0\ninitial = 24000.0\n'}), EXIT,
          r"optimize: error: design space: with suspension\.k_front at its lower bound -1000\.0",
          "cli-optimize-toml-k_front-negative-bound"),
+    case(read_only(run_cli("optimize", "--out", "{tmp}/opt")), EXIT,
+         r"optimize: error: --out .*opt: cannot write into .* \(Permission denied\); give a "
+         r"folder you can write to", "cli-optimize-out-read-only"),
+    case(read_only(run_cli("simulate", "--out", "{tmp}/ride")), EXIT,
+         r"simulate: error: --out .*ride: cannot write into .* \(Permission denied\)",
+         "cli-simulate-out-read-only"),
+    case(read_only(run_cli("sweep", "--config", "{tmp}/s.toml", "--out", "{tmp}/sw",
+                           files={"s.toml": '[sweep]\n' + SWEEP_AXIS})), EXIT,
+         r"sweep: error: --out .*sw: cannot write into .* \(Permission denied\)",
+         "cli-sweep-out-read-only"),
     case(run_cli("modes", "--out", "{tmp}/taken", files={"taken": "a file\n"}), EXIT,
          r"--out .*taken is a file, not a folder", "cli-modes-out-is-a-file"),
     case(run_cli("reproduce", "--out", "{tmp}/taken", files={"taken": "a file\n"}), EXIT,
@@ -1000,7 +1059,7 @@ def _entry_point(case_id: str) -> str:
 
 FLOORS = {"api-params": 22, "api-simulate": 30, "api-loadchange": 10, "api-noise": 4,
           "api-skyhook": 5, "api-mrac": 9, "api-pole": 3, "api-lqr": 6, "api-comfort": 7,
-          "api-road": 15, "api-alsettings": 7, "api-design": 23, "api-sweep": 16,
+          "api-road": 20, "api-alsettings": 7, "api-design": 29, "api-sweep": 16,
           "cli-simulate": 23, "cli-optimize": 6, "cli-modes": 3, "cli-reproduce": 2,
           "cli-sensitivity": 16, "cli-sweep": 3, "toml-optimize": 41, "toml-sweep": 37}
 """Cases per entry point, at the table's present size: removing a case means lowering its

@@ -81,9 +81,15 @@ def add_design_option(p) -> None:
 
 
 def check_out_folder(out) -> None:
-    """Refuse an --out that exists and is not a folder, before any compute."""
-    if out is not None and Path(out).exists() and not Path(out).is_dir():
+    """Refuse, before any compute, an --out that exists and is not a folder or that cannot be
+    written (`ambujax.io.check_writable`)."""
+    if out is None:
+        return
+    if Path(out).exists() and not Path(out).is_dir():
         raise ValueError(f"--out {out} is a file, not a folder; give a folder for the results.")
+    from ..io import check_writable
+
+    check_writable(out)
 
 
 def jsonable(obj):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (EXIT_FAILED_RIDE, KMH, add_common, check_out_folder,
+from ._common import (EXIT_BAD_INPUT, EXIT_FAILED_RIDE, KMH, add_common, check_out_folder,
                       check_retired_config, jsonable, nonneg_float, positive_float, shown,
                       slow_phase)
 
@@ -135,13 +135,18 @@ def run(args) -> int:
         from ..report import plots
 
         out = Path(args.out)
-        written = [io.write_json(out / "metrics.json", result)]  # a failed ride's record too
-        if ok:
-            written.append(io.write_csv(out / "trajectory.csv", _trajectory_columns(traj)))
-            plots.plot_trajectory(traj, out / "trajectory.png",
-                                  title=f"{args.model}, {args.controller}, {args.road}, "
-                                        f"{speed_kmh:g} km/h, {args.load} load")
-            written.append(out / "trajectory.png")
+        written = []
+        try:
+            written.append(io.write_json(out / "metrics.json", result))  # a failed ride's too
+            if ok:
+                written.append(io.write_csv(out / "trajectory.csv", _trajectory_columns(traj)))
+                plots.plot_trajectory(traj, out / "trajectory.png",
+                                      title=f"{args.model}, {args.controller}, {args.road}, "
+                                            f"{speed_kmh:g} km/h, {args.load} load")
+                written.append(out / "trajectory.png")
+        except OSError as e:  # the ride is computed: print it below rather than lose it
+            write_error = f"could not write into {out} ({e.strerror or e})"
+            result["write_error"] = write_error
         result["written"] = [str(p) for p in written]
     if args.json:
         print(json.dumps(jsonable(result), allow_nan=False))
@@ -158,6 +163,10 @@ def run(args) -> int:
         print(_limits_text(limits, limits_ok))
         for path in result.get("written", []):
             print(f"  wrote {path}")
+    if "write_error" in result:
+        print(f"ambujax simulate: {result['write_error']}; the ride's figures are printed above "
+              "instead.", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if not ok:  # a failed ride has no comfort numbers: say why, on one line, and fail
         print(f"ambujax simulate: the ride failed ({result['status']}): {result['reason']}; no "
               "comfort metrics.", file=sys.stderr)

@@ -20,6 +20,13 @@ from .. import controllers as _controllers
 from .space import DEFAULT_CONTROLLER, default_variables, resolve
 
 
+DESIGN_KEYS = ("controller", "variables")
+"""The top-level keys of a ``design.toml``."""
+VARIABLE_FIELDS = ("value", "unit", "lower", "upper", "scale")
+"""The fields of one design variable, in the order ``design.toml`` writes them (``value`` is
+required when reading; the others record the variable's bounds and scale)."""
+
+
 def _toml_value(v):
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
@@ -38,7 +45,7 @@ def design_toml(described: dict, header: str = "", controller: str | None = None
         lines += [f"controller = {_toml_value(controller)}", ""]
     for name, d in described.items():
         lines.append(f'[variables."{name}"]')
-        for key in ("value", "unit", "lower", "upper", "scale"):
+        for key in VARIABLE_FIELDS:
             lines.append(f"{key} = {_toml_value(d[key])}")
         lines.append("")
     return "\n".join(lines)
@@ -51,19 +58,37 @@ def read_design(path) -> tuple[str, dict]:
     one ``[variables."name"]`` table with a ``value`` per variable) or ``design.json`` (its
     ``"controller"`` and ``"design"`` entries). A file without ``controller`` is an MRAC design
     (the files written before controllers could be chosen). Use `DesignSpace.from_values` to turn
-    the values into the optimizer's vector."""
+    the values into the optimizer's vector.
+
+    The file is read strictly: a syntax error, an unknown top-level key of a ``design.toml``
+    (`DESIGN_KEYS`), an unknown field of a variable (`VARIABLE_FIELDS`), ``lower > upper`` or a
+    value outside the variable's recorded bounds raises `ValueError` naming the file and the
+    key: a typo never goes unnoticed."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"design file {path} does not exist.")
     if path.suffix == ".toml":
-        doc = tomllib.loads(path.read_text())
+        try:
+            doc = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"design file {path} is not valid TOML: {e}") from None
+        _check_keys(path, "the file", doc, DESIGN_KEYS)
         data = doc.get("variables", {})
     elif path.suffix == ".json":
-        doc = json.loads(path.read_text())
+        try:
+            doc = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"design file {path} is not valid JSON (truncated?): {e}") from None
+        if not isinstance(doc, dict):
+            raise ValueError(f"design file {path}: a design.json holds one object (with "
+                             f"'controller' and 'design'), not a {type(doc).__name__}.")
         data = doc.get("design", doc)
     else:
         raise ValueError(f"design file {path}: use a .toml or .json file written by "
                          "'ambujax optimize'.")
+    if not isinstance(data, dict):
+        raise ValueError(f"design file {path}: the design variables must be a table of "
+                         f"variables (name -> {{value, ...}}), not {data!r}.")
     controller = doc.get("controller", DEFAULT_CONTROLLER)
     try:
         _controllers.get(controller)
@@ -75,14 +100,10 @@ def read_design(path) -> tuple[str, dict]:
             continue
         if not isinstance(d, dict) or "value" not in d:
             raise ValueError(f"design file {path}: variable {name!r} has no 'value'.")
-        try:
-            out[name] = np.asarray(d["value"], float)
-        except (TypeError, ValueError):
-            raise ValueError(f"design file {path}: variable {name!r} has value {d['value']!r}; "
-                             "it must be a number or a list of numbers.") from None
-        if not np.all(np.isfinite(out[name])):
-            raise ValueError(f"design file {path}: variable {name!r} = {out[name].tolist()} is "
-                             "not finite.")
+        _check_keys(path, f"variable {name!r}", d, VARIABLE_FIELDS)
+        out[name] = _numbers(path, name, "value", d["value"])
+        bounds = {k: _numbers(path, name, k, d[k]) for k in ("lower", "upper") if k in d}
+        _check_bounds(path, name, out[name], bounds)
     if not out:
         raise ValueError(f"design file {path} holds no design variables.")
     for name in out:
@@ -98,6 +119,43 @@ def read_design(path) -> tuple[str, dict]:
                          "a design file written by 'ambujax optimize' lists every variable. Add "
                          "them (with their values) rather than let them default silently.")
     return controller, out
+
+
+def _check_keys(path, where: str, got: dict, allowed) -> None:
+    bad = sorted(set(got) - set(allowed))
+    if bad:
+        raise ValueError(f"design file {path}: unknown key(s) {', '.join(map(repr, bad))} in "
+                         f"{where}; allowed: {', '.join(allowed)}.")
+
+
+def _numbers(path, name: str, key: str, value) -> np.ndarray:
+    """`value` (a number or a nested list of numbers) as a finite float array."""
+    try:
+        x = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ValueError(f"design file {path}: variable {name!r} has {key} {value!r}; it must "
+                         "be a number or a list of numbers.") from None
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"design file {path}: variable {name!r} {key} = {x.tolist()} is not "
+                         "finite.")
+    return x
+
+
+def _check_bounds(path, name: str, value: np.ndarray, bounds: dict) -> None:
+    """Refuse ``lower > upper`` and a value outside the recorded bounds (shapes must match)."""
+    for key, b in bounds.items():
+        if b.shape not in ((), value.shape):
+            raise ValueError(f"design file {path}: variable {name!r} {key} has shape {b.shape}, "
+                             f"its value {value.shape}.")
+    if "lower" in bounds and "upper" in bounds and np.any(bounds["lower"] > bounds["upper"]):
+        raise ValueError(f"design file {path}: variable {name!r} has lower = "
+                         f"{bounds['lower'].tolist()} > upper = {bounds['upper'].tolist()}; "
+                         "swap them or fix the typo.")
+    if ("lower" in bounds and np.any(value < bounds["lower"])) or \
+            ("upper" in bounds and np.any(value > bounds["upper"])):
+        raise ValueError(f"design file {path}: variable {name!r} value {value.tolist()} lies "
+                         f"outside its bounds [{np.asarray(bounds.get('lower', -np.inf)).tolist()}, "
+                         f"{np.asarray(bounds.get('upper', np.inf)).tolist()}].")
 
 
 def start_values(path, space) -> tuple[dict, list]:

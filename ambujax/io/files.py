@@ -75,6 +75,30 @@ def write_csv(path, columns: dict) -> Path:
     return atomic_write_text(path, buf.getvalue())
 
 
+def check_writable(folder, option: str = "--out") -> Path:
+    """Raise `ValueError` unless files can be created in `folder` or, where it does not exist
+    yet, in its nearest existing parent (where it will be made). A probe file is created and
+    removed again, so a read-only file system or folder is found whoever runs the command (the
+    permission bits alone do not bind root). `option` names the input in the message. Returns
+    the folder probed. Cheap: call it before any heavy compute, so that no computed result is
+    lost to an output folder that cannot be written."""
+    folder = Path(folder)
+    probe_in = folder
+    while not probe_in.exists() and probe_in.parent != probe_in:
+        probe_in = probe_in.parent
+    if not probe_in.is_dir():
+        raise ValueError(f"{option} {folder}: {probe_in} is a file, not a folder; give a folder "
+                         "for the results.")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".ambujax-write-check-", dir=probe_in)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        raise ValueError(f"{option} {folder}: cannot write into {probe_in} ({e.strerror or e}); "
+                         "give a folder you can write to.") from None
+    return probe_in
+
+
 def read_toml(path) -> tuple[Path, dict]:
     """Read a TOML config file; a missing file or bad TOML raises `ValueError` saying so."""
     import tomllib

@@ -448,3 +448,24 @@ def test_help_shows_the_defaults(capsys):
         with pytest.raises(SystemExit):
             cli.main([command, "--help"])
         assert default in " ".join(capsys.readouterr().out.split()), command
+
+
+def test_simulate_out_error_after_the_ride_keeps_the_ride(capsys, tmp_path, monkeypatch):
+    """The output folder fails only after the ride is computed (the disk filled up): the ride's
+    figures still reach the terminal, with one line saying what could not be written."""
+    import ambujax.io
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ambujax.io, "write_json", full)
+    code, out, err = _run(capsys, "simulate", "--road", "step", "--duration", "2", "--json",
+                          "--out", str(tmp_path / "ride"))
+    assert code == cli.EXIT_BAD_INPUT
+    res = json.loads(out)
+    assert res["a_w"] > 0 and res["status"] == "ok"
+    assert "No space left on device" in res["write_error"]
+    assert "could not write into" in err and "printed above instead" in err
+    code, out, err = _run(capsys, "simulate", "--road", "step", "--duration", "2",
+                          "--out", str(tmp_path / "ride"))
+    assert code == cli.EXIT_BAD_INPUT and "a_w" in out and "No space left on device" in err
