@@ -58,22 +58,30 @@ def _f(x):
 
 _SET_BY_LOAD = "set per scenario by its load case (change the scenarios)"
 
+PAYLOAD_RATING = 1000.0
+"""The compartment's rated payload (kg): what its floor and the AVI units may carry beyond the
+nominal compartment (four attendants and their equipment; the operating envelope's 0–400 kg lies
+well inside it). The plausibility limit of the payloads, one by one and together."""
+
 GAMMA_RANGE = Range(1.0, 1.67)
 """Allowed polytropic exponent of the air springs: isothermal (1) to adiabatic monatomic (1.67)."""
 
 
 def _field(default, rule: Range, unit: str, label: str, *, magnitude: float | None = None,
-           set_by: str | None = None):
+           set_by: str | None = None, plausible: tuple[Range, str] | None = None):
     """A dynamic float field with its metadata: allowed range, unit and a short label; for a
     parameter that is zero by default, the `magnitude` of a typical nonzero value (its unit: the
     sensitivity report's finite-difference step); for one that is not a property of the vehicle,
-    what sets it (`set_by`: sensitivity reports skip it and say why). This is the one place a
-    parameter's range, unit and these facts are defined: `validate`, the error messages, the
-    design space, sweeps and sensitivity reports read them (`field_info`); the docstring under
-    each field says what it means."""
+    what sets it (`set_by`: sensitivity reports skip it and say why); where the mathematical
+    range admits values no such vehicle has, its `plausible` range and why (`(Range, reason)`:
+    a 1000 t compartment is positive, but is a typo). This is the one place a parameter's
+    ranges, unit and these facts are defined: `validate`, the error messages, the design space,
+    sweeps and sensitivity reports read them (`field_info`); the docstring under each field says
+    what it means."""
     return eqx.field(converter=_f, default=default,
                      metadata={"range": rule, "unit": unit, "label": label,
-                               "magnitude": magnitude, "set_by": set_by})
+                               "magnitude": magnitude, "set_by": set_by,
+                               "plausible": plausible})
 
 
 class Suspension(eqx.Module):
@@ -105,13 +113,17 @@ class Tyres(eqx.Module):
 class Body(eqx.Module):
     """The ambulance body *without* the patient compartment, and its wheels."""
 
-    mass: jax.Array = _field(2395.0, POSITIVE, "kg", "body mass without the compartment")
+    mass: jax.Array = _field(2395.0, POSITIVE, "kg", "body mass without the compartment",
+                             plausible=(Range(0.0, 40e3, low_open=True),
+                                        "a road vehicle's body: at most a 40 t truck's"))
     """Body mass without the compartment, M_b (kg)."""
     i_yy: jax.Array = _field(3500.0, POSITIVE, "kg m²", "body pitch inertia")
     """Pitch inertia about the body's own CG (kg m²). Assumed."""
     i_xx: jax.Array = _field(900.0, POSITIVE, "kg m²", "body roll inertia")
     """Roll inertia about the body's own CG (kg m²). Assumed."""
-    wheel_mass: jax.Array = _field(60.0, POSITIVE, "kg", "unsprung mass per wheel")
+    wheel_mass: jax.Array = _field(60.0, POSITIVE, "kg", "unsprung mass per wheel",
+                                   plausible=(Range(0.0, 1000.0, low_open=True),
+                                              "one wheel with its axle share: under 1 t"))
     """Unsprung mass of each wheel (kg)."""
 
 
@@ -124,7 +136,9 @@ class Compartment(eqx.Module):
     inertia follow by the parallel-axis theorem (`compartment_rigid_body`).
     """
 
-    mass: jax.Array = _field(1105.0, POSITIVE, "kg", "nominal compartment mass")
+    mass: jax.Array = _field(1105.0, POSITIVE, "kg", "nominal compartment mass",
+                             plausible=(Range(0.0, 10e3, low_open=True),
+                                        "a patient compartment on four AVI units: under 10 t"))
     """Nominal compartment mass M_pc (kg): 925 shell + 80 patient + 20 stretcher + rest."""
     i_yy: jax.Array = _field(1139.0, POSITIVE, "kg m²", "nominal compartment pitch inertia")
     """Nominal pitch inertia about the nominal CG (kg m²)."""
@@ -135,7 +149,10 @@ class Compartment(eqx.Module):
     cg_dy: jax.Array = _field(0.0, FINITE, "m", "compartment CG left of the AVI centre")
     """Nominal CG offset to the left of the AVI rectangle centre (m)."""
     payload_mass: jax.Array = _field((0.0,), NONNEGATIVE, "kg", "payload point mass",
-                              set_by=_SET_BY_LOAD)
+                                     set_by=_SET_BY_LOAD,
+                                     plausible=(Range(0.0, PAYLOAD_RATING),
+                                                "the compartment's rated payload, "
+                                                "ambujax.params.PAYLOAD_RATING"))
     """Payload point masses (kg), shape (k,). The default is one empty slot so that the nominal
     and a loaded case share one PyTree structure (and can be vmapped together)."""
     payload_dx: jax.Array = _field((0.0,), FINITE, "m", "payload forward of the AVI centre",
@@ -149,9 +166,13 @@ class Compartment(eqx.Module):
 class AirSpring(eqx.Module):
     """Air spring of each AVI unit (paper Eq. 1), with level control, and its damping."""
 
-    volume: jax.Array = _field(0.00724994, POSITIVE, "m³", "air-spring volume V0")
+    volume: jax.Array = _field(0.00724994, POSITIVE, "m³", "air-spring volume V0",
+                               plausible=(Range(0.0, 1.0, low_open=True),
+                                          "an air spring with its reservoir: under 1000 L"))
     """Air volume V0 (m³) (the paper prints mm³; the value is in m³)."""
-    area: jax.Array = _field(0.016587658, POSITIVE, "m²", "air-spring effective area A_c")
+    area: jax.Array = _field(0.016587658, POSITIVE, "m²", "air-spring effective area A_c",
+                             plausible=(Range(0.0, 1.0, low_open=True),
+                                        "an air spring's effective area: under 1 m²"))
     """Effective area A_c (m²)."""
     gamma: jax.Array = _field(1.4, GAMMA_RANGE, "-", "air-spring polytropic exponent")
     """Polytropic exponent γ (-)."""
@@ -450,10 +471,31 @@ def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
     return out
 
 
+def plausibility_rules(params: "Params") -> list:
+    """Every field of `params` with a plausible range as ``(name, value, (rule, reason),
+    unit)``: the values no such vehicle has although they are mathematically allowed
+    (`_field`'s `plausible`). `validate` refuses them, naming the field and the reason."""
+    out = []
+    for section in (*_SECTIONS, None):
+        module = params if section is None else getattr(params, section)
+        for f in dataclasses.fields(module):
+            plausible = f.metadata.get("plausible")
+            if plausible is not None:
+                name = f.name if section is None else f"{section}.{f.name}"
+                out.append((name, getattr(module, f.name), plausible, f.metadata["unit"]))
+    return out
+
+
+def _implausible(name, value, rule: Range, unit: str, why: str) -> str:
+    return (f"{name} = {fmt(np.asarray(value, dtype=float))} {unit} is not plausible: it must be "
+            f"{rule.text(unit)} ({why}); a typo, or check the units (SI).")
+
+
 def field_info(name: str) -> dict:
     """The metadata of the `Params` field at path `name` (e.g. ``"air_spring.volume"``):
     ``{"range": Range, "unit": str, "label": str, "magnitude": float | None, "set_by": str |
-    None, "default": float}`` (see `_field`; ``default`` is the paper's value as declared).
+    None, "plausible": (Range, str) | None, "default": float}`` (see `_field`; ``default`` is
+    the paper's value as declared).
     `ValueError` if `name` is not a field."""
     parts = name.split(".") if isinstance(name, str) else []
     cls = Params
@@ -465,7 +507,8 @@ def field_info(name: str) -> dict:
             break
         if i == len(parts) - 1 and "range" in f.metadata:
             return {**{k: f.metadata[k] for k in ("range", "unit", "label", "magnitude",
-                                                  "set_by")}, "default": f.default}
+                                                  "set_by", "plausible")},
+                    "default": f.default}
         cls = (f.default_factory if isinstance(f.default_factory, type)
                else type(f.default) if f.default is not dataclasses.MISSING else None)
     raise ValueError(f"{name!r} is not a parameter of ambujax.Params; the parameters are "
@@ -518,6 +561,14 @@ def _violations(params: "Params"):
     out = []
     for name, v, rule, unit in field_rules(params):
         out.append((rule.bad(v, jnp), functools.partial(message, name, v, rule, unit)))
+    for name, v, (rule, why), unit in plausibility_rules(params):
+        out.append((rule.bad(v, jnp) & jnp.isfinite(v), functools.partial(
+            _implausible, name, v, rule, unit, why)))
+    pay = params.compartment.payload_mass
+    out.append((jnp.sum(pay) > PAYLOAD_RATING, lambda: (
+        f"compartment.payload_mass = {fmt(pay)} kg adds up to {fmt(jnp.sum(pay))} kg, above the "
+        f"compartment's rated payload PAYLOAD_RATING = {fmt(PAYLOAD_RATING)} kg; a typo, or "
+        "a vehicle that is not this one (check the units: kg).")))
     g = params.geometry
     wb = g.wheelbase
     out.append(((g.a1 < 0) | (g.a1 > wb), lambda: (

@@ -219,6 +219,11 @@ CASES = [
     case(sim_params(suspension__k_front=-24e3), ValueError,
          r"suspension\.k_front = -24000\.0 is out of range; it must be > 0 N/m",
          "api-params-k_front-negative"),
+    case(sim_params(compartment__mass=1e9), ValueError,
+         r"compartment\.mass = 1000000000\.0 kg is not plausible", "api-params-compartment-1e9"),
+    case(sim_params(air_spring__volume=7.25), ValueError,
+         r"air_spring\.volume = 7\.25 m³ is not plausible: it must be in \(0, 1\] m³",
+         "api-params-volume-litres-for-m3"),
     case(sim_params(suspension__k_front=NAN), ValueError,
          r"suspension\.k_front = nan is not finite", "api-params-k_front-nan"),
     case(sim_params(suspension__c_rear=-1.0), ValueError,
@@ -635,11 +640,22 @@ CASES = [
                               {"air_spring.volume": [-1.0]}, progress=False), ValueError,
          rf"sweep axis 'air_spring\.volume': the value {NP}-1\.0\)? is not physical: "
          r"air_spring\.volume = -1\.0", "api-sweep-volume-negative"),
+    case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0),
+                              {"added_mass": [0.0, 1e6]}, progress=False), ValueError,
+         r"sweep axis 'added_mass': 1e\+06 kg added to the 0 kg the 'nominal' load carries is not "
+         r"plausible: .*PAYLOAD_RATING = 1000 kg", "api-sweep-added-mass-1000t"),
+    case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0),
+                              {"body.mass": [2395.0, 1e7]}, progress=False), ValueError,
+         r"sweep axis 'body\.mass': the value 10000000\.0 is not physical: body\.mass = "
+         r"10000000\.0 kg is not plausible", "api-sweep-body-mass-implausible"),
     case(lambda tmp: SW.sweep(SW.Case(controller="passive", duration=1.0, dt=0.05),
                               {"speed": [5.0]}, progress=False), ValueError,
          r"dt = 0\.05 s is too coarse", "api-sweep-dt-coarse"),
 
     # -- Command line -------------------------------------------------------------------------
+    case(run_cli("simulate", "--set", "compartment.mass=1e9"), EXIT,
+         r"compartment\.mass = 1000000000\.0 kg is not plausible: it must be in \(0, 10000\] kg "
+         r"\(a patient compartment", "cli-simulate-compartment-mass-implausible"),
     case(run_cli("simulate", "--speed-kmh", "inf"), EXIT,
          r"argument --speed-kmh: 'inf' must be a finite positive number",
          "cli-simulate-speed-inf"),
@@ -792,6 +808,12 @@ CASES = [
          r"dt = 0\.05 s is too coarse", "cli-sensitivity-dt-coarse"),
 
     # -- TOML: ambujax optimize --config --------------------------------------------------------
+    case(opt_toml("[uncertainty]\npayload = [0.0, 1e7]\n"), ValueError,
+         r"uncertainty payload = \[0\.0, 10000000\.0\] kg with a person of up to 110 kg joining "
+         r"at each of the 2 changes can load the compartment with 1\.0[0-9]*e\+07 kg, above its "
+         r"rated payload PAYLOAD_RATING = 1000 kg", "toml-optimize-uncertainty-payload-implausible"),
+    case(opt_toml("[uncertainty]\nperson = [60.0, 1e6]\n"), ValueError,
+         r"a person of up to 1e\+06 kg .* not plausible", "toml-optimize-uncertainty-person-1000t"),
     case(opt_toml('[optimize]\nmax_iter = "ten"\n'), ValueError,
          r"\[optimize\] max_iter = 'ten' must be a whole number", "toml-optimize-max_iter-string"),
     case(opt_toml("[optimize]\nmax_iter = 2.5\n"), ValueError,

@@ -45,7 +45,8 @@ def _batch(seed):
               for name, lo, hi in RANGES}
     g = base.geometry
     half_l, half_w = 0.45 * float(g.avi_length), 0.45 * float(g.avi_width)
-    payload = (rng.uniform(0.0, 1500.0, N_DESIGNS), rng.uniform(-half_l, half_l, N_DESIGNS),
+    payload = (rng.uniform(0.0, P.PAYLOAD_RATING, N_DESIGNS),
+               rng.uniform(-half_l, half_l, N_DESIGNS),
                rng.uniform(-half_w, half_w, N_DESIGNS))
 
     def one(i):

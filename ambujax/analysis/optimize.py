@@ -326,10 +326,21 @@ def check_out_folder(out, settings: ALSettings | None = None, config_meta: dict 
     overwrite=overwrite)` may use the folder (the rules of the module docstring), so that a
     command can refuse before it builds and compiles the problem.
 
-    **Returns:** `"fresh"`, `"overwrite"` or `"resume"`; raises `ValueError` as `optimize` would.
+    **Returns:** `"fresh"`, `"overwrite"` or `"resume"`; raises `ValueError` as `optimize` would,
+    a resume without a checkpoint to resume from included.
     """
-    return recorder.check_run_folder(Path(out), RUN_LAYOUT, run_fingerprint(settings, config_meta),
-                                     resume=resume, overwrite=overwrite)
+    mode = recorder.check_run_folder(Path(out), RUN_LAYOUT,
+                                     run_fingerprint(settings, config_meta), resume=resume,
+                                     overwrite=overwrite)
+    if mode == "resume" and not any((Path(out) / "checkpoints").glob("ckpt_*.npz")):
+        raise ValueError(_NO_CHECKPOINT.format(folder=Path(out) / "checkpoints"))
+    return mode
+
+
+_NO_CHECKPOINT = ("nothing to resume from: {folder} holds no checkpoint (ckpt_*.npz), although "
+                  "the folder holds a run (it was stopped before its first checkpoint, or its "
+                  "checkpoints were removed). Start over with --overwrite (Python: "
+                  "overwrite=True), which moves that run aside.")
 
 
 def _design_g(aux):
@@ -445,8 +456,20 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     **Returns:** a `Result` with the final state, the per-iteration history (on resume, the
     records before the checkpoint come back from the log, so the history is the whole run's),
     the final evaluation (true constraints by re-simulation) and timings. Raises `ValueError`
-    for the folder rules above.
+    for the folder rules above, and when another process runs in `out` (its `RunLock`, held
+    for the whole run).
     """
+    if out is None:
+        return _optimize(problem, max_iter, settings, None, resume, overwrite, checkpoint_every,
+                         progress, config_meta, starts, start_names, status)
+    with recorder.run_lock(out):
+        return _optimize(problem, max_iter, settings, out, resume, overwrite, checkpoint_every,
+                         progress, config_meta, starts, start_names, status)
+
+
+def _optimize(problem, max_iter, settings, out, resume, overwrite, checkpoint_every, progress,
+              config_meta, starts, start_names, status) -> Result:
+    """`optimize`, its run folder (if any) locked by the caller."""
     settings = ALSettings() if settings is None else settings
     check_step_scale(problem.space, settings)
     say = status or (lambda message: None)
@@ -473,11 +496,7 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
         if mode == "resume":
             restored = ckpt.restore_good(carry, expect_meta={"config_hash": chash})
             if restored is None:
-                raise ValueError(
-                    f"nothing to resume from: {out / 'checkpoints'} holds no checkpoint "
-                    "(ckpt_*.npz), although the folder holds a run (it was stopped before its "
-                    "first checkpoint, or its checkpoints were removed). Start over with "
-                    "--overwrite (Python: overwrite=True), which moves that run aside.")
+                raise ValueError(_NO_CHECKPOINT.format(folder=out / "checkpoints"))
             carry, _, path = restored
             from_ckpt = str(path.relative_to(out))
             if manifest is None:  # a folder from before run manifests: record whose it is

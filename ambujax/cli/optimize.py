@@ -84,6 +84,7 @@ def _robustness(problem, z):
 def run(args) -> int:
     from ..analysis import optimize as O
     from .. import design as D
+    from ..io import recorder
     from ..report import optimize as report_optimize
 
     if args.max_iter is not None and args.max_iter < 0:
@@ -100,6 +101,13 @@ def run(args) -> int:
     # The folder rules first, so that a refusal does not wait for the problem to compile.
     O.check_out_folder(args.out, O.settings_from_config(cfg), {"config": cfg},
                        resume=args.resume, overwrite=args.overwrite)
+    # One writer per run folder, from here to the report: a second run into it is refused now.
+    with recorder.run_lock(args.out):
+        return _run(args, O, D, report_optimize, cfg)
+
+
+def _run(args, O, D, report_optimize, cfg) -> int:
+    """The rest of `run`, with the run folder locked."""
     max_iter = args.max_iter if args.max_iter is not None else O.max_iter_of(cfg)
     progress = _Progress(max_iter, sys.stderr)
     try:

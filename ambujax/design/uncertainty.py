@@ -105,6 +105,14 @@ class UncertaintySet:
         if any(b <= a for a, b in zip(times, times[1:])):
             raise ValueError(f"uncertainty changes = {list(times)} must be strictly increasing.")
         object.__setattr__(self, "changes", times)
+        most = self.payload[1] + len(times) * self.person[1]
+        if most > P.PAYLOAD_RATING:
+            raise ValueError(
+                f"uncertainty payload = {list(self.payload)} kg with a person of up to "
+                f"{self.person[1]:g} kg joining at each of the {len(times)} changes can load the "
+                f"compartment with {most:g} kg, above its rated payload PAYLOAD_RATING = "
+                f"{P.PAYLOAD_RATING:g} kg (ambujax.params): not plausible; a typo, or check the "
+                "units (kg).")
         C.number("uncertainty bias", self.bias, C.NONNEGATIVE, "-",
                  "It scales the sensor biases we assume (1: as assumed, 0: none).")
         C.choice("uncertainty statistic", self.statistic, STATISTICS)

@@ -78,6 +78,8 @@ import numpy as np
 from .files import atomic_write_bytes, to_jsonable
 
 __all__ = [
+    "RunLock",
+    "run_lock",
     "RunLog",
     "save_checkpoint",
     "load_checkpoint",
@@ -975,6 +977,80 @@ def check_run_folder(folder, layout: RunLayout, fingerprint: str | None = None, 
             f"to continue it, {layout.resume_hint} with the configuration that started it")
     raise ValueError(f"{folder} already holds an earlier {layout.kind} run ({shown}){whose}. "
                      f"Refusing to start a new run there: {cont}; {hint}.")
+
+
+LOCK_NAME = "run.lock"
+"""The lock file of a run folder (`RunLock`); it is not evidence of a run (`run_evidence`)."""
+
+
+class RunLock:
+    """An exclusive operating-system lock on a run folder, held while one process writes it.
+
+    The lock is `fcntl.flock` on ``folder/run.lock`` (created with the folder if missing; the
+    file records the holder's process id, host and start time for the message). The operating
+    system releases it when the holding process ends however it ends, so a lock file left by a
+    killed process is stale by construction: the next run takes it. A second process asking
+    for a held lock is refused at once (`ValueError`, one line naming the folder and the
+    holder). Within one process the lock is re-entrant (the command line takes it before it
+    builds the problem, the run takes it again): `acquire` and `release` count.
+    Where `fcntl` does not exist (Windows) the lock does nothing.
+    """
+
+    _held: dict = {}  # resolved folder -> [fd, count], this process's locks
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+
+    def acquire(self) -> "RunLock":
+        key = str(self.folder.resolve())
+        if key in RunLock._held:
+            RunLock._held[key][1] += 1
+            return self
+        try:
+            import fcntl
+        except ImportError:  # no flock on this platform
+            RunLock._held[key] = [None, 1]
+            return self
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "unknown"
+            os.close(fd)
+            raise ValueError(f"{self.folder} is in use by another ambujax run ({holder}); wait "
+                             "for it to end (or stop it), then run again.") from None
+        os.ftruncate(fd, 0)
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        os.write(fd, f"process {os.getpid()} on {os.uname().nodename}, since {stamp}".encode())
+        RunLock._held[key] = [fd, 1]
+        return self
+
+    def release(self) -> None:
+        key = str(self.folder.resolve())
+        entry = RunLock._held.get(key)
+        if entry is None:
+            return
+        entry[1] -= 1
+        if entry[1] > 0:
+            return
+        del RunLock._held[key]
+        if entry[0] is not None:
+            import fcntl
+
+            fcntl.flock(entry[0], fcntl.LOCK_UN)
+            os.close(entry[0])
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def run_lock(folder) -> RunLock:
+    """`RunLock(folder)`, to use as ``with run_lock(folder): ...``."""
+    return RunLock(folder)
 
 
 def open_run_folder(folder, layout: RunLayout, fingerprint: str, *, resume: bool = False,

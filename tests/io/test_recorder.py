@@ -507,3 +507,92 @@ def test_atomic_writes_get_ordinary_file_permissions(tmp_path):
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
     assert path.read_text() == "# report\n"
+
+
+# ----------------------------------------------------------------------------------------------
+# The run-folder lock
+
+
+def _hold_lock(folder):
+    """A child process that takes the run lock of `folder` and waits; returns it once it holds
+    the lock."""
+    import subprocess
+    import sys
+
+    code = ("import sys, time\n"
+            "from ambujax.io import recorder\n"
+            f"recorder.RunLock({str(folder)!r}).acquire()\n"
+            "print('locked', flush=True)\n"
+            "time.sleep(120)\n")
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "locked"
+    return child
+
+
+def test_run_lock_refuses_a_second_writer_and_frees_a_killed_ones(tmp_path):
+    import signal
+
+    folder = tmp_path / "run"
+    child = _hold_lock(folder)
+    try:
+        with pytest.raises(ValueError, match=rf"{folder} is in use by another ambujax run "
+                                             rf"\(process {child.pid} on .*\); wait for it"):
+            R.RunLock(folder).acquire()
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+    # The killed process's lock file stays, but the lock went with the process: stale.
+    assert (folder / R.LOCK_NAME).is_file()
+    with R.run_lock(folder):
+        with R.run_lock(folder):  # re-entrant within one process
+            pass
+        assert str(folder.resolve()) in R.RunLock._held
+    assert str(folder.resolve()) not in R.RunLock._held
+    # The lock file is no evidence of a run, and moving a run aside leaves it.
+    layout = R.RunLayout(kind="optimize", manifest="run.json", entries=("run.json",))
+    assert R.run_evidence(folder, layout) == []
+
+
+def test_two_optimize_runs_into_one_folder(tmp_path, capsys):
+    """While one process runs in a folder, a second `ambujax optimize` into it (a resume
+    included) is refused at once with one line, before anything is built."""
+    from ambujax import cli
+
+    folder = tmp_path / "opt"
+    folder.mkdir()
+    (folder / "log.jsonl").write_text('{"iteration": 0}\n')
+    child = _hold_lock(folder)
+    try:
+        code = cli.main(["optimize", "--out", str(folder), "--resume"])
+        err = capsys.readouterr().err.strip().splitlines()
+    finally:
+        child.kill()
+        child.wait()
+    # The log but no checkpoint: refused for that first (the cheap check), then for the lock.
+    assert code == cli.EXIT_BAD_INPUT and len(err) == 1
+    assert "nothing to resume from" in err[0] and "holds no checkpoint" in err[0]
+    (folder / "checkpoints").mkdir()
+    (folder / "checkpoints" / "ckpt_000000.npz").write_bytes(b"")
+    child = _hold_lock(folder)
+    try:
+        code = cli.main(["optimize", "--out", str(folder), "--resume"])
+        err = capsys.readouterr().err.strip().splitlines()
+    finally:
+        child.kill()
+        child.wait()
+    assert code == cli.EXIT_BAD_INPUT and len(err) == 1, err
+    assert f"{folder} is in use by another ambujax run (process {child.pid}" in err[0]
+
+
+def test_a_sweep_into_a_locked_folder_is_refused(tmp_path):
+    import ambujax.analysis.sweep as SW
+
+    folder = tmp_path / "chunks"
+    child = _hold_lock(folder)
+    try:
+        with pytest.raises(ValueError, match=r"is in use by another ambujax run"):
+            SW.sweep(SW.Case(controller="passive", duration=0.5), {"speed": [5.0, 6.0]},
+                     checkpoint_dir=folder, progress=False)
+    finally:
+        child.kill()
+        child.wait()

@@ -347,6 +347,13 @@ def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
     elif spec.kind == "added_mass":
         if np.any(values < 0):
             bad(">= 0 kg (a mass added to the compartment)")
+        carried = float(np.sum(P.load_case(case.load, base.params).compartment.payload_mass))
+        if values.max() + carried > P.PAYLOAD_RATING:
+            raise ValueError(
+                f"sweep axis {spec.name!r}: {values.max():g} kg added to the {carried:g} kg the "
+                f"{case.load!r} load carries is not plausible: the payloads must add up to at "
+                f"most the compartment's rated payload, PAYLOAD_RATING = {P.PAYLOAD_RATING:g} kg "
+                "(a typo, or check the units: kg).")
     elif spec.kind == "controller":  # the range the controller accepts, declared with it
         t = _controllers.get(case.controller).tunable(spec.target)
         if np.any(t.rule.bad(values)):
@@ -358,8 +365,8 @@ def _check_values(spec: _AxisSpec, values: np.ndarray, case: Case, base: _Base):
             try:
                 P.validate(P.load_case(case.load, p))
             except ValueError as e:
-                raise ValueError(f"sweep axis {spec.name!r}: the value {v!r} is not physical: "
-                                 f"{e}") from None
+                raise ValueError(f"sweep axis {spec.name!r}: the value {float(v)!r} is not "
+                                 f"physical: {e}") from None
 
 
 # ------------------------------------------------------------------------------------------------

@@ -365,8 +365,26 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
 
     **Returns:** an `xarray.Dataset` (see the module docstring for its variables). Its attrs
     hold the definition (JSON), its hash, the chunk size, the number of chunks loaded from
-    checkpoints and computed, the number of failed points and the wall time.
+    checkpoints and computed, the number of failed points and the wall time. A
+    `checkpoint_dir` is locked for the sweep's life (`ambujax.io.recorder.RunLock`): a second
+    process sweeping into it is refused with a `ValueError`.
     """
+    kwargs = dict(method=method, samples=samples, seed=seed, params=params,
+                  chunk_size=chunk_size, memory_budget=memory_budget,
+                  checkpoint_dir=checkpoint_dir, overwrite=overwrite, progress=progress,
+                  devices=devices, micro_batch=micro_batch)
+    if checkpoint_dir is None or not _is_writer() or (Path(checkpoint_dir).exists()
+                                                      and not Path(checkpoint_dir).is_dir()):
+        return _sweep(case, axes, **kwargs)
+    from ...io import recorder
+
+    with recorder.run_lock(checkpoint_dir):
+        return _sweep(case, axes, **kwargs)
+
+
+def _sweep(case: Case, axes, *, method, samples, seed, params, chunk_size, memory_budget,
+           checkpoint_dir, overwrite, progress, devices, micro_batch):
+    """`sweep`, its checkpoint folder (if any) locked by the caller."""
     import xarray as xr
 
     t_start = time.perf_counter()
