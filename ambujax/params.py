@@ -457,33 +457,27 @@ _SECTIONS = ("suspension", "tyres", "body", "compartment", "air_spring", "motor"
              "patient")
 
 
-def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
-    """Every ranged field of `params` as ``(name, value, rule, unit)``, e.g.
-    ``("air_spring.volume", V0, POSITIVE, "m³")``: the rules declared on the fields."""
-    out = []
+def _declared(params: "Params", key: str):
+    """``(name, value, metadata)`` of every field of `params` whose metadata has `key` set."""
     for section in (*_SECTIONS, None):
         module = params if section is None else getattr(params, section)
         for f in dataclasses.fields(module):
-            rule = f.metadata.get("range")
-            if rule is not None:
+            if f.metadata.get(key) is not None:
                 name = f.name if section is None else f"{section}.{f.name}"
-                out.append((name, getattr(module, f.name), rule, f.metadata["unit"]))
-    return out
+                yield name, getattr(module, f.name), f.metadata
+
+
+def field_rules(params: "Params") -> list[tuple[str, jax.Array, Range, str]]:
+    """Every ranged field of `params` as ``(name, value, rule, unit)``, e.g.
+    ``("air_spring.volume", V0, POSITIVE, "m³")``: the rules declared on the fields."""
+    return [(name, v, m["range"], m["unit"]) for name, v, m in _declared(params, "range")]
 
 
 def plausibility_rules(params: "Params") -> list:
     """Every field of `params` with a plausible range as ``(name, value, (rule, reason),
     unit)``: the values no such vehicle has although they are mathematically allowed
     (`_field`'s `plausible`). `validate` refuses them, naming the field and the reason."""
-    out = []
-    for section in (*_SECTIONS, None):
-        module = params if section is None else getattr(params, section)
-        for f in dataclasses.fields(module):
-            plausible = f.metadata.get("plausible")
-            if plausible is not None:
-                name = f.name if section is None else f"{section}.{f.name}"
-                out.append((name, getattr(module, f.name), plausible, f.metadata["unit"]))
-    return out
+    return [(name, v, m["plausible"], m["unit"]) for name, v, m in _declared(params, "plausible")]
 
 
 def _implausible(name, value, rule: Range, unit: str, why: str) -> str:

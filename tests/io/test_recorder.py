@@ -553,6 +553,20 @@ def test_run_lock_refuses_a_second_writer_and_frees_a_killed_ones(tmp_path):
     assert R.run_evidence(folder, layout) == []
 
 
+def _refused_while_locked(folder, capsys):
+    """`ambujax optimize --out folder --resume` while a child process holds the folder's lock:
+    (exit code, stderr lines, the child's pid)."""
+    from ambujax import cli
+
+    child = _hold_lock(folder)
+    try:
+        code = cli.main(["optimize", "--out", str(folder), "--resume"])
+        return code, capsys.readouterr().err.strip().splitlines(), child.pid
+    finally:
+        child.kill()
+        child.wait()
+
+
 def test_two_optimize_runs_into_one_folder(tmp_path, capsys):
     """While one process runs in a folder, a second `ambujax optimize` into it (a resume
     included) is refused at once with one line, before anything is built."""
@@ -561,27 +575,15 @@ def test_two_optimize_runs_into_one_folder(tmp_path, capsys):
     folder = tmp_path / "opt"
     folder.mkdir()
     (folder / "log.jsonl").write_text('{"iteration": 0}\n')
-    child = _hold_lock(folder)
-    try:
-        code = cli.main(["optimize", "--out", str(folder), "--resume"])
-        err = capsys.readouterr().err.strip().splitlines()
-    finally:
-        child.kill()
-        child.wait()
+    code, err, pid = _refused_while_locked(folder, capsys)
     # The log but no checkpoint: refused for that first (the cheap check), then for the lock.
     assert code == cli.EXIT_BAD_INPUT and len(err) == 1
     assert "nothing to resume from" in err[0] and "holds no checkpoint" in err[0]
     (folder / "checkpoints").mkdir()
     (folder / "checkpoints" / "ckpt_000000.npz").write_bytes(b"")
-    child = _hold_lock(folder)
-    try:
-        code = cli.main(["optimize", "--out", str(folder), "--resume"])
-        err = capsys.readouterr().err.strip().splitlines()
-    finally:
-        child.kill()
-        child.wait()
+    code, err, pid = _refused_while_locked(folder, capsys)
     assert code == cli.EXIT_BAD_INPUT and len(err) == 1, err
-    assert f"{folder} is in use by another ambujax run (process {child.pid}" in err[0]
+    assert f"{folder} is in use by another ambujax run (process {pid}" in err[0]
 
 
 def test_a_sweep_into_a_locked_folder_is_refused(tmp_path):
