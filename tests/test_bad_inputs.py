@@ -574,11 +574,11 @@ CASES = [
          r"variable 'air_spring\.damping' value = nan is not finite", "api-design-read_design-nan"),
     case(lambda tmp: D.read_design(_write(tmp, "design.toml",
                                           'controlller = "mrac"\n' + _full_design())), ValueError,
-         r"design file .*design\.toml: unknown key\(s\) 'controlller' in the file; allowed: "
+         r"design file .*design\.toml: unknown key\(s\) controlller in the file; allowed: "
          r"controller, variables", "api-design-read_design-unknown-top-level-key"),
     case(lambda tmp: D.read_design(_write(tmp, "design.toml", _with_fields("lowr = 0.002"))),
-         ValueError, r"design file .*design\.toml: unknown key\(s\) 'lowr' in variable "
-         r"'air_spring\.volume'; allowed: value, unit, lower, upper, scale",
+         ValueError, r"design file .*design\.toml: unknown key\(s\) lowr in variable "
+         r"'air_spring\.volume'; allowed: lower, scale, unit, upper, value",
          "api-design-read_design-unknown-field"),
     case(lambda tmp: D.read_design(_write(tmp, "design.toml",
                                           _with_fields("lower = 0.03", "upper = 0.002"))),

@@ -11,12 +11,12 @@ controller's ``NAME.FIELD``.
 from __future__ import annotations
 
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from .. import controllers as _controllers
+from .. import io as _io
 from .space import DEFAULT_CONTROLLER, default_variables, resolve
 
 
@@ -68,11 +68,8 @@ def read_design(path) -> tuple[str, dict]:
     if not path.is_file():
         raise ValueError(f"design file {path} does not exist.")
     if path.suffix == ".toml":
-        try:
-            doc = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"design file {path} is not valid TOML: {e}") from None
-        _check_keys(path, "the file", doc, DESIGN_KEYS)
+        _, doc = _io.read_toml(path, "design file")
+        _io.check_keys(f"design file {path}", "the file", doc, DESIGN_KEYS)
         data = doc.get("variables", {})
     elif path.suffix == ".json":
         try:
@@ -100,7 +97,7 @@ def read_design(path) -> tuple[str, dict]:
             continue
         if not isinstance(d, dict) or "value" not in d:
             raise ValueError(f"design file {path}: variable {name!r} has no 'value'.")
-        _check_keys(path, f"variable {name!r}", d, VARIABLE_FIELDS)
+        _io.check_keys(f"design file {path}", f"variable {name!r}", d, VARIABLE_FIELDS)
         out[name] = _numbers(path, name, "value", d["value"])
         bounds = {k: _numbers(path, name, k, d[k]) for k in ("lower", "upper") if k in d}
         _check_bounds(path, name, out[name], bounds)
@@ -119,13 +116,6 @@ def read_design(path) -> tuple[str, dict]:
                          "a design file written by 'ambujax optimize' lists every variable. Add "
                          "them (with their values) rather than let them default silently.")
     return controller, out
-
-
-def _check_keys(path, where: str, got: dict, allowed) -> None:
-    bad = sorted(set(got) - set(allowed))
-    if bad:
-        raise ValueError(f"design file {path}: unknown key(s) {', '.join(map(repr, bad))} in "
-                         f"{where}; allowed: {', '.join(allowed)}.")
 
 
 def _numbers(path, name: str, key: str, value) -> np.ndarray:

@@ -99,17 +99,18 @@ def check_writable(folder, option: str = "--out") -> Path:
     return probe_in
 
 
-def read_toml(path) -> tuple[Path, dict]:
-    """Read a TOML config file; a missing file or bad TOML raises `ValueError` saying so."""
+def read_toml(path, what: str = "config file") -> tuple[Path, dict]:
+    """Read a TOML file (`what` names its kind in messages); a missing file or bad TOML raises
+    `ValueError` naming the file."""
     import tomllib
 
     path = Path(path)
     try:
         return path, tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"config file {path} does not exist.") from None
+        raise ValueError(f"{what} {path} does not exist.") from None
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+        raise ValueError(f"{what} {path} is not valid TOML: {e}") from None
 
 
 def check_keys(path, section: str, got, allowed) -> None:
