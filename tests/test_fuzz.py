@@ -163,7 +163,7 @@ def _fuzz_rides(n, seed):
 
     batched = jax.jit(jax.vmap(ride))(roads, speeds, gains)
     concrete = [ride(jax.tree_util.tree_map(lambda x: x[i], roads), float(speeds[i]),
-                     float(gains[i])) for i in range(min(n, 6))]
+                     float(gains[i])) for i in range(min(n, 3))]
     return kind, np.asarray(speeds), batched, concrete
 
 

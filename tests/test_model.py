@@ -200,7 +200,7 @@ def test_bad_parameters_raise(path, value, match):
 
 def test_payload_outside_rectangle_and_shapes():
     with pytest.raises(ValueError, match="outside the AVI rectangle"):
-        P.validate(P.with_payload(P.Params(), 2000.0, 3.0, 0.0))  # CG 1.93 m forward
+        P.validate(P.with_payload(P.Params(), 900.0, 4.0, 0.0))  # CG 1.80 m forward
     with pytest.raises(ValueError, match="one shape"):
         P.with_payload(P.Params(), [1.0, 2.0], [0.0], [0.0])
     with pytest.raises(ValueError, match="unknown config 'half'"):

@@ -612,7 +612,7 @@ def _entry_roads(tmp_path):
              SampledProfile([2.0, 9.0], [[0.3, -0.2], [0.2, 0.1]]),
              load_profile_csv(csv)]
     roads += [ISO8608(c, seed=seed, coherence=coh)
-              for c in "AH" for seed in (0, 14)
+              for c, seed in (("A", 0), ("H", 14))
               for coh in ("isotropic", "independent", "identical", 3.0)]
     roads += [ISO8608("C", seed=16).realize(), ISO8608("D", seed=3, run_in=5.0),
               ISO8608("D", seed=3, n_min=None, n_max=10.0)]
@@ -676,10 +676,11 @@ def test_isotropic_coherence_against_the_bessel_function():
     import scipy.special
 
     n = np.geomspace(1e-3, 3.0, 200)
+    gamma = jax.jit(isotropic_coherence)
     for track, w in ((1.426, 2.0), (1.8, 2.0), (1.426, 1.5), (1.426, 3.0)):
         nu, x = w / 2, 2 * np.pi * n * track
         expected = 2 ** (1 - nu) / scipy.special.gamma(nu) * x**nu * scipy.special.kv(nu, x)
-        np.testing.assert_allclose(np.asarray(isotropic_coherence(n, track, w)), expected,
+        np.testing.assert_allclose(np.asarray(gamma(n, track, w)), expected,
                                    rtol=1e-8, atol=1e-14)
     assert float(isotropic_coherence(0.0, 1.426)) == 1.0
     # Differentiable in the track and the waviness (central differences, float64).

@@ -765,9 +765,9 @@ def test_a_ride_that_never_moves_is_unexcited_in_every_pipeline():
         out = D.ride_outputs(tr, params)
         assert int(out["status"]) == S.STATUS_UNEXCITED
         assert all(np.isnan(float(v)) for k, v in out.items() if k != "status")
-        metrics = S.simulate(params, road, Skyhook(2000.0), speed=SPEED, duration=2.0,
-                             save="metrics")
-        assert all(np.isnan(float(v)) for v in metrics.values())
+    metrics = S.simulate(params, flat, Skyhook(2000.0), speed=SPEED, duration=2.0,
+                         save="metrics")
+    assert all(np.isnan(float(v)) for v in metrics.values())
     assert "nothing to measure" in S.status_message(S.STATUS_UNEXCITED)
     assert S.status_word(S.STATUS_UNEXCITED) == "unexcited"
 

@@ -462,6 +462,9 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     if out is None:
         return _optimize(problem, max_iter, settings, None, resume, overwrite, checkpoint_every,
                          progress, config_meta, starts, start_names, status)
+    # The folder rules first (no side effects), so a refused run leaves no trace; then the lock.
+    check_out_folder(out, ALSettings() if settings is None else settings, config_meta,
+                     resume=resume, overwrite=overwrite)
     with recorder.run_lock(out):
         return _optimize(problem, max_iter, settings, out, resume, overwrite, checkpoint_every,
                          progress, config_meta, starts, start_names, status)

@@ -150,7 +150,7 @@ def test_only_process_0_writes(runs):
     assert [info["checkpoint_writes"] for info, _ in seen] == [2, 0]
     assert [info["manifest_writes"] for info, _ in seen] == [1, 0]  # the rerun resumes
     names = sorted(p.name for p in (out / "checkpoints").iterdir())
-    assert names == ["chunk_000000.npz", "chunk_000001.npz", "sweep.json"]
+    assert names == ["chunk_000000.npz", "chunk_000001.npz", "run.lock", "sweep.json"]
     manifest = json.loads((out / "checkpoints" / "sweep.json").read_text())
     assert manifest["chunk_size"] == w.CHUNK and manifest["n_points"] == 6
     assert sorted(p.name for p in (out / "files_0").iterdir()) == ["sweep.csv", "sweep.nc"]

@@ -37,9 +37,10 @@ SETTINGS = O.ALSettings(method="adam", learning_rate=0.05, inner=5)
 
 
 def _snapshot(folder: Path) -> dict:
-    """Every file under `folder` (relative path -> bytes)."""
+    """Every record under `folder` (relative path -> bytes): every file but the run lock
+    (`recorder.LOCK_NAME`, which says who writes the folder now, not what a run wrote)."""
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file()}
+            if p.is_file() and p.name != R.LOCK_NAME}
 
 
 def _run(out, max_iter, **kw):

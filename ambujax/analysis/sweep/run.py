@@ -285,12 +285,18 @@ def _out_layout():
         resume_hint="rerun the same sweep config with the same --out, which resumes")
 
 
-def _open_checkpoints(folder, chash, chunk_size, user_chunk, n_dev, n_points, overwrite=False):
+def _open_checkpoints(folder, chash, chunk_size, user_chunk, n_dev, n_points, overwrite=False,
+                      locks=None):
     """The chunk size to use, after applying the run-folder rules to `folder` (resume the same
-    sweep, refuse another one unless `overwrite`) and writing a new sweep's manifest."""
+    sweep, refuse another one unless `overwrite`), taking its run lock (appended to `locks`,
+    for the caller to release; only the writing process locks) and writing a new sweep's
+    manifest."""
     from ...io import recorder
 
     folder = Path(folder)
+    recorder.check_run_folder(folder, _layout(), chash, overwrite=overwrite, resume_same=True)
+    if _is_writer() and locks is not None:
+        locks.append(recorder.RunLock(folder).acquire())
     mode, rec = recorder.open_run_folder(
         folder, _layout(), chash, overwrite=overwrite, resume_same=True,
         manifest_extra={"sweep_hash": chash, "chunk_size": chunk_size, "n_points": n_points},
@@ -369,22 +375,20 @@ def sweep(case: Case, axes, *, method: str = "grid", samples: int | None = None,
     `checkpoint_dir` is locked for the sweep's life (`ambujax.io.recorder.RunLock`): a second
     process sweeping into it is refused with a `ValueError`.
     """
-    kwargs = dict(method=method, samples=samples, seed=seed, params=params,
-                  chunk_size=chunk_size, memory_budget=memory_budget,
-                  checkpoint_dir=checkpoint_dir, overwrite=overwrite, progress=progress,
-                  devices=devices, micro_batch=micro_batch)
-    if checkpoint_dir is None or not _is_writer() or (Path(checkpoint_dir).exists()
-                                                      and not Path(checkpoint_dir).is_dir()):
-        return _sweep(case, axes, **kwargs)
-    from ...io import recorder
-
-    with recorder.run_lock(checkpoint_dir):
-        return _sweep(case, axes, **kwargs)
+    locks = []  # the run lock `_open_checkpoints` takes, once the folder rules allow the run
+    try:
+        return _sweep(case, axes, method=method, samples=samples, seed=seed, params=params,
+                      chunk_size=chunk_size, memory_budget=memory_budget,
+                      checkpoint_dir=checkpoint_dir, overwrite=overwrite, progress=progress,
+                      devices=devices, micro_batch=micro_batch, locks=locks)
+    finally:
+        for lock in locks:
+            lock.release()
 
 
 def _sweep(case: Case, axes, *, method, samples, seed, params, chunk_size, memory_budget,
-           checkpoint_dir, overwrite, progress, devices, micro_batch):
-    """`sweep`, its checkpoint folder (if any) locked by the caller."""
+           checkpoint_dir, overwrite, progress, devices, micro_batch, locks):
+    """`sweep`; the run lock of its checkpoint folder, once taken, is appended to `locks`."""
     import xarray as xr
 
     t_start = time.perf_counter()
@@ -436,7 +440,7 @@ def _sweep(case: Case, axes, *, method, samples, seed, params, chunk_size, memor
     chash = recorder.config_hash(definition)
     folder = None if checkpoint_dir is None else Path(checkpoint_dir)
     if folder is not None:
-        c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n, overwrite)
+        c = _open_checkpoints(folder, chash, c, chunk_size, n_dev, n, overwrite, locks)
     # Several processes: process 0's chunk size (its memory, its checkpoint folder) for all.
     spans = _spans_processes(devices)
     c = int(_from_writer(np.int32(c), spans))
