@@ -540,6 +540,7 @@ _TRACK = P.field_info("geometry.c1")["default"] + P.field_info("geometry.d1")["d
 separation of a random road."""
 
 _COHERENCE_MODELS = ("isotropic", "independent", "identical")
+_COHERENCE_NODES = 256  # frequencies at which a realization evaluates the coherence
 _QUADRATURE = 32  # points of the trapezoid rule for K_nu (relative error below 1e-9 for w ≤ 3)
 
 
@@ -629,8 +630,8 @@ class ISO8608(Road):
     Nyquist frequency, `n_max < n_points / (2L)`.
 
     **Cost and caching.** Each call to `profile` draws up to `3·(n_points/2 + 1)` random numbers,
-    evaluates the track coherence at every harmonic and performs one inverse FFT of `n_points`
-    points, plus O(1) work per query point. Evaluate whole time vectors at once
+    evaluates the track coherence at 256 frequencies (interpolated in between) and performs one
+    inverse FFT of `n_points` points, plus O(1) work per query point. Evaluate whole time vectors at once
     ([`wheel_inputs`][] does), not point by point inside a `lax.scan`. To compute the grid once,
     use [`ISO8608.realize`][] (a [`SampledProfile`][] over one period) or [`ISO8608.grid`][];
     these no longer carry gradients with respect to `g_d_n0` if computed outside the
@@ -838,7 +839,14 @@ class ISO8608(Road):
             phase_right = phase_right.astype(dtype)
         else:
             if self.coherence_model == "isotropic":
-                var = -2 * _log_isotropic_coherence(safe_freq, self.track, self.waviness)
+                # ln γ is smooth in ln n: evaluated at _COHERENCE_NODES log-spaced frequencies
+                # over the grid's band and interpolated (absolute error of γ below 2e-4, 0.3 %
+                # of γ where γ > 1e-6), not by the quadrature at each of the n/2 harmonics.
+                log_nodes = jnp.linspace(jnp.log(1.0 / self.length),
+                                         jnp.log(n / (2 * self.length)), _COHERENCE_NODES)
+                log_g = jnp.interp(jnp.log(safe_freq), log_nodes, _log_isotropic_coherence(
+                    jnp.exp(log_nodes), self.track, self.waviness))
+                var = -2 * log_g
             else:
                 var = self.kappa * freq  # −2 ln γ with γ = exp(−κ n / 2)
             positive = mask & (var > 0)

@@ -183,10 +183,6 @@ def _check_fuzz(n, seed):
         assert _agree(np.asarray([int(st)]), {k: np.asarray([v]) for k, v in out.items()})[0]
 
 
-def test_fuzz_status_metrics_and_limits_agree():
-    _check_fuzz(24, seed=20261225)
-
-
-@pytest.mark.slow
+@pytest.mark.slow  # 30 s; the default suite checks the same agreement in test_simulate.py
 def test_fuzz_status_metrics_and_limits_agree_200_rides():
     _check_fuzz(200, seed=35)

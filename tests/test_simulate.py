@@ -754,17 +754,14 @@ def test_a_ride_that_never_moves_is_unexcited_in_every_pipeline():
     from ambujax import design as D
 
     params = P.Params()
-    beyond = R.Step(start=50.0)
     flat = R.SampledProfile([0.0, 30.0], [[0.05, -0.02], [0.05, -0.02]])
-    reached = R.Step(start=1.0)
-    for road in (beyond, flat):
-        tr = S.simulate(params, road, Skyhook(2000.0), speed=SPEED, duration=2.0)
-        assert int(tr.status) == S.STATUS_UNEXCITED
-        assert int(S.ride_status(tr)) == S.STATUS_UNEXCITED
-        assert all(np.isnan(float(v)) for v in S.ride_metrics(tr).values())
-        out = D.ride_outputs(tr, params)
-        assert int(out["status"]) == S.STATUS_UNEXCITED
-        assert all(np.isnan(float(v)) for k, v in out.items() if k != "status")
+    tr = S.simulate(params, flat, Skyhook(2000.0), speed=SPEED, duration=2.0)
+    assert int(tr.status) == S.STATUS_UNEXCITED
+    assert int(S.ride_status(tr)) == S.STATUS_UNEXCITED
+    assert all(np.isnan(float(v)) for v in S.ride_metrics(tr).values())
+    out = D.ride_outputs(tr, params)
+    assert int(out["status"]) == S.STATUS_UNEXCITED
+    assert all(np.isnan(float(v)) for k, v in out.items() if k != "status")
     metrics = S.simulate(params, flat, Skyhook(2000.0), speed=SPEED, duration=2.0,
                          save="metrics")
     assert all(np.isnan(float(v)) for v in metrics.values())
@@ -775,15 +772,16 @@ def test_a_ride_that_never_moves_is_unexcited_in_every_pipeline():
     @jax.jit
     def statuses(start):
         tr = S.simulate(params, R.Step(start=start), Skyhook(2000.0), speed=SPEED, duration=2.0)
-        return tr.status, S.ride_status(tr), S.ride_metrics(tr)["a_w"]
+        out = D.ride_outputs(tr, params)
+        return tr.status, S.ride_status(tr), out["status"], out["a_w"], out["margin_stroke"]
 
-    code, status, a_w = jax.vmap(statuses)(jnp.array([1.0, 50.0]))
+    code, status, out_status, a_w, margin = jax.vmap(statuses)(jnp.array([1.0, 50.0]))
     np.testing.assert_array_equal(code, [S.STATUS_OK, S.STATUS_UNEXCITED])
     np.testing.assert_array_equal(status, code)
+    np.testing.assert_array_equal(out_status, code)
     assert float(a_w[0]) > 0 and np.isnan(float(a_w[1]))
+    assert np.isfinite(float(margin[0])) and np.isnan(float(margin[1]))
     # A load change on the flat moves the compartment: a ride with something to measure.
     change = S.LoadChange.table5(0.5, params)
     tr = S.simulate(params, flat, Skyhook(2000.0), speed=SPEED, duration=2.0, load_change=change)
     assert int(S.ride_status(tr)) == S.STATUS_OK and float(S.ride_metrics(tr)["a_w"]) > 0
-    tr = S.simulate(params, reached, Skyhook(2000.0), speed=SPEED, duration=2.0)
-    assert int(S.ride_status(tr)) == S.STATUS_OK
