@@ -842,11 +842,15 @@ class ISO8608(Road):
                 # ln γ is smooth in ln n: evaluated at _COHERENCE_NODES log-spaced frequencies
                 # over the grid's band and interpolated (absolute error of γ below 2e-4, 0.3 %
                 # of γ where γ > 1e-6), not by the quadrature at each of the n/2 harmonics.
-                log_nodes = jnp.linspace(jnp.log(1.0 / self.length),
-                                         jnp.log(n / (2 * self.length)), _COHERENCE_NODES)
-                log_g = jnp.interp(jnp.log(safe_freq), log_nodes, _log_isotropic_coherence(
-                    jnp.exp(log_nodes), self.track, self.waviness))
-                var = -2 * log_g
+                lo, hi = jnp.log(1.0 / self.length), jnp.log(n / (2 * self.length))
+                nodes = jnp.exp(jnp.linspace(lo, hi, _COHERENCE_NODES))
+                log_g_nodes = _log_isotropic_coherence(nodes, self.track, self.waviness)
+                # The nodes are equally spaced in ln n: each harmonic's interval by arithmetic.
+                u = jnp.clip((jnp.log(safe_freq) - lo) / (hi - lo), 0.0, 1.0)
+                u = u * (_COHERENCE_NODES - 1)
+                i = jnp.minimum(jnp.floor(u), _COHERENCE_NODES - 2).astype(jnp.int32)
+                w = u - i
+                var = -2 * (log_g_nodes[i] * (1 - w) + log_g_nodes[i + 1] * w)
             else:
                 var = self.kappa * freq  # −2 ln γ with γ = exp(−κ n / 2)
             positive = mask & (var > 0)
