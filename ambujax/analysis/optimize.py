@@ -55,6 +55,7 @@ from the last good checkpoint and ends with the same result as an uninterrupted 
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import dataclasses
 import json
@@ -459,13 +460,14 @@ def optimize(problem: Problem, *, max_iter=60, settings: ALSettings | None = Non
     for the folder rules above, and when another process runs in `out` (its `RunLock`, held
     for the whole run).
     """
-    if out is None:
-        return _optimize(problem, max_iter, settings, None, resume, overwrite, checkpoint_every,
-                         progress, config_meta, starts, start_names, status)
-    # The folder rules first (no side effects), so a refused run leaves no trace; then the lock.
-    check_out_folder(out, ALSettings() if settings is None else settings, config_meta,
-                     resume=resume, overwrite=overwrite)
-    with recorder.run_lock(out):
+    lock = contextlib.nullcontext()
+    if out is not None:
+        # The folder rules first (no side effects), so a refused run leaves no trace; then
+        # the lock.
+        check_out_folder(out, ALSettings() if settings is None else settings, config_meta,
+                         resume=resume, overwrite=overwrite)
+        lock = recorder.run_lock(out)
+    with lock:
         return _optimize(problem, max_iter, settings, out, resume, overwrite, checkpoint_every,
                          progress, config_meta, starts, start_names, status)
 

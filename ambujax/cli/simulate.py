@@ -145,8 +145,7 @@ def run(args) -> int:
                                             f"{speed_kmh:g} km/h, {args.load} load")
                 written.append(out / "trajectory.png")
         except OSError as e:  # the ride is computed: print it below rather than lose it
-            write_error = f"could not write into {out} ({e.strerror or e})"
-            result["write_error"] = write_error
+            result["write_error"] = f"could not write into {out} ({e.strerror or e})"
         result["written"] = [str(p) for p in written]
     if args.json:
         print(json.dumps(jsonable(result), allow_nan=False))
